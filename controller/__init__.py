@@ -1,0 +1,1 @@
+"""ciddp controller: the closed loop composing planner, plant and logger."""
