@@ -1,0 +1,103 @@
+"""What a closed-loop run produced, as arrays: the one record that the MPC
+loop fills, the logger writes to .rrd, the replay reads back and the summary
+is computed from (so `ciddp run` and `ciddp replay` report the same numbers).
+
+Plant rate (one row per plant step i, at time t[i], state *before* the step):
+    t[T], x[T, nx], u[T, nu] (applied, after clipping / noise / latency),
+    force[T, 2] (ground force on the foot after the step: normal, tangential, N),
+    foot_height[T] (m, after the step; +inf for a robot without a foot),
+    x_ref[T, nx] (reference at t[i])
+MPC rate (one row per update j, at time mpc_t[j]):
+    mpc_t[M], cost[M], iterations[M], alpha[M], regularization[M],
+    solve_ms[M], failed[M] (bool), wall_s[M] (wall clock since the loop began),
+    X_plan[M, N+1, nx], U_plan[M, N, nu], impulse_plan[M, N, 2] (N s)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PLANT_FIELDS = ("t", "x", "u", "force", "foot_height", "x_ref")
+MPC_FIELDS = ("mpc_t", "cost", "iterations", "alpha", "regularization", "solve_ms",
+              "failed", "wall_s", "X_plan", "U_plan", "impulse_plan")
+
+
+class Trace:
+    """Growable, preallocated arrays of a run. Views cover the filled part only."""
+
+    def __init__(self, nx: int, nu: int, horizon: int, plant_dt: float, mpc_dt: float,
+                 capacity_plant: int = 1024, capacity_mpc: int = 256):
+        self.nx, self.nu, self.horizon = nx, nu, horizon
+        self.plant_dt, self.mpc_dt = plant_dt, mpc_dt
+        self.n_plant = 0
+        self.n_mpc = 0
+        self._plant = self._allocate_plant(capacity_plant)
+        self._mpc = self._allocate_mpc(capacity_mpc)
+
+    def _allocate_plant(self, n):
+        nx, nu = self.nx, self.nu
+        return {"t": np.zeros(n), "x": np.zeros((n, nx)), "u": np.zeros((n, nu)),
+                "force": np.zeros((n, 2)), "foot_height": np.zeros(n), "x_ref": np.zeros((n, nx))}
+
+    def _allocate_mpc(self, n):
+        nx, nu, N = self.nx, self.nu, self.horizon
+        return {"mpc_t": np.zeros(n), "cost": np.zeros(n), "iterations": np.zeros(n, dtype=np.int64),
+                "alpha": np.zeros(n), "regularization": np.zeros(n), "solve_ms": np.zeros(n),
+                "failed": np.zeros(n, dtype=bool), "wall_s": np.zeros(n),
+                "X_plan": np.zeros((n, N + 1, nx)), "U_plan": np.zeros((n, N, nu)),
+                "impulse_plan": np.zeros((n, N, 2))}
+
+    @staticmethod
+    def _grow(store, n_used, make):
+        bigger = make(2 * len(next(iter(store.values()))))
+        for key, arr in store.items():
+            bigger[key][:n_used] = arr[:n_used]
+        return bigger
+
+    def append_plant(self, t, x, u, force, foot_height, x_ref) -> None:
+        if self.n_plant == len(self._plant["t"]):
+            self._plant = self._grow(self._plant, self.n_plant, self._allocate_plant)
+        i, p = self.n_plant, self._plant
+        p["t"][i] = t
+        p["x"][i] = x
+        p["u"][i] = u
+        p["force"][i] = force
+        p["foot_height"][i] = foot_height
+        p["x_ref"][i] = x_ref
+        self.n_plant += 1
+
+    def append_mpc(self, t, cost, iterations, alpha, regularization, solve_ms, failed, wall_s,
+                   X_plan, U_plan, impulse_plan) -> None:
+        if self.n_mpc == len(self._mpc["mpc_t"]):
+            self._mpc = self._grow(self._mpc, self.n_mpc, self._allocate_mpc)
+        j, m = self.n_mpc, self._mpc
+        m["mpc_t"][j] = t
+        m["cost"][j] = cost
+        m["iterations"][j] = iterations
+        m["alpha"][j] = alpha
+        m["regularization"][j] = regularization
+        m["solve_ms"][j] = solve_ms
+        m["failed"][j] = failed
+        m["wall_s"][j] = wall_s
+        m["X_plan"][j] = X_plan
+        m["U_plan"][j] = U_plan
+        m["impulse_plan"][j] = impulse_plan
+        self.n_mpc += 1
+
+    def __getattr__(self, name):
+        # Only called for names not found normally: the array fields.
+        if name in PLANT_FIELDS:
+            return self.__dict__["_plant"][name][: self.__dict__["n_plant"]]
+        if name in MPC_FIELDS:
+            return self.__dict__["_mpc"][name][: self.__dict__["n_mpc"]]
+        raise AttributeError(name)
+
+    @classmethod
+    def from_arrays(cls, plant_dt: float, mpc_dt: float, **arrays) -> "Trace":
+        """A Trace holding the given arrays (every field of PLANT_FIELDS and MPC_FIELDS)."""
+        x, U_plan = np.asarray(arrays["x"]), np.asarray(arrays["U_plan"])
+        trace = cls(x.shape[1], U_plan.shape[2], U_plan.shape[1], plant_dt, mpc_dt, 1, 1)
+        trace._plant = {k: np.asarray(arrays[k]).copy() for k in PLANT_FIELDS}
+        trace._mpc = {k: np.asarray(arrays[k]).copy() for k in MPC_FIELDS}
+        trace.n_plant, trace.n_mpc = len(trace._plant["t"]), len(trace._mpc["mpc_t"])
+        return trace

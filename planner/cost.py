@@ -1,0 +1,98 @@
+"""Quadratic tracking cost with soft state ranges.
+
+Stage cost  l(x, u) = 1/2 (x - x_ref)^T P (x - x_ref) + 1/2 u^T R u + pen(x)
+terminal    l_N(x)  = 1/2 (x - x_ref)^T P_N (x - x_ref) + pen(x)
+with diagonal P, R, P_N and the soft range penalty
+pen(x) = w/2 * sum_i (max(0, x_i - hi_i)^2 + max(0, lo_i - x_i)^2),
+which keeps states (the hopper's hip angle and leg length) inside a range
+without a hard constraint. The weights are runtime inputs of the compiled
+functions: changing them never recompiles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+# Bounds beyond this are "no bound"; kept finite so 0 * bound is never NaN.
+NO_BOUND = 1e9
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Diagonal weights and soft state ranges. Scenario table: [cost]."""
+
+    state: tuple[float, ...]                 # diag(P), nx
+    control: tuple[float, ...]               # diag(R), nu
+    terminal: tuple[float, ...] | None = None  # diag(P_N), nx; None: the same as state
+    state_lower: tuple[float, ...] | None = None  # soft lower bounds, nx; None: unbounded
+    state_upper: tuple[float, ...] | None = None  # soft upper bounds, nx
+    range_weight: float = 1000.0             # w of the soft range penalty
+
+    def check(self, nx: int, nu: int) -> None:
+        """Raise ValueError naming the field when a length or sign is wrong."""
+        for name, n in (("state", nx), ("control", nu), ("terminal", nx),
+                        ("state_lower", nx), ("state_upper", nx)):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if len(value) != n:
+                raise ValueError(f"cost.{name} must have {n} entries, got {len(value)}")
+            if not all(np.isfinite(v) or name.startswith("state_") for v in value):
+                raise ValueError(f"cost.{name} must be finite")
+        for name in ("state", "control", "terminal"):
+            value = getattr(self, name)
+            if value is not None and min(value) < 0:
+                raise ValueError(f"cost.{name} must be >= 0")
+        if min(self.control) <= 0:
+            raise ValueError("cost.control must be > 0 (R positive definite)")
+        if self.range_weight < 0:
+            raise ValueError("cost.range_weight must be >= 0")
+
+    def vector(self, nx: int, nu: int) -> np.ndarray:
+        """The flat parameter vector the compiled functions take: [P, R, P_N, lo, hi, w]."""
+        self.check(nx, nu)
+        lo = np.full(nx, -NO_BOUND) if self.state_lower is None else np.clip(self.state_lower, -NO_BOUND, NO_BOUND)
+        hi = np.full(nx, NO_BOUND) if self.state_upper is None else np.clip(self.state_upper, -NO_BOUND, NO_BOUND)
+        terminal = self.state if self.terminal is None else self.terminal
+        return np.concatenate([self.state, self.control, terminal, lo, hi, [self.range_weight]]).astype(float)
+
+
+def parameter_count(nx: int, nu: int) -> int:
+    return 4 * nx + nu + 1
+
+
+def split(w, nx: int, nu: int):
+    """Symbolic (P, R, P_N, lo, hi, weight) from the flat parameter vector."""
+    P, R = w[0:nx], w[nx:nx + nu]
+    PN = w[nx + nu:2 * nx + nu]
+    lo, hi = w[2 * nx + nu:3 * nx + nu], w[3 * nx + nu:4 * nx + nu]
+    return P, R, PN, lo, hi, w[4 * nx + nu]
+
+
+def _range_penalty(x, lo, hi, weight):
+    """Value, gradient and (diagonal) Hessian of the soft range penalty."""
+    over, under = ca.fmax(x - hi, 0), ca.fmax(lo - x, 0)
+    value = 0.5 * weight * ca.sumsqr(over) + 0.5 * weight * ca.sumsqr(under)
+    grad = weight * (over - under)
+    hess = weight * ((x > hi) + (x < lo))
+    return value, grad, hess
+
+
+def stage(x, u, x_ref, w, nx: int, nu: int):
+    """(l, l_x, l_u, diag l_xx, diag l_uu) of the stage cost, as SX."""
+    P, R, _, lo, hi, weight = split(w, nx, nu)
+    e = x - x_ref
+    pen, pen_x, pen_xx = _range_penalty(x, lo, hi, weight)
+    value = 0.5 * ca.dot(P * e, e) + 0.5 * ca.dot(R * u, u) + pen
+    return value, P * e + pen_x, R * u, P + pen_xx, R
+
+
+def terminal(x, x_ref, w, nx: int, nu: int):
+    """(l_N, l_N x, diag l_N xx) of the terminal cost, as SX."""
+    _, _, PN, lo, hi, weight = split(w, nx, nu)
+    e = x - x_ref
+    pen, pen_x, pen_xx = _range_penalty(x, lo, hi, weight)
+    return 0.5 * ca.dot(PN * e, e) + pen, PN * e + pen_x, PN + pen_xx

@@ -1,0 +1,183 @@
+"""The Model every robot satisfies: discrete dynamics with optional foot contact.
+
+A robot describes itself as a :class:`RigidBodySystem` of CasADi SX
+expressions (M(q), c(q, qd), B and, if it has a foot, the ground distance
+phi(q) and the contact Jacobian). :class:`Model` turns that into the
+discrete step, semi-implicit Euler by default:
+
+    qd' = qd + dt M^-1 (B u - c) + M^-1 J^T lam,     q' = q + dt qd'
+
+with the hard impulse ``lam`` of :mod:`planner.contact`, and into the
+Jacobians (Fx, Fu) built from the *relaxed* impulse (Kim et al.).
+
+Arrays are time-major: ``X[N+1, nx]``, ``U[N, nu]``, ``Fx[N, nx, nx]``,
+``Fu[N, nx, nu]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from planner import contact
+
+INTEGRATORS = ("semi_implicit", "explicit")
+
+
+@dataclass(frozen=True)
+class ContactGeometry:
+    """One foot on flat ground: distance phi(q) and Jacobian rows (normal, tangential)."""
+
+    phi: ca.SX
+    jacobian: ca.SX  # 2 x nq, row 0 normal (+z), row 1 tangential (+x)
+    mu: float
+
+
+@dataclass(frozen=True)
+class RigidBodySystem:
+    """Symbolic equations of motion M(q) qdd + c(q, qd) = B u (+ J^T lam_force)."""
+
+    q: ca.SX
+    qd: ca.SX
+    mass_matrix: ca.SX
+    bias: ca.SX
+    actuation: np.ndarray  # B, nq x nu
+    contact: ContactGeometry | None = None
+
+
+class Model:
+    """Discrete-time robot model: step, rollout, linearize, and the CasADi functions behind them.
+
+    ``step_function``: (x, u) -> x_next with the hard impulse.
+    ``jacobian_function``: (x, u, rho, rho_sep) -> (Fx, Fu), relaxed gradient.
+    ``impulse_function``: (x, u) -> (lam[2], mode), lam = (normal, tangential) in N s.
+    """
+
+    def __init__(self, name: str, system: RigidBodySystem, dt: float, u_min, u_max,
+                 rho: float = 0.0, rho_sep: float = 0.0, integrator: str = "semi_implicit"):
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        if rho < 0 or rho_sep < 0:
+            raise ValueError(f"rho and rho_sep must be >= 0, got {rho}, {rho_sep}")
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
+        self.name = name
+        self.system = system
+        self.dt = float(dt)
+        self.rho = float(rho)
+        self.rho_sep = float(rho_sep)
+        self.integrator = integrator
+        self.nq = system.q.numel()
+        self.nx = 2 * self.nq
+        self.nu = system.actuation.shape[1]
+        self.u_min = np.asarray(u_min, dtype=float).reshape(self.nu)
+        self.u_max = np.asarray(u_max, dtype=float).reshape(self.nu)
+        self.has_contact = system.contact is not None
+        self._build()
+        self._fast_step = None
+        self._per_horizon: dict[int, tuple[ca.Function, ca.Function]] = {}
+
+    # ------------------------------------------------------------------ symbolic
+    def _build(self) -> None:
+        s, dt = self.system, self.dt
+        q, qd = s.q, s.qd
+        x = ca.vertcat(q, qd)
+        u = ca.SX.sym("u", self.nu)
+        lam = ca.SX.sym("lam", 2)
+        rho = ca.SX.sym("rho")
+        rho_sep = ca.SX.sym("rho_sep")
+
+        free_acc = ca.solve(s.mass_matrix, ca.mtimes(s.actuation, u) - s.bias)
+        qd_free = qd + dt * free_acc
+        if self.has_contact:
+            J = s.contact.jacobian
+            Minv_JT = ca.solve(s.mass_matrix, J.T)
+            A = ca.mtimes(J, Minv_JT)
+            b = ca.mtimes(J, qd_free) + ca.vertcat(s.contact.phi / dt, 0)
+            lam_hard, mode, slip_sign = contact.hard_impulse(A, b, s.contact.mu)
+            lam_relaxed = contact.relaxed_impulse(A, b, s.contact.mu, mode, slip_sign, rho, rho_sep)
+            qd_next = qd_free + ca.mtimes(Minv_JT, lam)
+        else:
+            lam_hard, mode = ca.SX.zeros(2), ca.SX(0)
+            lam_relaxed = ca.SX.zeros(2)
+            qd_next = qd_free + 0 * lam[0]
+        q_next = q + dt * (qd_next if self.integrator == "semi_implicit" else qd)
+        x_next_of_lam = ca.vertcat(q_next, qd_next)
+
+        # Rollout: the hard impulse substituted into the step.
+        x_next = ca.substitute(x_next_of_lam, lam, lam_hard)
+        self.step_function = ca.Function("step", [x, u], [x_next], ["x", "u"], ["x_next"])
+
+        # Gradient: d step/d(x,u) at the hard impulse, plus the path through the
+        # relaxed impulse, d step/d lam * d lam_rho/d(x,u).
+        G_x = ca.jacobian(x_next_of_lam, x)
+        G_u = ca.jacobian(x_next_of_lam, u)
+        G_lam = ca.jacobian(x_next_of_lam, lam)
+        Fx = G_x + ca.mtimes(G_lam, ca.jacobian(lam_relaxed, x))
+        Fu = G_u + ca.mtimes(G_lam, ca.jacobian(lam_relaxed, u))
+        Fx, Fu = (ca.densify(ca.substitute(F, lam, lam_hard)) for F in (Fx, Fu))
+        self.jacobian_function = ca.Function("jacobian", [x, u, rho, rho_sep], [Fx, Fu],
+                                             ["x", "u", "rho", "rho_sep"], ["Fx", "Fu"])
+        self.impulse_function = ca.Function("impulse", [x, u], [ca.densify(lam_hard), mode],
+                                            ["x", "u"], ["lam", "mode"])
+        self.relaxed_impulse_function = ca.Function(
+            "relaxed_impulse", [x, u, rho, rho_sep], [ca.densify(lam_relaxed)])
+
+    # ------------------------------------------------------------------ numpy API
+    def step(self, x, u) -> np.ndarray:
+        """One step with the hard impulse: x_next (nx,)."""
+        if self._fast_step is None:
+            from planner.compiled import FastCall
+            self._fast_step = FastCall(self.step_function, [self.nx, self.nu], [self.nx])
+        f = self._fast_step
+        f.inputs[0][:] = x
+        f.inputs[1][:] = u
+        return f()[0].copy()
+
+    def _horizon_functions(self, N: int):
+        if N not in self._per_horizon:
+            roll = self.step_function.mapaccum("rollout", N)
+            lin = self.jacobian_function.map("linearize", "serial", N, [2, 3], [])
+            self._per_horizon[N] = (roll, lin)
+        return self._per_horizon[N]
+
+    def rollout(self, x0, U) -> np.ndarray:
+        """X[N+1, nx] from x0 (nx,) under U[N, nu], hard contact."""
+        U = np.atleast_2d(np.asarray(U, dtype=float))
+        roll, _ = self._horizon_functions(U.shape[0])
+        X_next = np.asarray(roll(np.asarray(x0, dtype=float), U.T)).T
+        return np.vstack([np.asarray(x0, dtype=float)[None, :], X_next])
+
+    def linearize(self, X, U) -> tuple[np.ndarray, np.ndarray]:
+        """(Fx[N, nx, nx], Fu[N, nx, nu]) along X[:N], U, with this model's rho, rho_sep."""
+        U = np.atleast_2d(np.asarray(U, dtype=float))
+        N = U.shape[0]
+        _, lin = self._horizon_functions(N)
+        Fx, Fu = lin(np.asarray(X, dtype=float)[:N].T, U.T, self.rho, self.rho_sep)
+        Fx = np.asarray(Fx).reshape(self.nx, N, self.nx, order="F").transpose(1, 0, 2)
+        Fu = np.asarray(Fu).reshape(self.nx, N, self.nu, order="F").transpose(1, 0, 2)
+        return Fx, Fu
+
+    def impulse(self, x, u) -> tuple[float, float, str]:
+        """The hard impulse (lam_n, lam_t) in N s over one step, and the contact mode name."""
+        lam, mode = self.impulse_function(np.asarray(x, dtype=float), np.asarray(u, dtype=float))
+        lam = np.asarray(lam).ravel()
+        return float(lam[0]), float(lam[1]), contact.MODE_NAMES[int(mode)]
+
+    def with_settings(self, **changes) -> "Model":
+        """A copy of this model with other dt / rho / rho_sep / integrator."""
+        settings = dict(dt=self.dt, rho=self.rho, rho_sep=self.rho_sep, integrator=self.integrator)
+        settings.update(changes)
+        return Model(self.name, self.system, u_min=self.u_min, u_max=self.u_max, **settings)
+
+
+@dataclass(frozen=True)
+class ModelSettings:
+    """The planner model's discretisation and relaxation. Scenario table: [model]."""
+
+    dt: float = 0.005            # s, planner step
+    rho: float = 0.1             # relaxation in contact (N s^2/... : lam_n v_n = rho), 0 = exact gradient
+    rho_sep: float = 0.01        # relaxation when separating
+    integrator: str = "semi_implicit"  # or "explicit" (the paper's eq. 6)
