@@ -1,0 +1,214 @@
+"""The run summary on synthetic traces whose numbers are worked out by hand."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from controller.scenario import load_scenario
+from controller.summary import format_summary, summarize
+from controller.trace import Trace
+
+HOPPER = load_scenario("hop_in_place")
+CARTPOLE = load_scenario("cartpole_swingup")
+PLAN_N = 3
+
+
+def make_trace(x, plant_dt, *, u=None, foot_height=None, x_ref=None, mpc=None) -> Trace:
+    """A Trace with the given plant-rate arrays; MPC arrays from `mpc` (dict) or five dummy updates."""
+    x = np.asarray(x, dtype=float)
+    n, nx = x.shape
+    nu = 2 if nx == 8 else 1
+    mpc = mpc or {"solve_ms": [1.0] * 5, "mpc_t": [0.0] * 5, "wall_s": [0.0] * 5, "failed": [False] * 5}
+    m = len(mpc["solve_ms"])
+    return Trace.from_arrays(
+        plant_dt, 5 * plant_dt,
+        t=np.arange(n) * plant_dt, x=x,
+        u=np.zeros((n, nu)) if u is None else np.asarray(u, dtype=float),
+        force=np.zeros((n, 2)),
+        foot_height=np.full(n, np.inf) if foot_height is None else np.asarray(foot_height, dtype=float),
+        x_ref=x.copy() if x_ref is None else np.asarray(x_ref, dtype=float),
+        mpc_t=mpc["mpc_t"], cost=np.zeros(m), iterations=np.ones(m, dtype=np.int64), alpha=np.ones(m),
+        regularization=np.zeros(m), solve_ms=mpc["solve_ms"], failed=np.asarray(mpc["failed"], dtype=bool),
+        wall_s=mpc["wall_s"], X_plan=np.zeros((m, PLAN_N + 1, nx)), U_plan=np.zeros((m, PLAN_N, nu)),
+        impulse_plan=np.zeros((m, PLAN_N, 2)))
+
+
+def standing(n):
+    x = np.zeros((n, 8))
+    x[:, 1], x[:, 3] = 0.3, 0.3
+    return x
+
+
+# ----------------------------------------------------------------------------- hopper, 20 steps of 10 ms
+# step:        0-3    4-7    8    9      10-11   12-13   14-16  17-19
+# foot height: 0      0.05   0    0.02   -0.003  0.011   0.01   0.2
+# flight?      -      4 st.  -    1 st.  -       2 st.   = 1cm  3 st. (to the end)
+#                     yes         short          yes     no     yes
+FOOT = [0.0] * 4 + [0.05] * 4 + [0.0, 0.02] + [-0.003] * 2 + [0.011] * 2 + [0.01] * 3 + [0.2] * 3
+
+
+@pytest.fixture
+def hopping():
+    x = standing(20)
+    x[6, 1] = 0.55     # apex of flight 1 (steps 4-7, states 4..8)
+    x[14, 1] = 0.42    # flight 2 (steps 12-13): the state after its last step is 14
+    x[18, 1] = 0.61    # flight 3 (steps 17-19)
+    x[0, 0], x[-1, 0] = 0.1, 0.35
+    u = np.zeros((20, 2))
+    u[0] = (10.0, 0.0)                # hip torque at its limit
+    u[1] = (0.0, -80.0)               # leg force at its (negative) limit
+    u[2] = (10.0 - 1e-10, 0.0)        # within 1e-9 of the limit: saturated
+    u[3] = (9.99, 79.9)               # close, but not saturated
+    mpc = {"solve_ms": [5.0, 1.0, 4.0, 2.0, 3.0], "mpc_t": [0.0, 0.04, 0.08, 0.12, 0.16],
+           "wall_s": [0.0, 0.02, 0.04, 0.06, 0.08], "failed": [False, True, False, True, False]}
+    return make_trace(x, 0.01, u=u, foot_height=FOOT, mpc=mpc)
+
+
+def test_flights_hops_and_times(hopping):
+    s = summarize(hopping, HOPPER)
+    assert s["hops"] == 3
+    starts = [f["start_s"] for f in s["flights"]]
+    assert starts == pytest.approx([0.05, 0.13, 0.18])  # t[first step] + dt: first seen in the air
+    assert [f["duration_s"] for f in s["flights"]] == pytest.approx([0.04, 0.02, 0.03])
+    assert [f["apex_m"] for f in s["flights"]] == pytest.approx([0.55, 0.42, 0.61])
+    assert s["duration_s"] == pytest.approx(0.20)
+    assert s["flight_time_s"] == pytest.approx(0.09)
+    assert s["stance_time_s"] == pytest.approx(0.11)  # short lifts count as stance
+
+
+def test_penetration_drift_saturation(hopping):
+    s = summarize(hopping, HOPPER)
+    assert s["max_penetration_m"] == pytest.approx(0.003)
+    assert s["x_drift_m"] == pytest.approx(0.25)
+    assert s["saturation_fraction"] == pytest.approx(3 / 20)
+
+
+def test_mpc_statistics(hopping):
+    s = summarize(hopping, HOPPER)
+    assert s["solve_ms"] == pytest.approx({"p50": 3.0, "p95": 4.8, "max": 5.0})  # linear percentiles
+    assert s["real_time_factor"] == pytest.approx(0.16 / 0.08)
+    assert (s["failed_updates"], s["updates"]) == (2, 5)
+
+
+def test_identity_keys_and_json(hopping):
+    s = summarize(hopping, HOPPER, interrupted=True)
+    assert (s["scenario"], s["robot"], s["plant"], s["seed"], s["interrupted"]) == (
+        "hop_in_place", "hopper", "mujoco", 0, True)
+    assert s["upright_at_s"] is None and s["upright_held_s"] is None
+    again = json.loads(json.dumps(s, allow_nan=False))
+    assert again == s
+    assert summarize(hopping, HOPPER, interrupted=True) == s  # a pure function
+
+
+def test_the_trace_can_say_it_was_interrupted(hopping):
+    hopping.interrupted = True
+    assert summarize(hopping, HOPPER)["interrupted"] is True
+
+
+def test_no_foot_clearance_means_no_hops():
+    trace = make_trace(standing(50), 0.001, foot_height=np.zeros(50))
+    s = summarize(trace, HOPPER)
+    assert s["hops"] == 0 and s["flights"] == [] and s["flight_time_s"] == 0.0
+    assert s["stance_time_s"] == pytest.approx(0.05) and s["max_penetration_m"] == 0.0
+
+
+def test_a_flight_just_shorter_than_20_ms_is_not_a_hop():
+    foot = np.zeros(100)
+    foot[10:29] = 0.1   # 19 steps of 1 ms
+    foot[50:70] = 0.1   # 20 steps: a hop
+    s = summarize(make_trace(standing(100), 0.001, foot_height=foot), HOPPER)
+    assert s["hops"] == 1 and s["flights"][0]["duration_s"] == pytest.approx(0.02)
+
+
+def test_tracking_rms_uses_the_configuration_only():
+    x = standing(10)
+    x_ref = x.copy()
+    x_ref[:5, 0] += 0.3
+    x_ref[:5, 1] += 0.4          # ||q - q_ref|| = 0.5 on half the steps
+    x_ref[:, 4] += 100.0         # a velocity error, which tracking ignores
+    s = summarize(make_trace(x, 0.01, foot_height=np.zeros(10), x_ref=x_ref), HOPPER)
+    assert s["tracking_rms"] == pytest.approx(math.sqrt(0.5 * 0.25))
+
+
+def test_real_time_factor_needs_wall_time():
+    s = summarize(make_trace(standing(10), 0.01, foot_height=np.zeros(10)), HOPPER)
+    assert s["real_time_factor"] is None  # the dummy updates report wall_s = 0
+
+
+def test_an_empty_trace_is_summarised_without_error():
+    s = summarize(Trace(8, 2, PLAN_N, 0.001, 0.005), HOPPER, interrupted=True)
+    assert s["duration_s"] == 0 and s["hops"] == 0 and s["updates"] == 0
+    assert s["tracking_rms"] is None and s["solve_ms"] is None and s["x_drift_m"] is None
+    text = format_summary(s)
+    assert "INTERRUPTED" in text and "0 of 0" in text
+
+
+# ----------------------------------------------------------------------------- cart-pole, 40 steps of 0.1 s
+def cartpole_states(theta, x):
+    states = np.zeros((len(theta), 4))
+    states[:, 0], states[:, 1] = x, theta
+    return states
+
+
+def test_upright_interval_needs_a_second_and_wraps_the_angle():
+    theta = np.zeros(40)
+    x = np.zeros(40)
+    theta[10:15] = math.pi + 0.05      # 0.5 s upright: too short, and not at the end
+    theta[15] = math.pi + 0.2          # out of the 0.1 rad band
+    theta[16:28] = -math.pi + 0.05     # 1.2 s upright the other way round
+    x[16:28] = 0.05
+    theta[28], x[28] = math.pi, 0.2    # upright angle, but the cart is off centre
+    theta[29:40] = 3 * math.pi - 0.02  # 1.1 s, upright after another full turn
+    s = summarize(make_trace(cartpole_states(theta, x), 0.1), CARTPOLE)
+    assert s["upright_at_s"] == pytest.approx(1.6)
+    assert s["upright_held_s"] == pytest.approx(1.2)
+    assert s["hops"] is None and s["flights"] is None and s["max_penetration_m"] is None
+
+
+def test_upright_until_the_end_counts_even_if_short():
+    theta = np.zeros(40)
+    theta[35:] = math.pi
+    s = summarize(make_trace(cartpole_states(theta, np.zeros(40)), 0.1), CARTPOLE)
+    assert s["upright_at_s"] == pytest.approx(3.5) and s["upright_held_s"] == pytest.approx(0.5)
+
+
+def test_never_upright():
+    s = summarize(make_trace(cartpole_states(np.zeros(40), np.zeros(40)), 0.1), CARTPOLE)
+    assert s["upright_at_s"] is None and s["upright_held_s"] == 0.0
+    assert "never" in format_summary(s)
+
+
+def test_cartpole_saturation_uses_its_force_limit():
+    u = np.zeros((10, 1))
+    u[:4] = 30.0                       # the cart-pole's limit is 30 N
+    u[4] = 29.0
+    s = summarize(make_trace(cartpole_states(np.zeros(10), np.zeros(10)), 0.1, u=u), CARTPOLE)
+    assert s["saturation_fraction"] == pytest.approx(0.4)
+
+
+# ----------------------------------------------------------------------------- text
+def test_format_summary_shows_the_numbers(hopping):
+    text = format_summary(summarize(hopping, HOPPER))
+    for expected in ("hop_in_place", "hops              3", "0.550 0.420 0.610", "0.090 s / 0.110 s",
+                     "3.0 mm", "15.0 %", "p50 3.00", "p95 4.80", "max 5.00", "2.0x", "2 of 5",
+                     "+0.2500 m"):
+        assert expected in text, (expected, text)
+    assert "INTERRUPTED" not in text and "upright" not in text
+
+
+def test_format_summary_cartpole():
+    theta = np.zeros(40)
+    theta[20:] = math.pi
+    text = format_summary(summarize(make_trace(cartpole_states(theta, np.zeros(40)), 0.1), CARTPOLE))
+    assert "upright at        2.000 s (held 2.000 s)" in text
+    assert "hops" not in text and "penetration" not in text
+
+
+def test_format_summary_abbreviates_many_apexes():
+    foot = np.tile(np.r_[np.zeros(30), np.full(30, 0.1)], 10)
+    x = standing(600)
+    x[-10, 1] = 0.7
+    text = format_summary(summarize(make_trace(x, 0.001, foot_height=foot), HOPPER))
+    assert "hops              10" in text and "... (max 0.700)" in text
