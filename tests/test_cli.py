@@ -1,0 +1,363 @@
+"""The `ciddp` command line: user errors are one line and exit 2; run drives the sinks.
+
+Subprocess tests run `python -m controller.cli` with this interpreter (the
+venv's). `run` itself is tested in-process against a fake experiment and a
+fake logger, so it does not depend on the planner or rerun.
+"""
+
+import io
+import json
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller import cli
+from controller.scenario import REPO_ROOT
+from controller.trace import Trace
+
+DEFAULT = cli.default_log_path  # before any test monkeypatches it
+
+
+def ciddp(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True,
+                          cwd=cwd or REPO_ROOT, timeout=120)
+
+
+def assert_one_line_error(result, *words):
+    assert result.returncode == 2, (result.returncode, result.stderr)
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("ciddp: error: "), lines[0]
+    for word in words:
+        assert word in lines[0], lines[0]
+
+
+MINIMAL = """
+robot = "hopper"
+duration = 1.0
+initial_state = [0.0, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]
+[cost]
+state = [10, 100, 5, 100, 1, 1, 0.1, 0.1]
+control = [1e-2, 1e-4]
+[reference]
+target = [0.0, 0.6, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]
+"""
+
+
+# ----------------------------------------------------------------------------- subprocess
+def test_list_prints_every_scenario(tmp_path):
+    result = ciddp("list", cwd=tmp_path)  # from any directory
+    assert result.returncode == 0, result.stderr
+    names = [line.split()[0] for line in result.stdout.splitlines()]
+    assert {"hop_in_place", "sideways_hop", "hop_forward", "cartpole_swingup"} <= set(names)
+    assert "hop in place" in result.stdout
+
+
+@pytest.mark.parametrize("what, text, words", [
+    ("unknown key", MINIMAL + "[model]\nrhoo = 1\n", ["model.rhoo", "unknown key"]),
+    ("wrong type", MINIMAL.replace("duration = 1.0", 'duration = "long"'), ["duration", "expected a number"]),
+    ("wrong length", MINIMAL.replace("control = [1e-2, 1e-4]", "control = [1e-2]"),
+     ["cost.control", "expected 2 numbers, got 1"]),
+    ("TOML syntax error", MINIMAL + "[model\n", ["TOML syntax error"]),
+])
+def test_a_bad_scenario_file_is_one_line_and_exit_2(tmp_path, what, text, words):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert_one_line_error(ciddp("run", str(path), "--no-log"), str(path), *words)
+
+
+def test_a_missing_file_is_one_line_and_exit_2(tmp_path):
+    missing = tmp_path / "missing.toml"
+    assert_one_line_error(ciddp("run", str(missing)), str(missing), "no such file")
+    assert_one_line_error(ciddp("run", "no_such_scenario"), "no_such_scenario")
+
+
+@pytest.mark.parametrize("args, words", [
+    (["run", "hop_in_place", "--set", "model.rho=-1"], ["model.rho", ">= 0"]),
+    (["run", "hop_in_place", "--set", "duration"], ["key=value"]),
+    (["run", "hop_in_place", "--seed", "abc"], ["--seed"]),
+    (["run", "hop_in_place", "--plant", "gazebo"], ["--plant"]),
+    (["run", "hop_in_place", "--duration", "-1"], ["duration", "> 0"]),
+    (["run", "hop_in_place", "--out", "x.txt"], ["--out", ".rrd"]),
+    (["run", "hop_in_place", "--out", "x.rrd", "--no-log"], ["--no-log"]),
+    (["frobnicate"], ["frobnicate"]),
+    ([], ["required"]),
+    (["replay", "no_such_log.rrd"], ["no_such_log.rrd", "no such file"]),
+])
+def test_bad_command_lines_are_one_line_and_exit_2(args, words):
+    assert_one_line_error(ciddp(*args), *words)
+
+
+def test_out_onto_an_existing_file_refuses_and_leaves_it_untouched(tmp_path):
+    existing = tmp_path / "earlier.rrd"
+    existing.write_bytes(b"an earlier run")
+    before = existing.stat().st_mtime_ns
+    assert_one_line_error(ciddp("run", "hop_in_place", "--out", str(existing)), str(existing), "already exists")
+    assert existing.read_bytes() == b"an earlier run" and existing.stat().st_mtime_ns == before
+
+
+def test_json_onto_an_existing_file_refuses(tmp_path):
+    existing = tmp_path / "summary.json"
+    existing.write_text("{}")
+    assert_one_line_error(ciddp("run", "hop_in_place", "--no-log", "--json", str(existing)), "already exists")
+    assert existing.read_text() == "{}"
+
+
+def test_help_exits_0():
+    result = ciddp("run", "--help")
+    assert result.returncode == 0 and "--set" in result.stdout
+
+
+# ----------------------------------------------------------------------------- run, in-process
+def synthetic_trace(scenario, n_plant=100, n_mpc=20) -> Trace:
+    nx, nu, N = scenario.nx, scenario.nu, 4
+    x = np.tile(np.asarray(scenario.initial_state), (n_plant, 1))
+    foot = np.zeros(n_plant)
+    foot[30:60] = 0.05  # one 30 ms flight
+    return Trace.from_arrays(
+        0.001, 0.005, t=np.arange(n_plant) * 0.001, x=x, u=np.zeros((n_plant, nu)), force=np.zeros((n_plant, 2)),
+        foot_height=foot, x_ref=x.copy(), mpc_t=np.arange(n_mpc) * 0.005, cost=np.zeros(n_mpc),
+        iterations=np.ones(n_mpc, dtype=np.int64), alpha=np.ones(n_mpc), regularization=np.zeros(n_mpc),
+        solve_ms=np.full(n_mpc, 2.0), failed=np.zeros(n_mpc, dtype=bool), wall_s=np.arange(n_mpc) * 0.001,
+        X_plan=np.zeros((n_mpc, N + 1, nx)), U_plan=np.zeros((n_mpc, N, nu)), impulse_plan=np.zeros((n_mpc, N, 2)))
+
+
+class FakeLogger:
+    instances = []
+
+    def __init__(self, path):
+        self.path, self.calls, self.summary = Path(path), [], None
+        FakeLogger.instances.append(self)
+
+    def start(self, trace, scenario):
+        self.calls.append("start")
+
+    def update(self, trace, t):
+        self.calls.append("update")
+
+    def close(self, trace):
+        self.calls.append("close")
+
+    def write_summary(self, summary):
+        self.calls.append("write_summary")
+        self.summary = summary
+
+
+@pytest.fixture
+def fake_experiment(monkeypatch):
+    """A controller.experiment whose run_experiment drives the sinks over a synthetic trace."""
+    state = {"interrupt": False, "calls": 0, "scenario": None, "sinks": None, "raise": None}
+
+    def run_experiment(scenario, sinks=()):
+        state["calls"] += 1
+        state["scenario"], state["sinks"] = scenario, list(sinks)
+        if state["raise"] is not None:
+            raise state["raise"]
+        trace = synthetic_trace(scenario)
+        for sink in sinks:
+            sink.start(trace, scenario)
+        for t in trace.mpc_t:
+            for sink in sinks:
+                sink.update(trace, float(t))
+        trace.interrupted = state["interrupt"]
+        for sink in sinks:
+            sink.close(trace)
+        return trace
+
+    module = types.ModuleType("controller.experiment")
+    module.run_experiment = run_experiment
+    module.bench_closed_loop = lambda: {"closed_loop_rtf": 12.5}
+    monkeypatch.setitem(sys.modules, "controller.experiment", module)
+    log_module = types.ModuleType("controller.log")
+    log_module.RunLogger = FakeLogger
+    monkeypatch.setitem(sys.modules, "controller.log", log_module)
+    FakeLogger.instances = []
+    return state
+
+
+def test_run_drives_the_sinks_and_prints_and_writes_the_summary(fake_experiment, tmp_path, capsys):
+    out, summary_json = tmp_path / "run.rrd", tmp_path / "summary.json"
+    code = cli.main(["run", "hop_in_place", "--duration", "0.5", "--seed", "3", "--set", "model.rho=0.2",
+                     "--out", str(out), "--json", str(summary_json)])
+    assert code == 0
+    scenario = fake_experiment["scenario"]
+    assert (scenario.duration, scenario.seed, scenario.model.rho) == (0.5, 3, 0.2)
+    (logger,) = FakeLogger.instances
+    assert logger.path == out
+    assert logger.calls == ["start"] + ["update"] * 20 + ["close", "write_summary"]
+    assert any(isinstance(s, cli.ProgressPrinter) for s in fake_experiment["sinks"])
+    stdout = capsys.readouterr().out
+    assert "hop_in_place" in stdout and "hops              1" in stdout and "0 of 20" in stdout
+    written = json.loads(summary_json.read_text())
+    assert written == logger.summary
+    assert written["hops"] == 1 and written["interrupted"] is False and written["seed"] == 3
+
+
+def test_run_without_a_log_uses_no_logger(fake_experiment, capsys):
+    assert cli.main(["run", "hop_in_place", "--no-log"]) == 0
+    assert FakeLogger.instances == []
+    assert [type(s) for s in fake_experiment["sinks"]] == [cli.ProgressPrinter]
+
+
+def test_default_log_path_is_the_scenario_name_and_utc_time(fake_experiment, monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(cli, "default_log_path", lambda name: DEFAULT(name, tmp_path, "20260101T000000Z"))
+    assert cli.main(["run", "cartpole_swingup"]) == 0
+    assert FakeLogger.instances[0].path == tmp_path / "cartpole_swingup-20260101T000000Z.rrd"
+    assert DEFAULT("x").parent == REPO_ROOT / "runs" / "out"
+
+
+
+def test_default_log_names_never_collide(tmp_path):
+    first = DEFAULT("hop_in_place", tmp_path, "20260101T000000Z")
+    assert first == tmp_path / "hop_in_place-20260101T000000Z.rrd"
+    first.write_bytes(b"")
+    second = DEFAULT("hop_in_place", tmp_path, "20260101T000000Z")
+    assert second == tmp_path / "hop_in_place-20260101T000000Z-1.rrd"
+    second.write_bytes(b"")
+    assert DEFAULT("hop_in_place", tmp_path, "20260101T000000Z").name == "hop_in_place-20260101T000000Z-2.rrd"
+    assert len(cli.utc_stamp()) == len("20260101T000000Z") and cli.utc_stamp().endswith("Z")
+
+
+def test_an_interrupted_run_prints_what_ran_and_exits_130(fake_experiment, tmp_path, capsys):
+    fake_experiment["interrupt"] = True
+    summary_json = tmp_path / "s.json"
+    code = cli.main(["run", "hop_in_place", "--out", str(tmp_path / "r.rrd"), "--json", str(summary_json)])
+    assert code == 130
+    assert "INTERRUPTED" in capsys.readouterr().out
+    assert json.loads(summary_json.read_text())["interrupted"] is True
+    assert FakeLogger.instances[0].summary["interrupted"] is True
+
+
+def test_file_checks_happen_before_the_run(fake_experiment, tmp_path, capsys):
+    existing = tmp_path / "s.json"
+    existing.write_text("keep")
+    assert cli.main(["run", "hop_in_place", "--no-log", "--json", str(existing)]) == 2
+    assert fake_experiment["calls"] == 0 and existing.read_text() == "keep"
+    assert "already exists" in capsys.readouterr().err
+
+
+def test_a_plant_error_is_a_user_error_but_a_bug_is_loud(fake_experiment, monkeypatch, capsys):
+    import controller.plant
+
+    class PlantError(Exception):
+        pass
+
+    monkeypatch.setattr(controller.plant, "PlantError", PlantError, raising=False)
+    fake_experiment["raise"] = PlantError("mjcf/hopper.xml: no such file")
+    assert cli.main(["run", "hop_in_place", "--no-log"]) == 2
+    err = capsys.readouterr().err
+    assert err == "ciddp: error: mjcf/hopper.xml: no such file\n"
+    fake_experiment["raise"] = RuntimeError("a bug")
+    with pytest.raises(RuntimeError, match="a bug"):
+        cli.main(["run", "hop_in_place", "--no-log"])
+
+
+def test_interrupt_outside_the_loop_exits_130(fake_experiment, capsys):
+    fake_experiment["raise"] = KeyboardInterrupt()
+    assert cli.main(["run", "hop_in_place", "--no-log"]) == 130
+
+
+def test_missing_log_module_runs_without_a_log(fake_experiment, monkeypatch, capsys, tmp_path):
+    monkeypatch.setitem(sys.modules, "controller.log", None)  # `import` of it raises ModuleNotFoundError
+    assert cli.main(["run", "hop_in_place", "--out", str(tmp_path / "r.rrd")]) == 0
+    assert "running without a log" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- replay, bench
+def test_replay_delegates_to_replay_main(monkeypatch, tmp_path):
+    log = tmp_path / "run.rrd"
+    log.write_bytes(b"rrd")
+    seen = {}
+    module = types.ModuleType("controller.replay")
+    module.replay_main = lambda *args: seen.setdefault("args", args) and 0
+    monkeypatch.setitem(sys.modules, "controller.replay", module)
+    code = cli.main(["replay", str(log), "--json", str(tmp_path / "s.json"), "--plots", str(tmp_path / "p"),
+                     "--video", str(tmp_path / "v.gif"), "--verify"])
+    assert code == 0
+    assert seen["args"] == (str(log), str(tmp_path / "s.json"), str(tmp_path / "p"), str(tmp_path / "v.gif"), True)
+
+
+def test_replay_reports_a_corrupt_log_in_one_line(monkeypatch, tmp_path, capsys):
+    log = tmp_path / "run.rrd"
+    log.write_bytes(b"garbage")
+
+    class LogError(Exception):
+        pass
+
+    def replay_main(*args):
+        raise LogError(f"{log}: truncated or corrupt .rrd file")
+
+    replay = types.ModuleType("controller.replay")
+    replay.replay_main = replay_main
+    log_module = types.ModuleType("controller.log")
+    log_module.LogError = LogError
+    monkeypatch.setitem(sys.modules, "controller.replay", replay)
+    monkeypatch.setitem(sys.modules, "controller.log", log_module)
+    assert cli.main(["replay", str(log)]) == 2
+    assert capsys.readouterr().err == f"ciddp: error: {log}: truncated or corrupt .rrd file\n"
+
+
+def test_replay_refuses_a_bad_video_name(tmp_path, capsys):
+    log = tmp_path / "run.rrd"
+    log.write_bytes(b"rrd")
+    assert cli.main(["replay", str(log), "--video", str(tmp_path / "v.avi")]) == 2
+    assert "--video" in capsys.readouterr().err
+
+
+def test_bench_prints_one_json_object(fake_experiment, monkeypatch, capsys):
+    bench = types.ModuleType("planner.bench")
+    bench.run = lambda quick=False: {"iteration_us": 50.0, "quick": quick}
+    monkeypatch.setitem(sys.modules, "planner.bench", bench)
+    import planner
+    monkeypatch.setattr(planner, "bench", bench, raising=False)
+    assert cli.main(["bench", "--quick"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result == {"planner": {"iteration_us": 50.0, "quick": True}, "closed_loop": {"closed_loop_rtf": 12.5}}
+
+
+# ----------------------------------------------------------------------------- progress
+class FakeClock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+class Scenarioish:
+    duration = 3.0
+
+
+def test_progress_to_a_file_is_a_few_plain_lines():
+    stream, clock = io.StringIO(), FakeClock()
+    printer = cli.ProgressPrinter(stream, file_interval_s=1.0, clock=clock)
+    trace = Trace(8, 2, 4, 0.001, 0.005)
+    printer.start(trace, Scenarioish())
+    for k in range(100):   # 100 updates over 2.5 s of wall time
+        clock.now = 0.025 * (k + 1)
+        printer.update(trace, 0.03 * (k + 1))
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 3 and "\r" not in stream.getvalue()  # at 0.025 s, 1.025 s, 2.025 s
+    assert lines[0] == "t = 0.03 / 3.00 s   real-time factor 1.2x"
+
+
+def test_progress_on_a_terminal_rewrites_one_line():
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    stream, clock = Terminal(), FakeClock()
+    printer = cli.ProgressPrinter(stream, clock=clock)
+    trace = Trace(8, 2, 4, 0.001, 0.005)
+    printer.start(trace, Scenarioish())
+    clock.now = 1.0
+    printer.update(trace, 2.0)
+    printer.close(trace)
+    text = stream.getvalue()
+    assert text.startswith("\rt = 2.00 / 3.00 s   real-time factor 2.0x") and text.endswith("\n")
+    assert text.count("\n") == 1
