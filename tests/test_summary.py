@@ -212,3 +212,22 @@ def test_format_summary_abbreviates_many_apexes():
     x[-10, 1] = 0.7
     text = format_summary(summarize(make_trace(x, 0.001, foot_height=foot), HOPPER))
     assert "hops              10" in text and "... (max 0.700)" in text
+
+
+# ----------------------------------------------------------------------------- through a log
+def test_replay_from_a_log_gives_the_same_summary(hopping, tmp_path):
+    """The promise of this module: the log carries enough to recompute the summary exactly."""
+    log = pytest.importorskip("controller.log")
+    from controller.scenario import scenario_from_dict
+    path = tmp_path / "run.rrd"
+    logger = log.RunLogger(path)
+    logger.start(hopping, HOPPER)
+    logger.update(hopping, 0.1)
+    logger.close(hopping)
+    summary = summarize(hopping, HOPPER)
+    logger.write_summary(summary)
+    run = log.read_run(path)
+    scenario = scenario_from_dict(run.scenario_dict, source=str(path))
+    assert scenario == HOPPER
+    assert summarize(run.trace, scenario, interrupted=run.interrupted) == summary
+    assert run.summary == summary
