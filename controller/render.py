@@ -1,0 +1,199 @@
+"""Headless video of a logged run: MuJoCo's offscreen renderer on the robot's MJCF.
+
+The OpenGL backend: the user's MUJOCO_GL if set, else EGL if it works here,
+else OSMesa. Each is probed in a subprocess, since a backend that fails to
+initialise can leave the process unable to try the other. mujoco reads
+MUJOCO_GL once, at import; if it was imported before the choice, its renderer
+is pointed at the chosen context class (see _adopt_backend).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from controller.trace import Trace
+
+HEADLESS_BACKENDS = ("egl", "osmesa")
+CAMERA = "track"
+
+_PROBE = """
+import mujoco
+m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom type="sphere" size=".1"/></worldbody></mujoco>')
+r = mujoco.Renderer(m, 16, 16)
+r.update_scene(mujoco.MjData(m))
+r.render()
+r.close()
+"""
+
+_gl_status: tuple[bool, str] | None = None
+
+
+class RenderError(Exception):
+    """A video that cannot be made here: one line for the user."""
+
+
+def _probe_backend(backend: str) -> str | None:
+    """None if `backend` renders in a fresh interpreter, else the reason it does not."""
+    env = dict(os.environ, MUJOCO_GL=backend)
+    env.pop("PYOPENGL_PLATFORM", None)
+    try:
+        out = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
+                             text=True, timeout=120)
+    except (OSError, subprocess.SubprocessError) as err:
+        return str(err)
+    if out.returncode == 0:
+        return None
+    lines = [line for line in out.stderr.strip().splitlines() if line.strip()]
+    return lines[-1] if lines else f"exit code {out.returncode}"
+
+
+def _choose_backend() -> str:
+    """Make sure mujoco will render headless; return the backend's name (or why there is none)."""
+    chosen = os.environ.get("MUJOCO_GL")
+    if chosen:
+        return chosen  # the user's choice (or ours, made earlier): respected
+    reasons = []
+    for backend in HEADLESS_BACKENDS:
+        reason = _probe_backend(backend)
+        if reason is None:
+            os.environ["MUJOCO_GL"] = backend
+            if "mujoco" in sys.modules:
+                _adopt_backend(backend)
+            return backend
+        reasons.append(f"{backend}: {reason}")
+    return "none (" + "; ".join(reasons) + ")"
+
+
+def _adopt_backend(backend: str) -> None:
+    """Point an already-imported mujoco's renderer at a headless GL context class.
+
+    mujoco reads MUJOCO_GL once, when first imported; when that happened before
+    this module chose (e.g. the plant was imported first), its Renderer would use
+    the windowed default (GLFW), which fails without a display."""
+    import importlib
+
+    from mujoco.rendering.classic import gl_context
+    gl_context.GLContext = importlib.import_module(f"mujoco.{backend}").GLContext
+
+
+def gl_available() -> tuple[bool, str]:
+    """(True, backend) if offscreen rendering works in this process, else (False, why)."""
+    global _gl_status
+    if _gl_status is None:
+        backend = "unknown"
+        try:
+            backend = _choose_backend()
+            import mujoco
+            model = mujoco.MjModel.from_xml_string(
+                '<mujoco><worldbody><geom type="sphere" size=".1"/></worldbody></mujoco>')
+            renderer = mujoco.Renderer(model, 16, 16)
+            renderer.update_scene(mujoco.MjData(model))
+            renderer.render()
+            renderer.close()
+            _gl_status = (True, backend)
+        except Exception as err:  # any GL failure means "no video here", with its reason
+            _gl_status = (False, f"no offscreen OpenGL (MUJOCO_GL={backend}): "
+                                 f"{type(err).__name__}: {err}. Install EGL (libegl1) or OSMesa "
+                                 f"(libosmesa6) and set MUJOCO_GL=egl or osmesa")
+    return _gl_status
+
+
+def frame_indices(t: np.ndarray, fps: float) -> np.ndarray:
+    """Plant rows to show at 1/fps intervals of simulated time: the last row at or before each frame time."""
+    if len(t) == 0:
+        return np.zeros(0, dtype=np.int64)
+    frame_times = t[0] + np.arange(int(np.floor((t[-1] - t[0]) * fps + 1e-9)) + 1) / fps
+    return np.clip(np.searchsorted(t, frame_times + 1e-12, side="right") - 1, 0, len(t) - 1)
+
+
+def _default_plant(robot: str):
+    from controller.plant import MujocoPlant, PlantSettings
+    return MujocoPlant(robot, PlantSettings(), seed=0)
+
+
+def render_frames(trace: Trace, robot: str, fps: float = 30, width: int = 480, height: int = 360,
+                  plant=None):
+    """Yield RGB frames (height, width, 3 uint8) of the logged motion.
+
+    `plant` is anything with .model, .data and .set_state(x) (planner coordinates
+    in, qpos/qvel set and mj_forward called); default: the robot's MujocoPlant.
+    """
+    ok, reason = gl_available()
+    if not ok:
+        raise RenderError(reason)
+    import mujoco
+    plant = plant if plant is not None else _default_plant(robot)
+    model = plant.model
+    # The offscreen framebuffer bounds the image size; grow it rather than refuse.
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    camera = CAMERA if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA) >= 0 else -1
+    renderer = mujoco.Renderer(model, height, width)
+    try:
+        for i in frame_indices(trace.t, fps):
+            plant.set_state(trace.x[i])
+            renderer.update_scene(plant.data, camera=camera)
+            yield renderer.render()
+    finally:
+        renderer.close()  # explicitly: a renderer freed at interpreter exit can crash OSMesa
+
+
+def render_video(trace: Trace, robot: str, path: str | os.PathLike, fps: float = 30,
+                 width: int = 480, height: int = 360, plant=None) -> int:
+    """Render the logged motion to a GIF or MP4 file (chosen by suffix); return the frame count.
+
+    Never overwrites `path`. Raises RenderError (one line) when it cannot."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise RenderError(f"{path}: video must end in .gif or .mp4")
+    if path.exists():
+        raise RenderError(f"{path}: already exists; not overwriting it")
+    if suffix == ".mp4":
+        writer = _mp4_writer(path, fps, width, height)  # fails early if imageio-ffmpeg is missing
+    if trace.n_plant == 0:
+        raise RenderError("the log holds no plant steps to render")
+    frames = render_frames(trace, robot, fps, width, height, plant)
+    if suffix == ".gif":
+        return _write_gif(path, frames, fps)
+    return _write_mp4(writer, frames)
+
+
+def _write_gif(path: Path, frames, fps: float) -> int:
+    from PIL import Image
+    # Palette images: a third of the memory of RGB while the GIF is assembled.
+    images = [Image.fromarray(frame).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+              for frame in frames]
+    duration_ms = max(20, int(round(1000 / fps)))  # GIF delays are in 10 ms units; browsers floor at 20
+    with open(path, "xb") as f:
+        images[0].save(f, format="GIF", save_all=True, append_images=images[1:],
+                       duration=duration_ms, loop=0)
+    return len(images)
+
+
+def _mp4_writer(path: Path, fps: float, width: int, height: int):
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise RenderError("writing MP4 needs imageio-ffmpeg (pip install imageio-ffmpeg); "
+                          "or write a .gif") from None
+    return lambda: imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps,
+                                               macro_block_size=1)
+
+
+def _write_mp4(make_writer, frames) -> int:
+    writer = make_writer()
+    writer.send(None)  # the generator's priming step
+    n = 0
+    try:
+        for frame in frames:
+            writer.send(np.ascontiguousarray(frame))
+            n += 1
+    finally:
+        writer.close()
+    return n

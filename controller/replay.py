@@ -1,0 +1,262 @@
+"""Headless replay of a logged run: summary, plots, video, and bit-for-bit verification.
+
+Everything comes from the .rrd file alone (controller.log.read_run); nothing
+here needs a screen.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from controller.log import LogError, RunLog, read_run
+from controller.trace import Trace
+
+PLOT_NAMES = ("configuration", "controls", "impulse", "solve_time")
+
+
+class ReplayError(Exception):
+    """A replay request that cannot be carried out: one line for the user."""
+
+
+def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=False) -> int:
+    """`ciddp replay`: 0 on success, 1 if --verify found a difference, 2 on a user error."""
+    from controller.render import RenderError
+    from controller.scenario import ScenarioError
+    try:
+        run = read_run(path)
+        outputs = _planned_outputs(run, json_path, plots_dir, video_path)
+        _refuse_existing(outputs)
+        scenario = _scenario(run, path)
+        summary = _summary(run, scenario)
+        print(_format_summary(summary))
+        if json_path is not None:
+            _write_exclusive(Path(json_path), json.dumps(summary, indent=2) + "\n")
+        if plots_dir is not None:
+            for written in write_plots(run, Path(plots_dir)):
+                print(f"wrote {written}")
+        if video_path is not None:
+            from controller.render import render_video
+            frames = render_video(run.trace, run.robot, video_path)
+            print(f"wrote {video_path} ({frames} frames)")
+        if verify:
+            return verify_run(run, scenario)
+        return 0
+    except (LogError, ReplayError, RenderError, ScenarioError) as err:
+        print(f"ciddp: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # an output the user named cannot be written (no dir, no permission)
+        print(f"ciddp: error: {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
+        return 2
+
+
+def _planned_outputs(run: RunLog, json_path, plots_dir, video_path) -> list[Path]:
+    outputs = [Path(p) for p in (json_path, video_path) if p is not None]
+    if plots_dir is not None:
+        outputs += [Path(plots_dir) / f"{name}.png" for name in plot_names(run.robot)]
+    return outputs
+
+
+def _refuse_existing(outputs: list[Path]) -> None:
+    # Checked before any work, so a refused replay writes nothing at all.
+    for out in outputs:
+        if out.exists():
+            raise ReplayError(f"{out}: already exists; not overwriting it")
+
+
+def _write_exclusive(path: Path, text: str) -> None:
+    with open(path, "x") as f:
+        f.write(text)
+
+
+def _scenario(run: RunLog, path):
+    from controller.scenario import scenario_from_dict
+    return scenario_from_dict(run.scenario_dict, source=f"{path}: meta/scenario")
+
+
+def _summary(run: RunLog, scenario) -> dict:
+    from controller.summary import summarize
+    summary = summarize(run.trace, scenario, interrupted=run.interrupted)
+    if run.summary is not None and _canonical(run.summary) != _canonical(summary):
+        # The same trace and scenario should give the same numbers; say so if not.
+        print("note: the summary recomputed from the log differs from the one the run logged",
+              file=sys.stderr)
+    return summary
+
+
+def _canonical(summary: dict) -> str:
+    return json.dumps(summary, sort_keys=True, default=str)
+
+
+def _format_summary(summary: dict) -> str:
+    from controller.summary import format_summary
+    return format_summary(summary)
+
+
+# ---------------------------------------------------------------------------
+# Verify
+
+
+def verify_run(run: RunLog, scenario) -> int:
+    """Re-simulate the logged scenario and seed; compare x and u with the log bit for bit."""
+    from controller.experiment import run_experiment
+    fresh = run_experiment(scenario)
+    difference = first_difference(run.trace, fresh, run.header.get("state_names"),
+                                  run.header.get("control_names"))
+    if difference is not None:
+        print(f"verify: FAILED: {difference}")
+        return 1
+    note = " (the log was interrupted: its steps only)" if run.interrupted else ""
+    print(f"verified: {run.trace.n_plant} steps identical{note}")
+    return 0
+
+
+def first_difference(logged: Trace, fresh: Trace, state_names=None, control_names=None) -> str | None:
+    """The first plant step where x or u differ in any bit, described; None if none does.
+
+    Compares the logged steps (an interrupted log is a prefix of the full run)."""
+    n = logged.n_plant
+    if fresh.n_plant < n:
+        return (f"the re-simulation has {fresh.n_plant} steps, the log {n}: "
+                f"step {fresh.n_plant} is missing")
+    candidates = []
+    for field, names in (("x", state_names), ("u", control_names)):
+        a, b = getattr(logged, field), getattr(fresh, field)[:n]
+        if a.shape != b.shape:
+            return f"{field} has shape {b.shape[1:]} in the re-simulation, {a.shape[1:]} in the log"
+        # Bits, not values: -0.0 vs 0.0 differ, NaN equals the same NaN.
+        differs = np.ascontiguousarray(a).view(np.uint64) != np.ascontiguousarray(b).view(np.uint64)
+        rows = np.flatnonzero(differs.any(axis=1))
+        if len(rows):
+            i = int(rows[0])
+            k = int(np.flatnonzero(differs[i])[0])
+            candidates.append((i, field, k, names))
+    if not candidates:
+        return None
+    i, field, k, names = min(candidates, key=lambda c: (c[0], c[1] == "u"))
+    label = f"{field}[{k}]" + (f" ({names[k]})" if names else "")
+    a, b = getattr(logged, field)[i, k], getattr(fresh, field)[i, k]
+    return (f"step {i} (t = {logged.t[i]!r} s): {label} logged {float(a)!r}, "
+            f"re-simulated {float(b)!r}")
+
+
+# ---------------------------------------------------------------------------
+# Plots
+
+
+def plot_names(robot: str) -> tuple[str, ...]:
+    # The cart-pole has no ground contact: no impulse figure.
+    return PLOT_NAMES if robot == "hopper" else tuple(n for n in PLOT_NAMES if n != "impulse")
+
+
+def write_plots(run: RunLog, directory: Path) -> list[Path]:
+    """One PNG per group (the paper's Fig. 2-5 in spirit); returns the files written."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    directory.mkdir(parents=True, exist_ok=True)
+    makers = {"configuration": _plot_configuration, "controls": _plot_controls,
+              "impulse": _plot_impulse, "solve_time": _plot_solve_time}
+    written = []
+    for name in plot_names(run.robot):
+        fig = makers[name](plt, run)
+        out = directory / f"{name}.png"
+        with open(out, "xb") as f:
+            fig.savefig(f, format="png", dpi=110)
+        plt.close(fig)
+        written.append(out)
+    return written
+
+
+def _stance(trace: Trace) -> np.ndarray:
+    return trace.force[:, 0] > 0.0
+
+
+def _shade_flight(ax, run: RunLog) -> None:
+    """Grey bands where the foot carries no load (flight phases)."""
+    if run.robot != "hopper" or run.trace.n_plant == 0:
+        return
+    t, flight = run.trace.t, ~_stance(run.trace)
+    padded = np.concatenate([[False], flight, [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(padded))
+    for a, b in zip(edges[::2], edges[1::2]):
+        ax.axvspan(t[a], t[b - 1] + run.trace.plant_dt, color="0.9", lw=0, zorder=0)
+
+
+def _plot_configuration(plt, run: RunLog):
+    trace, names = run.trace, run.header["state_names"]
+    nq = len(names) // 2
+    fig, axes = plt.subplots(nq + (run.robot == "hopper"), 1, sharex=True,
+                             figsize=(8, 1.8 * (nq + 1)), squeeze=False)
+    axes = axes[:, 0]
+    for k in range(nq):
+        ax = axes[k]
+        _shade_flight(ax, run)
+        ax.plot(trace.t, trace.x[:, k], label=names[k])
+        ax.plot(trace.t, trace.x_ref[:, k], "--", color="0.4", label="reference")
+        ax.set_ylabel(names[k])
+    if run.robot == "hopper":
+        ax = axes[nq]
+        _shade_flight(ax, run)
+        ax.plot(trace.t, trace.foot_height, label="foot height")
+        ax.axhline(0.0, color="0.3", lw=0.8)
+        ax.set_ylabel("foot z")
+    axes[0].legend(loc="upper right", fontsize="small")
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(f"{run.header.get('name')}: configuration (flight phases shaded)")
+    fig.tight_layout()
+    return fig
+
+
+def _plot_controls(plt, run: RunLog):
+    trace, names = run.trace, run.header["control_names"]
+    fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(8, 2.2 * len(names)),
+                             squeeze=False)
+    for k, ax in enumerate(axes[:, 0]):
+        _shade_flight(ax, run)
+        ax.plot(trace.t, trace.u[:, k], lw=0.8)
+        ax.set_ylabel(names[k])
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(f"{run.header.get('name')}: applied controls")
+    fig.tight_layout()
+    return fig
+
+
+def _plot_impulse(plt, run: RunLog):
+    trace = run.trace
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+    for k, label in enumerate(("normal", "tangential")):
+        ax = axes[k]
+        _shade_flight(ax, run)
+        # The plant's ground impulse over one plant step, and the planner's first
+        # predicted impulse (over one planner step) at each MPC update.
+        ax.plot(trace.t, trace.force[:, k] * trace.plant_dt, lw=0.8, label="plant (per plant step)")
+        ax.plot(trace.mpc_t, trace.impulse_plan[:, 0, k], ".", ms=2,
+                label="planned (per planner step)")
+        ax.set_ylabel(f"{label} (N s)")
+    axes[0].legend(loc="upper right", fontsize="small")
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(f"{run.header.get('name')}: ground impulse")
+    fig.tight_layout()
+    return fig
+
+
+def _plot_solve_time(plt, run: RunLog):
+    trace = run.trace
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 4.5))
+    axes[0].plot(trace.mpc_t, trace.solve_ms, lw=0.8)
+    axes[0].axhline(1000 * trace.mpc_dt, color="r", ls="--", lw=0.8, label="MPC period")
+    failed = trace.failed
+    axes[0].plot(trace.mpc_t[failed], trace.solve_ms[failed], "rx", label="failed update")
+    axes[0].set_ylabel("solve (ms)")
+    axes[0].legend(loc="upper right", fontsize="small")
+    axes[1].step(trace.mpc_t, trace.iterations, where="post", lw=0.8)
+    axes[1].set_ylabel("iterations")
+    axes[1].set_xlabel("time (s)")
+    fig.suptitle(f"{run.header.get('name')}: planner")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,323 @@
+"""controller.log: a run written to .rrd reads back bit for bit; broken files fail in one line."""
+
+import json
+import subprocess
+import sys
+import textwrap
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from controller.log import FLUSH_EVERY_S, LogError, RunLogger, read_run, software_versions
+from controller.scenario import load_scenario, scenario_from_dict, scenario_to_dict
+from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
+
+REPO = Path(__file__).resolve().parent.parent
+SCENARIOS = {"hopper": "hop_in_place", "cartpole": "cartpole_swingup"}
+SHAPES = {"hopper": (8, 2, 50, 0.001, 0.005), "cartpole": (4, 1, 100, 0.001, 0.01)}
+
+
+def fill(trace: Trace, n_plant: int, seed: int = 0, hard_values: bool = True) -> Trace:
+    """Append n_plant plant rows and an MPC row every mpc_dt/plant_dt rows, calling nothing else.
+
+    Random float64s use the full mantissa; `hard_values` plants NaN, +-inf,
+    -0.0 and subnormals, which a lossy path (float32, text) would not keep."""
+    rng = np.random.default_rng(seed)
+    nx, nu, N = trace.nx, trace.nu, trace.horizon
+    every = int(round(trace.mpc_dt / trace.plant_dt))
+    for i in range(n_plant):
+        t = i * trace.plant_dt
+        if i % every == 0:
+            trace.append_mpc(t, rng.normal() * 1e3, int(rng.integers(0, 200)), rng.random(),
+                             10.0 ** rng.uniform(-6, 10), rng.exponential(), rng.random() < 0.1,
+                             t / 7.3, rng.normal(size=(N + 1, nx)), rng.normal(size=(N, nu)),
+                             rng.normal(size=(N, 2)))
+        trace.append_plant(t, rng.normal(size=nx), rng.normal(size=nu), rng.normal(size=2),
+                           rng.normal(), rng.normal(size=nx))
+    if hard_values and trace.n_plant > 3 and trace.n_mpc > 1:
+        trace.x[1, :4] = [np.nan, np.inf, -np.inf, -0.0]
+        trace.x[2, 0] = 5e-324                      # the smallest subnormal
+        trace.foot_height[3] = np.inf               # a robot without a foot logs +inf
+        trace.X_plan[1, 0, 0] = np.nextafter(1.0, 2.0)
+    return trace
+
+
+def new_trace(robot: str, capacity: int = 16) -> Trace:
+    nx, nu, N, plant_dt, mpc_dt = SHAPES[robot]
+    # A small capacity makes the trace grow while logging: views must stay right.
+    return Trace(nx, nu, N, plant_dt, mpc_dt, capacity_plant=capacity, capacity_mpc=capacity)
+
+
+def assert_same_trace(a: Trace, b: Trace, n_plant=None, n_mpc=None) -> None:
+    """b holds exactly a's first n_plant / n_mpc rows: same dtype, shape and bits."""
+    n_plant = a.n_plant if n_plant is None else n_plant
+    n_mpc = a.n_mpc if n_mpc is None else n_mpc
+    assert (b.n_plant, b.n_mpc) == (n_plant, n_mpc)
+    assert (b.nx, b.nu, b.horizon, b.plant_dt, b.mpc_dt) == (a.nx, a.nu, a.horizon, a.plant_dt, a.mpc_dt)
+    for field, n in [(f, n_plant) for f in PLANT_FIELDS] + [(f, n_mpc) for f in MPC_FIELDS]:
+        want, got = getattr(a, field)[:n], getattr(b, field)
+        assert got.dtype == want.dtype, field
+        assert got.shape == want.shape, field
+        assert got.tobytes() == want.tobytes(), f"{field} differs"
+
+
+def log_run(path, trace, scenario, close=True, summary=None):
+    """What the MPC loop does: start, update after every MPC row, close."""
+    logger = RunLogger(path)
+    replay = Trace(trace.nx, trace.nu, trace.horizon, trace.plant_dt, trace.mpc_dt, 4, 4)
+    logger.start(replay, scenario)
+    j = 0
+    for i in range(trace.n_plant):
+        while j < trace.n_mpc and trace.mpc_t[j] <= trace.t[i]:
+            replay.append_mpc(*(getattr(trace, f)[j] for f in MPC_FIELDS))
+            logger.update(replay, float(trace.mpc_t[j]))
+            j += 1
+        replay.append_plant(*(getattr(trace, f)[i] for f in PLANT_FIELDS))
+    if close:
+        logger.close(replay)
+    if summary is not None:
+        logger.write_summary(summary)
+    return logger, replay
+
+
+@pytest.mark.parametrize("robot", ["hopper", "cartpole"])
+def test_round_trip_is_bit_exact(tmp_path, robot):
+    scenario = load_scenario(SCENARIOS[robot])
+    trace = fill(new_trace(robot), 1234, seed=1)
+    path = tmp_path / "run.rrd"
+    log_run(path, trace, scenario)
+
+    run = read_run(path)
+    assert_same_trace(trace, run.trace)
+    assert run.scenario_dict == json.loads(json.dumps(scenario_to_dict(scenario)))
+    assert scenario_from_dict(run.scenario_dict) == scenario
+    assert run.versions == software_versions()
+    assert run.versions["rerun-sdk"] == rr.__version__
+    assert run.robot == robot and run.header["seed"] == scenario.seed
+    assert run.complete and not run.interrupted and run.summary is None
+
+
+def test_summary_and_interrupted_flag_are_kept(tmp_path):
+    trace = fill(new_trace("hopper"), 200)
+    trace.interrupted = True  # what the run does on Ctrl-C, before close()
+    summary = {"hops": 3, "apex": [0.5123456789012345, float("inf")], "rtf": None}
+    path = tmp_path / "run.rrd"
+    logger = RunLogger(path)
+    logger.start(trace, load_scenario("hop_in_place"))
+    logger.close(trace)
+    logger.write_summary(summary)  # after close(): the run summarises last
+
+    run = read_run(path)
+    assert run.summary == summary
+    assert run.complete and run.interrupted and run.trace.interrupted
+    assert_same_trace(trace, run.trace)
+
+
+def test_empty_run_reads_back_empty(tmp_path):
+    trace = new_trace("hopper")
+    path = tmp_path / "run.rrd"
+    logger = RunLogger(path)
+    logger.start(trace, load_scenario("hop_in_place"))
+    logger.close(trace)
+    run = read_run(path)
+    assert run.trace.n_plant == 0 and run.trace.n_mpc == 0
+    assert run.trace.X_plan.shape == (0, 51, 8)
+
+
+def test_update_sends_only_every_half_second_of_simulated_time(tmp_path):
+    trace = fill(new_trace("hopper"), 1000, hard_values=False)
+    path = tmp_path / "run.rrd"
+    logger = RunLogger(path)
+    live = new_trace("hopper")
+    logger.start(live, load_scenario("hop_in_place"))
+    flushed_at = []
+    for i in range(trace.n_plant):
+        if i % 5 == 0:
+            live.append_mpc(*(getattr(trace, f)[i // 5] for f in MPC_FIELDS))
+            before = logger._sent_plant
+            logger.update(live, float(trace.t[i]))
+            if logger._sent_plant != before or i == 0:
+                flushed_at.append(float(trace.t[i]))
+        live.append_plant(*(getattr(trace, f)[i] for f in PLANT_FIELDS))
+    assert flushed_at == pytest.approx([0.0, FLUSH_EVERY_S])
+    # Not closed: the file holds exactly what the last flush sent (rows before t = 0.5 s).
+    run = read_run(path)
+    assert_same_trace(trace, run.trace, n_plant=500, n_mpc=101)
+    assert not run.complete and run.interrupted
+
+
+KILLED_RUN = """
+import os, signal, sys
+sys.path.insert(0, {repo!r})
+sys.path.insert(0, {tests!r})
+from test_log import fill, new_trace
+from controller.log import RunLogger
+from controller.scenario import load_scenario
+full = fill(new_trace("hopper"), 1500, seed=7)
+live = new_trace("hopper")
+logger = RunLogger({path!r})
+logger.start(live, load_scenario("hop_in_place"))
+for i in range(full.n_plant):
+    if i % 5 == 0:
+        live.append_mpc(*(getattr(full, f)[i // 5] for f in
+                          ("mpc_t", "cost", "iterations", "alpha", "regularization", "solve_ms",
+                           "failed", "wall_s", "X_plan", "U_plan", "impulse_plan")))
+        logger.update(live, float(full.t[i]))
+    live.append_plant(*(getattr(full, f)[i] for f in
+                        ("t", "x", "u", "force", "foot_height", "x_ref")))
+# Last flush at t = 1.0 s; rows after it were never sent. Die without any cleanup.
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_killed_run_keeps_its_log_up_to_the_last_flush(tmp_path):
+    path = tmp_path / "killed.rrd"
+    script = KILLED_RUN.format(repo=str(REPO), tests=str(REPO / "tests"), path=str(path))
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == -9, proc.stderr
+
+    run = read_run(path)
+    full = fill(new_trace("hopper"), 1500, seed=7)
+    assert_same_trace(full, run.trace, n_plant=1000, n_mpc=201)
+    assert not run.complete and run.interrupted and run.summary is None
+
+
+def test_never_overwrites_an_existing_file(tmp_path):
+    path = tmp_path / "run.rrd"
+    path.write_bytes(b"an earlier run")
+    with pytest.raises(LogError, match="already exists"):
+        RunLogger(path).start(new_trace("hopper"), load_scenario("hop_in_place"))
+    assert path.read_bytes() == b"an earlier run"
+
+
+def test_creates_missing_output_directories(tmp_path):
+    path = tmp_path / "runs" / "out" / "run.rrd"
+    trace = fill(new_trace("cartpole"), 50)
+    log_run(path, trace, load_scenario("cartpole_swingup"))
+    assert_same_trace(trace, read_run(path).trace)
+
+
+def one_line_error(path) -> str:
+    with pytest.raises(LogError) as info:
+        read_run(path)
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message
+    return message
+
+
+def test_missing_file(tmp_path):
+    assert "no such file" in one_line_error(tmp_path / "nothing.rrd")
+
+
+@pytest.mark.parametrize("keep", [0.1, 0.5, 0.9])
+def test_truncated_file(tmp_path, keep):
+    path = tmp_path / "run.rrd"
+    log_run(path, fill(new_trace("hopper"), 600), load_scenario("hop_in_place"))
+    data = path.read_bytes()
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(data[: int(len(data) * keep)])
+    assert "truncated or corrupt" in one_line_error(cut)
+
+
+def test_garbage_and_empty_files(tmp_path):
+    junk = tmp_path / "junk.rrd"
+    junk.write_bytes(np.random.default_rng(0).bytes(4000))
+    assert "truncated or corrupt" in one_line_error(junk)
+    empty = tmp_path / "empty.rrd"
+    empty.write_bytes(b"")
+    assert "truncated or corrupt" in one_line_error(empty)
+
+
+def plain_rerun_file(path, application_id):
+    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+    rec.save(path)
+    rec.log("points", rr.Points3D([[0, 0, 0], [1, 1, 1]]))
+    rec.send_columns("plant/q/x", indexes=[rr.TimeColumn("sim_time", duration=[0.0, 0.1])],
+                     columns=rr.Scalars.columns(scalars=[1.0, 2.0]))
+    rec.flush()
+    rec.disconnect()
+
+
+def test_rrd_not_made_by_ciddp(tmp_path):
+    path = tmp_path / "other.rrd"
+    plain_rerun_file(path, "someone_else")
+    message = one_line_error(path)
+    assert "not a ciddp log" in message and "someone_else" in message
+
+
+def test_rrd_with_our_application_id_but_no_header(tmp_path):
+    path = tmp_path / "impostor.rrd"
+    plain_rerun_file(path, "ciddp")
+    assert "not a ciddp log" in one_line_error(path)
+
+
+def test_viewer_data_matches_the_trace(tmp_path):
+    """The series a person sees are the trace's numbers, on the right timelines; a blueprint is there."""
+    trace = fill(new_trace("hopper"), 700, hard_values=False)
+    path = tmp_path / "run.rrd"
+    log_run(path, trace, load_scenario("hop_in_place"))
+    reader = RrdReader(path)
+    assert reader.blueprints(), "no blueprint in the file"
+    seen = {}
+    for chunk in reader.stream():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        part = seen.setdefault(chunk.entity_path, {"times": [], "values": []})
+        part["times"].append(batch.column("sim_time").cast("int64").to_numpy())
+        if "Scalars:scalars" in batch.schema.names:
+            part["values"].append(batch.column("Scalars:scalars").flatten().to_numpy())
+    z = np.concatenate(seen["/plant/q/z"]["values"])
+    assert z.tobytes() == trace.x[:, 1].tobytes()
+    t_ns = np.concatenate(seen["/plant/q/z"]["times"])
+    assert np.array_equal(t_ns, np.round(trace.t * 1e9).astype(np.int64))
+    failed_total = np.concatenate(seen["/planner/failed_total"]["values"])
+    assert np.array_equal(failed_total, np.cumsum(trace.failed))
+    # The 3D scene at 10 ms: 700 plant steps of 1 ms -> 70 frames.
+    assert sum(len(t) for t in seen["/world/robot/base"]["times"]) == 70
+    assert sum(len(t) for t in seen["/world/plan/foot"]["times"]) == trace.n_mpc
+    for entity in ("/plant/u/tau", "/plant/force/normal", "/plant/foot_height", "/plant/ref/z",
+                   "/planner/solve_ms", "/planner/impulse/normal", "/planner/wall_s",
+                   "/world/robot/leg", "/world/robot/foot", "/world/robot/force", "/world/reference"):
+        assert entity in seen, entity
+
+
+def benchmark_logging(tmp_path, seconds: float = 3.0) -> float:
+    """Microseconds of logging per plant step of a hopper run (1 kHz plant, 200 Hz MPC, N = 50)."""
+    full = fill(new_trace("hopper", capacity=4096), int(seconds * 1000), hard_values=False)
+    live = new_trace("hopper", capacity=4096)
+    logger = RunLogger(tmp_path / "bench.rrd")
+    logger.start(live, load_scenario("hop_in_place"))
+    spent = 0.0
+    for i in range(full.n_plant):
+        if i % 5 == 0:
+            live.append_mpc(*(getattr(full, f)[i // 5] for f in MPC_FIELDS))
+            t0 = time.perf_counter()
+            logger.update(live, float(full.t[i]))
+            spent += time.perf_counter() - t0
+        live.append_plant(*(getattr(full, f)[i] for f in PLANT_FIELDS))
+    t0 = time.perf_counter()
+    logger.close(live)
+    spent += time.perf_counter() - t0
+    return 1e6 * spent / full.n_plant
+
+
+def test_logging_is_cheap_per_plant_step(tmp_path):
+    per_step_us = benchmark_logging(tmp_path)
+    print(f"logging: {per_step_us:.1f} us per plant step")
+    # A plant step at 1 kHz has 1000 us of real time; logging may take a small part.
+    assert per_step_us < 100
+
+
+if __name__ == "__main__":  # python tests/test_log.py: the benchmark alone
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        print(f"logging a 3 s hopper run: {benchmark_logging(Path(d)):.1f} us per plant step")
+        print(textwrap.dedent("""\
+            (3000 plant rows, 600 MPC rows with N = 50 plans; update() after every MPC row,
+             sends every 0.5 s of simulated time, close() at the end)"""))
