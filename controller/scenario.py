@@ -354,6 +354,25 @@ def _check_reference(s: Scenario) -> None:
         raise _Invalid("reference.velocity", f'only used with kind = "velocity", not {r.kind!r}')
     if r.kind != "step" and r.initial is not None:
         raise _Invalid("reference.initial", f'only used with kind = "step", not {r.kind!r}')
+    if r.kind != "step" and r.step_time != 0:
+        raise _Invalid("reference.step_time", f'only used with kind = "step", not {r.kind!r}')
+
+
+def _check_initial_state(s: Scenario) -> None:
+    # A hopper started outside its joint range or with its foot in the ground
+    # makes the plant explode on its first step: say so here instead.
+    if s.robot != "hopper":
+        return
+    p = hopper.HopperParams()
+    x, z, theta, r = s.initial_state[:4]
+    if abs(theta) > p.theta_max:
+        raise _Invalid("initial_state[2]", f"theta must be within +-{p.theta_max} rad, got {theta!r}")
+    if not p.r_min <= r <= p.r_max:
+        raise _Invalid("initial_state[3]", f"r must be in [{p.r_min}, {p.r_max}] m, got {r!r}")
+    foot_height = z - r * math.cos(theta)
+    if foot_height < -1e-9:
+        raise _Invalid("initial_state", f"the foot starts {-foot_height:.3g} m below the ground "
+                                        f"(z - r cos theta = {foot_height:.3g})")
 
 
 def _check_ddp(s: Scenario) -> None:
@@ -368,7 +387,8 @@ def _check_mpc_latency(s: Scenario) -> None:
         raise _Invalid("mpc.latency_s", f'only used with latency = "fixed", not {s.mpc.latency!r}')
 
 
-CROSS_CHECKS = (_check_mpc_period, _check_cost, _check_reference, _check_ddp, _check_mpc_latency)
+CROSS_CHECKS = (_check_mpc_period, _check_cost, _check_reference, _check_ddp, _check_mpc_latency,
+                _check_initial_state)
 
 
 # ----------------------------------------------------------------------------- building

@@ -185,6 +185,13 @@ BAD = [
     ("nan", MINIMAL_HOPPER + "[model]\nrho = nan\n", ["model.rho", "finite"]),
     ("ddp gamma out of range", MINIMAL_HOPPER + "[ddp]\narmijo_gamma = 1.5\n", ["ddp.armijo_gamma"]),
     ("latency_s without fixed latency", MINIMAL_HOPPER + "[mpc]\nlatency_s = 0.01\n", ["mpc.latency_s"]),
+    ("step_time with a constant kind", MINIMAL_HOPPER.replace("[reference]", "[reference]\nstep_time = 1.0"),
+     ["reference.step_time", "step"]),
+    ("hopper foot in the ground", MINIMAL_HOPPER.replace("initial_state = [0.0, 0.3,", "initial_state = [0.0, 0.2,"),
+     ["initial_state", "below the ground"]),
+    ("hopper leg beyond its range", MINIMAL_HOPPER.replace("initial_state = [0.0, 0.3, 0.0, 0.3,",
+                                                          "initial_state = [0.0, 0.6, 0.0, 0.5,"),
+     ["initial_state[3]", "r must be in"]),
     ("TOML syntax error", MINIMAL_HOPPER + "[model\nrho = 1\n", ["TOML syntax error", "line"]),
 ]
 
@@ -300,3 +307,10 @@ def test_scenario_is_frozen():
     with pytest.raises(Exception):
         s.duration = 1.0  # type: ignore[misc]
     assert isinstance(s, Scenario)
+
+
+def test_a_step_reference(tmp_path):
+    s = load_scenario(write(tmp_path, MINIMAL_HOPPER.replace(
+        "[reference]", '[reference]\nkind = "step"\nstep_time = 0.5\ninitial = [0, 0.3, 0, 0.3, 0, 0, 0, 0]')))
+    assert s.reference.kind == "step" and s.reference.step_time == 0.5
+    assert s.reference.initial == (0.0, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0)
