@@ -32,7 +32,7 @@ DEFAULT_LOG_DIR = RUNS_DIR / "out"
 # Modules that define exceptions meaning "the user's input is bad". They are
 # looked up only if already imported: a module never imported raised nothing.
 USER_ERROR_CLASSES = (("controller.log", "LogError"), ("controller.plant", "PlantError"),
-                      ("controller.replay", "ReplayError"))
+                      ("controller.replay", "ReplayError"), ("controller.render", "RenderError"))
 
 
 class CliError(Exception):

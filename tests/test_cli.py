@@ -361,3 +361,19 @@ def test_progress_on_a_terminal_rewrites_one_line():
     text = stream.getvalue()
     assert text.startswith("\rt = 2.00 / 3.00 s   real-time factor 2.0x") and text.endswith("\n")
     assert text.count("\n") == 1
+
+
+# ----------------------------------------------------------------------------- end to end
+@pytest.mark.slow
+def test_run_then_replay_report_the_same_summary(tmp_path):
+    """The real loop, logger and replay, once they exist: identical numbers from run and replay."""
+    pytest.importorskip("controller.experiment")
+    pytest.importorskip("controller.replay")
+    log, ran, replayed = tmp_path / "run.rrd", tmp_path / "run.json", tmp_path / "replay.json"
+    result = ciddp("run", "hop_in_place", "--plant", "model", "--duration", "0.05",
+                   "--out", str(log), "--json", str(ran))
+    assert result.returncode == 0, result.stderr
+    assert "hop_in_place" in result.stdout
+    result = ciddp("replay", str(log), "--json", str(replayed))
+    assert result.returncode == 0, result.stderr
+    assert json.loads(ran.read_text()) == json.loads(replayed.read_text())
