@@ -203,6 +203,8 @@ def _schema_key(key: str) -> str:
 
 
 def _toml_type(value: Any) -> str:
+    if value is None:  # only from a dict (JSON null); TOML has no null
+        return "null"
     if isinstance(value, bool):
         return "a boolean"
     if isinstance(value, int):
