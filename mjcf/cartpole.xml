@@ -27,7 +27,7 @@
   <asset>
     <texture name="grid" type="2d" builtin="checker" width="512" height="512"
              rgb1="0.85 0.85 0.85" rgb2="0.55 0.6 0.65"/>
-    <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0.05"/>
+    <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0"/>
     <texture name="sky" type="skybox" builtin="gradient" width="256" height="256"
              rgb1="0.6 0.75 0.9" rgb2="0.95 0.95 1"/>
     <material name="cart" rgba="0.2 0.35 0.7 1"/>
@@ -50,7 +50,7 @@
 
     <body name="cart" pos="0 0 1">
       <!-- The camera follows the cart along the rail, looking along +y at the x-z plane. -->
-      <camera name="track" mode="track" pos="0 -3.0 -0.2" xyaxes="1 0 0 0 0 1" fovy="45"/>
+      <camera name="track" mode="track" pos="0 -2.3 0" xyaxes="1 0 0 0 0 1" fovy="45"/>
       <joint name="x" type="slide" axis="1 0 0"/>
       <!-- cart: 1.0 kg; it never rotates, so its rotational inertia is unused. -->
       <inertial pos="0 0 0" mass="1.0" diaginertia="0.01 0.01 0.01"/>

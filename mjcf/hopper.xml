@@ -43,7 +43,7 @@
   <asset>
     <texture name="grid" type="2d" builtin="checker" width="512" height="512"
              rgb1="0.85 0.85 0.85" rgb2="0.55 0.6 0.65"/>
-    <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0.05"/>
+    <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0"/>
     <texture name="sky" type="skybox" builtin="gradient" width="256" height="256"
              rgb1="0.6 0.75 0.9" rgb2="0.95 0.95 1"/>
     <material name="body" rgba="0.2 0.35 0.7 1"/>
@@ -85,7 +85,7 @@
 
     <body name="base" pos="0 0 0">
       <!-- The camera follows the robot's centre of mass, looking along +y at the x-z plane. -->
-      <camera name="track" mode="trackcom" pos="0 -2.2 0.15" xyaxes="1 0 0 0 0.1 1" fovy="45"/>
+      <camera name="track" mode="trackcom" pos="0 -1.4 0.3" xyaxes="1 0 0 0 0.2 1" fovy="45"/>
       <joint name="x" type="slide" axis="1 0 0"/>
       <joint name="z" type="slide" axis="0 0 1"/>
       <!-- base: 3.0 kg at the hip; it never rotates, so its rotational inertia is unused. -->
