@@ -138,6 +138,9 @@ def render_frames(trace: Trace, robot: str, fps: float = 30, width: int = 480, h
         for i in frame_indices(trace.t, fps):
             plant.set_state(trace.x[i])
             renderer.update_scene(plant.data, camera=camera)
+            # Shadows triple the cost of a frame under software GL (llvmpipe) and add little
+            # to a side view of a planar robot.
+            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
             yield renderer.render()
     finally:
         renderer.close()  # explicitly: a renderer freed at interpreter exit can crash OSMesa

@@ -139,7 +139,7 @@ def first_difference(logged: Trace, fresh: Trace, state_names=None, control_name
     i, field, k, names = min(candidates, key=lambda c: (c[0], c[1] == "u"))
     label = f"{field}[{k}]" + (f" ({names[k]})" if names else "")
     a, b = getattr(logged, field)[i, k], getattr(fresh, field)[i, k]
-    return (f"step {i} (t = {logged.t[i]!r} s): {label} logged {float(a)!r}, "
+    return (f"step {i} (t = {float(logged.t[i])!r} s): {label} logged {float(a)!r}, "
             f"re-simulated {float(b)!r}")
 
 

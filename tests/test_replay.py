@@ -1,0 +1,306 @@
+"""controller.replay and controller.render on synthetic logged runs (no planner needed)."""
+
+import json
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from controller.log import RunLogger, read_run
+from controller.replay import first_difference, replay_main
+from controller.scenario import load_scenario
+from controller.summary import format_summary, summarize
+from controller.trace import Trace
+
+HOPPER = load_scenario("hop_in_place")
+CARTPOLE = load_scenario("cartpole_swingup")
+N_PLAN = 50
+
+
+def hopping_trace(seconds=1.2, plant_dt=0.001, mpc_dt=0.005) -> Trace:
+    """A hopper bouncing at 2.5 Hz: flight (no force, foot above ground) in half of each cycle."""
+    trace = Trace(8, 2, N_PLAN, plant_dt, mpc_dt, 64, 16)
+    every = int(round(mpc_dt / plant_dt))
+    for i in range(int(round(seconds / plant_dt))):
+        t = i * plant_dt
+        phase = np.sin(2 * np.pi * 2.5 * t)
+        z = 0.35 + 0.12 * phase
+        r = 0.3 - 0.05 * max(0.0, -phase)
+        x = np.array([0.02 * t, z, 0.1 * np.sin(5 * t), r, 0.02, 0.0, 0.0, 0.0])
+        foot_height = max(0.0, z - r)  # theta is small: cos(theta) ~ 1 is close enough for a fake
+        force = np.array([0.0, 0.0]) if foot_height > 0.01 else np.array([60.0 * (1 - phase), 2.0])
+        if i % every == 0:
+            X = np.tile(x, (N_PLAN + 1, 1))
+            X[:, 1] += np.linspace(0, 0.05, N_PLAN + 1)
+            impulse = np.tile(force * mpc_dt, (N_PLAN, 1))
+            trace.append_mpc(t, 10 + phase, 2, 1.0, 1e-6, 0.8 + 0.1 * phase, i % 97 == 0, t / 8,
+                             X, np.zeros((N_PLAN, 2)), impulse)
+        trace.append_plant(t, x, np.array([0.5 * phase, 40 + 30 * phase]), force,
+                           foot_height, np.array([0, 0.6, 0, 0.3, 0, 0, 0, 0.0]))
+    return trace
+
+
+def cartpole_trace(seconds=0.5) -> Trace:
+    trace = Trace(4, 1, 100, 0.001, 0.01, 64, 16)
+    for i in range(int(round(seconds / 0.001))):
+        t = i * 0.001
+        x = np.array([0.1 * t, np.pi * t / seconds, 0.1, np.pi / seconds])
+        if i % 10 == 0:
+            trace.append_mpc(t, 1.0, 3, 1.0, 1e-6, 2.0, False, t / 4, np.tile(x, (101, 1)),
+                             np.zeros((100, 1)), np.zeros((100, 2)))
+        trace.append_plant(t, x, np.array([5.0]), np.zeros(2), np.inf,
+                           np.array([0.0, np.pi, 0.0, 0.0]))
+    return trace
+
+
+def write_log(path, trace, scenario, summary=True) -> None:
+    logger = RunLogger(path)
+    logger.start(trace, scenario)
+    logger.close(trace)
+    if summary:
+        logger.write_summary(summarize(trace, scenario))
+
+
+@pytest.fixture
+def hopper_log(tmp_path):
+    path = tmp_path / "hop.rrd"
+    write_log(path, hopping_trace(), HOPPER)
+    return path
+
+
+def check_one_line_error(capsys, code, *, containing):
+    out = capsys.readouterr()
+    assert code == 2
+    assert out.err.startswith("ciddp: error: ") and out.err.count("\n") == 1, out.err
+    assert containing in out.err and "Traceback" not in out.err + out.out
+
+
+# ----------------------------------------------------------------------------- summary and --json
+def test_replay_prints_the_summary_recomputed_from_the_log(hopper_log, tmp_path, capsys):
+    json_path = tmp_path / "summary.json"
+    assert replay_main(hopper_log, json_path=json_path) == 0
+    expected = summarize(hopping_trace(), HOPPER)
+    out = capsys.readouterr()
+    assert format_summary(expected) in out.out
+    assert "differs" not in out.err  # the logged summary and the recomputed one agree
+    assert json.loads(json_path.read_text()) == json.loads(json.dumps(expected))
+    assert expected["hops"] >= 2  # the fake really hops: the summary has something to say
+
+
+def test_replay_never_overwrites_and_writes_nothing_when_refusing(hopper_log, tmp_path, capsys):
+    json_path = tmp_path / "summary.json"
+    json_path.write_text("earlier")
+    plots = tmp_path / "plots"
+    code = replay_main(hopper_log, json_path=json_path, plots_dir=plots)
+    check_one_line_error(capsys, code, containing="already exists")
+    assert json_path.read_text() == "earlier"
+    assert not plots.exists()
+
+
+def test_replay_of_a_broken_file_is_one_line(tmp_path, capsys, hopper_log):
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(hopper_log.read_bytes()[:5000])
+    check_one_line_error(capsys, replay_main(cut), containing="truncated or corrupt")
+    check_one_line_error(capsys, replay_main(tmp_path / "missing.rrd"), containing="no such file")
+
+
+def test_replay_into_a_missing_directory_is_one_line(hopper_log, tmp_path, capsys):
+    code = replay_main(hopper_log, json_path=tmp_path / "no" / "such" / "dir" / "s.json")
+    check_one_line_error(capsys, code, containing="No such file or directory")
+
+
+# ----------------------------------------------------------------------------- --plots
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def test_plots_are_written_as_png(hopper_log, tmp_path, capsys):
+    plots = tmp_path / "plots"
+    assert replay_main(hopper_log, plots_dir=plots) == 0
+    names = sorted(p.name for p in plots.iterdir())
+    assert names == ["configuration.png", "controls.png", "impulse.png", "solve_time.png"]
+    for p in plots.iterdir():
+        data = p.read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000, p.name
+
+
+def test_cartpole_plots_have_no_impulse_figure(tmp_path, capsys):
+    path = tmp_path / "cp.rrd"
+    write_log(path, cartpole_trace(), CARTPOLE)
+    plots = tmp_path / "plots"
+    assert replay_main(path, plots_dir=plots) == 0
+    assert sorted(p.name for p in plots.iterdir()) == ["configuration.png", "controls.png",
+                                                        "solve_time.png"]
+
+
+# ----------------------------------------------------------------------------- --verify
+@pytest.fixture
+def fake_experiment(monkeypatch):
+    """Install a run_experiment: the real module's attribute, or a stand-in module until it exists."""
+    calls = []
+
+    def install(make_trace):
+        def run_experiment(scenario):
+            calls.append(scenario)
+            return make_trace()
+        try:
+            import controller.experiment as module
+        except ImportError:  # not written yet (the planner engineer's)
+            module = types.ModuleType("controller.experiment")
+            monkeypatch.setitem(sys.modules, "controller.experiment", module)
+        monkeypatch.setattr(module, "run_experiment", run_experiment, raising=False)
+        return calls
+    return install
+
+
+def test_verify_passes_on_an_identical_resimulation(hopper_log, fake_experiment, capsys):
+    calls = fake_experiment(hopping_trace)
+    assert replay_main(hopper_log, verify=True) == 0
+    assert "verified: 1200 steps identical" in capsys.readouterr().out
+    assert calls == [HOPPER]  # re-simulated from the logged scenario (with its seed)
+
+
+def tampered(field, step, k, value=None):
+    def make():
+        trace = hopping_trace()
+        arr = getattr(trace, field)
+        arr[step, k] = np.nextafter(arr[step, k], np.inf) if value is None else value
+        return trace
+    return make
+
+
+def test_verify_names_the_first_differing_step_field_and_values(hopper_log, fake_experiment, capsys):
+    fake_experiment(tampered("x", 777, 2))  # one ulp in theta
+    assert replay_main(hopper_log, verify=True) == 1
+    out = capsys.readouterr().out
+    logged = hopping_trace().x[777, 2]
+    assert "step 777" in out and "x[2] (theta)" in out
+    assert repr(float(logged)) in out and repr(float(np.nextafter(logged, np.inf))) in out
+
+
+def test_verify_reports_the_earlier_of_x_and_u():
+    logged = hopping_trace()
+    fresh = tampered("x", 600, 0)()
+    fresh.u[300, 1] += 1.0
+    assert first_difference(logged, fresh, None, ["tau", "f"]).startswith("step 300 (t = 0.3 s): u[1] (f)")
+
+
+def test_verify_compares_bits_not_values():
+    logged, fresh = hopping_trace(), hopping_trace()
+    logged.u[5, 0], fresh.u[5, 0] = 0.0, -0.0
+    assert "step 5" in first_difference(logged, fresh)
+    logged.u[5, 0] = fresh.u[5, 0] = np.nan
+    assert first_difference(logged, fresh) is None
+
+
+def test_verify_fails_when_the_resimulation_is_shorter(hopper_log, fake_experiment, capsys):
+    fake_experiment(lambda: hopping_trace(seconds=1.0))
+    assert replay_main(hopper_log, verify=True) == 1
+    assert "step 1000 is missing" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------- --video
+def gl_or_skip():
+    from controller.render import gl_available
+    ok, reason = gl_available()
+    if not ok:
+        pytest.skip(reason)
+
+
+STAND_IN_MJCF = """
+<mujoco>
+  <visual><global offwidth="640" offheight="480"/></visual>
+  <worldbody>
+    <light pos="0 -1 3" dir="0 0.3 -1"/>
+    <geom type="plane" size="3 1 0.1" rgba="0.8 0.8 0.8 1"/>
+    <camera name="track" pos="0 -2.0 0.3" xyaxes="1 0 0 0 0 1"/>
+    <body name="base">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <joint name="z" type="slide" axis="0 0 1"/>
+      <geom type="box" size="0.08 0.05 0.04" rgba="0.2 0.4 0.8 1"/>
+      <body name="thigh">
+        <joint name="theta" type="hinge" axis="0 -1 0"/>
+        <inertial pos="0 0 -0.1" mass="0.3" diaginertia="0.002 0.002 0.002"/>
+        <body name="shank">
+          <joint name="r" type="slide" axis="0 0 -1"/>
+          <geom type="sphere" size="0.03" rgba="0.8 0.2 0.1 1"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+class StandInPlant:
+    """The interface render.py needs from MujocoPlant: .model, .data, .set_state(x)."""
+
+    def __init__(self):
+        import mujoco
+        self._mujoco = mujoco
+        self.model = mujoco.MjModel.from_xml_string(STAND_IN_MJCF)
+        self.data = mujoco.MjData(self.model)
+
+    def set_state(self, x):
+        self.data.qpos[:] = x[:4]
+        self.data.qvel[:] = x[4:]
+        self._mujoco.mj_forward(self.model, self.data)
+
+
+def test_render_writes_an_animated_gif(tmp_path):
+    gl_or_skip()
+    from PIL import Image
+
+    from controller.render import render_video
+    path = tmp_path / "hop.gif"
+    frames = render_video(hopping_trace(seconds=0.5), "hopper", path, fps=20, width=160,
+                          height=120, plant=StandInPlant())
+    assert frames == 10  # 0.0, 0.05, ..., 0.45 s: the steps span 0 .. 0.499 s
+    with Image.open(path) as gif:
+        assert gif.n_frames == frames and gif.size == (160, 120)
+        gif.seek(0)
+        first = np.asarray(gif.convert("RGB")).copy()
+        gif.seek(5)
+        middle = np.asarray(gif.convert("RGB"))
+    assert not np.array_equal(first, middle), "the robot does not move in the video"
+    with pytest.raises(Exception, match="already exists"):
+        render_video(hopping_trace(seconds=0.1), "hopper", path, plant=StandInPlant())
+
+
+def test_frame_indices_pick_the_state_shown_at_each_frame_time():
+    from controller.render import frame_indices
+    t = np.arange(100) * 0.001
+    assert list(frame_indices(t, 50)) == [0, 20, 40, 60, 80]
+    assert list(frame_indices(t[:1], 30)) == [0]
+
+
+def test_mp4_without_imageio_ffmpeg_says_how_to_get_it(tmp_path, monkeypatch):
+    from controller.render import RenderError, render_video
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import fails as if not installed
+    with pytest.raises(RenderError, match="pip install imageio-ffmpeg"):
+        render_video(hopping_trace(seconds=0.1), "hopper", tmp_path / "v.mp4", plant=object())
+    assert not (tmp_path / "v.mp4").exists()
+
+
+def _real_plant_or_skip():
+    plant = pytest.importorskip("controller.plant")
+    if not hasattr(getattr(plant, "MujocoPlant", None), "set_state"):
+        pytest.skip("controller.plant.MujocoPlant.set_state is not written yet (plant engineer)")
+
+
+def test_replay_video_with_the_real_plant(hopper_log, tmp_path, capsys):
+    _real_plant_or_skip()
+    gl_or_skip()
+    from PIL import Image
+    video = tmp_path / "hop.gif"
+    assert replay_main(hopper_log, video_path=video) == 0
+    with Image.open(video) as gif:
+        assert gif.n_frames > 1 and gif.size == (480, 360)
+
+
+def test_replay_reads_only_the_log(hopper_log, tmp_path):
+    """The replay's trace is the logged one, bit for bit (what summary, plots and verify rely on)."""
+    run = read_run(hopper_log)
+    fresh = hopping_trace()
+    assert first_difference(run.trace, fresh) is None
+    assert run.trace.X_plan.tobytes() == fresh.X_plan.tobytes()
