@@ -361,7 +361,10 @@ class MujocoPlant(_PlantBase):
             scale = self.signs[k] * m.actuator_gear[aid, 0] * m.actuator_gainprm[aid, 0]
             limits = (sorted(scale * m.actuator_ctrlrange[aid]) if m.actuator_ctrllimited[aid]
                       else (-math.inf, math.inf))
-            ids.append(aid), scales.append(scale), lo.append(limits[0]), hi.append(limits[1])
+            ids.append(aid)
+            scales.append(scale)
+            lo.append(limits[0])
+            hi.append(limits[1])
         self._actuator_ids, self._ctrl_scale = np.array(ids), np.array(scales)
         return np.array(lo), np.array(hi)
 
@@ -395,7 +398,7 @@ class MujocoPlant(_PlantBase):
             error = max(abs(d.body("cart").xpos[0] - q[0]), abs(math.atan2(pole[0], -pole[2]) - q[1]))
         if error > 1e-9:
             raise PlantError(f"{self.path}: kinematics do not match the planner's coordinates "
-                             f"(error {error:.3g} m at q = {q.tolist()})")
+                             f"(error {error:.3g} at q = {q.tolist()})")
         mj.mj_resetData(self.model, d)
 
     # ----------------------------------------------------------- state

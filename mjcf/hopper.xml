@@ -52,7 +52,11 @@
   </asset>
 
   <default>
-    <joint damping="0" armature="0" frictionloss="0"/>
+    <!-- No damping/armature/friction: the planner has none. Joint limits are hard stops with
+         the contact's stiffness (MuJoCo's default 20 ms limit let r overshoot 0.45 m by 2.4 cm
+         and theta 0.8 rad by 0.26 rad under full actuation; these keep it to ~1 mm / 0.001 rad). -->
+    <joint damping="0" armature="0" frictionloss="0"
+           solreflimit="0.002 1" solimplimit="0.99 0.999 0.001 0.5 2"/>
     <motor gear="1" ctrllimited="true"/>
     <!-- Visual geoms never collide and carry no mass (every body has an explicit <inertial>). -->
     <default class="visual">

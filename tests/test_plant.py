@@ -152,6 +152,16 @@ def test_flipped_joint_axes_are_converted_by_the_plant(tmp_path):
     assert error < 1e-9
 
 
+def test_joint_limits_are_hard_stops():
+    """Full leg force then full hip torque in the air: the MJCF's stops hold r and theta."""
+    plant = hopper_plant("mujoco")
+    X, _, _ = run(plant, lambda x: np.array([HP.tau_max if plant.steps > 300 else 0.0,
+                                              HP.f_max if plant.steps < 150 else -30 * (x[3] - 0.3)]), 600)
+    r_over, theta_over = X[:, 3].max() - HP.r_max, X[:, 2].max() - HP.theta_max
+    print(f"joint stops: r overshoot {r_over * 1e3:.2f} mm, theta overshoot {theta_over:.4f} rad")
+    assert 0 < r_over < 3e-3 and 0 < theta_over < 0.01  # reached, and held
+
+
 # ---------------------------------------------------------------------- twin agreement
 def test_free_flight_model_and_mujoco_agree():
     # MuJoCo's Euler is semi-implicit like the planner, so only round-off separates them.
