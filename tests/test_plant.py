@@ -370,7 +370,8 @@ def test_non_finite_control_raises_naming_step_and_value(kind):
         plant.step([float("inf"), 0.0])
 
 
-def test_non_finite_state_raises_instead_of_resetting():
+def test_non_finite_state_raises_instead_of_resetting(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to ./MUJOCO_LOG.TXT
     plant = hopper_plant("mujoco")
     plant.step([0.0, SUPPORTED])
     plant.data.qvel[0] = np.nan     # what a diverging simulation looks like
