@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from planner.model import Model, RigidBodySystem
+from planner.model import Model, RigidBodySystem, planar_bodies
 
 NQ, NU = 2, 1
 STATE_NAMES = ("x", "theta", "xd", "thetad")
@@ -41,17 +41,9 @@ def rigid_body_system(p: CartPoleParams = CartPoleParams()) -> RigidBodySystem:
     x, th = q[0], q[1]
     cart = ca.vertcat(x, 0)
     pole = ca.vertcat(x + p.pole_com * ca.sin(th), -p.pole_com * ca.cos(th))
-    omega_jac = ca.DM([[0, 1]])
-    M = ca.SX.zeros(NQ, NQ)
-    potential = 0
-    for mass, com, inertia in ((p.cart_mass, cart, 0.0), (p.pole_mass, pole, p.pole_inertia)):
-        Jp = ca.jacobian(com, q)
-        M += mass * ca.mtimes(Jp.T, Jp) + inertia * ca.mtimes(omega_jac.T, omega_jac)
-        potential += mass * p.gravity * com[1]
-    M = ca.simplify(M)
-    kinetic = 0.5 * ca.mtimes([qd.T, M, qd])
-    bias = (ca.mtimes(ca.jacobian(ca.mtimes(M, qd), q), qd)
-            - ca.gradient(kinetic, q) + ca.gradient(potential, q))
+    turns_with_theta = ca.DM([[0, 1]])
+    M, bias = planar_bodies(q, qd, [(p.cart_mass, cart, 0.0, turns_with_theta * 0),
+                                    (p.pole_mass, pole, p.pole_inertia, turns_with_theta)], p.gravity)
     return RigidBodySystem(q, qd, M, bias, np.array([[1.0], [0.0]]))
 
 

@@ -96,10 +96,11 @@ class FastCall:
     outputs; nothing is allocated per call.
     """
 
-    def __init__(self, function: ca.Function, input_shapes, output_shapes):
+    def __init__(self, function: ca.Function, inputs, outputs):
+        """inputs / outputs: for each argument, a shape to allocate or an array to bind."""
         self.function = function
-        self.inputs = [np.zeros(s) for s in input_shapes]
-        self.outputs = [np.zeros(s) for s in output_shapes]
+        self.inputs = [_array(a) for a in inputs]
+        self.outputs = [_array(a) for a in outputs]
         for i, a in enumerate(self.inputs):
             assert a.size == function.nnz_in(i), (function.name(), "input", i, a.shape, function.size_in(i))
         for i, a in enumerate(self.outputs):
@@ -111,5 +112,14 @@ class FastCall:
             self._buffer.set_res(i, memoryview(a))
 
     def __call__(self):
+        """Evaluate; returns the output arrays (the bound buffers, not copies)."""
         self._evaluate()
         return self.outputs
+
+
+def _array(spec) -> np.ndarray:
+    if isinstance(spec, np.ndarray):
+        if spec.dtype != np.float64 or not spec.flags.c_contiguous:
+            raise TypeError("buffers must be C-contiguous float64 arrays")
+        return spec
+    return np.zeros(spec)

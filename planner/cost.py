@@ -72,27 +72,45 @@ def split(w, nx: int, nu: int):
     return P, R, PN, lo, hi, w[4 * nx + nu]
 
 
-def _range_penalty(x, lo, hi, weight):
-    """Value, gradient and (diagonal) Hessian of the soft range penalty."""
-    over, under = ca.fmax(x - hi, 0), ca.fmax(lo - x, 0)
-    value = 0.5 * weight * ca.sumsqr(over) + 0.5 * weight * ca.sumsqr(under)
-    grad = weight * (over - under)
-    hess = weight * ((x > hi) + (x < lo))
+def bounded_states(weights: CostWeights, nx: int) -> tuple[int, ...]:
+    """Indices of the states that have a finite soft bound in these weights."""
+    lo = weights.state_lower or (-np.inf,) * nx
+    hi = weights.state_upper or (np.inf,) * nx
+    return tuple(i for i in range(nx) if -NO_BOUND < lo[i] or hi[i] < NO_BOUND)
+
+
+def _range_penalty(x, lo, hi, weight, ranged):
+    """Value, gradient and (diagonal) Hessian of the soft range penalty.
+
+    Only the states in `ranged` are penalised: fixing that set when the
+    functions are built keeps unbounded states out of the generated code.
+    """
+    nx = x.numel()
+    grad, hess = ca.SX.zeros(nx), ca.SX.zeros(nx)
+    value = 0
+    for i in ranged:
+        over, under = ca.fmax(x[i] - hi[i], 0), ca.fmax(lo[i] - x[i], 0)
+        value += 0.5 * weight * (over * over + under * under)
+        grad[i] = weight * (over - under)
+        hess[i] = weight * ((x[i] > hi[i]) + (x[i] < lo[i]))
     return value, grad, hess
 
 
-def stage(x, u, x_ref, w, nx: int, nu: int):
-    """(l, l_x, l_u, diag l_xx, diag l_uu) of the stage cost, as SX."""
+def stage(x, u, x_ref, w, nx: int, nu: int, ranged=None):
+    """(l, l_x, l_u, diag l_xx, diag l_uu) of the stage cost, as SX.
+
+    ranged: the state indices the soft range penalty may act on (None: all).
+    """
     P, R, _, lo, hi, weight = split(w, nx, nu)
     e = x - x_ref
-    pen, pen_x, pen_xx = _range_penalty(x, lo, hi, weight)
+    pen, pen_x, pen_xx = _range_penalty(x, lo, hi, weight, range(nx) if ranged is None else ranged)
     value = 0.5 * ca.dot(P * e, e) + 0.5 * ca.dot(R * u, u) + pen
     return value, P * e + pen_x, R * u, P + pen_xx, R
 
 
-def terminal(x, x_ref, w, nx: int, nu: int):
+def terminal(x, x_ref, w, nx: int, nu: int, ranged=None):
     """(l_N, l_N x, diag l_N xx) of the terminal cost, as SX."""
     _, _, PN, lo, hi, weight = split(w, nx, nu)
     e = x - x_ref
-    pen, pen_x, pen_xx = _range_penalty(x, lo, hi, weight)
+    pen, pen_x, pen_xx = _range_penalty(x, lo, hi, weight, range(nx) if ranged is None else ranged)
     return 0.5 * ca.dot(PN * e, e) + pen, PN * e + pen_x, PN + pen_xx

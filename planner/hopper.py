@@ -8,8 +8,8 @@ The base translates but does not rotate. Foot point
 
 M(q) and c(q, qd) are derived symbolically from the kinetic and potential
 energy of the three bodies in :class:`HopperParams` (the table in DESIGN.md):
-``M = sum_i m_i Jp_i^T Jp_i + I_i Jw^T Jw`` and
-``c = (dM/dt) qd - dT/dq + dV/dq``, with no hand-typed matrix.
+(:func:`planner.model.planar_bodies`: ``M = sum m Jp^T Jp + I Jw^T Jw``,
+``c = sum m Jp^T (dJp/dt qd) + dV/dq``), with no hand-typed matrix.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from planner.model import ContactGeometry, Model, RigidBodySystem
+from planner.model import ContactGeometry, Model, RigidBodySystem, planar_bodies
 
 NQ, NU = 4, 2
 STATE_NAMES = ("x", "z", "theta", "r", "xd", "zd", "thetad", "rd")
@@ -64,22 +64,13 @@ def rigid_body_system(p: HopperParams = HopperParams()) -> RigidBodySystem:
     x, z, th, r = q[0], q[1], q[2], q[3]
     leg_dir = ca.vertcat(ca.sin(th), -ca.cos(th))
     base = ca.vertcat(x, z)
-    bodies = [  # (mass, COM position, rotational inertia about the COM)
-        (p.base_mass, base, 0.0),
-        (p.thigh_mass, base + p.thigh_com * leg_dir, p.thigh_inertia),
-        (p.shank_mass, base + r * leg_dir, p.shank_inertia),
+    turns_with_theta = ca.DM([[0, 0, 1, 0]])
+    bodies = [  # (mass, COM position, rotational inertia about the COM, d angle / dq)
+        (p.base_mass, base, 0.0, turns_with_theta * 0),
+        (p.thigh_mass, base + p.thigh_com * leg_dir, p.thigh_inertia, turns_with_theta),
+        (p.shank_mass, base + r * leg_dir, p.shank_inertia, turns_with_theta),
     ]
-    omega_jac = ca.DM([[0, 0, 1, 0]])  # both leg bodies turn with theta
-    M = ca.SX.zeros(NQ, NQ)
-    potential = 0
-    for mass, com, inertia in bodies:
-        Jp = ca.jacobian(com, q)
-        M += mass * ca.mtimes(Jp.T, Jp) + inertia * ca.mtimes(omega_jac.T, omega_jac)
-        potential += mass * p.gravity * com[1]
-    M = ca.simplify(M)
-    kinetic = 0.5 * ca.mtimes([qd.T, M, qd])
-    bias = (ca.mtimes(ca.jacobian(ca.mtimes(M, qd), q), qd)
-            - ca.gradient(kinetic, q) + ca.gradient(potential, q))
+    M, bias = planar_bodies(q, qd, bodies, p.gravity)
 
     foot = base + r * leg_dir
     # Contact frame rows: normal (+z) first, then tangential (+x).

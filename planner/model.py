@@ -24,6 +24,9 @@ import numpy as np
 from planner import contact
 
 INTEGRATORS = ("semi_implicit", "explicit")
+# Common-subexpression elimination when building SX functions: the derived
+# expressions repeat sin/cos products many times (about 20 % fewer operations).
+CSE = {"cse": True}
 
 
 @dataclass(frozen=True)
@@ -47,11 +50,59 @@ class RigidBodySystem:
     contact: ContactGeometry | None = None
 
 
+def planar_bodies(q, qd, bodies, gravity: float):
+    """M(q) and c(q, qd) of planar rigid bodies whose COM positions are given.
+
+    bodies: (mass, COM position (x, z) as SX of q, rotational inertia about
+    the COM, d(angle)/dq as a 1 x nq row). For point masses plus rotation
+    about a fixed axis, Lagrange's equations give
+    M = sum m Jp^T Jp + I Jw^T Jw  and  c = sum m Jp^T (dJp/dt qd) + dV/dq,
+    with dJp/dt qd = d(Jp qd)/dq qd (the angle rows have no velocity-product term).
+    """
+    nq = q.numel()
+    M = ca.SX.zeros(nq, nq)
+    c = ca.SX.zeros(nq)
+    for mass, com, inertia, angle_jacobian in bodies:
+        Jp = ca.jacobian(com, q)
+        velocity_product = ca.mtimes(ca.jacobian(ca.mtimes(Jp, qd), q), qd)
+        M += mass * ca.mtimes(Jp.T, Jp) + inertia * ca.mtimes(angle_jacobian.T, angle_jacobian)
+        c += mass * ca.mtimes(Jp.T, velocity_product) + mass * gravity * ca.jacobian(com[1], q).T
+    return M, c
+
+
+def symmetric_solve(M, B):
+    """M^-1 B for a small symmetric positive definite SX matrix, by LDL^T.
+
+    Written out scalar by scalar so that SX folds the structural zeros and
+    constants of a mass matrix away: several times fewer operations in the
+    generated C than a generic symbolic solve.
+    """
+    n = M.shape[0]
+    L = [[None] * n for _ in range(n)]
+    D, inv_D = [None] * n, [None] * n  # one division per pivot, multiplications elsewhere
+    for j in range(n):
+        D[j] = M[j, j] - sum(L[j][k] ** 2 * D[k] for k in range(j))
+        inv_D[j] = 1 / D[j]
+        for i in range(j + 1, n):
+            L[i][j] = (M[i, j] - sum(L[i][k] * L[j][k] * D[k] for k in range(j))) * inv_D[j]
+    columns = []
+    for c in range(B.shape[1]):
+        y = [None] * n
+        for i in range(n):
+            y[i] = B[i, c] - sum(L[i][k] * y[k] for k in range(i))
+        z = [y[i] * inv_D[i] for i in range(n)]
+        for i in reversed(range(n)):
+            z[i] = z[i] - sum(L[k][i] * z[k] for k in range(i + 1, n))
+        columns.append(ca.vertcat(*z))
+    return ca.horzcat(*columns)
+
+
 class Model:
     """Discrete-time robot model: step, rollout, linearize, and the CasADi functions behind them.
 
     ``step_function``: (x, u) -> x_next with the hard impulse.
     ``jacobian_function``: (x, u, rho, rho_sep) -> (Fx, Fu), relaxed gradient.
+    ``velocity_jacobian_function``: the same as (Gx, Gu), the velocity rows only.
     ``impulse_function``: (x, u) -> (lam[2], mode), lam = (normal, tangential) in N s.
     """
 
@@ -89,11 +140,11 @@ class Model:
         rho = ca.SX.sym("rho")
         rho_sep = ca.SX.sym("rho_sep")
 
-        free_acc = ca.solve(s.mass_matrix, ca.mtimes(s.actuation, u) - s.bias)
+        free_acc = symmetric_solve(s.mass_matrix, ca.mtimes(s.actuation, u) - s.bias)
         qd_free = qd + dt * free_acc
         if self.has_contact:
             J = s.contact.jacobian
-            Minv_JT = ca.solve(s.mass_matrix, J.T)
+            Minv_JT = symmetric_solve(s.mass_matrix, J.T)
             A = ca.mtimes(J, Minv_JT)
             b = ca.mtimes(J, qd_free) + ca.vertcat(s.contact.phi / dt, 0)
             lam_hard, mode, slip_sign = contact.hard_impulse(A, b, s.contact.mu)
@@ -108,22 +159,39 @@ class Model:
 
         # Rollout: the hard impulse substituted into the step.
         x_next = ca.substitute(x_next_of_lam, lam, lam_hard)
-        self.step_function = ca.Function("step", [x, u], [x_next], ["x", "u"], ["x_next"])
+        self.step_function = ca.Function("step", [x, u], [x_next], ["x", "u"], ["x_next"], CSE)
 
-        # Gradient: d step/d(x,u) at the hard impulse, plus the path through the
-        # relaxed impulse, d step/d lam * d lam_rho/d(x,u).
-        G_x = ca.jacobian(x_next_of_lam, x)
-        G_u = ca.jacobian(x_next_of_lam, u)
-        G_lam = ca.jacobian(x_next_of_lam, lam)
-        Fx = G_x + ca.mtimes(G_lam, ca.jacobian(lam_relaxed, x))
-        Fu = G_u + ca.mtimes(G_lam, ca.jacobian(lam_relaxed, u))
-        Fx, Fu = (ca.densify(ca.substitute(F, lam, lam_hard)) for F in (Fx, Fu))
-        self.jacobian_function = ca.Function("jacobian", [x, u, rho, rho_sep], [Fx, Fu],
-                                             ["x", "u", "rho", "rho_sep"], ["Fx", "Fu"])
+        # Gradient: d qd'/d(x,u) at the hard impulse, plus the path through the
+        # relaxed impulse, d qd'/d lam * d lam_rho/d(x,u). Only the velocity
+        # rows are computed: the position rows follow from the integrator,
+        # Fx = E + T Gx and Fu = T Gu (see integrator_structure), which the
+        # backward pass exploits.
+        Gx = ca.jacobian(qd_next, x) + ca.mtimes(ca.jacobian(qd_next, lam), ca.jacobian(lam_relaxed, x))
+        Gu = ca.jacobian(qd_next, u) + ca.mtimes(ca.jacobian(qd_next, lam), ca.jacobian(lam_relaxed, u))
+        Gx, Gu = (ca.densify(ca.substitute(G, lam, lam_hard)) for G in (Gx, Gu))
+        self.velocity_jacobian_function = ca.Function(
+            "velocity_jacobian", [x, u, rho, rho_sep], [Gx, Gu], ["x", "u", "rho", "rho_sep"], ["Gx", "Gu"], CSE)
+        E, T = self.integrator_structure()
+        self.jacobian_function = ca.Function("jacobian", [x, u, rho, rho_sep], [E + T @ Gx, T @ Gu],
+                                             ["x", "u", "rho", "rho_sep"], ["Fx", "Fu"], CSE)
         self.impulse_function = ca.Function("impulse", [x, u], [ca.densify(lam_hard), mode],
                                             ["x", "u"], ["lam", "mode"])
         self.relaxed_impulse_function = ca.Function(
             "relaxed_impulse", [x, u, rho, rho_sep], [ca.densify(lam_relaxed)])
+
+    def integrator_structure(self) -> tuple[np.ndarray, np.ndarray]:
+        """(E, T) with Fx = E + T Gx, Fu = T Gu, G = d qd'/d(x, u) (nq rows).
+
+        semi-implicit: q' = q + dt qd'  ->  E = [[I, 0], [0, 0]], T = [dt I; I]
+        explicit:      q' = q + dt qd   ->  E = [[I, dt I], [0, 0]], T = [0; I]
+        """
+        nq, I = self.nq, np.eye(self.nq)
+        E = np.zeros((self.nx, self.nx))
+        E[:nq, :nq] = I
+        if self.integrator == "semi_implicit":
+            return E, np.vstack([self.dt * I, I])
+        E[:nq, nq:] = self.dt * I
+        return E, np.vstack([np.zeros((nq, nq)), I])
 
     # ------------------------------------------------------------------ numpy API
     def step(self, x, u) -> np.ndarray:

@@ -1,0 +1,151 @@
+"""Projected-Newton box QP (Tassa, Mansard, Todorov, ICRA 2014).
+
+    minimise 1/2 x^T H x + g^T x   subject to   lo <= x <= hi
+
+Each iteration: the clamped set is the bound-active coordinates whose gradient
+pushes outwards; a Newton step on the free coordinates (Cholesky of H_ff);
+a projected backtracking line search with Armijo's test. The symbolic version
+unrolls a fixed number of iterations (a converged iterate stays put) so the
+whole QP becomes straight-line C in the compiled backward pass. Unrolled,
+the line search must be short; two safeguard candidates (the step to the
+first bound along the Newton ray, and the exact projected steepest-descent
+step) make every iteration descend, so 4 iterations solve 2-D problems
+exactly (tests/test_boxqp.py holds it against solve_by_enumeration).
+
+solve_sx returns (x, free, pd, L): the solution, the free mask of the final
+iterate (1 = free, 0 = clamped), whether H restricted to the free set is
+positive definite (if not, DDP must raise its regularisation) and the
+Cholesky factor of the masked Hessian.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+ARMIJO = 0.1            # sufficient-decrease fraction of the QP line search
+STEP_DECREASE = 0.6     # backtracking factor
+LINE_SEARCH_STEPS = 2   # projected steps 1 and 0.6, then the ratio-test and Cauchy steps
+PD_FLOOR = 1e-12        # a pivot below this is "not positive definite"
+BOUND_TOLERANCE = 1e-10
+
+
+def _free_mask(x, grad, lo, hi):
+    # A step to a bound can stop a rounding error short of it: within
+    # BOUND_TOLERANCE counts as on the bound, or the iteration stalls there.
+    at_lo = ca.logic_and(x <= lo + BOUND_TOLERANCE, grad > 0)
+    at_hi = ca.logic_and(x >= hi - BOUND_TOLERANCE, grad < 0)
+    return 1 - ca.logic_or(at_lo, at_hi)
+
+
+def masked_hessian(H, free):
+    """H on the free coordinates, identity on the clamped ones (so it stays invertible)."""
+    n = H.shape[0]
+    out = ca.SX.zeros(n, n)
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = free[i] * free[j] * H[i, j] + (1 - free[i]) * (i == j)
+    return out
+
+
+def cholesky(H):
+    """Symbolic Cholesky H = L L^T of a small matrix; returns (L, positive definite flag)."""
+    n = H.shape[0]
+    L = ca.SX.zeros(n, n)
+    pd = 1
+    for j in range(n):
+        pivot = H[j, j] - sum(L[j, k] ** 2 for k in range(j))
+        pd = pd * (pivot > PD_FLOOR)
+        L[j, j] = ca.sqrt(ca.fmax(pivot, PD_FLOOR))
+        for i in range(j + 1, n):
+            L[i, j] = (H[i, j] - sum(L[i, k] * L[j, k] for k in range(j))) / L[j, j]
+    return L, pd
+
+
+def cholesky_solve(L, B):
+    """Solve L L^T X = B by forward and back substitution (B: n x m)."""
+    n, m = B.shape
+    Y = ca.SX.zeros(n, m)
+    for i in range(n):
+        Y[i, :] = (B[i, :] - sum(L[i, k] * Y[k, :] for k in range(i))) / L[i, i]
+    X = ca.SX.zeros(n, m)
+    for i in reversed(range(n)):
+        X[i, :] = (Y[i, :] - sum(L[k, i] * X[k, :] for k in range(i + 1, n))) / L[i, i]
+    return X
+
+
+def _step_to_first_bound(x, step, lo, hi):
+    """Largest a in [0, 1] keeping x + a step inside [lo, hi] (the ratio test)."""
+    a = 1
+    for i in range(x.numel()):
+        room = ca.if_else(step[i] > 0, hi[i] - x[i], lo[i] - x[i])
+        safe_step = ca.if_else(step[i] == 0, 1, step[i])
+        a = ca.if_else(step[i] == 0, a, ca.fmin(a, ca.fmax(room / safe_step, 0)))
+    return a
+
+
+def _cauchy_step(H, grad, x, free, lo, hi):
+    direction = -free * grad
+    curvature = ca.dot(direction, ca.mtimes(H, direction))
+    exact = ca.if_else(curvature > PD_FLOOR, ca.dot(direction, direction) / ca.fmax(curvature, PD_FLOOR), 0)
+    return x + ca.fmin(exact, _step_to_first_bound(x, direction, lo, hi)) * direction
+
+
+def solve_sx(H, g, lo, hi, x0, iterations: int):
+    """Symbolic box QP: (x, free, pd, L) as SX, with `iterations` unrolled Newton steps.
+
+    L is the Cholesky factor of the masked free Hessian at the solution, which
+    the backward pass reuses for the feedback gains.
+    """
+    def value(z):
+        return 0.5 * ca.dot(z, ca.mtimes(H, z)) + ca.dot(g, z)
+
+    x = ca.fmin(ca.fmax(x0, lo), hi)
+    for _ in range(iterations):
+        grad = g + ca.mtimes(H, x)
+        free = _free_mask(x, grad, lo, hi)
+        L, _ = cholesky(masked_hessian(H, free))
+        step = -cholesky_solve(L, free * grad)
+        f0 = value(x)
+        # Projected backtracking (Tassa): the first step size passing Armijo's
+        # test. Unrolled, the search must be short, so the last candidate is
+        # the step to the first bound along the Newton ray, unprojected: on a
+        # convex quadratic it always passes, so an iteration never stalls.
+        candidates = [ca.fmin(ca.fmax(x + STEP_DECREASE ** k * step, lo), hi)
+                      for k in range(LINE_SEARCH_STEPS)]
+        candidates.append(x + _step_to_first_bound(x, step, lo, hi) * step)
+        # Newton's direction can point out of a bound that the gradient does not
+        # (coupling in H); then the projected steepest-descent step, exactly
+        # minimised along its ray up to the first bound, still descends.
+        candidates.append(_cauchy_step(H, grad, x, free, lo, hi))
+        chosen, found = x, 0
+        for trial in candidates:
+            # strict: a step the projection cancelled (trial == x) must not "pass"
+            ok = ca.logic_and(1 - found, value(trial) - f0 < ARMIJO * ca.dot(grad, trial - x))
+            chosen = ca.if_else(ok, trial, chosen)
+            found = ca.logic_or(found, ok)
+        x = chosen
+    grad = g + ca.mtimes(H, x)
+    free = _free_mask(x, grad, lo, hi)
+    L, pd = cholesky(masked_hessian(H, free))
+    return x, free, pd, L
+
+
+def solve_by_enumeration(H, g, lo, hi):
+    """Exact reference: the best KKT point over all 3^n active sets (small n only)."""
+    import itertools
+
+    H, g, lo, hi = (np.asarray(a, float) for a in (H, g, lo, hi))
+    n, best = len(g), None
+    for sides in itertools.product((0, -1, 1), repeat=n):  # free, at lo, at hi
+        x = np.where(np.array(sides) < 0, lo, hi).astype(float)
+        free = [i for i in range(n) if sides[i] == 0]
+        fixed = [i for i in range(n) if sides[i] != 0]
+        if free:
+            rhs = -g[free] - H[np.ix_(free, fixed)] @ x[fixed]
+            x[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        if np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12):
+            value = 0.5 * x @ H @ x + g @ x
+            if best is None or value < best[0]:
+                best = (value, np.clip(x, lo, hi))
+    return best[1]
