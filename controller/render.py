@@ -164,7 +164,7 @@ def render_video(trace: Trace, robot: str, path: str | os.PathLike, fps: float =
     frames = render_frames(trace, robot, fps, width, height, plant)
     if suffix == ".gif":
         return _write_gif(path, frames, fps)
-    return _write_mp4(writer, frames)
+    return _write_mp4(path, writer, frames)
 
 
 def _write_gif(path: Path, frames, fps: float) -> int:
@@ -185,11 +185,12 @@ def _mp4_writer(path: Path, fps: float, width: int, height: int):
     except ImportError:
         raise RenderError("writing MP4 needs imageio-ffmpeg (pip install imageio-ffmpeg); "
                           "or write a .gif") from None
+    # macro_block_size=2: yuv420p needs even sizes; larger blocks would rescale 480x360.
     return lambda: imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps,
-                                               macro_block_size=1)
+                                               macro_block_size=2)
 
 
-def _write_mp4(make_writer, frames) -> int:
+def _write_mp4(path: Path, make_writer, frames) -> int:
     writer = make_writer()
     writer.send(None)  # the generator's priming step
     n = 0
@@ -197,6 +198,9 @@ def _write_mp4(make_writer, frames) -> int:
         for frame in frames:
             writer.send(np.ascontiguousarray(frame))
             n += 1
-    finally:
+    except BaseException:
         writer.close()
+        path.unlink(missing_ok=True)  # no half-written video left behind
+        raise
+    writer.close()
     return n

@@ -172,19 +172,14 @@ def write_plots(run: RunLog, directory: Path) -> list[Path]:
     return written
 
 
-def _stance(trace: Trace) -> np.ndarray:
-    return trace.force[:, 0] > 0.0
-
-
 def _shade_flight(ax, run: RunLog) -> None:
-    """Grey bands where the foot carries no load (flight phases)."""
+    """Grey bands over the flights the summary counts (so the plot and the hop count agree)."""
     if run.robot != "hopper" or run.trace.n_plant == 0:
         return
-    t, flight = run.trace.t, ~_stance(run.trace)
-    padded = np.concatenate([[False], flight, [False]]).astype(np.int8)
-    edges = np.flatnonzero(np.diff(padded))
-    for a, b in zip(edges[::2], edges[1::2]):
-        ax.axvspan(t[a], t[b - 1] + run.trace.plant_dt, color="0.9", lw=0, zorder=0)
+    from controller.summary import flights
+    for flight in flights(run.trace):
+        ax.axvspan(flight["start_s"], flight["start_s"] + flight["duration_s"], color="0.9", lw=0,
+                   zorder=0)
 
 
 def _plot_configuration(plt, run: RunLog):

@@ -267,6 +267,18 @@ def test_render_writes_an_animated_gif(tmp_path):
         render_video(hopping_trace(seconds=0.1), "hopper", path, plant=StandInPlant())
 
 
+def test_gl_works_even_when_mujoco_was_imported_first(tmp_path):
+    """mujoco reads MUJOCO_GL at import: a plant imported before the renderer must not break video."""
+    gl_or_skip()
+    import os
+    import subprocess
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    code = "import mujoco\nfrom controller.render import gl_available\nprint(gl_available())"
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          timeout=120, cwd=str(tmp_path))
+    assert proc.returncode == 0 and proc.stdout.startswith("(True"), proc.stdout + proc.stderr
+
+
 def test_frame_indices_pick_the_state_shown_at_each_frame_time():
     from controller.render import frame_indices
     t = np.arange(100) * 0.001
@@ -280,6 +292,28 @@ def test_mp4_without_imageio_ffmpeg_says_how_to_get_it(tmp_path, monkeypatch):
     with pytest.raises(RenderError, match="pip install imageio-ffmpeg"):
         render_video(hopping_trace(seconds=0.1), "hopper", tmp_path / "v.mp4", plant=object())
     assert not (tmp_path / "v.mp4").exists()
+
+
+def test_mp4_frames_go_to_imageio_ffmpeg(tmp_path, monkeypatch):
+    """The writer protocol of imageio_ffmpeg.write_frames (prime with None, send frames, close)."""
+    gl_or_skip()
+    received = {}
+
+    def write_frames(path, size, fps, macro_block_size):
+        received.update(path=path, size=size, fps=fps, frames=0)
+        while True:  # send(None) runs up to here; each send(frame) resumes with the frame
+            frame = yield
+            assert frame.shape == (size[1], size[0], 3) and frame.flags.c_contiguous
+            received["frames"] += 1
+
+    fake = types.ModuleType("imageio_ffmpeg")
+    fake.write_frames = write_frames
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", fake)
+    from controller.render import render_video
+    n = render_video(hopping_trace(seconds=0.2), "hopper", tmp_path / "v.mp4", fps=25, width=96,
+                     height=64, plant=StandInPlant())
+    assert n == 5 and received == {"path": str(tmp_path / "v.mp4"), "size": (96, 64), "fps": 25,
+                                   "frames": 5}
 
 
 def _real_plant_or_skip():
