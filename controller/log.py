@@ -160,7 +160,6 @@ class RunLogger:
             self._send_plant(trace, p0, p1)
         if m1 > m0:
             self._send_mpc(trace, m0, m1)
-        self._sent_plant, self._sent_mpc = p1, m1
         self._rec.flush()
 
     def _send_plant(self, trace: Trace, i0: int, i1: int) -> None:
@@ -172,6 +171,9 @@ class RunLogger:
         raw = [_raw_column(_ROW, np.arange(i0, i1, dtype=np.int64))]
         raw += [_raw_column(f, getattr(trace, f)[i0:i1]) for f in PLANT_FIELDS]
         rec.send_columns("raw/plant", indexes=times, columns=raw)
+        # Counted as sent as soon as the raw rows are: a Ctrl-C in the viewer series
+        # below must not make close() send them twice.
+        self._sent_plant = i1
 
         nq = len(drawing.state_names) // 2
         for k, name in enumerate(drawing.state_names):
@@ -204,6 +206,7 @@ class RunLogger:
                  rr.TimeColumn("mpc_step", sequence=np.arange(j0, j1, dtype=np.int64))]
         raw = [_raw_column(f, getattr(trace, f)[j0:j1]) for f in MPC_FIELDS]
         rec.send_columns("raw/mpc", indexes=times, columns=raw)
+        self._sent_mpc = j1
 
         for name in ("cost", "iterations", "alpha", "regularization", "solve_ms", "wall_s"):
             _send_scalars(rec, f"planner/{name}", times, getattr(trace, name)[j0:j1])
@@ -590,8 +593,11 @@ def _sequence(batch_list, timeline: str) -> np.ndarray:
 
 
 def _row_order(path: Path, entity: str, rows: np.ndarray) -> np.ndarray:
-    """The permutation putting the logged rows in trace order; they must be 0..n-1 exactly."""
-    order = np.argsort(rows, kind="stable")
-    if not np.array_equal(rows[order], np.arange(len(rows))):
-        raise LogError(f"{path}: corrupt {entity} (rows missing or repeated)")
-    return order
+    """Indices putting the logged rows in trace order; together they must be 0..n-1.
+
+    A row sent twice (a Ctrl-C between sending it and counting it sent) is the
+    same data twice: its first copy is kept."""
+    unique, first = np.unique(rows, return_index=True)
+    if not np.array_equal(unique, np.arange(len(unique))):
+        raise LogError(f"{path}: corrupt {entity} (rows missing)")
+    return first

@@ -187,6 +187,38 @@ def test_killed_run_keeps_its_log_up_to_the_last_flush(tmp_path):
     assert not run.complete and run.interrupted and run.summary is None
 
 
+def test_ctrl_c_in_the_middle_of_a_send_loses_nothing(tmp_path, monkeypatch):
+    """Ctrl-C lands inside update(); the run then calls close(), which must neither lose nor repeat rows."""
+    import controller.log as log
+    trace = fill(new_trace("hopper"), 800)
+    path = tmp_path / "run.rrd"
+    logger = RunLogger(path)
+    logger.start(trace, load_scenario("hop_in_place"))
+    real_send = log._send_scalars
+
+    def interrupted_send(*args):
+        monkeypatch.setattr(log, "_send_scalars", real_send)  # only the first call is hit
+        raise KeyboardInterrupt
+    monkeypatch.setattr(log, "_send_scalars", interrupted_send)
+    with pytest.raises(KeyboardInterrupt):
+        logger.update(trace, 0.8)
+    trace.interrupted = True
+    logger.close(trace)
+    run = read_run(path)
+    assert_same_trace(trace, run.trace)
+    assert run.complete and run.interrupted
+
+
+def test_a_log_with_missing_rows_is_corrupt(tmp_path):
+    trace = fill(new_trace("hopper"), 100)
+    path = tmp_path / "gap.rrd"
+    logger = RunLogger(path)
+    logger.start(trace, load_scenario("hop_in_place"))
+    logger._sent_plant = 10  # as if rows 0..9 had been lost
+    logger.close(trace)
+    assert "rows missing" in one_line_error(path)
+
+
 def test_never_overwrites_an_existing_file(tmp_path):
     path = tmp_path / "run.rrd"
     path.write_bytes(b"an earlier run")
