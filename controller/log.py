@@ -499,8 +499,11 @@ def read_run(path: str | os.PathLike) -> RunLog:
     status = _last_json(path, batches, "/meta/status")
     interrupted = True if status is None else bool(status["interrupted"])
     trace.interrupted = interrupted
+    scenario_dict = _last_json(path, batches, "/meta/scenario")
+    if scenario_dict is None:
+        raise LogError(f"{path}: corrupt ciddp log (no meta/scenario)")
     return RunLog(trace=trace,
-                  scenario_dict=_last_json(path, batches, "/meta/scenario") or {},
+                  scenario_dict=scenario_dict,
                   versions=_last_json(path, batches, "/meta/versions") or {},
                   summary=_last_json(path, batches, "/meta/summary"),
                   header=header, complete=status is not None, interrupted=interrupted)
