@@ -1,8 +1,33 @@
-"""Receding-horizon loop (the paper's section II-C) around any Plant."""
+"""Receding-horizon loop (the paper's section II-C) around any Plant.
+
+Start-up (once): DDP to convergence with the static reference (desired
+velocity zero), then to convergence with the task's reference from that plan.
+Every update afterwards: the previous plan shifted to the current time as the
+warm start, at most ``max_iter_per_update`` DDP iterations. Between updates,
+at every plant step, the policy
+
+    u = ubar_k + K_k (x - xbar(t))
+
+with k the plan step containing t and xbar interpolated linearly between
+plan states (the plant runs 5 steps per planner step). A new plan takes
+effect at once (latency "none", as in the paper), after a fixed delay, or
+after its measured solve time (in simulated time: the plant keeps the old
+policy meanwhile, as a real robot would).
+
+An update that fails (no finite trajectory, or no step accepted: no descent)
+is counted; the plant then keeps the previous plan's controls, shifted, and
+never receives NaN.
+"""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
+
+import numpy as np
+
+from controller.reference import Reference
+from planner.ddp import DDP
 
 
 @dataclass(frozen=True)
@@ -15,3 +40,118 @@ class MPCSettings:
     startup_max_iter: int = 200       # iterations of each start-up solve
     latency: str = "none"             # "none" | "fixed" | "measured"
     latency_s: float = 0.0            # the fixed compute delay, s (latency = "fixed")
+
+
+@dataclass
+class Plan:
+    """A solved horizon, valid from t0: X[N+1, nx], U[N, nu], K[N, nu, nx]."""
+
+    t0: float
+    X: np.ndarray
+    U: np.ndarray
+    K: np.ndarray
+    impulses: np.ndarray
+
+
+@dataclass
+class UpdateInfo:
+    """What one update did, for the trace."""
+
+    cost: float
+    iterations: int
+    alpha: float
+    regularization: float
+    solve_ms: float
+    failed: bool
+    plan: Plan
+
+
+class MPC:
+    """The receding-horizon controller: ``start`` once, then ``update`` and ``control``."""
+
+    def __init__(self, ddp: DDP, weights, settings: MPCSettings, reference: Reference,
+                 clock=time.perf_counter):
+        self.ddp, self.settings, self.reference = ddp, settings, reference
+        self.weights = weights.vector(ddp.nx, ddp.nu)
+        self.dt, self.N = ddp.model.dt, ddp.N
+        self.period = 1.0 / settings.rate_hz
+        self.clock = clock
+        self.failed_updates = 0
+        self._X_ref = np.zeros((self.N + 1, ddp.nx))
+        self._U0 = np.zeros((self.N, ddp.nu))
+        self.active: Plan | None = None
+        self._pending: tuple[float, Plan] | None = None
+
+    # ---------------------------------------------------------------- planning
+    def start(self, t: float, x: np.ndarray) -> UpdateInfo:
+        """The two start-up solves, from controls that hold the robot where it is."""
+        began = self.clock()
+        self._U0[:] = self.hold_controls()
+        iterations = 0
+        for static in (True, False):
+            self.reference.horizon(t, self.N, self.dt, self._X_ref, static=static)
+            result = self.ddp.solve(x, self._U0, self._X_ref, self.weights, self.settings.startup_max_iter)
+            iterations += result.iterations
+            self._U0[:] = result.U
+        info = self._accept(t, result, iterations, self.clock() - began)
+        self.active, self._pending = info.plan, None
+        return info
+
+    def update(self, t: float, x: np.ndarray) -> UpdateInfo:
+        """One receding-horizon update from state x at time t."""
+        began = self.clock()
+        self._shifted_controls(t, self._U0)
+        self.reference.horizon(t, self.N, self.dt, self._X_ref)
+        result = self.ddp.solve(x, self._U0, self._X_ref, self.weights, self.settings.max_iter_per_update)
+        info = self._accept(t, result, result.iterations, self.clock() - began)
+        if not info.failed:
+            self._schedule(t, info)
+        return info
+
+    def hold_controls(self) -> np.ndarray:
+        """Controls that hold the initial posture: gravity compensation of the actuated joints."""
+        model = self.ddp.model
+        if model.name == "hopper":
+            p = model.params
+            return np.tile([0.0, (p.base_mass + p.thigh_mass) * p.gravity], (self.N, 1))
+        return np.zeros((self.N, model.nu))
+
+    def _shifted_controls(self, t: float, out: np.ndarray) -> None:
+        """The previous plan's controls from time t on, the last one held."""
+        plan = self._latest_plan()
+        start = int(round((t - plan.t0) / self.dt))
+        index = np.minimum(np.arange(start, start + self.N), self.N - 1)
+        out[:] = plan.U[index]
+
+    def _latest_plan(self) -> Plan:
+        return self._pending[1] if self._pending is not None else self.active
+
+    def _accept(self, t: float, result, iterations: int, seconds: float) -> UpdateInfo:
+        failed = (not result.ok) or not any(a > 0 for a in result.alphas)
+        if failed:
+            self.failed_updates += 1
+        plan = Plan(t, result.X, result.U, result.K, self.ddp.predicted_impulses())
+        accepted = [a for a in result.alphas if a > 0]
+        return UpdateInfo(result.cost, iterations, accepted[-1] if accepted else 0.0,
+                          self.ddp.mu, 1e3 * seconds, failed, plan)
+
+    def _schedule(self, t: float, info: UpdateInfo) -> None:
+        s = self.settings
+        delay = {"none": 0.0, "fixed": s.latency_s, "measured": info.solve_ms * 1e-3}[s.latency]
+        if delay <= 0.0:
+            self.active, self._pending = info.plan, None
+        else:
+            self._pending = (t + delay, info.plan)
+
+    # ---------------------------------------------------------------- acting
+    def control(self, t: float, x: np.ndarray) -> np.ndarray:
+        """The policy at plant time t: u = ubar_k + K_k (x - xbar(t)), inside the limits."""
+        if self._pending is not None and t >= self._pending[0] - 1e-12:
+            self.active, self._pending = self._pending[1], None
+        plan = self.active
+        s = (t - plan.t0) / self.dt
+        k = min(int(s + 1e-9), self.N - 1)
+        frac = min(max(s - k, 0.0), 1.0)
+        x_bar = plan.X[k] + frac * (plan.X[k + 1] - plan.X[k])
+        u = plan.U[k] + plan.K[k] @ (x - x_bar)
+        return np.clip(u, self.ddp.model.u_min, self.ddp.model.u_max)

@@ -23,3 +23,33 @@ class ReferenceSettings:
     initial: tuple[float, ...] | None = None   # step only
     step_time: float = 0.0                     # step only, s
     velocity: tuple[float, ...] | None = None  # velocity only: desired qd (nq entries)
+
+
+class Reference:
+    """x_ref(t) for one scenario, and its samples over a planning horizon."""
+
+    def __init__(self, settings: ReferenceSettings, nx: int):
+        self.settings = settings
+        self.nx, self.nq = nx, nx // 2
+        self.target = np.asarray(settings.target, dtype=float)
+        self.initial = None if settings.initial is None else np.asarray(settings.initial, dtype=float)
+        self.velocity = np.zeros(self.nq) if settings.velocity is None else np.asarray(settings.velocity, float)
+
+    def at(self, t: float, static: bool = False) -> np.ndarray:
+        """x_ref at time t. static: the desired velocity taken as zero (start-up step 1)."""
+        s = self.settings
+        if s.kind == "step" and self.initial is not None and t < s.step_time:
+            return self.initial.copy()
+        if s.kind == "velocity":
+            x = self.target.copy()
+            x[:self.nq] += self.velocity * t
+            if not static:
+                x[self.nq:] = self.velocity
+            return x
+        return self.target.copy()
+
+    def horizon(self, t: float, N: int, dt: float, out: np.ndarray, static: bool = False) -> np.ndarray:
+        """Fill out[N+1, nx] with x_ref at t, t + dt, ..., t + N dt (static: all at t)."""
+        for k in range(N + 1):
+            out[k] = self.at(t if static else t + k * dt, static)
+        return out
