@@ -79,6 +79,7 @@ class MPC:
         self.failed_updates = 0
         self._X_ref = np.zeros((self.N + 1, ddp.nx))
         self._U0 = np.zeros((self.N, ddp.nu))
+        self._u_min, self._u_max = ddp.model.u_min, ddp.model.u_max
         self.active: Plan | None = None
         self._pending: tuple[float, Plan] | None = None
 
@@ -119,9 +120,9 @@ class MPC:
     def _shifted_controls(self, t: float, out: np.ndarray) -> None:
         """The previous plan's controls from time t on, the last one held."""
         plan = self._latest_plan()
-        start = int(round((t - plan.t0) / self.dt))
-        index = np.minimum(np.arange(start, start + self.N), self.N - 1)
-        out[:] = plan.U[index]
+        start = min(max(int(round((t - plan.t0) / self.dt)), 0), self.N - 1)
+        out[:self.N - start] = plan.U[start:]
+        out[self.N - start:] = plan.U[-1]
 
     def _latest_plan(self) -> Plan:
         return self._pending[1] if self._pending is not None else self.active
@@ -152,6 +153,6 @@ class MPC:
         s = (t - plan.t0) / self.dt
         k = min(int(s + 1e-9), self.N - 1)
         frac = min(max(s - k, 0.0), 1.0)
-        x_bar = plan.X[k] + frac * (plan.X[k + 1] - plan.X[k])
-        u = plan.U[k] + plan.K[k] @ (x - x_bar)
-        return np.clip(u, self.ddp.model.u_min, self.ddp.model.u_max)
+        x_k = plan.X[k]
+        u = plan.U[k] + plan.K[k] @ (x - x_k - frac * (plan.X[k + 1] - x_k))
+        return np.minimum(np.maximum(u, self._u_min), self._u_max)

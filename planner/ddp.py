@@ -357,16 +357,19 @@ class DDP:
         return self._finish(result, start, reason="max_iter")
 
     def _load(self, x0, U0, X_ref, weights) -> None:
-        x0, U0, X_ref = (np.asarray(a, dtype=float) for a in (x0, U0, X_ref))
-        if x0.shape != (self.nx,) or U0.shape != (self.N, self.nu) or X_ref.shape != (self.N + 1, self.nx):
-            raise ValueError(f"shapes: x0 {x0.shape}, U0 {U0.shape}, X_ref {X_ref.shape}; "
-                             f"expected ({self.nx},), ({self.N}, {self.nu}), ({self.N + 1}, {self.nx})")
-        for name, a in (("x0", x0), ("U0", U0), ("X_ref", X_ref)):
-            if not np.isfinite(a).all():
-                raise ValueError(f"{name} is not finite")
+        # Lean on purpose: this runs at every MPC update (200 Hz).
+        expected = ((self.nx,), (self.N, self.nu), (self.N + 1, self.nx))
+        if (np.shape(x0), np.shape(U0), np.shape(X_ref)) != expected:
+            raise ValueError(f"shapes: x0 {np.shape(x0)}, U0 {np.shape(U0)}, X_ref {np.shape(X_ref)}; "
+                             f"expected {expected[0]}, {expected[1]}, {expected[2]}")
         self.x0[:] = x0
-        np.clip(U0, self.model.u_min, self.model.u_max, out=self.U)
+        self.U[:] = U0
         self.X_ref[:] = X_ref
+        for name, a in (("x0", self.x0), ("U0", self.U), ("X_ref", self.X_ref)):
+            if not math.isfinite(a.sum()):  # a NaN or an Inf anywhere makes the sum non-finite
+                raise ValueError(f"{name} is not finite")
+        np.minimum(self.U, self.model.u_max, out=self.U)
+        np.maximum(self.U, self.model.u_min, out=self.U)
         if not isinstance(weights, np.ndarray):
             if self._weights_seen is not weights:  # CostWeights is frozen: convert it once
                 unsupported = set(cost.bounded_states(weights, self.nx)) - set(self.ranged_states)
