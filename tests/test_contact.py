@@ -1,0 +1,257 @@
+"""The hopper's contact: hard-contact Jacobians against finite differences,
+the relaxed (Kim et al.) gradient, and the hard impulse's complementarity
+conditions on random states.
+
+Conventions (planner/contact.py): lam = (normal, tangential) impulse in N s
+over one step; A = J M^-1 J^T with J = (d foot_z/dq; d foot_x/dq);
+b = J (qd + dt M^-1 (B u - c)) + (phi/dt, 0); the contact velocity after the
+step is v' = A lam + b.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from planner import hopper
+
+DT = 0.005
+MU = hopper.HopperParams().mu
+W_LEG = (hopper.HopperParams().base_mass + hopper.HopperParams().thigh_mass) * hopper.HopperParams().gravity
+
+
+@pytest.fixture(scope="module")
+def exact():
+    """Hard contact in the step and the exact (rho = rho_sep = 0) gradient."""
+    return hopper.make_model(rho=0, rho_sep=0)
+
+
+@pytest.fixture(scope="module")
+def relaxed():
+    return hopper.make_model(rho=0.1, rho_sep=0.01)
+
+
+def on_ground(theta, r, phi, qd, x=0.0):
+    """A state whose foot is at height phi (m) with leg angle theta and length r."""
+    return np.array([x, phi + r * np.cos(theta), theta, r, *qd], dtype=float)
+
+
+# A state per mode, away from the mode switches (checked below, including
+# at every finite-difference point).
+CASES = {
+    "open": (np.array([0.1, 0.6, 0.2, 0.3, 0.3, -0.5, 1.0, 0.2]), np.array([1.0, 20.0])),
+    "stick": (on_ground(0.1, 0.3 / np.cos(0.1), -0.001, (0.1, -0.3, 0.2, 0.1)), np.array([0.5, W_LEG])),
+    "slip": (on_ground(0.5, 0.3 / np.cos(0.5), -0.0001, (1.5, -0.3, 0.0, 0.0)), np.array([0.0, W_LEG])),
+}
+
+
+def central_differences(model, x, u, h=1e-6):
+    nx, nu = model.nx, model.nu
+    Fx, Fu = np.zeros((nx, nx)), np.zeros((nx, nu))
+    for i in range(nx):
+        e = np.zeros(nx)
+        e[i] = h
+        Fx[:, i] = (model.step(x + e, u) - model.step(x - e, u)) / (2 * h)
+    for i in range(nu):
+        e = np.zeros(nu)
+        e[i] = h
+        Fu[:, i] = (model.step(x, u + e) - model.step(x, u - e)) / (2 * h)
+    return Fx, Fu
+
+
+def modes_around(model, x, u, h):
+    """The contact mode at x, u and at every point a central difference visits."""
+    modes = {model.impulse(x, u)[2]}
+    for i in range(model.nx):
+        for sign in (-1, 1):
+            e = np.zeros(model.nx)
+            e[i] = sign * h
+            modes.add(model.impulse(x + e, u)[2])
+    for i in range(model.nu):
+        for sign in (-1, 1):
+            e = np.zeros(model.nu)
+            e[i] = sign * h
+            modes.add(model.impulse(x, u + e)[2])
+    return modes
+
+
+def relative_error(F, F_ref):
+    return float(np.abs(F - F_ref).max() / np.abs(F_ref).max())
+
+
+@pytest.mark.parametrize("mode", ["open", "stick", "slip"])
+def test_hard_jacobians_match_central_differences(exact, mode):
+    x, u = CASES[mode]
+    h = 1e-6
+    assert modes_around(exact, x, u, 1e-4) == {mode}  # far from a switch, not only within h
+    lam_n, lam_t, _ = exact.impulse(x, u)
+    if mode == "stick":
+        assert lam_n > 0.05 and abs(lam_t) < 0.5 * MU * lam_n
+    if mode == "slip":
+        assert lam_n > 0.05 and abs(abs(lam_t) - MU * lam_n) < 1e-12
+    Fx, Fu = (F[0] for F in exact.linearize(x[None], u[None]))
+    Fx_fd, Fu_fd = central_differences(exact, x, u, h)
+    ex, eu = relative_error(Fx, Fx_fd), relative_error(Fu, Fu_fd)
+    print(f"{mode}: FD relative error Fx {ex:.2e}, Fu {eu:.2e}")
+    assert ex < 1e-5 and eu < 1e-5
+    # element by element too, scaled by the largest entry of the column block
+    np.testing.assert_allclose(Fx, Fx_fd, rtol=1e-5, atol=1e-7 * np.abs(Fx).max())
+    np.testing.assert_allclose(Fu, Fu_fd, rtol=1e-5, atol=1e-7 * np.abs(Fu).max())
+
+
+def test_contact_changes_the_jacobian(exact):
+    """The stick Jacobian is not the free-flight one (the FD test above would pass for either)."""
+    x, u = CASES["stick"]
+    Fx_contact, Fu_contact = (F[0] for F in exact.linearize(x[None], u[None]))
+    x_air = x.copy()
+    x_air[1] += 0.5
+    Fx_air, Fu_air = (F[0] for F in exact.linearize(x_air[None], u[None]))
+    assert relative_error(Fu_air, Fu_contact) > 0.1
+    assert relative_error(Fx_air, Fx_contact) > 0.1
+
+
+def _relaxed_impulse_and_du(model):
+    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
+    rho, rho_sep = ca.SX.sym("rho"), ca.SX.sym("rho_sep")
+    lam = model.relaxed_impulse_function(x, u, rho, rho_sep)
+    return ca.Function("dlam", [x, u, rho, rho_sep], [lam, ca.jacobian(lam, u)])
+
+
+@pytest.mark.parametrize("height", [0.001, 0.005])
+def test_relaxed_gradient_reaches_through_the_air(relaxed, height):
+    """A foot just above the ground: the exact gradient of the impulse is zero,
+    the relaxed one says "pushing the leg down would press on the ground"."""
+    x = on_ground(0.0, 0.3, height, (0, 0, 0, 0))
+    u = np.zeros(2)
+    lam_n, lam_t, mode = relaxed.impulse(x, u)
+    assert mode == "open" and lam_n == 0 and lam_t == 0
+    dlam = _relaxed_impulse_and_du(relaxed)
+    lam_rho, dlam_du = (np.asarray(a) for a in dlam(x, u, relaxed.rho, relaxed.rho_sep))
+    lam_0, dlam_du_0 = (np.asarray(a) for a in dlam(x, u, 0.0, 0.0))
+    print(f"foot at {height * 1e3:.0f} mm: relaxed lam_n {lam_rho[0, 0]:.4f} N s, "
+          f"d lam_n/d f {dlam_du[0, 1]:.3e} (exact {dlam_du_0[0, 1]:.1e})")
+    assert np.all(np.isfinite(dlam_du))
+    assert np.all(dlam_du_0 == 0) and lam_0[0, 0] < 1e-12
+    assert dlam_du[0, 1] > 1e-4       # more leg force -> more (relaxed) normal impulse
+    assert dlam_du[1, :].tolist() == [0, 0]  # separating: the tangential impulse is not relaxed
+    # ... and it reaches the state Jacobian: d rd'/d f (the leg's own velocity)
+    # is smaller than in free flight, since the ground would push back.
+    _, Fu_rho = (F[0] for F in relaxed.linearize(x[None], u[None]))
+    _, Fu_0 = (F[0] for F in relaxed.with_settings(rho=0, rho_sep=0).linearize(x[None], u[None]))
+    rd, f = 7, 1
+    print(f"  d rd'/d f relaxed {Fu_rho[rd, f]:.5f}, exact {Fu_0[rd, f]:.5f}")
+    assert np.isfinite(Fu_rho).all()
+    assert Fu_rho[rd, f] < Fu_0[rd, f] - 1e-4
+    np.testing.assert_allclose(Fu_rho[:4, :], Fu_0[:4, :] + DT * (Fu_rho[4:, :] - Fu_0[4:, :]), atol=1e-15)
+
+
+def test_relaxed_impulse_grows_as_the_foot_approaches(relaxed):
+    dlam = _relaxed_impulse_and_du(relaxed)
+    values = [float(dlam(on_ground(0.0, 0.3, h, (0, 0, 0, 0)), np.zeros(2), 0.1, 0.01)[0][0])
+              for h in (0.02, 0.01, 0.005, 0.002, 0.001)]
+    assert all(v > 0 for v in values)
+    assert np.all(np.diff(values) > 0)
+
+
+@pytest.mark.parametrize("mode", ["stick", "slip"])
+def test_relaxed_gradient_tends_to_the_exact_one(exact, mode):
+    x, u = CASES[mode]
+    assert exact.impulse(x, u)[2] == mode
+    Fx0, Fu0 = (np.asarray(F) for F in exact.jacobian_function(x, u, 0.0, 0.0))
+    errors = []
+    for rho in 10.0 ** -np.arange(1, 7):
+        Fx, Fu = (np.asarray(F) for F in exact.jacobian_function(x, u, rho, rho))
+        errors.append(max(relative_error(Fx, Fx0), relative_error(Fu, Fu0)))
+    print(f"{mode}: relative Jacobian error at rho = 1e-1..1e-6: " + ", ".join(f"{e:.1e}" for e in errors))
+    assert np.all(np.diff(errors) < 0)
+    assert errors[0] > 1e-3       # rho = 0.1 really changes the gradient
+    assert errors[-1] < 1e-4      # rho = 1e-6: the exact gradient
+    # roughly linear in rho
+    assert 5 < errors[-2] / errors[-1] < 20
+
+
+# ----------------------------------------------------------------- complementarity
+def contact_problem(model, x, u):
+    """(A, b, phi) in numpy from the model's mass matrix, foot Jacobian and bias."""
+    q, qd = x[:4], x[4:]
+    M = model.mass_matrix(q)
+    Jxz = model.foot_jacobian(q)           # rows: foot x, foot z
+    J = np.vstack([Jxz[1], Jxz[0]])        # contact frame: normal, tangential
+    B = model.system.actuation
+    phi = model.foot_position(q)[1]
+    qd_free = qd + DT * np.linalg.solve(M, B @ u - model.bias(q, qd))
+    A = J @ np.linalg.solve(M, J.T)
+    b = J @ qd_free + np.array([phi / DT, 0.0])
+    return A, b, J
+
+
+def random_near_ground(rng, n):
+    theta = rng.uniform(-0.7, 0.7, n)
+    r = rng.uniform(0.18, 0.42, n)
+    phi = rng.uniform(-0.003, 0.003, n)
+    X = np.column_stack([rng.uniform(-1, 1, n), phi + r * np.cos(theta), theta, r,
+                         rng.uniform(-2, 2, n), rng.uniform(-2, 1, n), rng.uniform(-3, 3, n),
+                         rng.uniform(-1, 1, n)])
+    U = np.column_stack([rng.uniform(-10, 10, n), rng.uniform(-80, 80, n)])
+    return X, U
+
+
+@pytest.fixture(scope="module")
+def samples(exact):
+    """300 random near-ground states per contact mode, with their hard impulses."""
+    rng = np.random.default_rng(20220612)
+    X, U = random_near_ground(rng, 4000)
+    lam, mode = exact.impulse_function.map(len(X))(X.T, U.T)
+    lam, mode = np.asarray(lam).T, np.asarray(mode).ravel().astype(int)
+    by_mode = {}
+    for code, name in ((0, "open"), (1, "stick"), (2, "slip")):
+        idx = np.flatnonzero(mode == code)[:300]
+        by_mode[name] = (X[idx], U[idx], lam[idx])
+    return by_mode
+
+
+@pytest.mark.parametrize("mode", ["open", "stick", "slip"])
+def test_hard_impulse_complementarity_and_cone(exact, samples, mode):
+    X, U, LAM = samples[mode]
+    assert len(X) == 300, f"only {len(X)} {mode} samples"
+    tol = 1e-9
+    worst = dict(vn=np.inf, product=0.0, cone=0.0, vt=0.0)
+    for x, u, lam in zip(X, U, LAM):
+        A, b, J = contact_problem(exact, x, u)
+        v = A @ lam + b
+        # the model's step realises the same contact velocity
+        x_next = exact.step(x, u)
+        phi = exact.foot_position(x[:4])[1]
+        np.testing.assert_allclose(J @ x_next[4:] + [phi / DT, 0], v, atol=1e-9)
+        assert lam[0] >= 0
+        assert v[0] >= -tol
+        assert abs(lam[0] * v[0]) <= tol
+        assert abs(lam[1]) <= MU * lam[0] * (1 + 1e-12) + 1e-15
+        worst["vn"] = min(worst["vn"], v[0])
+        worst["product"] = max(worst["product"], abs(lam[0] * v[0]))
+        if mode == "open":
+            assert lam.tolist() == [0.0, 0.0] and b[0] >= 0
+        elif mode == "stick":
+            assert lam[0] > 0
+            assert abs(v[1]) <= tol
+            assert abs(v[0]) <= tol  # in contact: the foot lands exactly on the ground
+            worst["vt"] = max(worst["vt"], abs(v[1]))
+        else:
+            assert lam[0] > 0
+            assert abs(abs(lam[1]) - MU * lam[0]) <= 1e-12 * lam[0]
+            assert abs(v[0]) <= tol
+            assert lam[1] * v[1] <= tol        # friction opposes the sliding
+            assert abs(v[1]) > 1e-9            # and it does slide
+            # maximal dissipation: sticking would need a force outside the cone
+            lam_stick = -np.linalg.solve(A, b)
+            assert abs(lam_stick[1]) > MU * lam_stick[0]
+            worst["cone"] = max(worst["cone"], abs(abs(lam[1]) - MU * lam[0]))
+    print(f"{mode}: min v'_n {worst['vn']:.1e}, max |lam_n v'_n| {worst['product']:.1e}, "
+          f"max |v'_t| (stick) {worst['vt']:.1e}, max ||lam_t| - mu lam_n| (slip) {worst['cone']:.1e}")
+
+
+def test_open_in_the_air(exact):
+    x = on_ground(0.3, 0.3, 0.05, (0.5, -1.0, 2.0, -0.5))
+    for f in (-80.0, 0.0, 80.0):
+        assert exact.impulse(x, np.array([0.0, f]))[:2] == (0.0, 0.0)
