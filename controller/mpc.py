@@ -14,9 +14,10 @@ effect at once (latency "none", as in the paper), after a fixed delay, or
 after its measured solve time (in simulated time: the plant keeps the old
 policy meanwhile, as a real robot would).
 
-An update that fails (no finite trajectory, or no step accepted: no descent)
-is counted; the plant then keeps the previous plan's controls, shifted, and
-never receives NaN.
+An update that fails is counted. With no step accepted (no descent) the new
+plan is the previous one's controls, shifted, rolled out from the measured
+state; with no finite trajectory at all the previous plan stays in force.
+The plant never receives NaN.
 """
 
 from __future__ import annotations
@@ -105,7 +106,9 @@ class MPC:
         self.reference.horizon(t, self.N, self.dt, self._X_ref)
         result = self.ddp.solve(x, self._U0, self._X_ref, self.weights, self.settings.max_iter_per_update)
         info = self._accept(t, result, result.iterations, self.clock() - began)
-        if not info.failed:
+        if result.ok:
+            # Also after "no descent": then the plan is the previous one shifted,
+            # rolled out from the measured state, with gains about that rollout.
             self._schedule(t, info)
         return info
 

@@ -416,6 +416,10 @@ class DDP:
         result.cost = result.costs[-1]
         result.ok, result.stop_reason = ok, reason
         result.solve_s = time.perf_counter() - start
+        if reason in ("no_descent", "regularization_max", "initial_rollout_diverged"):
+            # mu is carried from one solve to the next (a receding horizon wants
+            # that), but not past a give-up: the next problem starts afresh.
+            self.mu, self._dmu = self.settings.reg_init, 1.0
         return result
 
     def predicted_impulses(self) -> np.ndarray:
