@@ -224,8 +224,10 @@ class Model:
         N = U.shape[0]
         _, lin = self._horizon_functions(N)
         Fx, Fu = lin(np.asarray(X, dtype=float)[:N].T, U.T, self.rho, self.rho_sep)
-        Fx = np.asarray(Fx).reshape(self.nx, N, self.nx, order="F").transpose(1, 0, 2)
-        Fu = np.asarray(Fu).reshape(self.nx, N, self.nu, order="F").transpose(1, 0, 2)
+        # The map concatenates the N blocks horizontally: (nx, N*cols), block k
+        # in columns k*cols .. (k+1)*cols.
+        Fx = np.asarray(Fx).reshape(self.nx, self.nx, N, order="F").transpose(2, 0, 1)
+        Fu = np.asarray(Fu).reshape(self.nx, self.nu, N, order="F").transpose(2, 0, 1)
         return Fx, Fu
 
     def impulse(self, x, u) -> tuple[float, float, str]:
