@@ -1,0 +1,100 @@
+"""The paper's four experiments, closed loop on the MuJoCo plant, with a perturbed, seeded start.
+
+test_hop_in_place_height is the CI test of hop-in-place height.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.experiment import run_experiment
+from controller.scenario import load_scenario
+from controller.summary import summarize
+
+pytestmark = pytest.mark.slow
+
+
+def run(name, *overrides, **kwargs):
+    scenario = load_scenario(name, overrides=list(overrides), **kwargs)
+    trace = run_experiment(scenario)
+    return scenario, trace, summarize(trace, scenario)
+
+
+@pytest.fixture(scope="module")
+def hop_in_place():
+    return run("hop_in_place")
+
+
+@pytest.fixture(scope="module")
+def hop_in_place_exact_gradient():
+    return run("hop_in_place", "model.rho=0", "model.rho_sep=0")
+
+
+def test_hop_in_place_height(hop_in_place):
+    scenario, trace, s = hop_in_place
+    assert scenario.plant.kind == "mujoco" and scenario.duration == 3.0
+    assert any(scenario.start_noise), "a symmetric start would not test drift"
+    apexes = [f["apex_m"] for f in s["flights"]]
+    assert s["hops"] >= 5, s["flights"]
+    assert min(apexes) >= 0.45, apexes
+    assert max(f["start_s"] for f in s["flights"]) > 2.5, "it must keep hopping"
+    assert abs(s["x_drift_m"]) < 0.02
+    assert s["max_penetration_m"] < 0.01  # the plant is a robot, not a trampoline
+
+
+def test_exact_gradient_stops_hopping(hop_in_place, hop_in_place_exact_gradient):
+    """Kim et al.'s claim: with the hard gradient (rho = rho_sep = 0) the planner
+    sees no benefit in leaving the ground once standing, so it hops once and then stands."""
+    _, _, relaxed = hop_in_place
+    _, trace, exact = hop_in_place_exact_gradient
+    assert exact["hops"] < relaxed["hops"]
+    assert exact["hops"] <= 2
+    assert all(f["start_s"] < 1.0 for f in exact["flights"])
+    late = trace.t > 1.5
+    assert np.max(trace.foot_height[late]) < 0.01, "after 1.5 s the foot stays on the ground"
+
+
+def test_sideways_hop_reaches_target():
+    scenario, trace, s = run("sideways_hop")
+    assert scenario.initial_state[0] == -0.5 and scenario.reference.target[0] == 0.0
+    assert s["hops"] >= 1
+    assert abs(trace.x[-1, 0] - 0.0) < 0.1
+
+
+def test_hop_forward_tracks_velocity():
+    scenario, trace, s = run("hop_forward")
+    assert scenario.reference.kind == "velocity" and scenario.reference.velocity[0] == 0.5
+    last = trace.t >= trace.t[-1] - 2.0
+    t, x = trace.t[last], trace.x[last, 0]
+    mean_velocity = (x[-1] - x[0]) / (t[-1] - t[0])
+    assert abs(mean_velocity - 0.5) < 0.1, mean_velocity
+    assert s["hops"] >= 1
+
+
+def test_cartpole_swingup_with_actuator_noise():
+    scenario, trace, s = run("cartpole_swingup")
+    assert scenario.plant.actuator_noise == (5.0,)
+    assert s["upright_at_s"] is not None and s["upright_at_s"] <= 3.0
+    assert s["upright_held_s"] >= 1.0
+    up = trace.t >= s["upright_at_s"]
+    assert np.all(np.abs(trace.x[up][: 1000, 1] - math.pi) < 0.1)
+    assert np.all(np.abs(trace.x[up][: 1000, 0]) < 0.1)
+
+
+def test_same_seed_same_run_bit_for_bit(hop_in_place):
+    scenario, trace, s = hop_in_place
+    short = load_scenario("hop_in_place", duration=0.5)
+    again = run_experiment(short)
+    n = again.n_plant
+    assert np.array_equal(again.x, trace.x[:n]) and np.array_equal(again.u, trace.u[:n])
+    assert np.array_equal(again.X_plan, trace.X_plan[: again.n_mpc])
+    other = run_experiment(load_scenario("hop_in_place", duration=0.5, seed=1))
+    assert not np.array_equal(other.x, again.x)
+
+
+def test_same_seed_same_summary():
+    a = run("hop_in_place", duration=0.6)[2]
+    b = run("hop_in_place", duration=0.6)[2]
+    wall_clock = {"solve_ms", "real_time_factor"}
+    assert {k: v for k, v in a.items() if k not in wall_clock} == {k: v for k, v in b.items() if k not in wall_clock}

@@ -1,0 +1,122 @@
+"""The receding-horizon loop's mechanics: start-up, shifting, policy, latency, failures, references."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from controller.experiment import build, run_experiment
+from controller.mpc import MPC, MPCSettings
+from controller.reference import Reference, ReferenceSettings
+from controller.scenario import load_scenario
+from planner.ddp import DDPResult
+
+
+@pytest.fixture(scope="module")
+def experiment():
+    return build(load_scenario("hop_in_place", plant="model"))
+
+
+@pytest.fixture()
+def mpc(experiment):
+    e = experiment
+    return MPC(e.ddp, e.scenario.cost, e.scenario.mpc, Reference(e.scenario.reference, 8))
+
+
+def test_startup_plan_is_converged_and_feasible(mpc, experiment):
+    info = mpc.start(0.0, experiment.x0)
+    plan = mpc.active
+    assert info.iterations > 2 and not info.failed
+    assert np.all(np.abs(plan.U) <= mpc.ddp.model.u_max + 1e-12)
+    assert np.array_equal(plan.X[0], experiment.x0)
+    # the plan is a rollout of its own controls through the planner's model
+    assert np.allclose(mpc.ddp.model.rollout(experiment.x0, plan.U), plan.X, atol=1e-12)
+
+
+def test_policy_is_feedforward_plus_feedback_about_interpolated_plan(mpc, experiment):
+    mpc.start(0.0, experiment.x0)
+    p, dt = mpc.active, mpc.dt
+    x = p.X[1] + 0.01
+    assert np.allclose(mpc.control(dt, x), np.clip(p.U[1] + p.K[1] @ (x - p.X[1]), -mpc._u_max, mpc._u_max))
+    halfway = 0.5 * (p.X[1] + p.X[2])
+    expected = np.clip(p.U[1] + p.K[1] @ (x - halfway), -mpc._u_max, mpc._u_max)
+    assert np.allclose(mpc.control(1.5 * dt, x), expected)
+
+
+def test_warm_start_is_the_previous_plan_shifted(mpc, experiment):
+    mpc.start(0.0, experiment.x0)
+    previous = mpc.active.U.copy()
+    U0 = np.zeros_like(previous)
+    mpc._shifted_controls(2 * mpc.dt, U0)
+    assert np.array_equal(U0[:-2], previous[2:])
+    assert np.array_equal(U0[-2:], [previous[-1], previous[-1]])
+
+
+def test_fixed_latency_delays_the_new_plan(experiment):
+    e = experiment
+    settings = dataclasses.replace(e.scenario.mpc, latency="fixed", latency_s=0.003)
+    mpc = MPC(e.ddp, e.scenario.cost, settings, Reference(e.scenario.reference, 8))
+    mpc.start(0.0, e.x0)
+    old = mpc.active
+    x = old.X[1]
+    mpc.update(0.005, x)
+    assert mpc.active is old  # computed, not yet in force
+    mpc.control(0.007, x)
+    assert mpc.active is old
+    mpc.control(0.008, x)
+    assert mpc.active is not old and mpc.active.t0 == 0.005
+
+
+def test_a_failed_update_keeps_the_previous_plan_and_is_counted(mpc, experiment, monkeypatch):
+    mpc.start(0.0, experiment.x0)
+    before = mpc.active
+    ddp = mpc.ddp
+    nan_plan = DDPResult(np.full((ddp.N + 1, 8), np.nan), np.zeros((ddp.N, 2)), np.zeros((ddp.N, 2, 8)),
+                         np.nan, False, "initial_rollout_diverged", 0)
+    monkeypatch.setattr(ddp, "solve", lambda *a, **k: nan_plan)
+    info = mpc.update(0.005, before.X[1])
+    assert info.failed and mpc.failed_updates == 1
+    assert mpc.active is before
+    assert np.all(np.isfinite(mpc.control(0.006, before.X[1])))
+
+
+def test_the_loop_keeps_going_through_failed_updates(experiment, monkeypatch):
+    """Every other update fails: the run still completes with finite controls and counts them."""
+    scenario = load_scenario("hop_in_place", plant="model", duration=0.2)
+    e = build(scenario)
+    real_solve, calls = e.ddp.solve, []
+
+    def flaky(*args, **kwargs):
+        calls.append(1)
+        update = len(calls) - 2  # the first two calls are the start-up solves
+        if update > 0 and update % 2 == 0:
+            return DDPResult(np.zeros((51, 8)), np.zeros((50, 2)), np.zeros((50, 2, 8)), 0.0, False,
+                             "initial_rollout_diverged", 0)
+        return real_solve(*args, **kwargs)
+
+    monkeypatch.setattr(e.ddp, "solve", flaky)
+    trace = run_experiment(scenario, experiment=e)
+    assert trace.n_plant == 200 and trace.n_mpc == 40
+    assert np.all(np.isfinite(trace.u))
+    assert list(np.flatnonzero(trace.failed)) == list(range(2, 40, 2))
+
+
+def test_references():
+    const = Reference(ReferenceSettings(kind="constant", target=(0, 0.6, 0, 0.3, 0, 0, 0, 0)), 8)
+    out = np.zeros((3, 8))
+    assert np.array_equal(const.horizon(1.0, 2, 0.005, out), np.tile(const.target, (3, 1)))
+
+    step = Reference(ReferenceSettings(kind="step", target=(1.0,) * 8, initial=(0.0,) * 8, step_time=0.01), 8)
+    assert np.array_equal(step.horizon(0.0, 2, 0.005, out)[:, 0], [0, 0, 1])
+
+    moving = Reference(ReferenceSettings(kind="velocity", target=(0, 0.3, 0, 0.3, 0, 0, 0, 0),
+                                         velocity=(0.5, 0, 0, 0)), 8)
+    X = moving.horizon(2.0, 2, 0.005, out)
+    assert np.allclose(X[:, 0], [1.0, 1.0025, 1.005]) and np.allclose(X[:, 4], 0.5)
+    static = moving.horizon(2.0, 2, 0.005, out.copy(), static=True)
+    assert np.allclose(static[:, 0], 1.0) and np.allclose(static[:, 4], 0.0)
+
+
+def test_mpc_settings_defaults_follow_the_paper():
+    s = MPCSettings()
+    assert (s.horizon, s.rate_hz, s.max_iter_per_update, s.latency) == (50, 200.0, 2, "none")
