@@ -19,7 +19,6 @@ import numpy as np
 from controller.trace import Trace
 
 HEADLESS_BACKENDS = ("egl", "osmesa")
-CAMERA = "track"
 
 _PROBE = """
 import mujoco
@@ -116,6 +115,20 @@ def _default_plant(robot: str):
     return MujocoPlant(robot, PlantSettings(), seed=0)
 
 
+# A side view of the x-z plane (looking along +y, +x to the right), held at a
+# fixed height so that a hop is seen as a hop: (look-at height, distance) per robot.
+SIDE_VIEW = {"hopper": (0.32, 1.0), "cartpole": (1.0, 2.0)}
+
+
+def _side_camera(mujoco, robot: str):
+    height, distance = SIDE_VIEW.get(robot, (0.5, 2.0))
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+    camera.lookat[:] = (0.0, 0.0, height)
+    camera.distance, camera.azimuth, camera.elevation = distance, 90.0, -4.0
+    return camera
+
+
 def render_frames(trace: Trace, robot: str, fps: float = 30, width: int = 480, height: int = 360,
                   plant=None):
     """Yield RGB frames (height, width, 3 uint8) of the logged motion.
@@ -132,11 +145,12 @@ def render_frames(trace: Trace, robot: str, fps: float = 30, width: int = 480, h
     # The offscreen framebuffer bounds the image size; grow it rather than refuse.
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
     model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-    camera = CAMERA if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA) >= 0 else -1
+    camera = _side_camera(mujoco, robot)
     renderer = mujoco.Renderer(model, height, width)
     try:
         for i in frame_indices(trace.t, fps):
             plant.set_state(trace.x[i])
+            camera.lookat[0] = trace.x[i, 0]  # follow the base (cart) along x only: heights stay readable
             renderer.update_scene(plant.data, camera=camera)
             # Shadows triple the cost of a frame under software GL (llvmpipe) and add little
             # to a side view of a planar robot.
