@@ -53,6 +53,13 @@ class Plan:
     K: np.ndarray
     impulses: np.ndarray
 
+    def __post_init__(self):
+        # The policy is affine in x on each plan step, u = a_k - frac b_k + K_k x
+        # with a_k = U_k - K_k X_k and b_k = K_k (X_k+1 - X_k): precomputed once
+        # per plan, so that the 1 kHz policy is three small numpy operations.
+        self.offset = self.U - np.einsum("kij,kj->ki", self.K, self.X[:-1])
+        self.slope = np.einsum("kij,kj->ki", self.K, np.diff(self.X, axis=0))
+
 
 @dataclass
 class UpdateInfo:
@@ -80,7 +87,6 @@ class MPC:
         self.failed_updates = 0
         self._X_ref = np.zeros((self.N + 1, ddp.nx))
         self._U0 = np.zeros((self.N, ddp.nu))
-        self._u_min, self._u_max = ddp.model.u_min, ddp.model.u_max
         self.active: Plan | None = None
         self._pending: tuple[float, Plan] | None = None
 
@@ -149,13 +155,12 @@ class MPC:
 
     # ---------------------------------------------------------------- acting
     def control(self, t: float, x: np.ndarray) -> np.ndarray:
-        """The policy at plant time t: u = ubar_k + K_k (x - xbar(t)), inside the limits."""
+        """The policy at plant time t: u = ubar_k + K_k (x - xbar(t))."""
         if self._pending is not None and t >= self._pending[0] - 1e-12:
             self.active, self._pending = self._pending[1], None
         plan = self.active
         s = (t - plan.t0) / self.dt
         k = min(int(s + 1e-9), self.N - 1)
         frac = min(max(s - k, 0.0), 1.0)
-        x_k = plan.X[k]
-        u = plan.U[k] + plan.K[k] @ (x - x_k - frac * (plan.X[k + 1] - x_k))
-        return np.minimum(np.maximum(u, self._u_min), self._u_max)
+        # Not clipped here: the plant clips to its actuator limits and counts saturation.
+        return plan.offset[k] - frac * plan.slope[k] + plan.K[k] @ x

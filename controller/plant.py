@@ -20,7 +20,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -58,10 +58,12 @@ class PlantSettings:
     pushes: tuple[Push, ...] = field(default_factory=tuple)
 
 
-@dataclass(frozen=True)
-class ContactReading:
+class ContactReading(NamedTuple):
     """Ground force on the foot over the last step (N; normal +z, tangential +x)
-    and the foot height now (m, the planner's phi: negative when penetrating)."""
+    and the foot height now (m, the planner's phi: negative when penetrating).
+
+    A NamedTuple rather than a frozen dataclass: it is made 1000 times a
+    simulated second, and a tuple is several times cheaper to build."""
 
     normal: float
     tangential: float
@@ -312,6 +314,12 @@ class MujocoPlant(_PlantBase):
         self._apply_perturbations(spec)
         self._check_kinematics()
         self._force6 = np.zeros(6)
+        # Views into MjData (they alias its memory): attribute lookups through
+        # the bindings cost about a microsecond each, at 1 kHz in the hot loop.
+        d = self.data
+        self._qpos, self._qvel, self._qacc, self._ctrl = d.qpos, d.qvel, d.qacc, d.ctrl
+        self._plain_ctrl = (np.array_equal(self._actuator_ids, np.arange(self.model.nu))
+                            and np.all(self._ctrl_scale == 1.0))
         self.reset()
 
     # ----------------------------------------------------------- load-time mapping
@@ -410,10 +418,9 @@ class MujocoPlant(_PlantBase):
         self._mj.mj_forward(self.model, self.data)
 
     def state(self) -> np.ndarray:
-        d = self.data
         if self._identity:  # qpos is already the planner's q (as in mjcf/*.xml): skip the gather
-            return np.concatenate((d.qpos, d.qvel))
-        return np.concatenate((self.signs * d.qpos[self.qpos_index], self.signs * d.qvel[self.dof_index]))
+            return np.concatenate((self._qpos, self._qvel))
+        return np.concatenate((self.signs * self._qpos[self.qpos_index], self.signs * self._qvel[self.dof_index]))
 
     def _reset_state(self, x0: np.ndarray) -> None:
         self._mj.mj_resetData(self.model, self.data)
@@ -421,7 +428,10 @@ class MujocoPlant(_PlantBase):
 
     def _advance(self, u: np.ndarray, push: np.ndarray | None) -> None:
         m, d = self.model, self.data
-        d.ctrl[self._actuator_ids] = u / self._ctrl_scale
+        if self._plain_ctrl:  # actuator i drives planner control i with gear 1 (mjcf/*.xml)
+            self._ctrl[:] = u
+        else:
+            self._ctrl[self._actuator_ids] = u / self._ctrl_scale
         if push is not None:  # an impulse delivered as a force over exactly one step
             d.xfrc_applied[self._base, [0, 2]] = push / self.dt
         self._mj.mj_step(m, d)
@@ -432,7 +442,7 @@ class MujocoPlant(_PlantBase):
     def _check_acceleration(self) -> None:
         """MuJoCo's own divergence test (its mjWARN_BADQACC: a NaN or |qacc| > 1e10), made here
         because autoreset is disabled in mjcf/*.xml: raise, never reset and go on."""
-        a = self.data.qacc
+        a = self._qacc
         if not a.dot(a) < MAX_VALUE ** 2:
             raise PlantError(f"step {self.steps}: MuJoCo acceleration diverged: qacc = {a.tolist()}, "
                              f"x = {self.state().tolist()}")
@@ -443,15 +453,23 @@ class MujocoPlant(_PlantBase):
         if self._foot_geom is None:
             return NO_FOOT
         m, d, foot = self.model, self.data, self._foot_geom
-        total = np.zeros(3)
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if c.efc_address < 0 or foot not in (c.geom1, c.geom2):
-                continue
-            self._mj.mj_contactForce(m, d, i, self._force6)
-            world = c.frame.reshape(3, 3).T @ self._force6[:3]  # frame rows: normal, tangents
-            total += world if c.geom2 == foot else -world  # the force acts on geom2 along +normal
-        return ContactReading(float(total[2]), float(total[0]), _foot_height(self.robot, self.state()))
+        normal = tangential = 0.0
+        n = d.ncon
+        if n:
+            # The contact list's fields are arrays over all contacts: read them once
+            # (one MjContact object per contact costs microseconds at 1 kHz).
+            con = d.contact
+            geom1, geom2, efc, frames = con.geom1, con.geom2, con.efc_address, con.frame
+            for i in range(n):
+                if efc[i] < 0 or foot not in (geom1[i], geom2[i]):
+                    continue
+                self._mj.mj_contactForce(m, d, i, self._force6)
+                f, axes = self._force6, frames[i]  # frame rows: normal, tangent 1, tangent 2
+                sign = 1.0 if geom2[i] == foot else -1.0  # the force acts on geom2 along +normal
+                normal += sign * (f[0] * axes[2] + f[1] * axes[5] + f[2] * axes[8])
+                tangential += sign * (f[0] * axes[0] + f[1] * axes[3] + f[2] * axes[6])
+        q = self._qpos if self._identity else self.state()
+        return ContactReading(float(normal), float(tangential), _foot_height(self.robot, q))
 
 
 # ---------------------------------------------------------------------- the twin

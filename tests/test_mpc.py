@@ -37,10 +37,9 @@ def test_policy_is_feedforward_plus_feedback_about_interpolated_plan(mpc, experi
     mpc.start(0.0, experiment.x0)
     p, dt = mpc.active, mpc.dt
     x = p.X[1] + 0.01
-    assert np.allclose(mpc.control(dt, x), np.clip(p.U[1] + p.K[1] @ (x - p.X[1]), -mpc._u_max, mpc._u_max))
+    assert np.allclose(mpc.control(dt, x), p.U[1] + p.K[1] @ (x - p.X[1]))
     halfway = 0.5 * (p.X[1] + p.X[2])
-    expected = np.clip(p.U[1] + p.K[1] @ (x - halfway), -mpc._u_max, mpc._u_max)
-    assert np.allclose(mpc.control(1.5 * dt, x), expected)
+    assert np.allclose(mpc.control(1.5 * dt, x), p.U[1] + p.K[1] @ (x - halfway))
 
 
 def test_warm_start_is_the_previous_plan_shifted(mpc, experiment):
