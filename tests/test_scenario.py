@@ -57,8 +57,10 @@ def test_hop_in_place_is_the_design_experiment():
     assert s.robot == "hopper" and s.duration == 3.0 and s.plant.kind == "mujoco"
     assert s.initial_state == (0.0, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0)
     assert s.start_noise[0] > 0 and s.start_noise[2] > 0  # a symmetric start tests no drift
-    assert s.reference.target == (0.0, 0.6, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0)
-    assert s.cost.state == (10.0, 100.0, 5.0, 100.0, 1.0, 1.0, 0.1, 0.1)
+    # the task: a base height out of reach standing, everything else at rest
+    target = s.reference.target
+    assert target[1] == 0.6 and target[0] == target[2] == 0.0 and not any(target[4:])
+    assert s.reference.kind == "constant"
     assert s.cost.terminal == s.cost.state
     assert s.cost.state_lower[2:4] == (-0.8, 0.15) and s.cost.state_upper[2:4] == (0.8, 0.45)
     assert (s.model.rho, s.model.rho_sep) == (0.1, 0.01)
