@@ -9,6 +9,7 @@ import io
 import json
 import subprocess
 import sys
+import time
 import types
 from pathlib import Path
 
@@ -377,3 +378,27 @@ def test_run_then_replay_report_the_same_summary(tmp_path):
     result = ciddp("replay", str(log), "--json", str(replayed))
     assert result.returncode == 0, result.stderr
     assert json.loads(ran.read_text()) == json.loads(replayed.read_text())
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_a_real_run_keeps_the_log_and_exits_130(tmp_path):
+    """SIGINT mid-run: the summary of what ran, exit 130, and a log that replays to the same summary."""
+    import signal
+
+    log, ran, replayed = tmp_path / "run.rrd", tmp_path / "run.json", tmp_path / "replay.json"
+    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "run", "hop_in_place", "--duration", "60",
+                             "--out", str(log), "--json", str(ran)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT)
+    deadline = time.monotonic() + 120
+    while not (log.exists() and log.stat().st_size > 200_000):  # a few flushes are on disk
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    summary = json.loads(ran.read_text())
+    assert summary["interrupted"] is True and 0 < summary["duration_s"] < 60
+    result = ciddp("replay", str(log), "--json", str(replayed))
+    assert result.returncode == 0, result.stderr
+    assert json.loads(replayed.read_text()) == summary
