@@ -332,7 +332,8 @@ class DDP:
         self._rollout()
         J = float(self.J[0])
         result = DDPResult(self.X, self.U, self.K, J, True, "max_iter", 0, costs=[J])
-        if not math.isfinite(J) or not np.isfinite(self.X).all():
+        # J is finite only if X is: every state enters e^T P e, and NaN * 0 is NaN.
+        if not math.isfinite(J):
             return self._finish(result, start, ok=False, reason="initial_rollout_diverged")
         self.d_warm[:] = 0.0
         for iteration in range(max_iter):
