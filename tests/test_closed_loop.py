@@ -98,3 +98,18 @@ def test_same_seed_same_summary():
     b = run("hop_in_place", duration=0.6)[2]
     wall_clock = {"solve_ms", "real_time_factor"}
     assert {k: v for k, v in a.items() if k not in wall_clock} == {k: v for k, v in b.items() if k not in wall_clock}
+
+
+@pytest.mark.parametrize("perturbation", [
+    "plant.mass_scale=1.2",                            # a 20 % heavier base than the planner's table
+    "plant.friction=0.4",                              # half the friction
+    "plant.latency_steps=2",                           # controls applied 2 ms late
+    "plant.pushes=[{time=1.0, impulse=[0.5, 0.0]}]",   # a 0.5 N s shove sideways mid-run
+    "plant.actuator_noise=[0.5, 5.0]",                 # +-0.5 N m, +-5 N on every step
+])
+def test_hop_in_place_survives_a_plant_that_is_not_its_model(perturbation):
+    _, _, s = run("hop_in_place", perturbation)
+    assert s["hops"] >= 5
+    assert max(f["start_s"] for f in s["flights"]) > 2.5
+    assert min(f["apex_m"] for f in s["flights"]) >= 0.4
+    assert abs(s["x_drift_m"]) < 0.05
