@@ -1,0 +1,184 @@
+"""The unrolled projected-Newton box QP against the enumeration reference."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from planner import boxqp
+from planner.ddp import DDPSettings
+
+ITERATIONS = DDPSettings().boxqp_iterations
+
+
+def qp_function(n: int, iterations: int = ITERATIONS) -> ca.Function:
+    H, g = ca.SX.sym("H", n, n), ca.SX.sym("g", n)
+    lo, hi, x0 = ca.SX.sym("lo", n), ca.SX.sym("hi", n), ca.SX.sym("x0", n)
+    x, free, pd, L = boxqp.solve_sx(H, g, lo, hi, x0, iterations)
+    B = ca.SX.sym("B", n, 3)
+    K = -boxqp.cholesky_solve(L, ca.diag(free) @ B)  # the DDP's feedback gains
+    return ca.Function("qp", [H, g, lo, hi, x0, B], [x, free, pd, K])
+
+
+@pytest.fixture(scope="module")
+def qp2():
+    return qp_function(2)
+
+
+def objective(H, g, x):
+    return 0.5 * x @ H @ x + g @ x
+
+
+def random_problems(rng, count, n):
+    """Random convex box QPs, a third of them ill-conditioned (cond up to 1e8)."""
+    problems = []
+    for i in range(count):
+        Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+        if i % 3 == 0:
+            eig = 10.0 ** rng.uniform(-4, 4, n)
+        else:
+            eig = 10.0 ** rng.uniform(-1, 1, n)
+        H = Q @ np.diag(eig) @ Q.T
+        H = 0.5 * (H + H.T)
+        g = rng.normal(size=n) * 10.0 ** rng.uniform(-2, 2)
+        # DDP's boxes: lo = u_min - u <= 0 <= hi = u_max - u; some not containing 0 too
+        lo = -rng.uniform(0, 3, n)
+        hi = rng.uniform(0, 3, n)
+        if i % 5 == 0:
+            shift = rng.normal(size=n) * 2
+            lo, hi = lo + shift, hi + shift
+        x0 = lo + rng.uniform(0, 1, n) * (hi - lo)  # a feasible warm start
+        if i % 7 == 0:
+            x0 = np.where(rng.uniform(size=n) < 0.5, lo, hi)  # warm start on a vertex
+        problems.append((H, g, lo, hi, x0))
+    return problems
+
+
+def solve_many(f, problems):
+    n = len(problems[0][1])
+    cols = [np.column_stack([p[j].reshape(-1, order="F") for p in problems]) for j in range(5)]
+    H = np.hstack([p[0] for p in problems])
+    B = np.zeros((n, 3 * len(problems)))
+    out = f.map(len(problems))(H, cols[1], cols[2], cols[3], cols[4], B)
+    x, free, pd = (np.asarray(o) for o in out[:3])
+    return x.T, free.T, pd.ravel()
+
+
+@pytest.mark.parametrize("iterations", [ITERATIONS, 3])
+def test_2d_matches_enumeration_on_thousands_of_problems(qp2, iterations):
+    """The DDP's default number of unrolled iterations, and 3 (enough, and cheaper)."""
+    rng = np.random.default_rng(2014)
+    problems = random_problems(rng, 3000, 2)
+    X, FREE, PD = solve_many(qp2 if iterations == ITERATIONS else qp_function(2, iterations), problems)
+    worst, active = 0.0, {0: 0, 1: 0, 2: 0}
+    for (H, g, lo, hi, _), x, free, pd in zip(problems, X, FREE, PD):
+        assert np.all(x >= lo) and np.all(x <= hi)  # always feasible, exactly
+        x_ref = boxqp.solve_by_enumeration(H, g, lo, hi)
+        f, f_ref = objective(H, g, x), objective(H, g, x_ref)
+        gap = (f - f_ref) / max(1.0, abs(f_ref))
+        worst = max(worst, gap)
+        assert gap < 1e-9, (H, g, lo, hi, x, x_ref)
+        assert pd == 1
+        active[int(2 - free.sum())] += 1
+    print(f"{iterations} iterations, 3000 2-D QPs: worst relative objective gap {worst:.1e}; solutions with 0/1/2 clamped: {active}")
+    assert min(active.values()) > 100  # every kind of active set is exercised
+
+
+def test_free_mask_semantics(qp2):
+    """free[i] = 0 exactly when x_i sits on a bound and the gradient pushes outwards."""
+    rng = np.random.default_rng(5)
+    problems = random_problems(rng, 500, 2)
+    X, FREE, _ = solve_many(qp2, problems)
+    for (H, g, lo, hi, _), x, free in zip(problems, X, FREE):
+        grad = g + H @ x
+        clamped = ((x <= lo + boxqp.BOUND_TOLERANCE) & (grad > 0)) | ((x >= hi - boxqp.BOUND_TOLERANCE) & (grad < 0))
+        np.testing.assert_array_equal(free, (~clamped).astype(float))
+        # KKT: the free gradient vanishes (up to conditioning)
+        scale = np.abs(g).max() + np.abs(H).max() * np.abs(x).max()
+        assert np.all(np.abs(grad[free == 1]) <= 1e-7 * scale)
+
+
+def test_feedback_gains_zero_clamped_rows(qp2):
+    """K = -H_ff^-1 B_f on the free rows, 0 on the clamped ones (Tassa's rule)."""
+    rng = np.random.default_rng(11)
+    counts = {0: 0, 1: 0, 2: 0}
+    for H, g, lo, hi, x0 in random_problems(rng, 300, 2):
+        B = rng.normal(size=(2, 3))
+        _, free, _, K = (np.asarray(a) for a in qp2(H, g, lo, hi, x0, B))
+        f = free.ravel() == 1
+        K_ref = np.zeros((2, 3))
+        if f.any():
+            K_ref[f] = -np.linalg.solve(H[np.ix_(f, f)], B[f])
+        np.testing.assert_allclose(K, K_ref, rtol=1e-8, atol=1e-10 * max(1, np.abs(K_ref).max()))
+        assert np.all(K[~f] == 0)
+        counts[int(f.sum())] += 1
+    assert min(counts.values()) > 10
+
+
+def test_warm_start_does_not_change_the_answer(qp2):
+    rng = np.random.default_rng(8)
+    for H, g, lo, hi, _ in random_problems(rng, 200, 2):
+        answers = [np.asarray(qp2(H, g, lo, hi, lo + t * (hi - lo), np.zeros((2, 3)))[0]).ravel()
+                   for t in (0.0, 0.3, 1.0)]
+        values = [objective(H, g, a) for a in answers]
+        assert max(values) - min(values) <= 1e-9 * max(1, abs(min(values)))
+    # an infeasible warm start is projected first
+    H, g = np.eye(2), np.array([1.0, -1.0])
+    x = np.asarray(qp2(H, g, -np.ones(2) * 0.5, np.ones(2) * 0.5, np.array([5.0, -5.0]), np.zeros((2, 3)))[0]).ravel()
+    np.testing.assert_allclose(x, [-0.5, 0.5])
+
+
+def test_indefinite_hessian_reports_not_positive_definite(qp2):
+    rng = np.random.default_rng(4)
+    big = np.full(2, 1e3)
+    # a stationary start of an indefinite (and of a negative definite) H
+    for H in (np.array([[-1.0, 0.0], [0.0, 1.0]]), np.array([[1.0, 2.0], [2.0, 1.0]]), -np.eye(2)):
+        _, free, pd, _ = (np.asarray(a) for a in qp2(H, np.zeros(2), -big, big, np.zeros(2), np.zeros((2, 3))))
+        assert pd.item() == 0.0 and free.ravel().tolist() == [1, 1]
+    # random indefinite H: pd says whether H on the final free set is positive definite
+    seen = {0: 0, 1: 0}
+    for _ in range(300):
+        Q, _ = np.linalg.qr(rng.normal(size=(2, 2)))
+        H = Q @ np.diag([-rng.uniform(0.1, 10), rng.uniform(0.1, 10)]) @ Q.T
+        g, lo, hi = rng.normal(size=2), -rng.uniform(0.1, 2, 2), rng.uniform(0.1, 2, 2)
+        x, free, pd, _ = (np.asarray(a) for a in qp2(H, g, lo, hi, np.zeros(2), np.zeros((2, 3))))
+        x, f = x.ravel(), free.ravel() == 1
+        assert np.all(x >= lo) and np.all(x <= hi)
+        sub_pd = (not f.any()) or np.linalg.eigvalsh(H[np.ix_(f, f)]).min() > boxqp.PD_FLOOR
+        assert pd.item() == float(sub_pd)
+        seen[int(pd.item())] += 1
+    # (from x0 = 0 with a random g the iterates leave the saddle for a face
+    # or a vertex, where H on the free set is positive definite: pd = 1)
+    print(f"random indefinite H: pd = 0 in {seen[0]}, pd = 1 in {seen[1]} of 300")
+    assert seen[1] > 0
+
+
+def test_1d_problems():
+    f = qp_function(1)
+    rng = np.random.default_rng(1)
+    for i in range(2000):
+        h = 10.0 ** rng.uniform(-4, 4)
+        g = rng.normal() * 10.0 ** rng.uniform(-2, 2)
+        lo, hi = -rng.uniform(0, 3), rng.uniform(0, 3)
+        x0 = lo + rng.uniform() * (hi - lo)
+        x, free, pd, K = (float(np.asarray(a).ravel()[0]) for a in f(h, g, lo, hi, x0, np.ones((1, 3))))
+        expected = min(max(-g / h, lo), hi)
+        assert lo <= x <= hi
+        assert x == pytest.approx(expected, rel=1e-12, abs=1e-14)
+        assert objective(np.array([[h]]), np.array([g]), np.array([x])) - \
+            objective(np.array([[h]]), np.array([g]), np.array([expected])) <= 1e-12 * max(1, abs(g * expected))
+        at_bound = -g / h <= lo or -g / h >= hi
+        assert free == (0.0 if at_bound else 1.0)
+        assert K == (0.0 if at_bound else pytest.approx(-1 / h))
+        assert pd == 1.0
+    # a non-convex 1-D problem: pd = 0 when the coordinate stays free
+    x, free, pd, _ = (float(np.asarray(a).ravel()[0]) for a in f(-1.0, 0.0, -1.0, 1.0, 0.0, np.ones((1, 3))))
+    assert pd == 0.0 and free == 1.0
+
+
+def test_enumeration_reference_itself():
+    """The reference is right where the answer is known by hand."""
+    H, g = np.diag([2.0, 1.0]), np.array([-4.0, 1.0])
+    np.testing.assert_allclose(boxqp.solve_by_enumeration(H, g, [-1, -1], [1, 1]), [1.0, -1.0])
+    np.testing.assert_allclose(boxqp.solve_by_enumeration(H, g, [-5, -5], [5, 5]), [2.0, -1.0])
