@@ -137,7 +137,8 @@ class MPC:
         return self._pending[1] if self._pending is not None else self.active
 
     def _accept(self, t: float, result, iterations: int, seconds: float) -> UpdateInfo:
-        failed = (not result.ok) or not any(a > 0 for a in result.alphas)
+        # Failed: no finite trajectory, or not one step accepted (no descent) short of convergence.
+        failed = (not result.ok) or (result.stop_reason != "converged" and not any(a > 0 for a in result.alphas))
         if failed:
             self.failed_updates += 1
         plan = Plan(t, result.X, result.U, result.K, self.ddp.predicted_impulses())

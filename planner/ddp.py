@@ -48,8 +48,8 @@ class DDPSettings:
     reg_min: float = 1e-6            # Tassa's schedule: mu below this is set to 0
     reg_max: float = 1e10            # stop with "regularization_max" above this
     reg_factor: float = 1.6          # Tassa's dmu step
-    boxqp_iterations: int = 4        # projected-Newton iterations of the box QP (unrolled; 4 solve
-                                     # 3000 random 2-D QPs exactly, see tests/test_boxqp.py)
+    boxqp_iterations: int = 3        # projected-Newton iterations of the box QP (unrolled; 3 solve
+                                     # random 2-D QPs exactly, see tests/test_boxqp.py)
 
 
 @dataclass
@@ -59,7 +59,7 @@ class DDPResult:
     X: np.ndarray            # [N+1, nx] state trajectory
     U: np.ndarray            # [N, nu] controls
     K: np.ndarray            # [N, nu, nx] feedback gains (clamped rows zero)
-    cost: float              # J(X, U)
+    cost: float              # J(X, U); +inf when no finite trajectory exists (ok = False)
     ok: bool                 # False only when no finite trajectory could be produced
     stop_reason: str         # converged | max_iter | regularization_max | no_descent | initial_rollout_diverged
     iterations: int
@@ -342,6 +342,11 @@ class DDP:
             self._linearize()
             if not self._backward_pass():
                 return self._finish(result, start, reason="regularization_max")
+            if -(self.dV[0] + self.dV[1]) < s.tolerance * max(abs(J), 1e-12):
+                # The quadratic model predicts nothing left to gain even at alpha = 1:
+                # converged (Armijo's strict test could no longer pass, and raising
+                # mu until it gives up would call a solved problem "no descent").
+                return self._finish(result, start, reason="converged")
             accepted = self._line_search_step(J, result)
             if accepted is None:
                 result.alphas.append(0.0)
@@ -414,7 +419,7 @@ class DDP:
             self.X[:] = self.x0
             self.K[:] = 0.0
         result.X, result.U, result.K = self.X.copy(), self.U.copy(), self.K.copy()
-        result.cost = result.costs[-1]
+        result.cost = result.costs[-1] if ok else math.inf  # no finite trajectory: no finite cost
         result.ok, result.stop_reason = ok, reason
         result.solve_s = time.perf_counter() - start
         if reason in ("no_descent", "regularization_max", "initial_rollout_diverged"):

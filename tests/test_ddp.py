@@ -285,7 +285,9 @@ def test_cartpole_limits_and_monotone_cost(swing_up, cartpole_ddp):
     assert np.mean(np.abs(swing_up.U) >= 30 - 1e-9) > 0  # the limit is active somewhere
     # the rollout of the returned controls is the returned trajectory
     X, J = ddp.cost_of(np.zeros(4), swing_up.U, cartpole_ddp[2], cartpole_ddp[1])
-    np.testing.assert_allclose(X, swing_up.X, rtol=0, atol=1e-12)
+    # Two compiled code paths (the batched line search, the plain rollout): the same
+    # arithmetic up to the compiler's contraction of multiply-adds, over 200 steps.
+    np.testing.assert_allclose(X, swing_up.X, rtol=0, atol=1e-9)
     assert J == pytest.approx(swing_up.cost, rel=1e-12)
 
 
