@@ -52,19 +52,9 @@ class CartPoleModel(Model):
         system = rigid_body_system(params)
         super().__init__("cartpole", system, u_min=-params.u_max, u_max=params.u_max, **settings)
         self.params = params
-        self._mass_matrix = ca.Function("mass_matrix", [system.q], [system.mass_matrix])
-        self._bias = ca.Function("bias", [system.q, system.qd], [system.bias])
 
-    def with_settings(self, **changes) -> "CartPoleModel":
-        settings = dict(dt=self.dt, rho=self.rho, rho_sep=self.rho_sep, integrator=self.integrator)
-        settings.update(changes)
+    def _rebuilt(self, settings: dict) -> "CartPoleModel":
         return CartPoleModel(self.params, **settings)
-
-    def mass_matrix(self, q) -> np.ndarray:
-        return np.asarray(self._mass_matrix(np.asarray(q, float)))
-
-    def bias(self, q, qd) -> np.ndarray:
-        return np.asarray(self._bias(np.asarray(q, float), np.asarray(qd, float))).ravel()
 
     def energy(self, x) -> float:
         q, qd = np.asarray(x[:NQ], float), np.asarray(x[NQ:], float)

@@ -87,26 +87,14 @@ class HopperModel(Model):
         system = rigid_body_system(params)
         super().__init__("hopper", system, u_min=-params.u_max, u_max=params.u_max, **settings)
         self.params = params
-        q, qd = system.q, system.qd
+        q = system.q
         foot_z, foot_x = system.contact.jacobian[0, :], system.contact.jacobian[1, :]
         foot = ca.vertcat(q[0] + q[3] * ca.sin(q[2]), q[1] - q[3] * ca.cos(q[2]))
-        self._mass_matrix = ca.Function("mass_matrix", [q], [system.mass_matrix])
-        self._bias = ca.Function("bias", [q, qd], [system.bias])
         self._foot = ca.Function("foot", [q], [foot])
         self._foot_jac = ca.Function("foot_jacobian", [q], [ca.densify(ca.vertcat(foot_x, foot_z))])
 
-    def with_settings(self, **changes) -> "HopperModel":
-        settings = dict(dt=self.dt, rho=self.rho, rho_sep=self.rho_sep, integrator=self.integrator)
-        settings.update(changes)
+    def _rebuilt(self, settings: dict) -> "HopperModel":
         return HopperModel(self.params, **settings)
-
-    def mass_matrix(self, q) -> np.ndarray:
-        """M(q), 4x4."""
-        return np.asarray(self._mass_matrix(np.asarray(q, float)))
-
-    def bias(self, q, qd) -> np.ndarray:
-        """c(q, qd): Coriolis, centrifugal and gravity generalised forces, (4,)."""
-        return np.asarray(self._bias(np.asarray(q, float), np.asarray(qd, float))).ravel()
 
     def foot_position(self, q) -> np.ndarray:
         """Foot point (x, z) in the world, (2,)."""

@@ -128,6 +128,7 @@ class Model:
         self.has_contact = system.contact is not None
         self._build()
         self._fast_step = None
+        self._mass_matrix_function = self._bias_function = None
         self._per_horizon: dict[int, tuple[ca.Function, ca.Function]] = {}
 
     # ------------------------------------------------------------------ symbolic
@@ -240,7 +241,24 @@ class Model:
         """A copy of this model with other dt / rho / rho_sep / integrator."""
         settings = dict(dt=self.dt, rho=self.rho, rho_sep=self.rho_sep, integrator=self.integrator)
         settings.update(changes)
+        return self._rebuilt(settings)
+
+    def _rebuilt(self, settings: dict) -> "Model":
+        # A robot subclass rebuilds from its parameter table instead.
         return Model(self.name, self.system, u_min=self.u_min, u_max=self.u_max, **settings)
+
+    def mass_matrix(self, q) -> np.ndarray:
+        """M(q), nq x nq."""
+        if self._mass_matrix_function is None:
+            self._mass_matrix_function = ca.Function("mass_matrix", [self.system.q], [self.system.mass_matrix])
+        return np.asarray(self._mass_matrix_function(np.asarray(q, float)))
+
+    def bias(self, q, qd) -> np.ndarray:
+        """c(q, qd): Coriolis, centrifugal and gravity generalised forces, (nq,)."""
+        if self._bias_function is None:
+            s = self.system
+            self._bias_function = ca.Function("bias", [s.q, s.qd], [s.bias])
+        return np.asarray(self._bias_function(np.asarray(q, float), np.asarray(qd, float))).ravel()
 
 
 @dataclass(frozen=True)
