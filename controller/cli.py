@@ -227,8 +227,12 @@ def _call_with_quick(function, quick: bool):
 def cmd_bench(args) -> int:
     from planner import bench
     from controller.experiment import bench_closed_loop
-    result = {"planner": bench.run(quick=args.quick),
-              "closed_loop": _call_with_quick(bench_closed_loop, args.quick)}
+    # The planner's figures at the top level, plus the closed loop's headline
+    # numbers (mpc_update_ms, closed_loop_rtf) beside them, and its details.
+    result = bench.run(quick=args.quick)
+    closed_loop = _call_with_quick(bench_closed_loop, args.quick)
+    result.update({key: closed_loop[key] for key in ("mpc_update_ms", "closed_loop_rtf") if key in closed_loop})
+    result["closed_loop"] = closed_loop
     print(json.dumps(_finite_or_none(result), indent=2))
     return 0
 

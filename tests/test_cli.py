@@ -318,7 +318,8 @@ def test_bench_prints_one_json_object(fake_experiment, monkeypatch, capsys):
     monkeypatch.setattr(planner, "bench", bench, raising=False)
     assert cli.main(["bench", "--quick"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert result == {"planner": {"iteration_us": 50.0, "quick": True}, "closed_loop": {"closed_loop_rtf": 12.5}}
+    assert result == {"iteration_us": 50.0, "quick": True, "closed_loop_rtf": 12.5,
+                      "closed_loop": {"closed_loop_rtf": 12.5}}
 
 
 # ----------------------------------------------------------------------------- progress
