@@ -27,6 +27,7 @@ SATURATION_TOL = 1e-9         # a control this close to its limit is saturated
 UPRIGHT_ANGLE_RAD = 0.1       # cart-pole: |theta - pi| below this ...
 UPRIGHT_X_M = 0.1             # ... and |x| below this is upright
 UPRIGHT_HOLD_S = 1.0          # an upright interval this long counts as "up"
+LAST_WINDOW_S = 2.0           # the mean x velocity is taken over the run's last 2 s
 _EPS_S = 1e-9                 # k * dt compared with a threshold in seconds
 
 
@@ -106,6 +107,17 @@ def _real_time_factor(trace: Trace) -> float | None:
     return float(trace.mpc_t[-1] / trace.wall_s[-1])
 
 
+def _mean_x_velocity(trace: Trace, window_s: float) -> float | None:
+    """Mean base (cart) x velocity over the last window_s of the run: displacement / time."""
+    if trace.n_plant < 2:
+        return None
+    t, x = trace.t, trace.x[:, 0]
+    first = int(np.searchsorted(t, t[-1] - window_s - _EPS_S))
+    if t[-1] <= t[first]:
+        return None
+    return float((x[-1] - x[first]) / (t[-1] - t[first]))
+
+
 def _hopper_part(trace: Trace, duration: float) -> dict:
     found = flights(trace)
     flight_time = float(sum(f["duration_s"] for f in found))
@@ -126,6 +138,8 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
         "max_penetration_m": None, "upright_at_s": None, "upright_held_s": None,
         "tracking_rms": _tracking_rms(trace, spec.nq),
         "x_drift_m": float(trace.x[-1, 0] - trace.x[0, 0]) if trace.n_plant else None,
+        "x_final_m": float(trace.x[-1, 0]) if trace.n_plant else None,
+        "x_velocity_last_2s_mps": _mean_x_velocity(trace, LAST_WINDOW_S),
         "saturation_fraction": _saturation_fraction(trace, spec.u_max),
         "solve_ms": _solve_ms(trace),
         "real_time_factor": _real_time_factor(trace),
@@ -181,7 +195,8 @@ def format_summary(summary: dict) -> str:
                   f"p50 {solve['p50']:.2f}   p95 {solve['p95']:.2f}   max {solve['max']:.2f}")
     lines += [
         f"  tracking rms      {_maybe(s['tracking_rms'], '.4f')} (||q - q_ref||)",
-        f"  x drift           {drift} m",
+        f"  x drift           {drift} m   (final x {_maybe(s['x_final_m'], '+.3f')} m, "
+        f"mean x velocity {_maybe(s['x_velocity_last_2s_mps'], '+.3f')} m/s over the last 2 s)",
         f"  saturation        {_maybe(saturation, '.1f')} % of plant steps",
         f"  solve ms          {solve_text}",
         f"  real-time factor  {_maybe(s['real_time_factor'], '.1f')}x",

@@ -231,3 +231,16 @@ def test_replay_from_a_log_gives_the_same_summary(hopping, tmp_path):
     assert scenario == HOPPER
     assert summarize(run.trace, scenario, interrupted=run.interrupted) == summary
     assert run.summary == summary
+
+
+def test_final_x_and_mean_velocity_over_the_last_two_seconds():
+    # 3 s at 10 ms: x = 0 for the first second, then 0.5 m/s; the last 2 s cover 1.0 .. 2.99
+    t = np.arange(300) * 0.01
+    x = standing(300)
+    x[:, 0] = np.where(t < 1.0, 0.0, 0.5 * (t - 1.0))
+    s = summarize(make_trace(x, 0.01), HOPPER)
+    assert s["x_final_m"] == pytest.approx(0.995)
+    assert s["x_velocity_last_2s_mps"] == pytest.approx(0.5)
+    shorter = summarize(make_trace(x[:150], 0.01), HOPPER)  # 1.5 s: the whole run is the window
+    assert shorter["x_velocity_last_2s_mps"] == pytest.approx((0.5 * 0.49) / 1.49)
+    assert "mean x velocity +0.500 m/s" in format_summary(s)
