@@ -234,13 +234,13 @@ def test_replay_from_a_log_gives_the_same_summary(hopping, tmp_path):
 
 
 def test_final_x_and_mean_velocity_over_the_last_two_seconds():
-    # 3 s at 10 ms: x = 0 for the first second, then 0.5 m/s; the last 2 s cover 1.0 .. 2.99
+    # 3 s at 10 ms: x = 0 until 0.5 s, then 0.5 m/s; the last 2 s (0.99 .. 2.99) are all moving
     t = np.arange(300) * 0.01
     x = standing(300)
-    x[:, 0] = np.where(t < 1.0, 0.0, 0.5 * (t - 1.0))
+    x[:, 0] = np.where(t < 0.5, 0.0, 0.5 * (t - 0.5))
     s = summarize(make_trace(x, 0.01), HOPPER)
-    assert s["x_final_m"] == pytest.approx(0.995)
+    assert s["x_final_m"] == pytest.approx(1.245)
     assert s["x_velocity_last_2s_mps"] == pytest.approx(0.5)
     shorter = summarize(make_trace(x[:150], 0.01), HOPPER)  # 1.5 s: the whole run is the window
-    assert shorter["x_velocity_last_2s_mps"] == pytest.approx((0.5 * 0.49) / 1.49)
+    assert shorter["x_velocity_last_2s_mps"] == pytest.approx(0.5 * 0.99 / 1.49)
     assert "mean x velocity +0.500 m/s" in format_summary(s)
