@@ -18,6 +18,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, TextIO
@@ -280,7 +281,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
+    # A warning for the user (e.g. "running interpreted CasADi") reads as one line, no source.
+    return f"ciddp: warning: {message}\n"
+
+
 def main(argv: list[str] | None = None) -> int:
+    warnings.formatwarning = _one_line_warning
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as e:  # a usage error (already printed) or --help: an exit code, not an exception

@@ -36,7 +36,10 @@ def cache_dir() -> Path:
 
 
 def _compiler() -> str | None:
-    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    """$CC if it names a program that exists, else cc or gcc on the PATH; None if none."""
+    if os.environ.get("CC"):
+        return shutil.which(os.environ["CC"])
+    return shutil.which("cc") or shutil.which("gcc")
 
 
 def _warn_interpreted(reason: str) -> None:
@@ -69,7 +72,8 @@ def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str,
     if not so_path.exists():
         cc = _compiler()
         if cc is None:
-            _warn_interpreted("no C compiler found (set CC or install gcc)")
+            _warn_interpreted(f"no C compiler found ({'CC=' + os.environ['CC'] if os.environ.get('CC') else 'cc, gcc'}"
+                              f" not found; set CC or install gcc)")
             return {f.name(): f for f in functions}, {**info, "compiled": False}
         so_path.parent.mkdir(parents=True, exist_ok=True)
         start = time.perf_counter()
@@ -77,10 +81,14 @@ def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str,
             c_file = Path(tmp) / f"{tag}.c"
             c_file.write_text(source)
             tmp_so = Path(tmp) / "lib.so"
-            proc = subprocess.run([cc, *CFLAGS, str(c_file), "-o", str(tmp_so), "-lm"],
-                                  capture_output=True, text=True)
-            if proc.returncode != 0:
-                _warn_interpreted(f"{cc} failed: {proc.stderr.strip().splitlines()[-1:] }")
+            try:
+                proc = subprocess.run([cc, *CFLAGS, str(c_file), "-o", str(tmp_so), "-lm"],
+                                      capture_output=True, text=True)
+                failure = None if proc.returncode == 0 else (proc.stderr.strip().splitlines() or ["?"])[-1]
+            except OSError as err:
+                failure = str(err)
+            if failure is not None:
+                _warn_interpreted(f"{cc} failed: {failure}")
                 return {f.name(): f for f in functions}, {**info, "compiled": False}
             os.replace(tmp_so, so_path)  # atomic: a concurrent process sees all or nothing
         info["seconds"] = time.perf_counter() - start
