@@ -45,7 +45,7 @@ def _compiler() -> str | None:
 def _warn_interpreted(reason: str) -> None:
     global _warned_no_compiler
     if not _warned_no_compiler:
-        warnings.warn(f"ciddp: running interpreted CasADi (slower): {reason}", RuntimeWarning, stacklevel=3)
+        warnings.warn(f"running interpreted CasADi (slower): {reason}", RuntimeWarning, stacklevel=3)
         _warned_no_compiler = True
 
 
