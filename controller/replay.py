@@ -182,6 +182,14 @@ def _shade_flight(ax, run: RunLog) -> None:
                    zorder=0)
 
 
+def _titled(fig, bottom_axis, run: RunLog, what: str):
+    """Every figure ends the same way: time on the bottom axis, the run's name and what is shown."""
+    bottom_axis.set_xlabel("time (s)")
+    fig.suptitle(f"{run.header.get('name')}: {what}")
+    fig.tight_layout()
+    return fig
+
+
 def _plot_configuration(plt, run: RunLog):
     trace, names = run.trace, run.header["state_names"]
     nq = len(names) // 2
@@ -201,10 +209,7 @@ def _plot_configuration(plt, run: RunLog):
         ax.axhline(0.0, color="0.3", lw=0.8)
         ax.set_ylabel("foot z")
     axes[0].legend(loc="upper right", fontsize="small")
-    axes[-1].set_xlabel("time (s)")
-    fig.suptitle(f"{run.header.get('name')}: configuration (flight phases shaded)")
-    fig.tight_layout()
-    return fig
+    return _titled(fig, axes[-1], run, "configuration (flight phases shaded)")
 
 
 def _plot_controls(plt, run: RunLog):
@@ -215,10 +220,7 @@ def _plot_controls(plt, run: RunLog):
         _shade_flight(ax, run)
         ax.plot(trace.t, trace.u[:, k], lw=0.8)
         ax.set_ylabel(names[k])
-    axes[-1, 0].set_xlabel("time (s)")
-    fig.suptitle(f"{run.header.get('name')}: applied controls")
-    fig.tight_layout()
-    return fig
+    return _titled(fig, axes[-1, 0], run, "applied controls")
 
 
 def _plot_impulse(plt, run: RunLog):
@@ -234,10 +236,7 @@ def _plot_impulse(plt, run: RunLog):
                 label="planned (per planner step)")
         ax.set_ylabel(f"{label} (N s)")
     axes[0].legend(loc="upper right", fontsize="small")
-    axes[-1].set_xlabel("time (s)")
-    fig.suptitle(f"{run.header.get('name')}: ground impulse")
-    fig.tight_layout()
-    return fig
+    return _titled(fig, axes[-1], run, "ground impulse")
 
 
 def _plot_solve_time(plt, run: RunLog):
@@ -251,7 +250,4 @@ def _plot_solve_time(plt, run: RunLog):
     axes[0].legend(loc="upper right", fontsize="small")
     axes[1].step(trace.mpc_t, trace.iterations, where="post", lw=0.8)
     axes[1].set_ylabel("iterations")
-    axes[1].set_xlabel("time (s)")
-    fig.suptitle(f"{run.header.get('name')}: planner")
-    fig.tight_layout()
-    return fig
+    return _titled(fig, axes[1], run, "planner")

@@ -57,31 +57,16 @@ class Trace:
     def append_plant(self, t, x, u, force, foot_height, x_ref) -> None:
         if self.n_plant == len(self._plant["t"]):
             self._plant = self._grow(self._plant, self.n_plant, self._allocate_plant)
-        i, p = self.n_plant, self._plant
-        p["t"][i] = t
-        p["x"][i] = x
-        p["u"][i] = u
-        p["force"][i] = force
-        p["foot_height"][i] = foot_height
-        p["x_ref"][i] = x_ref
+        _put(self._plant, self.n_plant, t=t, x=x, u=u, force=force, foot_height=foot_height, x_ref=x_ref)
         self.n_plant += 1
 
     def append_mpc(self, t, cost, iterations, alpha, regularization, solve_ms, failed, wall_s,
                    X_plan, U_plan, impulse_plan) -> None:
         if self.n_mpc == len(self._mpc["mpc_t"]):
             self._mpc = self._grow(self._mpc, self.n_mpc, self._allocate_mpc)
-        j, m = self.n_mpc, self._mpc
-        m["mpc_t"][j] = t
-        m["cost"][j] = cost
-        m["iterations"][j] = iterations
-        m["alpha"][j] = alpha
-        m["regularization"][j] = regularization
-        m["solve_ms"][j] = solve_ms
-        m["failed"][j] = failed
-        m["wall_s"][j] = wall_s
-        m["X_plan"][j] = X_plan
-        m["U_plan"][j] = U_plan
-        m["impulse_plan"][j] = impulse_plan
+        _put(self._mpc, self.n_mpc, mpc_t=t, cost=cost, iterations=iterations, alpha=alpha,
+             regularization=regularization, solve_ms=solve_ms, failed=failed, wall_s=wall_s,
+             X_plan=X_plan, U_plan=U_plan, impulse_plan=impulse_plan)
         self.n_mpc += 1
 
     def __getattr__(self, name):
@@ -101,3 +86,8 @@ class Trace:
         trace._mpc = {k: np.asarray(arrays[k]).copy() for k in MPC_FIELDS}
         trace.n_plant, trace.n_mpc = len(trace._plant["t"]), len(trace._mpc["mpc_t"])
         return trace
+
+
+def _put(store: dict, row: int, **values) -> None:
+    for key, value in values.items():
+        store[key][row] = value
