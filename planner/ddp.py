@@ -2,23 +2,24 @@
 
 One iteration, each step ONE call into CasADi-generated C:
 
-1. linearize: Fx, Fu along (X, U) with the model's relaxed contact gradient,
-   and the cost's l_x, l_u, diag l_xx, diag l_uu;
+1. linearize: the velocity rows G = d qd'/d(x, u) of (Fx, Fu) along (X, U)
+   with the model's relaxed contact gradient (the position rows follow from
+   the integrator, Fx = E + T Gx), and the cost's l_x, l_u, diag l_xx, diag l_uu;
 2. backward pass, N steps unrolled: Q terms (Gauss-Newton, no dynamics
    Hessians), Tassa's regularisation V_xx + mu I, projected-Newton box QP on
    Q_uu with the clamped rows of K zeroed, the expected-reduction terms;
 3. line search: rollouts of the policy u = ubar + alpha d + K (x - xbar)
-   (clipped to the limits) for a batch of alphas, each with its cost.
+   (clipped to the limits) for a batch of alphas, each with its cost, and
+   the choice of the largest alpha passing Armijo's test
+   ``J' < J - gamma * expected(alpha)``, ``expected(alpha) = -(alpha dV1 +
+   alpha^2 dV2)`` (dV1 = sum d^T Q_u, dV2 = sum 1/2 d^T Q_uu d: the quadratic
+   model's predicted reduction at that step size).
 
-Python picks the largest alpha passing Armijo's test
-``J' < J - gamma * expected(alpha)`` with ``expected(alpha) = -(alpha dV1 +
-alpha^2 dV2)`` (dV1 = sum d^T Q_u, dV2 = sum 1/2 d^T Q_uu d: the quadratic
-model's predicted reduction at that step size) and runs Tassa's
-Levenberg-Marquardt schedule on mu. All arrays are preallocated once and bound
-to the compiled functions through ``Function.buffer()``; the output arrays of
-one function are the input arrays of the next, so nothing is copied or
-allocated per iteration. Arrays are time-major: X[N+1, nx], U[N, nu],
-K[N, nu, nx], d[N, nu].
+Python runs Tassa's Levenberg-Marquardt schedule on mu and the stopping
+tests. All arrays are preallocated once and bound to the compiled functions
+through ``Function.buffer()``; the output arrays of one function are the
+input arrays of the next, so nothing is allocated per iteration. Arrays are
+time-major: X[N+1, nx], U[N, nu], K[N, nu, nx], d[N, nu].
 """
 
 from __future__ import annotations
