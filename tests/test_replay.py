@@ -316,6 +316,20 @@ def test_mp4_frames_go_to_imageio_ffmpeg(tmp_path, monkeypatch):
                                    "frames": 5}
 
 
+def test_a_real_mp4_when_imageio_ffmpeg_is_installed(tmp_path):
+    """The [video] extra: an MP4 that ffmpeg itself reads back with the frames written."""
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="the optional [video] extra is not installed")
+    gl_or_skip()
+    import subprocess
+    from controller.render import render_video
+    path = tmp_path / "v.mp4"
+    n = render_video(hopping_trace(seconds=0.2), "hopper", path, fps=25, width=96, height=64, plant=StandInPlant())
+    probe = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-i", str(path), "-map", "0:v:0", "-f", "null", "-"],
+                           capture_output=True, text=True)
+    assert n == 5 and probe.returncode == 0
+    assert "frame=    5" in probe.stderr or "frame=5" in probe.stderr.replace(" ", ""), probe.stderr[-300:]
+
+
 def _real_plant_or_skip():
     plant = pytest.importorskip("controller.plant")
     if not hasattr(getattr(plant, "MujocoPlant", None), "set_state"):
