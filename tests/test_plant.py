@@ -70,6 +70,8 @@ def test_hopper_dynamics_match_mujoco_at_random_configurations():
         worst["bias"] = max(worst["bias"], np.abs(bias - model.bias(q, qd)).max())
         worst["foot"] = max(worst["foot"], np.abs(d.site_xpos[site][[0, 2]] - model.foot_position(q)).max())
         worst["jac"] = max(worst["jac"], np.abs(jac - model.foot_jacobian(q)).max())
+        foot_world = d.site_xpos[site][[0, 2]]  # world (x, z): no joint signs involved
+        worst["foot"] = max(worst["foot"], np.abs(foot_world - model.foot_position(q)).max())
     print("hopper planner vs MuJoCo, worst abs error:", worst)
     assert max(worst.values()) < 1e-9, worst
 
