@@ -157,7 +157,7 @@ def test_indefinite_hessian_reports_not_positive_definite(qp2):
 def test_1d_problems():
     f = qp_function(1)
     rng = np.random.default_rng(1)
-    for i in range(2000):
+    for _ in range(2000):
         h = 10.0 ** rng.uniform(-4, 4)
         g = rng.normal() * 10.0 ** rng.uniform(-2, 2)
         lo, hi = -rng.uniform(0, 3), rng.uniform(0, 3)

@@ -1,5 +1,6 @@
 """Scenario files: every shipped one loads; every kind of bad input is one clear line."""
 
+import dataclasses
 import json
 import math
 
@@ -306,7 +307,7 @@ def test_round_trip_changes_nothing_a_default_could_change():
 
 def test_scenario_is_frozen():
     s = load_scenario("hop_in_place")
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         s.duration = 1.0  # type: ignore[misc]
     assert isinstance(s, Scenario)
 
