@@ -103,6 +103,9 @@ def _format_summary(summary: dict) -> str:
 def verify_run(run: RunLog, scenario) -> int:
     """Re-simulate the logged scenario and seed; compare x and u with the log bit for bit."""
     from controller.experiment import run_experiment
+    if scenario.mpc.latency == "measured":
+        raise ReplayError('cannot verify: with mpc.latency = "measured" a run depends on the '
+                          "wall clock (each plan takes effect after its measured solve time)")
     fresh = run_experiment(scenario)
     difference = first_difference(run.trace, fresh, run.header.get("state_names"),
                                   run.header.get("control_names"))

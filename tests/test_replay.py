@@ -160,6 +160,16 @@ def test_verify_passes_on_an_identical_resimulation(hopper_log, fake_experiment,
     assert calls == [HOPPER]  # re-simulated from the logged scenario (with its seed)
 
 
+def test_verify_refuses_a_scenario_that_depends_on_the_wall_clock(tmp_path, fake_experiment, capsys):
+    import dataclasses
+    measured = dataclasses.replace(HOPPER, mpc=dataclasses.replace(HOPPER.mpc, latency="measured"))
+    path = tmp_path / "measured.rrd"
+    write_log(path, hopping_trace(), measured)
+    calls = fake_experiment(hopping_trace)
+    check_one_line_error(capsys, replay_main(path, verify=True), containing="measured")
+    assert calls == []  # refused before re-simulating
+
+
 def tampered(field, step, k, value=None):
     def make():
         trace = hopping_trace()
