@@ -113,3 +113,13 @@ def test_hop_in_place_survives_a_plant_that_is_not_its_model(perturbation):
     assert max(f["start_s"] for f in s["flights"]) > 2.5
     assert min(f["apex_m"] for f in s["flights"]) >= 0.4
     assert abs(s["x_drift_m"]) < 0.05
+
+
+def test_hop_in_place_perturbed_scenario_keeps_hopping():
+    """runs/hop_in_place_perturbed.toml: every perturbation at once (mass, friction, latency, noise, two pushes)."""
+    scenario, trace, s = run("hop_in_place_perturbed")
+    assert scenario.plant.mass_scale > 1 and scenario.plant.latency_steps > 0 and len(scenario.plant.pushes) == 2
+    assert s["hops"] >= 5
+    assert max(f["start_s"] for f in s["flights"]) > 2.5
+    assert min(f["apex_m"] for f in s["flights"]) >= 0.4
+    assert abs(s["x_drift_m"]) < 0.05
