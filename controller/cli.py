@@ -13,7 +13,6 @@ a part that is not installed breaks only its own command.
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 import sys
@@ -218,20 +217,13 @@ def cmd_replay(args) -> int:
     return replay_main(args.file, args.json, args.plots, args.video, args.verify)
 
 
-def _call_with_quick(function, quick: bool):
-    # bench_closed_loop() need not take `quick`; pass it only if it does.
-    if "quick" in inspect.signature(function).parameters:
-        return function(quick=quick)
-    return function()
-
-
 def cmd_bench(args) -> int:
     from planner import bench
     from controller.experiment import bench_closed_loop
     # The planner's figures at the top level, plus the closed loop's headline
     # numbers (mpc_update_ms, closed_loop_rtf) beside them, and its details.
     result = bench.run(quick=args.quick)
-    closed_loop = _call_with_quick(bench_closed_loop, args.quick)
+    closed_loop = bench_closed_loop(quick=args.quick)
     result.update({key: closed_loop[key] for key in ("mpc_update_ms", "closed_loop_rtf") if key in closed_loop})
     result["closed_loop"] = closed_loop
     print(json.dumps(_finite_or_none(result), indent=2))

@@ -94,7 +94,7 @@ class MPC:
     def start(self, t: float, x: np.ndarray) -> UpdateInfo:
         """The two start-up solves, from controls that hold the robot where it is."""
         began = self.clock()
-        self._U0[:] = self.hold_controls()
+        self._U0[:] = self.ddp.model.nominal_control()
         iterations = 0
         for static in (True, False):
             self.reference.horizon(t, self.N, self.dt, self._X_ref, static=static)
@@ -118,14 +118,6 @@ class MPC:
             self._schedule(t, info)
         return info
 
-    def hold_controls(self) -> np.ndarray:
-        """Controls that hold the initial posture: gravity compensation of the actuated joints."""
-        model = self.ddp.model
-        if model.name == "hopper":
-            p = model.params
-            return np.tile([0.0, (p.base_mass + p.thigh_mass) * p.gravity], (self.N, 1))
-        return np.zeros((self.N, model.nu))
-
     def _shifted_controls(self, t: float, out: np.ndarray) -> None:
         """The previous plan's controls from time t on, the last one held."""
         plan = self._latest_plan()
@@ -137,12 +129,12 @@ class MPC:
         return self._pending[1] if self._pending is not None else self.active
 
     def _accept(self, t: float, result, iterations: int, seconds: float) -> UpdateInfo:
+        accepted = [a for a in result.alphas if a > 0]
         # Failed: no finite trajectory, or not one step accepted (no descent) short of convergence.
-        failed = (not result.ok) or (result.stop_reason != "converged" and not any(a > 0 for a in result.alphas))
+        failed = not result.ok or (not accepted and result.stop_reason != "converged")
         if failed:
             self.failed_updates += 1
         plan = Plan(t, result.X, result.U, result.K, self.ddp.predicted_impulses())
-        accepted = [a for a in result.alphas if a > 0]
         return UpdateInfo(result.cost, iterations, accepted[-1] if accepted else 0.0,
                           self.ddp.mu, 1e3 * seconds, failed, plan)
 

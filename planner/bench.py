@@ -51,7 +51,7 @@ def problem(robot: str):
             state_lower=(-big, -big, -p.theta_max, p.r_min, -big, -big, -big, -big),
             state_upper=(big, big, p.theta_max, p.r_max, big, big, big, big), range_weight=1000.0)
         x0 = p.standing_state()
-        U0 = np.tile([0.0, (p.base_mass + p.thigh_mass) * p.gravity], (N, 1))
+        U0 = np.tile(model.nominal_control(), (N, 1))
         x_ref = np.array([0, 0.6, 0, 0.3, 0, 0, 0, 0], dtype=float)
     elif robot == "cartpole":
         model = cartpole.make_model(dt=0.01)

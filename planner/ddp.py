@@ -170,7 +170,7 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
     rollout(x0, U, Xref, w) -> (X, J)
     linearize(X, U, Xref, w, rho) -> (GxT, GuT, lx, lxx, lu, luu)
         G = d qd'/d(x, u), the velocity rows of (Fx, Fu): numpy [N, nq, nx], [N, nq, nu]
-    backward(GxT, GuT, lx, lxx, lu, luu, U, d_warm, mu) -> (KT, d, dV, pd)
+    backward(GxT, GuT, lx, lxx, lu, luu, U, d_warm, mu) -> (KT, d, dV, ok)
     line_search(x0, X, U, KT, d, Xref, alphas, w, armijo) -> (X_new, U_new, info, J_all),
         info = (J', alpha, expected reduction); alpha = 0 and X_new = X when no alpha passes
     impulses(X, U) -> lam
@@ -271,9 +271,8 @@ class DDP:
         functions = build_functions(model, N, settings, self.ranged_states)
         tag = f"ciddp_{model.name}_N{N}"
         t0 = time.perf_counter()
-        compiled, self.compile_info = compile_functions(functions, tag)
+        f, self.compile_info = compile_functions(functions, tag)
         self.compile_info["load_s"] = time.perf_counter() - t0
-        f = compiled
 
         z = np.zeros
         # Shared work arrays: outputs of one call are the inputs of the next.
@@ -282,23 +281,23 @@ class DDP:
         self.J = z(1)
         self.Gx, self.Gu = z((N, model.nq, nx)), z((N, model.nq, nu))
         self.lx, self.lxx, self.lu, self.luu = z((N + 1, nx)), z((N + 1, nx)), z((N, nu)), z((N, nu))
-        self.K, self.d, self.d_warm, self.dV, self.pd, self.mu_in = (
+        self.K, self.d, self.d_warm, self.dV, self.backward_ok, self.mu_in = (
             z((N, nu, nx)), z((N, nu)), z((N, nu)), z(2), z(1), z(1))
         self.alphas = np.geomspace(1.0, settings.min_alpha, n_a)
         self.X_new, self.U_new, self.ls_info, self.J_all = z((N + 1, nx)), z((N, nu)), z(3), z(n_a)
         self.armijo = np.array([0.0, 0.0, 0.0, settings.armijo_gamma])
         self.lam = z((N, 2))
 
-        self._rollout = _bind(f["rollout"], [self.x0, self.U, self.X_ref, self.w], [self.X, self.J])
-        self._linearize = _bind(f["linearize"], [self.X, self.U, self.X_ref, self.w, self.rho],
+        self._rollout = FastCall(f["rollout"], [self.x0, self.U, self.X_ref, self.w], [self.X, self.J])
+        self._linearize = FastCall(f["linearize"], [self.X, self.U, self.X_ref, self.w, self.rho],
                                 [self.Gx, self.Gu, self.lx, self.lxx, self.lu, self.luu])
-        self._backward = _bind(f["backward"], [self.Gx, self.Gu, self.lx, self.lxx, self.lu, self.luu,
+        self._backward = FastCall(f["backward"], [self.Gx, self.Gu, self.lx, self.lxx, self.lu, self.luu,
                                                self.U, self.d_warm, self.mu_in],
-                               [self.K, self.d, self.dV, self.pd])
-        self._line_search = _bind(f["line_search"], [self.x0, self.X, self.U, self.K, self.d, self.X_ref,
+                               [self.K, self.d, self.dV, self.backward_ok])
+        self._line_search = FastCall(f["line_search"], [self.x0, self.X, self.U, self.K, self.d, self.X_ref,
                                                      self.alphas, self.w, self.armijo],
                                   [self.X_new, self.U_new, self.ls_info, self.J_all])
-        self._impulses = _bind(f["impulses"], [self.X, self.U], [self.lam])
+        self._impulses = FastCall(f["impulses"], [self.X, self.U], [self.lam])
         self.mu = settings.reg_init
         self._dmu = 1.0
         self._weights_seen, self._weights_vector = None, None
@@ -393,7 +392,7 @@ class DDP:
         while True:
             self.mu_in[0] = self.mu
             self._backward()
-            if self.pd[0] > 0.5:  # positive definite and finite, checked in the C
+            if self.backward_ok[0] > 0.5:  # Q_uu positive definite and d finite, checked in the C
                 return True
             self._increase_mu()
             if self.mu > self.settings.reg_max:
@@ -440,6 +439,3 @@ class DDP:
         self._rollout()
         return self.X.copy(), float(self.J[0])
 
-
-def _bind(function: ca.Function, inputs: list[np.ndarray], outputs: list[np.ndarray]) -> FastCall:
-    return FastCall(function, inputs, outputs)

@@ -96,6 +96,11 @@ class HopperModel(Model):
     def _rebuilt(self, settings: dict) -> "HopperModel":
         return HopperModel(self.params, **settings)
 
+    def nominal_control(self) -> np.ndarray:
+        """Standing: no hip torque, the leg carrying base and thigh (the ground carries the shank)."""
+        p = self.params
+        return np.array([0.0, (p.base_mass + p.thigh_mass) * p.gravity])
+
     def foot_position(self, q) -> np.ndarray:
         """Foot point (x, z) in the world, (2,)."""
         return np.asarray(self._foot(np.asarray(q, float))).ravel()

@@ -237,6 +237,10 @@ class Model:
         lam = np.asarray(lam).ravel()
         return float(lam[0]), float(lam[1]), contact.MODE_NAMES[int(mode)]
 
+    def nominal_control(self) -> np.ndarray:
+        """Controls that hold the robot at rest in its default posture (a solver's first guess)."""
+        return np.zeros(self.nu)
+
     def with_settings(self, **changes) -> "Model":
         """A copy of this model with other dt / rho / rho_sep / integrator."""
         settings = dict(dt=self.dt, rho=self.rho, rho_sep=self.rho_sep, integrator=self.integrator)
@@ -266,6 +270,6 @@ class ModelSettings:
     """The planner model's discretisation and relaxation. Scenario table: [model]."""
 
     dt: float = 0.005            # s, planner step
-    rho: float = 0.1             # relaxation in contact (N s^2/... : lam_n v_n = rho), 0 = exact gradient
+    rho: float = 0.1             # relaxation in contact, lam_n v_n = rho (N s * m/s); 0 = exact gradient
     rho_sep: float = 0.01        # relaxation when separating
     integrator: str = "semi_implicit"  # or "explicit" (the paper's eq. 6)

@@ -172,7 +172,7 @@ def fake_experiment(monkeypatch):
 
     module = types.ModuleType("controller.experiment")
     module.run_experiment = run_experiment
-    module.bench_closed_loop = lambda: {"closed_loop_rtf": 12.5}
+    module.bench_closed_loop = lambda quick=False: {"closed_loop_rtf": 12.5}
     monkeypatch.setitem(sys.modules, "controller.experiment", module)
     log_module = types.ModuleType("controller.log")
     log_module.RunLogger = FakeLogger

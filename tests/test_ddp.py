@@ -308,7 +308,7 @@ def hopper_ddp():
     ddp = DDP(model, HOPPER_N, ranged_states=cost.bounded_states(weights, 8))
     assert ddp.ranged_states == (2, 3)
     x0 = p.standing_state()
-    U0 = np.tile([0.0, (p.base_mass + p.thigh_mass) * p.gravity], (HOPPER_N, 1))
+    U0 = np.tile(model.nominal_control(), (HOPPER_N, 1))
     X_ref = np.tile([0.0, 0.6, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0], (HOPPER_N + 1, 1))
     return ddp, weights, x0, U0, X_ref
 
