@@ -332,11 +332,36 @@ def _send_scalars(rec: rr.RecordingStream, entity: str, times, values: np.ndarra
 # What each robot looks like: series names, 3D scene, planned strips, blueprint
 
 
+def _xz(x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Planar (x, z) points in the world's x-z plane (y = 0)."""
+    return np.stack([x, np.zeros_like(x), z], axis=-1)
+
+
 class _Drawing:
+    """A planar robot drawn as a body box and a link line from the body to an end point.
+
+    Subclasses name the parts (body: base or cart; link: leg or pole; end:
+    foot or pole tip), say where body and end are for states q[..., :] and
+    which point marks the reference; anything more they add in the hooks.
+    """
+
     state_names: tuple[str, ...]
     control_names: tuple[str, ...]
     has_foot: bool
     panels: tuple[tuple[str, tuple[str, ...]], ...]
+    body_name: str
+    body_half_size: tuple[float, float, float]
+    link_name: str
+    end_name: str
+
+    def body(self, q: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def end(self, q: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def reference_marker(self, x_ref: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
 
     def log_static(self, rec: rr.RecordingStream) -> None:
         rec.log("world/ground", rr.Boxes3D(centers=[[0.0, 0.0, -0.005]],
@@ -349,6 +374,15 @@ class _Drawing:
         for name in self.state_names:
             rec.log(f"plant/ref/{name}", rr.SeriesLines(colors=[[150, 150, 150]], names=[f"ref {name}"]),
                     static=True)
+        rec.log(f"world/robot/{self.body_name}",
+                rr.Boxes3D.from_fields(half_sizes=[self.body_half_size], colors=[[60, 110, 200]],
+                                       fill_mode="solid"), static=True)
+        rec.log(f"world/robot/{self.link_name}",
+                rr.LineStrips3D.from_fields(colors=[[30, 30, 30]], radii=[0.01]), static=True)
+        for name, color in ((self.body_name, [60, 110, 200]), (self.end_name, [200, 60, 40])):
+            rec.log(f"world/plan/{name}", rr.LineStrips3D.from_fields(colors=[color], radii=[0.004]),
+                    static=True)
+        self._log_static_extra(rec)
 
     def blueprint(self) -> rrb.Blueprint:
         plots = [rrb.TimeSeriesView(name=title, origin="/", contents=list(paths))
@@ -359,20 +393,30 @@ class _Drawing:
             collapse_panels=False)
 
     def log_scene(self, rec, t, x, force, x_ref) -> None:
-        raise NotImplementedError
+        times = [rr.TimeColumn("sim_time", duration=t)]
+        body, end = self.body(x), self.end(x)
+        rec.send_columns(f"world/robot/{self.body_name}", indexes=times,
+                         columns=rr.Boxes3D.columns(centers=body))
+        rec.send_columns(f"world/robot/{self.link_name}", indexes=times,
+                         columns=rr.LineStrips3D.columns(strips=np.stack([body, end], axis=1)))
+        rec.send_columns("world/reference", indexes=times,
+                         columns=rr.Points3D.columns(positions=self.reference_marker(x_ref)))
+        self._log_scene_extra(rec, times, end, force)
 
     def log_plan(self, rec, times, X_plan) -> None:
-        raise NotImplementedError
+        for name, points in ((self.body_name, self.body(X_plan)), (self.end_name, self.end(X_plan))):
+            rec.send_columns(f"world/plan/{name}", indexes=times, columns=rr.LineStrips3D.columns(strips=points))
 
+    def _log_static_extra(self, rec) -> None:
+        pass
 
-def _xz(x: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Planar (x, z) points in the world's x-z plane (y = 0)."""
-    return np.stack([x, np.zeros_like(x), z], axis=-1)
+    def _log_scene_extra(self, rec, times, end, force) -> None:
+        pass
 
 
 class _HopperDrawing(_Drawing):
     has_foot = True
-    base_half_size = (0.08, 0.05, 0.04)
+    body_name, body_half_size, link_name, end_name = "base", (0.08, 0.05, 0.04), "leg", "foot"
     panels = (
         ("heights", ("/plant/q/z", "/plant/foot_height", "/plant/ref/z")),
         ("leg", ("/plant/q/theta", "/plant/q/r", "/plant/ref/theta", "/plant/ref/r")),
@@ -387,50 +431,31 @@ class _HopperDrawing(_Drawing):
         from planner.hopper import CONTROL_NAMES, STATE_NAMES
         self.state_names, self.control_names = STATE_NAMES, CONTROL_NAMES
 
-    @staticmethod
-    def foot(q: np.ndarray) -> np.ndarray:
+    def body(self, q: np.ndarray) -> np.ndarray:
+        return _xz(q[..., 0], q[..., 1])
+
+    def end(self, q: np.ndarray) -> np.ndarray:
         x, z, theta, r = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
         return _xz(x + r * np.sin(theta), z - r * np.cos(theta))
 
-    def log_static(self, rec) -> None:
-        super().log_static(rec)
-        rec.log("world/robot/base", rr.Boxes3D.from_fields(half_sizes=[self.base_half_size],
-                                                           colors=[[60, 110, 200]],
-                                                           fill_mode="solid"), static=True)
-        rec.log("world/robot/leg", rr.LineStrips3D.from_fields(colors=[[30, 30, 30]], radii=[0.01]),
-                static=True)
+    def reference_marker(self, x_ref: np.ndarray) -> np.ndarray:
+        return self.body(x_ref)  # where the base should be
+
+    def _log_static_extra(self, rec) -> None:
         rec.log("world/robot/foot", rr.Points3D.from_fields(colors=[[200, 60, 40]], radii=[0.02]),
                 static=True)
         rec.log("world/robot/force", rr.Arrows3D.from_fields(colors=[[230, 160, 0]]), static=True)
-        rec.log("world/plan/base", rr.LineStrips3D.from_fields(colors=[[60, 110, 200]], radii=[0.004]),
-                static=True)
-        rec.log("world/plan/foot", rr.LineStrips3D.from_fields(colors=[[200, 60, 40]], radii=[0.004]),
-                static=True)
 
-    def log_scene(self, rec, t, x, force, x_ref) -> None:
-        times = [rr.TimeColumn("sim_time", duration=t)]
-        base = _xz(x[:, 0], x[:, 1])
-        foot = self.foot(x)
+    def _log_scene_extra(self, rec, times, foot, force) -> None:
         arrow = _xz(force[:, 1], force[:, 0]) * FORCE_ARROW_M_PER_N
-        rec.send_columns("world/robot/base", indexes=times, columns=rr.Boxes3D.columns(centers=base))
-        rec.send_columns("world/robot/leg", indexes=times,
-                         columns=rr.LineStrips3D.columns(strips=np.stack([base, foot], axis=1)))
         rec.send_columns("world/robot/foot", indexes=times, columns=rr.Points3D.columns(positions=foot))
         rec.send_columns("world/robot/force", indexes=times,
                          columns=rr.Arrows3D.columns(origins=foot, vectors=arrow))
-        rec.send_columns("world/reference", indexes=times,
-                         columns=rr.Points3D.columns(positions=_xz(x_ref[:, 0], x_ref[:, 1])))
-
-    def log_plan(self, rec, times, X_plan) -> None:
-        base = _xz(X_plan[..., 0], X_plan[..., 1])
-        rec.send_columns("world/plan/base", indexes=times, columns=rr.LineStrips3D.columns(strips=base))
-        rec.send_columns("world/plan/foot", indexes=times,
-                         columns=rr.LineStrips3D.columns(strips=self.foot(X_plan)))
 
 
 class _CartPoleDrawing(_Drawing):
     has_foot = False
-    cart_half_size = (0.1, 0.06, 0.04)
+    body_name, body_half_size, link_name, end_name = "cart", (0.1, 0.06, 0.04), "pole", "tip"
     panels = (
         ("cart", ("/plant/q/x", "/plant/ref/x")),
         ("pole", ("/plant/q/theta", "/plant/ref/theta")),
@@ -443,37 +468,16 @@ class _CartPoleDrawing(_Drawing):
         self.state_names, self.control_names = STATE_NAMES, CONTROL_NAMES
         self.pole_length = 2.0 * CartPoleParams().pole_com  # uniform rod: COM at mid-length
 
-    def tip(self, q: np.ndarray) -> np.ndarray:
+    def body(self, q: np.ndarray) -> np.ndarray:
+        return _xz(q[..., 0], np.zeros(q.shape[:-1]))
+
+    def end(self, q: np.ndarray) -> np.ndarray:
         # theta = 0 hangs down, theta > 0 swings the tip to +x.
         x, theta = q[..., 0], q[..., 1]
         return _xz(x + self.pole_length * np.sin(theta), -self.pole_length * np.cos(theta))
 
-    def log_static(self, rec) -> None:
-        super().log_static(rec)
-        rec.log("world/robot/cart", rr.Boxes3D.from_fields(half_sizes=[self.cart_half_size],
-                                                           colors=[[60, 110, 200]],
-                                                           fill_mode="solid"), static=True)
-        rec.log("world/robot/pole", rr.LineStrips3D.from_fields(colors=[[30, 30, 30]], radii=[0.01]),
-                static=True)
-        rec.log("world/plan/cart", rr.LineStrips3D.from_fields(colors=[[60, 110, 200]], radii=[0.004]),
-                static=True)
-        rec.log("world/plan/tip", rr.LineStrips3D.from_fields(colors=[[200, 60, 40]], radii=[0.004]),
-                static=True)
-
-    def log_scene(self, rec, t, x, force, x_ref) -> None:
-        times = [rr.TimeColumn("sim_time", duration=t)]
-        cart = _xz(x[:, 0], np.zeros(len(x)))
-        rec.send_columns("world/robot/cart", indexes=times, columns=rr.Boxes3D.columns(centers=cart))
-        rec.send_columns("world/robot/pole", indexes=times,
-                         columns=rr.LineStrips3D.columns(strips=np.stack([cart, self.tip(x)], axis=1)))
-        rec.send_columns("world/reference", indexes=times,
-                         columns=rr.Points3D.columns(positions=self.tip(x_ref)))
-
-    def log_plan(self, rec, times, X_plan) -> None:
-        cart = _xz(X_plan[..., 0], np.zeros(X_plan.shape[:-1]))
-        rec.send_columns("world/plan/cart", indexes=times, columns=rr.LineStrips3D.columns(strips=cart))
-        rec.send_columns("world/plan/tip", indexes=times,
-                         columns=rr.LineStrips3D.columns(strips=self.tip(X_plan)))
+    def reference_marker(self, x_ref: np.ndarray) -> np.ndarray:
+        return self.end(x_ref)  # where the pole's tip should be
 
 
 def _drawing_for(robot: str) -> _Drawing:
