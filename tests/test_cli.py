@@ -19,6 +19,7 @@ import pytest
 from controller import cli
 from controller.scenario import REPO_ROOT
 from controller.trace import Trace
+from samples import MINIMAL_HOPPER
 
 DEFAULT = cli.default_log_path  # before any test monkeypatches it
 
@@ -38,17 +39,6 @@ def assert_one_line_error(result, *words):
         assert word in lines[0], lines[0]
 
 
-MINIMAL = """
-robot = "hopper"
-duration = 1.0
-initial_state = [0.0, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]
-[cost]
-state = [10, 100, 5, 100, 1, 1, 0.1, 0.1]
-control = [1e-2, 1e-4]
-[reference]
-target = [0.0, 0.6, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]
-"""
-
 
 # ----------------------------------------------------------------------------- subprocess
 def test_list_prints_every_scenario(tmp_path):
@@ -60,11 +50,11 @@ def test_list_prints_every_scenario(tmp_path):
 
 
 @pytest.mark.parametrize("what, text, words", [
-    ("unknown key", MINIMAL + "[model]\nrhoo = 1\n", ["model.rhoo", "unknown key"]),
-    ("wrong type", MINIMAL.replace("duration = 1.0", 'duration = "long"'), ["duration", "expected a number"]),
-    ("wrong length", MINIMAL.replace("control = [1e-2, 1e-4]", "control = [1e-2]"),
+    ("unknown key", MINIMAL_HOPPER + "[model]\nrhoo = 1\n", ["model.rhoo", "unknown key"]),
+    ("wrong type", MINIMAL_HOPPER.replace("duration = 1.0", 'duration = "long"'), ["duration", "expected a number"]),
+    ("wrong length", MINIMAL_HOPPER.replace("control = [1e-2, 1e-4]", "control = [1e-2]"),
      ["cost.control", "expected 2 numbers, got 1"]),
-    ("TOML syntax error", MINIMAL + "[model\n", ["TOML syntax error"]),
+    ("TOML syntax error", MINIMAL_HOPPER + "[model\n", ["TOML syntax error"]),
 ])
 def test_a_bad_scenario_file_is_one_line_and_exit_2(tmp_path, what, text, words):
     path = tmp_path / "bad.toml"

@@ -46,6 +46,16 @@ def planner_frame(plant: MujocoPlant):
     return plant.dof_index, plant.signs
 
 
+def mujoco_dynamics(plant, q, qd):
+    """MuJoCo's M (mj_fullM) and bias (qfrc_bias) at (q, qd), in the planner's coordinates and signs."""
+    idx, s = planner_frame(plant)
+    m, d = plant.model, plant.data
+    plant.set_state(np.concatenate([q, qd]))
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    return M[np.ix_(idx, idx)] * np.outer(s, s), s * d.qfrc_bias[idx]
+
+
 def test_hopper_dynamics_match_mujoco_at_random_configurations():
     plant = MujocoPlant("hopper", PlantSettings(), 0)
     model = hopper.make_model(HP, dt=0.001)
@@ -58,11 +68,7 @@ def test_hopper_dynamics_match_mujoco_at_random_configurations():
         q = np.array([rng.uniform(-1, 1), rng.uniform(0.0, 1.0),
                       rng.uniform(-HP.theta_max, HP.theta_max), rng.uniform(HP.r_min, HP.r_max)])
         qd = rng.normal(scale=2.0, size=4)
-        plant.set_state(np.concatenate([q, qd]))
-        M = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, M)
-        M_planner = M[np.ix_(idx, idx)] * np.outer(s, s)
-        bias = s * d.qfrc_bias[idx]
+        M_planner, bias = mujoco_dynamics(plant, q, qd)
         jacp = np.zeros((3, m.nv))
         mujoco.mj_jacSite(m, d, jacp, None, site)
         jac = jacp[[0, 2]][:, idx] * s
@@ -70,8 +76,6 @@ def test_hopper_dynamics_match_mujoco_at_random_configurations():
         worst["bias"] = max(worst["bias"], np.abs(bias - model.bias(q, qd)).max())
         worst["foot"] = max(worst["foot"], np.abs(d.site_xpos[site][[0, 2]] - model.foot_position(q)).max())
         worst["jac"] = max(worst["jac"], np.abs(jac - model.foot_jacobian(q)).max())
-        foot_world = d.site_xpos[site][[0, 2]]  # world (x, z): no joint signs involved
-        worst["foot"] = max(worst["foot"], np.abs(foot_world - model.foot_position(q)).max())
     print("hopper planner vs MuJoCo, worst abs error:", worst)
     assert max(worst.values()) < 1e-9, worst
 
@@ -79,18 +83,14 @@ def test_hopper_dynamics_match_mujoco_at_random_configurations():
 def test_cartpole_dynamics_match_mujoco_at_random_configurations():
     plant = MujocoPlant("cartpole", PlantSettings(), 0)
     model = cartpole.make_model(CP, dt=0.001)
-    idx, s = planner_frame(plant)
-    m, d = plant.model, plant.data
     rng = np.random.default_rng(8)
     worst_M = worst_bias = 0.0
     for _ in range(50):
         q = np.array([rng.uniform(-2, 2), rng.uniform(-math.pi, math.pi)])
         qd = rng.normal(scale=3.0, size=2)
-        plant.set_state(np.concatenate([q, qd]))
-        M = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, M)
-        worst_M = max(worst_M, np.abs(M[np.ix_(idx, idx)] * np.outer(s, s) - model.mass_matrix(q)).max())
-        worst_bias = max(worst_bias, np.abs(s * d.qfrc_bias[idx] - model.bias(q, qd)).max())
+        M, bias = mujoco_dynamics(plant, q, qd)
+        worst_M = max(worst_M, np.abs(M - model.mass_matrix(q)).max())
+        worst_bias = max(worst_bias, np.abs(bias - model.bias(q, qd)).max())
     print(f"cart-pole planner vs MuJoCo: M {worst_M:.2e}, bias {worst_bias:.2e}")
     assert worst_M < 1e-9 and worst_bias < 1e-9
 

@@ -8,19 +8,10 @@ import pytest
 
 from controller.scenario import (RUNS_DIR, Scenario, ScenarioError, list_scenarios, load_scenario,
                                  parse_override, scenario_from_dict, scenario_to_dict)
+from samples import MINIMAL_HOPPER
 
 SHIPPED = sorted(p.stem for p in RUNS_DIR.glob("*.toml"))
 
-MINIMAL_HOPPER = """
-robot = "hopper"
-duration = 1.0
-initial_state = [0.0, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]
-[cost]
-state = [10, 100, 5, 100, 1, 1, 0.1, 0.1]
-control = [1e-2, 1e-4]
-[reference]
-target = [0.0, 0.6, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]
-"""
 
 
 def write(tmp_path, text, name="x.toml"):
