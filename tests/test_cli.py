@@ -358,9 +358,7 @@ def test_progress_on_a_terminal_rewrites_one_line():
 # ----------------------------------------------------------------------------- end to end
 @pytest.mark.slow
 def test_run_then_replay_report_the_same_summary(tmp_path):
-    """The real loop, logger and replay, once they exist: identical numbers from run and replay."""
-    pytest.importorskip("controller.experiment")
-    pytest.importorskip("controller.replay")
+    """The real loop, logger and replay: identical numbers from run and replay."""
     log, ran, replayed = tmp_path / "run.rrd", tmp_path / "run.json", tmp_path / "replay.json"
     result = ciddp("run", "hop_in_place", "--plant", "model", "--duration", "0.05",
                    "--out", str(log), "--json", str(ran))

@@ -143,12 +143,8 @@ def fake_experiment(monkeypatch):
         def run_experiment(scenario):
             calls.append(scenario)
             return make_trace()
-        try:
-            import controller.experiment as module
-        except ImportError:  # not written yet (the planner engineer's)
-            module = types.ModuleType("controller.experiment")
-            monkeypatch.setitem(sys.modules, "controller.experiment", module)
-        monkeypatch.setattr(module, "run_experiment", run_experiment, raising=False)
+        import controller.experiment as module
+        monkeypatch.setattr(module, "run_experiment", run_experiment)
         return calls
     return install
 
@@ -340,14 +336,7 @@ def test_a_real_mp4_when_imageio_ffmpeg_is_installed(tmp_path):
     assert "frame=    5" in probe.stderr or "frame=5" in probe.stderr.replace(" ", ""), probe.stderr[-300:]
 
 
-def _real_plant_or_skip():
-    plant = pytest.importorskip("controller.plant")
-    if not hasattr(getattr(plant, "MujocoPlant", None), "set_state"):
-        pytest.skip("controller.plant.MujocoPlant.set_state is not written yet (plant engineer)")
-
-
 def test_replay_video_with_the_real_plant(hopper_log, tmp_path, capsys):
-    _real_plant_or_skip()
     gl_or_skip()
     from PIL import Image
     video = tmp_path / "hop.gif"

@@ -217,7 +217,7 @@ def test_format_summary_abbreviates_many_apexes():
 # ----------------------------------------------------------------------------- through a log
 def test_replay_from_a_log_gives_the_same_summary(hopping, tmp_path):
     """The promise of this module: the log carries enough to recompute the summary exactly."""
-    log = pytest.importorskip("controller.log")
+    from controller import log
     from controller.scenario import scenario_from_dict
     path = tmp_path / "run.rrd"
     logger = log.RunLogger(path)
