@@ -136,7 +136,7 @@ def test_cartpole_plots_have_no_impulse_figure(tmp_path, capsys):
 # ----------------------------------------------------------------------------- --verify
 @pytest.fixture
 def fake_experiment(monkeypatch):
-    """Install a run_experiment: the real module's attribute, or a stand-in module until it exists."""
+    """Replace controller.experiment.run_experiment with one returning a made-up trace."""
     calls = []
 
     def install(make_trace):
