@@ -150,18 +150,6 @@ class ProgressPrinter:
         self.stream.flush()
 
 
-def _make_logger(path: Path):
-    """controller.log.RunLogger(path), or None with a note if the logging module is missing."""
-    try:
-        from controller.log import RunLogger
-    except ModuleNotFoundError as e:
-        if e.name != "controller.log":
-            raise
-        print("ciddp: note: controller.log is not available; running without a log", file=sys.stderr)
-        return None
-    return RunLogger(path)
-
-
 # ----------------------------------------------------------------------------- commands
 def cmd_list(args) -> int:
     scenarios = list_scenarios()
@@ -190,7 +178,10 @@ def cmd_run(args) -> int:
     log_path = _log_path(args, scenario.name)
 
     from controller.experiment import run_experiment
-    logger = _make_logger(log_path) if log_path else None
+    logger = None
+    if log_path:
+        from controller.log import RunLogger  # imported here: rerun loads only when a run logs
+        logger = RunLogger(log_path)
     sinks = [ProgressPrinter(sys.stderr)] + ([logger] if logger else [])
     trace = run_experiment(scenario, sinks=sinks)
 

@@ -253,12 +253,6 @@ def test_interrupt_outside_the_loop_exits_130(fake_experiment, capsys):
     assert cli.main(["run", "hop_in_place", "--no-log"]) == 130
 
 
-def test_missing_log_module_runs_without_a_log(fake_experiment, monkeypatch, capsys, tmp_path):
-    monkeypatch.setitem(sys.modules, "controller.log", None)  # `import` of it raises ModuleNotFoundError
-    assert cli.main(["run", "hop_in_place", "--out", str(tmp_path / "r.rrd")]) == 0
-    assert "running without a log" in capsys.readouterr().err
-
-
 # ----------------------------------------------------------------------------- replay, bench
 def test_replay_delegates_to_replay_main(monkeypatch, tmp_path):
     log = tmp_path / "run.rrd"
