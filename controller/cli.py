@@ -185,7 +185,7 @@ def cmd_run(args) -> int:
     sinks = [ProgressPrinter(sys.stderr)] + ([logger] if logger else [])
     trace = run_experiment(scenario, sinks=sinks)
 
-    interrupted = bool(getattr(trace, "interrupted", False))
+    interrupted = trace.interrupted
     summary = summarize(trace, scenario, interrupted=interrupted)
     if logger:
         logger.write_summary(summary)

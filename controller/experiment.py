@@ -72,7 +72,6 @@ def run_experiment(scenario: Scenario, sinks=(), *, clock=time.perf_counter,
     n_steps = int(round(scenario.duration / plant_dt))
     trace = Trace(plant.nx, plant.nu, exp.ddp.N, plant_dt, mpc.period,
                   capacity_plant=n_steps + 1, capacity_mpc=n_steps // steps_per_update + 2)
-    trace.interrupted = False
     plant.reset(exp.x0)
     for sink in sinks:
         sink.start(trace, scenario)

@@ -141,7 +141,7 @@ class RunLogger:
             return
         self.flush(trace)
         self._log_json("meta/status", {"n_plant": int(trace.n_plant), "n_mpc": int(trace.n_mpc),
-                                       "interrupted": bool(getattr(trace, "interrupted", False))})
+                                       "interrupted": trace.interrupted})
         self._rec.flush()
 
     def write_summary(self, summary: dict) -> None:

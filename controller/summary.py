@@ -133,7 +133,7 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     summary = {
         "scenario": scenario.name, "robot": scenario.robot, "plant": scenario.plant.kind,
         "seed": scenario.seed, "duration_s": duration,
-        "interrupted": bool(interrupted or getattr(trace, "interrupted", False)),
+        "interrupted": bool(interrupted or trace.interrupted),
         "hops": None, "flights": None, "stance_time_s": None, "flight_time_s": None,
         "max_penetration_m": None, "upright_at_s": None, "upright_held_s": None,
         "tracking_rms": _tracking_rms(trace, spec.nq),

@@ -31,6 +31,7 @@ class Trace:
         self.plant_dt, self.mpc_dt = plant_dt, mpc_dt
         self.n_plant = 0
         self.n_mpc = 0
+        self.interrupted = False  # set when Ctrl-C ended the run early
         self._plant = self._allocate_plant(capacity_plant)
         self._mpc = self._allocate_mpc(capacity_mpc)
 
