@@ -4,7 +4,7 @@
 
 Each iteration: the clamped set is the bound-active coordinates whose gradient
 pushes outwards; a Newton step on the free coordinates (Cholesky of H_ff);
-a projected backtracking line search with Armijo's test. The symbolic version
+a projected line search with Armijo's test. The symbolic version
 unrolls a fixed number of iterations (a converged iterate stays put) so the
 whole QP becomes straight-line C in the compiled backward pass. Unrolled,
 the line search must be short, so it tries three candidates (see solve_sx):
@@ -12,8 +12,8 @@ a Newton step that holds on their bound the coordinates Newton's direction
 would leave, and two safeguards (the step to the first bound along the
 Newton ray, the exact projected steepest-descent step) that make every
 iteration descend. With them 3 iterations solve 30000 random 2-D problems
-(condition numbers up to 1e8) exactly; tests/test_boxqp.py holds 4 (the
-DDP default) against solve_by_enumeration.
+(condition numbers up to 1e8) exactly; tests/test_boxqp.py holds 3 (the
+DDP default) and 4 against solve_by_enumeration.
 
 solve_sx returns (x, free, pd, L): the solution, the free mask of the final
 iterate (1 = free, 0 = clamped), whether H restricted to the free set is
@@ -27,8 +27,6 @@ import casadi as ca
 import numpy as np
 
 ARMIJO = 0.1            # sufficient-decrease fraction of the QP line search
-STEP_DECREASE = 0.6     # backtracking factor
-LINE_SEARCH_STEPS = 1   # projected Newton steps 1, 0.6, ...: only the full one (see solve_sx)
 PD_FLOOR = 1e-12        # a pivot below this is "not positive definite"
 BOUND_TOLERANCE = 1e-10
 
@@ -137,14 +135,12 @@ def solve_sx(H, g, lo, hi, x0, iterations: int):
         # unless a leaving coordinate makes it zero, and it follows a narrow
         # valley where a projected step falls out of it; (3) the projected
         # steepest-descent step exactly minimised along its ray up to the
-        # first bound, which descends when (1) and (2) cannot. Then
-        # STEP_DECREASE backtracking of (1), if LINE_SEARCH_STEPS > 1 (not
-        # needed by the tests). Each is projected (the ray steps only against
-        # rounding), so every iterate is feasible exactly.
+        # first bound, which descends when (1) and (2) cannot. Each is
+        # projected (the ray steps only against rounding), so every iterate
+        # is feasible exactly.
         candidates = [project(x + step_staying),
                       project(x + _step_to_first_bound(x, step, lo, hi) * step),
                       project(_cauchy_step(H, grad, x, free, lo, hi))]
-        candidates += [project(x + STEP_DECREASE ** k * step_staying) for k in range(1, LINE_SEARCH_STEPS)]
         chosen, found = x, 0
         for trial in candidates:
             # strict: a step the projection cancelled (trial == x) must not "pass"

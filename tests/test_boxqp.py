@@ -65,9 +65,9 @@ def solve_many(f, problems):
     return x.T, free.T, pd.ravel()
 
 
-@pytest.mark.parametrize("iterations", [ITERATIONS, 3])
+@pytest.mark.parametrize("iterations", [ITERATIONS, ITERATIONS + 1])
 def test_2d_matches_enumeration_on_thousands_of_problems(qp2, iterations):
-    """The DDP's default number of unrolled iterations, and 3 (enough, and cheaper)."""
+    """The DDP's default number of unrolled iterations (3), and one more: extra iterations stay put."""
     rng = np.random.default_rng(2014)
     problems = random_problems(rng, 3000, 2)
     X, FREE, PD = solve_many(qp2 if iterations == ITERATIONS else qp_function(2, iterations), problems)
