@@ -133,7 +133,7 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
     for k, actuator in enumerate(robot.actuators):
         add(f"actuator {actuator.name!r} limit",
             {f"actuator {actuator.name!r}": _limit_error((cmp.map.u_min[k], cmp.map.u_max[k]),
-                                                        (-actuator.limit, actuator.limit))})
+                                                        (actuator.lower, actuator.upper))})
     mujoco_mass = float(sum(cmp.model.body_mass[cmp.body_id(b.name)] for b in robot.bodies))
     add("total mass", {"all bodies": abs(mujoco_mass - robot.total_mass)})
 

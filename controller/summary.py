@@ -125,10 +125,10 @@ def _tracking_rms(trace: Trace, nq: int) -> float | None:
     return float(np.sqrt(np.mean(np.sum(error ** 2, axis=1))))
 
 
-def _saturation_fraction(trace: Trace, u_max) -> float | None:
+def _saturation_fraction(trace: Trace, u_min, u_max) -> float | None:
     if trace.n_plant == 0:
         return None
-    saturated = np.abs(trace.u) >= np.asarray(u_max) - SATURATION_TOL
+    saturated = (trace.u <= np.asarray(u_min) + SATURATION_TOL) | (trace.u >= np.asarray(u_max) - SATURATION_TOL)
     return float(np.mean(np.any(saturated, axis=1)))
 
 
@@ -189,7 +189,7 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
         "x_drift_m": float(base[-1, 0] - base[0, 0]) if n else None,
         "x_final_m": float(base[-1, 0]) if n else None,
         "x_velocity_last_2s_mps": _mean_x_velocity(trace.t, base[:, 0], LAST_WINDOW_S),
-        "saturation_fraction": _saturation_fraction(trace, robot.u_max),
+        "saturation_fraction": _saturation_fraction(trace, robot.u_min, robot.u_max),
         "solve_ms": _solve_ms(trace),
         "real_time_factor": _real_time_factor(trace),
         "failed_updates": int(np.sum(trace.failed)),

@@ -55,11 +55,22 @@ class Joint:
 
 @dataclass(frozen=True)
 class Actuator:
-    """A control: a motor on one joint, |u| <= limit (N or N m); the MJCF actuator of the same name."""
+    """A control: a motor on one joint (N or N m); the MJCF actuator of the same name.
+
+    ``limit`` is either one number L (-L <= u <= L) or a pair (lower, upper).
+    """
 
     name: str
     joint: str
-    limit: float
+    limit: float | tuple[float, float]
+
+    @property
+    def lower(self) -> float:
+        return float(self.limit[0]) if isinstance(self.limit, tuple) else -float(self.limit)
+
+    @property
+    def upper(self) -> float:
+        return float(self.limit[1]) if isinstance(self.limit, tuple) else float(self.limit)
 
 
 @dataclass(frozen=True)
@@ -133,6 +144,9 @@ class Robot:
     params: object = None                      # the parameter table the robot was built from
     file: Path | None = None                   # set by the registry: where the robot was loaded from
 
+    def __post_init__(self):
+        check_robot_data(self)
+
     # ------------------------------------------------------------ dimensions
     @property
     def nq(self) -> int:
@@ -163,8 +177,12 @@ class Robot:
         return tuple(c.name for c in self.contacts)
 
     @property
+    def u_min(self) -> np.ndarray:
+        return np.array([a.lower for a in self.actuators], dtype=float)
+
+    @property
     def u_max(self) -> np.ndarray:
-        return np.array([a.limit for a in self.actuators], dtype=float)
+        return np.array([a.upper for a in self.actuators], dtype=float)
 
     @property
     def total_mass(self) -> float:
@@ -249,8 +267,73 @@ class Robot:
         """The planner's Model of this robot (hard contact in the step, relaxed gradient)."""
         from planner.model import Model, ModelSettings, rigid_body_system
         return Model(self.name, rigid_body_system(self), settings or ModelSettings(),
-                     u_min=-self.u_max, u_max=self.u_max, nominal_control=self.nominal_control,
+                     u_min=self.u_min, u_max=self.u_max, nominal_control=self.nominal_control,
                      contact_names=self.contact_names)
+
+
+def check_robot_data(robot: Robot) -> None:
+    """Raise ValueError naming the first field of a Robot that is inconsistent with the others.
+
+    What MuJoCo can check (masses against the MJCF, sites) is for
+    ``ciddp check-robot``; this is what the robot file alone must get right.
+    """
+    def fail(message):
+        raise ValueError(f"robot {robot.name!r}: {message}")
+
+    def unique(kind, names):
+        seen = set()
+        for n in names:
+            if n in seen:
+                fail(f"two {kind} named {n!r}")
+            seen.add(n)
+
+    def known(what, name, names, kind):
+        if name not in names:
+            fail(f"{what}: {name!r} is not one of the {kind} ({', '.join(names)})")
+
+    unique("joints", robot.joint_names)
+    unique("actuators", robot.control_names)
+    unique("bodies", [b.name for b in robot.bodies])
+    unique("contacts", robot.contact_names)
+    q = ca.SX.sym("q", robot.nq)
+    points, angles = robot.points(q), robot.angles(q)
+    bad_points = [n for n, v in points.items() if not (isinstance(v, ca.SX) and v.numel() == 2)]
+    if bad_points:
+        fail(f"point {bad_points[0]!r}: points(q) must map each name to an SX of 2 entries (x, z)")
+    point_names, angle_names = tuple(points), tuple(angles)
+    for j in robot.joints:
+        if not j.lower < j.upper:
+            fail(f"joint {j.name!r}: lower ({j.lower}) must be below upper ({j.upper})")
+        if j.armature < 0:
+            fail(f"joint {j.name!r}: armature must be >= 0, got {j.armature}")
+    for a in robot.actuators:
+        known(f"actuator {a.name!r} joint", a.joint, robot.joint_names, "joints")
+        if not (a.lower < a.upper and math.isfinite(a.lower) and math.isfinite(a.upper)):
+            fail(f"actuator {a.name!r}: limit must be a finite L > 0 or a pair lower < upper, got {a.limit}")
+    for b in robot.bodies:
+        known(f"body {b.name!r} com", b.com, point_names, "points")
+        if b.angle is not None:
+            known(f"body {b.name!r} angle", b.angle, angle_names, "angles")
+        if not (b.mass > 0 and b.inertia >= 0 and math.isfinite(b.mass) and math.isfinite(b.inertia)):
+            fail(f"body {b.name!r}: mass must be > 0 and inertia >= 0, got {b.mass}, {b.inertia}")
+    for c in robot.contacts:
+        known(f"contact {c.name!r} point", c.point, point_names, "points")
+        if not c.mu >= 0:
+            fail(f"contact {c.name!r}: mu must be >= 0, got {c.mu}")
+    known("base_body", robot.base_body, [b.name for b in robot.bodies], "bodies")
+    known("base_point", robot.base_point, point_names, "points")
+    if robot.pitch is not None:
+        known("pitch", robot.pitch, robot.joint_names, "joints")
+    for field_name, n in (("standing", robot.nx), ("nominal_control", robot.nu)):
+        value = np.asarray(getattr(robot, field_name), dtype=float)
+        if value.shape != (n,) or not np.all(np.isfinite(value)):
+            fail(f"{field_name}: must be {n} finite numbers, got {getattr(robot, field_name)}")
+    drawn = [p for link in robot.drawing.links for p in link] + [p for p, _ in robot.drawing.boxes]
+    for name in drawn + [robot.drawing.reference_point]:
+        known("drawing point", name, point_names, "points")
+    for g in robot.goals:
+        for joint, _, _ in g.targets:
+            known(f"goal {g.name!r} joint", joint, robot.joint_names, "joints")
 
 
 class PointEvaluator:

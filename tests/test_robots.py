@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import subprocess
@@ -77,6 +78,66 @@ def test_a_broken_robot_file_is_one_line_naming_file_and_line(tmp_path):
     empty.write_text("x = 1\n")
     with pytest.raises(robots.RobotError, match="must define ROBOT"):
         robots.load(str(empty))
+
+
+# (a change to the hopper's parameters, the message it must give)
+INCONSISTENT_ROBOTS = [
+    (dict(actuators=lambda r: (dataclasses.replace(r.actuators[0], joint="thetaa"),) + r.actuators[1:]),
+     "actuator 'tau' joint: 'thetaa' is not one of the joints (x, z, theta, r)"),
+    (dict(contacts=lambda r: (dataclasses.replace(r.contacts[0], point="toe"),)),
+     "contact 'foot' point: 'toe' is not one of the points"),
+    (dict(base_point=lambda r: "nowhere"), "base_point: 'nowhere' is not one of the points"),
+    (dict(actuators=lambda r: r.actuators[:1] + (dataclasses.replace(r.actuators[1], limit=(5.0, -5.0)),)),
+     "actuator 'f': limit must be a finite L > 0 or a pair lower < upper"),
+    (dict(bodies=lambda r: (dataclasses.replace(r.bodies[0], mass=0.0),) + r.bodies[1:]),
+     "body 'base': mass must be > 0"),
+    (dict(joints=lambda r: r.joints + (r.joints[0],)), "two joints named 'x'"),
+    (dict(standing=lambda r: r.standing[:-1]), "standing: must be 8 finite numbers"),
+    (dict(nominal_control=lambda r: (0.0, float("nan"))), "nominal_control: must be 2 finite numbers"),
+    (dict(pitch=lambda r: "roll"), "pitch: 'roll' is not one of the joints"),
+]
+
+
+@pytest.mark.parametrize("change, message", INCONSISTENT_ROBOTS, ids=lambda v: v if isinstance(v, str) else "")
+def test_an_inconsistent_robot_is_rejected_naming_the_field(change, message):
+    hopper = robots.load("hopper")
+    fields = {name: make(hopper) for name, make in change.items()}
+    with pytest.raises(ValueError) as info:
+        dataclasses.replace(hopper, **fields)
+    assert str(info.value).startswith("robot 'hopper': ") and message in str(info.value)
+
+
+def test_an_inconsistent_robot_file_is_one_line_and_exit_2(tmp_path):
+    text = (REPO / "planner" / "robots" / "hopper.py").read_text()
+    broken = text.replace('Actuator("tau", "theta"', 'Actuator("tau", "thetaa"').replace(
+        'mjcf="../../mjcf/hopper.xml"', f'mjcf="{REPO / "mjcf" / "hopper.xml"}"')
+    assert broken.count("thetaa") == 1
+    (tmp_path / "my_hopper.py").write_text(broken)
+    result = ciddp("check-robot", "my_hopper.py", cwd=tmp_path)
+    assert result.returncode == 2 and result.stdout == ""
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+    assert "my_hopper.py (line" in result.stderr and "'thetaa' is not one of the joints" in result.stderr
+
+
+def test_an_asymmetric_actuator_limit_reaches_the_model_plant_and_check(tmp_path):
+    """A leg that can push 400 N but pull only 50 N: the bounds reach the planner model, and check-robot
+    compares them with the MJCF's ctrlrange (and names the actuator when they differ)."""
+    hopper = robots.load("hopper")
+    leg = dataclasses.replace(hopper.actuators[1], limit=(-50.0, 400.0))
+    robot = dataclasses.replace(hopper, actuators=(hopper.actuators[0], leg))
+    assert list(robot.u_min) == [-hopper.u_max[0], -50.0] and list(robot.u_max) == [hopper.u_max[0], 400.0]
+    model = robot.model()
+    assert list(model.u_min) == [-hopper.u_max[0], -50.0] and list(model.u_max) == [hopper.u_max[0], 400.0]
+    mjcf = hopper.mjcf_path.read_text()
+    symmetric = f'ctrlrange="-{hopper.u_max[1]:g} {hopper.u_max[1]:g}"'
+    assert mjcf.count(symmetric) == 1
+    path = tmp_path / "hopper.xml"
+    path.write_text(mjcf)
+    items = {i.name: i for i in check_robot(robot, mjcf=path, samples=5)}
+    assert not items["actuator 'f' limit"].ok
+    path.write_text(mjcf.replace(symmetric, 'ctrlrange="-50 400"'))
+    items = {i.name: i for i in check_robot(robot, mjcf=path, samples=5)}
+    assert all(item.ok for item in items.values()), [i for i in items.values() if not i.ok]
 
 
 @pytest.mark.parametrize("name", robots.names())
