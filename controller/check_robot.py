@@ -161,8 +161,10 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
         if cmp.J is not None:
             J = np.asarray(cmp.J(q))
             for i, contact in enumerate(robot.contacts):
-                site = cmp.map.site(contact.site or contact.point)
-                if site < 0:
+                site_name = contact.site or contact.point
+                site = cmp.map.site(site_name)
+                if site < 0:  # the contact's kinematics would go unchecked: a mismatch, not a pass
+                    errors["jacobian"][f"contact {contact.name!r} (the MJCF has no site {site_name!r})"] = math.inf
                     continue
                 mj_rows = cmp.site_jacobian(site)[[1, 0]]  # normal (z) row, then tangential (x)
                 _keep_worst(errors["jacobian"], f"contact {contact.name!r}",

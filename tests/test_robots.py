@@ -185,6 +185,16 @@ def test_a_moved_site_fails_check_robot_naming_the_point(tmp_path):
     assert items["mass matrix M(q)"].ok
 
 
+def test_a_contact_without_its_site_fails_check_robot_rather_than_going_unchecked(tmp_path):
+    robot = robots.load("hopper")
+    mjcf = robot.mjcf_path.read_text().replace('<site name="foot" pos="0 0 0"', '<site name="toe" pos="0 0 0"')
+    path = tmp_path / "hopper.xml"
+    path.write_text(mjcf)
+    items = {i.name: i for i in check_robot(robot, mjcf=path, samples=5)}
+    jacobians = items["contact Jacobians"]
+    assert not jacobians.ok and jacobians.where == "contact 'foot' (the MJCF has no site 'foot')"
+
+
 def test_robots_lists_dimensions_contacts_files_and_scenarios():
     result = ciddp("robots", "--json", cwd=REPO)
     assert result.returncode == 0, result.stderr
