@@ -61,7 +61,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlsplit
 
-import casadi as ca
 import numpy as np
 import pyarrow as pa
 import rerun as rr

@@ -36,7 +36,6 @@ import importlib.resources
 import math
 import os
 import re
-import sys
 import tomllib
 import types
 import typing

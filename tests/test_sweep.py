@@ -20,6 +20,7 @@ import pytest
 
 from controller import cli
 from controller import sweep as sw
+from controller.conditions import judge
 from controller.scenario import REPO_ROOT, load_scenario
 
 SHORT_SWEEP = """
@@ -100,9 +101,9 @@ def test_quadruped_robustness_varies_the_stand_and_judges_its_criteria():
     assert {len(r.scenario.plant.actuator_noise) for r in runs} == {4}
     held = {"fell": False, "contacts": {"front": {"touchdowns": 0}, "hind": {"touchdowns": 0}},
             "pitch_rad": {"min": -0.02, "max": 0.05}, "x_drift_m": 0.01}
-    assert sw.judge(sweep.success, held)["success"]
+    assert judge(sweep.success, held)["success"]
     tipped = dict(held, pitch_rad={"min": -0.2, "max": 0.0})
-    assert not sw.judge(sweep.success, tipped)["success"]
+    assert not judge(sweep.success, tipped)["success"]
 
 
 def test_a_varied_list_element_is_merged_into_its_list_and_the_override_rebuilds_the_run():
@@ -190,57 +191,6 @@ def test_a_bad_sweep_file_from_the_shell_is_one_line_and_exit_2(tmp_path):
     result = subprocess.run([sys.executable, "-m", "controller.cli", "sweep", str(path)], capture_output=True,
                             text=True, cwd=REPO_ROOT, timeout=120)
     assert_one_line_error(result.returncode, result.stderr, "bad.toml: keep_logs: expected a string")
-
-
-# ----------------------------------------------------------------------------- conditions
-SUMMARY = {"hops": 4, "interrupted": False, "x_drift_m": -0.03, "fell": None,
-           "flights": [{"start_s": 0.2, "apex_m": 0.5}, {"start_s": 1.1, "apex_m": 0.48},
-                       {"start_s": 1.6, "apex_m": 0.47}, {"start_s": 2.2, "apex_m": 0.46}],
-           "solve_ms": {"p50": 0.4, "p95": 0.6}}
-
-
-@pytest.mark.parametrize("text, passed", [
-    ("count(flights.start_s > 1.0) >= 3", True),
-    ("count(flights.start_s > 1.5) >= 3", False),
-    ("abs(x_drift_m) < 0.05", True),
-    ("abs(x_drift_m) < 0.02", False),
-    ("not interrupted", True),
-    ("solve_ms.p95 < 1.0 and hops >= 4", True),
-    ("solve_ms.p95 < 0.5 or hops > 10", False),
-    ("0.45 < min(flights.apex_m) < 0.5", True),
-    ("max(flights.apex_m) - min(flights.apex_m) <= 0.05", True),
-    ("len(flights) == hops", True),
-    ("count(flights.apex_m >= 0.47) == 3", True),
-    ("not fell", False),          # missing (null): the condition fails
-    ("x_drift_m * 100 > -5", True),
-])
-def test_conditions(text, passed):
-    assert sw.Condition(text).evaluate(SUMMARY).passed is passed
-
-
-def test_judge_names_the_first_failed_condition_with_its_values_and_margin():
-    conditions = [sw.Condition("hops >= 3"), sw.Condition("count(flights.start_s > 2.0) >= 3"),
-                  sw.Condition("abs(x_drift_m) < 0.01")]
-    result = sw.judge(conditions, SUMMARY)
-    assert result["success"] is False and result["conditions_failed"] == 2
-    assert result["failed"] == "count(flights.start_s > 2.0) >= 3 [1 >= 3]"
-    assert result["margin"] == -2.0
-    assert (result["condition_0"], result["condition_1"], result["condition_2"]) == (True, False, False)
-    assert sw.judge(conditions[:1], SUMMARY) == {"success": True, "failed": None, "margin": None,
-                                                 "conditions_failed": 0, "condition_0": True}
-
-
-@pytest.mark.parametrize("text, words", [
-    ("hopz > 1", ["unknown summary key 'hopz'"]),
-    ("flights.start_s > 1.0", ["true or false"]),
-    ("solve_ms.p99 < 1", ["no key 'p99'"]),
-    ("hops + flights > 1", ["expected a number"]),
-])
-def test_a_condition_that_cannot_be_evaluated_says_why(text, words):
-    with pytest.raises(sw.ConditionError) as e:
-        sw.Condition(text).evaluate(SUMMARY)
-    for word in words:
-        assert word in str(e.value)
 
 
 # ----------------------------------------------------------------------------- values, rows, the table

@@ -1,0 +1,71 @@
+"""Success conditions: evaluation on a summary, the verdict's explanation and margin, refusals."""
+
+from __future__ import annotations
+
+import pytest
+
+from controller.conditions import Condition, ConditionError, judge
+
+SUMMARY = {"hops": 4, "interrupted": False, "x_drift_m": -0.03, "fell": None,
+           "flights": [{"start_s": 0.2, "apex_m": 0.5}, {"start_s": 1.1, "apex_m": 0.48},
+                       {"start_s": 1.6, "apex_m": 0.47}, {"start_s": 2.2, "apex_m": 0.46}],
+           "solve_ms": {"p50": 0.4, "p95": 0.6}}
+
+
+@pytest.mark.parametrize("text, passed", [
+    ("count(flights.start_s > 1.0) >= 3", True),
+    ("count(flights.start_s > 1.5) >= 3", False),
+    ("abs(x_drift_m) < 0.05", True),
+    ("abs(x_drift_m) < 0.02", False),
+    ("not interrupted", True),
+    ("solve_ms.p95 < 1.0 and hops >= 4", True),
+    ("solve_ms.p95 < 0.5 or hops > 10", False),
+    ("0.45 < min(flights.apex_m) < 0.5", True),
+    ("max(flights.apex_m) - min(flights.apex_m) <= 0.05", True),
+    ("len(flights) == hops", True),
+    ("count(flights.apex_m >= 0.47) == 3", True),
+    ("not fell", False),          # missing (null): the condition fails
+    ("x_drift_m * 100 > -5", True),
+])
+def test_conditions(text, passed):
+    assert Condition(text).evaluate(SUMMARY).passed is passed
+
+
+def test_judge_names_the_first_failed_condition_with_its_values_and_margin():
+    conditions = [Condition("hops >= 3"), Condition("count(flights.start_s > 2.0) >= 3"),
+                  Condition("abs(x_drift_m) < 0.01")]
+    result = judge(conditions, SUMMARY)
+    assert result["success"] is False and result["conditions_failed"] == 2
+    assert result["failed"] == "count(flights.start_s > 2.0) >= 3 [1 >= 3]"
+    assert result["margin"] == -2.0
+    assert (result["condition_0"], result["condition_1"], result["condition_2"]) == (True, False, False)
+    assert judge(conditions[:1], SUMMARY) == {"success": True, "failed": None, "margin": None,
+                                                 "conditions_failed": 0, "condition_0": True}
+
+
+@pytest.mark.parametrize("text, words", [
+    ("hopz > 1", ["unknown summary key 'hopz'"]),
+    ("flights.start_s > 1.0", ["true or false"]),
+    ("solve_ms.p99 < 1", ["no key 'p99'"]),
+    ("hops + flights > 1", ["expected a number"]),
+])
+def test_a_condition_that_cannot_be_evaluated_says_why(text, words):
+    with pytest.raises(ConditionError) as e:
+        Condition(text).evaluate(SUMMARY)
+    for word in words:
+        assert word in str(e.value)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("__import__('os').system('true')", ["unknown function"]),
+    ("hops.__class__ > 1", ["no key '__class__'"]),
+    ("[1, 2] == hops", ["list is not allowed"]),
+    ("'a' < 'b'", ["only numbers"]),
+    ("hops >", ["not an expression"]),
+    ("hops > (lambda: 1)", ["lambda is not allowed"]),
+])
+def test_anything_but_the_small_language_is_refused_before_it_runs(text, words):
+    with pytest.raises(ConditionError) as e:
+        Condition(text).evaluate({"hops": {"a": 1}})
+    for word in words:
+        assert word in str(e.value)
