@@ -3,7 +3,11 @@
 Start-up (once): DDP to convergence with the static reference (desired
 velocity zero), then to convergence with the task's reference from that plan.
 Every update afterwards: the previous plan shifted to the current time as the
-warm start, at most ``max_iter_per_update`` DDP iterations. Between updates,
+warm start, at most ``max_iter_per_update`` DDP iterations. With single
+shooting the shifted controls are rolled out from the measured state; with
+``[ddp] shooting = "multiple"`` the shifted states are kept too and the
+mismatch with the measured state is the first defect, fbar_0 = x - X_0
+(docs/design.md, (M1)), closed over the iterations. Between updates,
 at every plant step, the policy
 
     u = ubar_k + K_k (x - xbar(t))
@@ -15,8 +19,9 @@ after its measured solve time (in simulated time: the plant keeps the old
 policy meanwhile, as a real robot would).
 
 An update that fails is counted. With no step accepted (no descent) the new
-plan is the previous one's controls, shifted, rolled out from the measured
-state; with no finite trajectory at all the previous plan stays in force.
+plan is the warm start itself (single shooting: the shifted controls rolled
+out from the measured state; multiple: the shifted plan, defects and all);
+with no finite trajectory at all the previous plan stays in force.
 The plant never receives NaN.
 """
 
@@ -90,6 +95,7 @@ class MPC:
         self.failed_updates = 0
         self._X_ref = np.zeros((self.N + 1, ddp.nx))
         self._U0 = np.zeros((self.N, ddp.nu))
+        self._X0 = np.zeros((self.N + 1, ddp.nx)) if ddp.settings.shooting == "multiple" else None
         self.active: Plan | None = None
         self._pending: tuple[float, Plan] | None = None
 
@@ -112,8 +118,11 @@ class MPC:
         """One receding-horizon update from state x at time t."""
         began = self.clock()
         self._shifted_controls(t, self._U0)
+        if self._X0 is not None:
+            self._shifted_states(t, self._X0)
         self.reference.horizon(t, self.N, self.dt, self._X_ref)
-        result = self.ddp.solve(x, self._U0, self._X_ref, self.weights, self.settings.max_iter_per_update)
+        result = self.ddp.solve(x, self._U0, self._X_ref, self.weights, self.settings.max_iter_per_update,
+                                self._X0)
         info = self._accept(t, result, result.iterations, self.clock() - began)
         if result.ok:
             # Also after "no descent": then the plan is the previous one shifted,
@@ -124,9 +133,19 @@ class MPC:
     def _shifted_controls(self, t: float, out: np.ndarray) -> None:
         """The previous plan's controls from time t on, the last one held."""
         plan = self._latest_plan()
-        start = min(max(int(round((t - plan.t0) / self.dt)), 0), self.N - 1)
+        start = self._shift(t, plan)
         out[:self.N - start] = plan.U[start:]
         out[self.N - start:] = plan.U[-1]
+
+    def _shifted_states(self, t: float, out: np.ndarray) -> None:
+        """The previous plan's states from time t on, the last one held."""
+        plan = self._latest_plan()
+        start = self._shift(t, plan)
+        out[:self.N + 1 - start] = plan.X[start:]
+        out[self.N + 1 - start:] = plan.X[-1]
+
+    def _shift(self, t: float, plan: Plan) -> int:
+        return min(max(int(round((t - plan.t0) / self.dt)), 0), self.N - 1)
 
     def _latest_plan(self) -> Plan:
         return self._pending[1] if self._pending is not None else self.active

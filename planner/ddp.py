@@ -20,6 +20,14 @@ arguments are bound by name, see compiled.FastCall):
    model's predicted reduction at that step size). The largest step sizes
    are tried first (``first_batch`` of them); the others only if none passes.
 
+With ``shooting = "multiple"`` (feasibility-driven DDP, docs/design.md
+(M1)-(M6)) a problem may be loaded with a state guess X0 that breaks the
+dynamics: ``defects`` evaluates its cost and defects, and while any defect is
+nonzero the iteration uses ``gapped_backward`` (the defects in the value
+gradient) and ``gapped_line_search`` (a step alpha closes a fraction alpha of
+every defect; the expected reduction has the gap terms). After a full step
+the trajectory is a rollout again and the single-shooting functions take over.
+
 Python runs Tassa's Levenberg-Marquardt schedule on mu and the stopping
 tests. All arrays are preallocated once and bound to the compiled functions
 through ``Function.buffer()``; the output arrays of one function are the
@@ -51,6 +59,11 @@ from planner.settings import setting
 # arguments, DDP attributes): dynamics velocity rows, then the cost's.
 DERIVATIVES = ("Gx", "Gu", "lx", "lu", "lxx", "luu")
 VALUE_GRADIENTS = ("model", "first_order")
+SHOOTINGS = ("single", "multiple")
+# Multiple shooting: a step whose quadratic model predicts a cost increase
+# (closing gaps can cost) is accepted while the actual increase is below this
+# multiple of the predicted one (Crocoddyl's th_acceptnegstep).
+NEGATIVE_STEP_FACTOR = 2.0
 
 
 class StopReason(enum.StrEnum):
@@ -95,6 +108,13 @@ class DDPSettings:
     #   between their limits (a cart-pole swing-up from rest). The two agree
     #   without clamped controls and regularisation.
     value_gradient: str = setting("model", choices=VALUE_GRADIENTS)
+    # "single": every iterate is a rollout of its controls from x0 (feasible);
+    # "multiple": feasibility-driven DDP (Mastalli et al. 2020, Crocoddyl's
+    #   SolverFDDP): the states are decision variables too, a warm start may
+    #   carry defects f(x_k, u_k) - x_k+1 (and x0 - X_0), and a step of size
+    #   alpha closes a fraction alpha of every defect; see (M1)-(M6) in
+    #   docs/design.md. Iterates without defects are single-shooting ones.
+    shooting: str = setting("single", choices=SHOOTINGS)
 
 
 @dataclass
@@ -116,6 +136,7 @@ class DDPResult:
     alphas: list = field(default_factory=list)     # step size of each line search (0: rejected)
     regularization: list = field(default_factory=list)  # mu used in each iteration
     solve_s: float = 0.0
+    gap: float = 0.0         # largest |defect| of (X, U) at the end (multiple shooting; 0: a rollout)
 
 
 @dataclass(frozen=True)
@@ -143,6 +164,7 @@ class SolverState:
     cost: float
     mu: float
     dmu: float
+    gaps: np.ndarray | None = None  # multiple shooting's defects [N+1, nx]
 
 
 # ---------------------------------------------------------------- symbolic pieces
@@ -235,7 +257,13 @@ def backward_step(model: Model, settings: DDPSettings) -> ca.Function:
                        ["Vx", "Vxx", "K", "d", "dV1", "dV2", "pd"], CSE)
 
 
-def _policy_step(model: Model, ranged):
+def _policy_step(model: Model, ranged, gapped: bool = False):
+    """x_next, u, l of the policy u = ubar + alpha d + K (x - xbar), clipped.
+
+    gapped (multiple shooting): two more arguments, the defect gap_next =
+    fbar_k+1 and Sf = V_xx,k fbar_k, and one more output c = (x - xbar)^T Sf;
+    x_next = f(x, u) - (1 - alpha) fbar_k+1, (M4).
+    """
     nx, nu = model.nx, model.nu
     x, xbar, ubar = ca.SX.sym("x", nx), ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu)
     KT, d, xr = ca.SX.sym("KT", nx, nu), ca.SX.sym("d", nu), ca.SX.sym("x_ref", nx)
@@ -243,25 +271,39 @@ def _policy_step(model: Model, ranged):
     u = ubar + alpha * d + ca.mtimes(KT.T, x - xbar)
     u = ca.fmin(ca.fmax(u, model.u_min), model.u_max)
     l = cost.stage(x, u, xr, w, nx, nu, ranged)[0]
-    return ca.Function("policy_step", [x, xbar, ubar, KT, d, xr, alpha, w],
-                       [model.step_function(x, u), u, l], CSE)
+    if not gapped:
+        return ca.Function("policy_step", [x, xbar, ubar, KT, d, xr, alpha, w],
+                           [model.step_function(x, u), u, l], CSE)
+    gap_next, Sf = ca.SX.sym("gap_next", nx), ca.SX.sym("Sf", nx)
+    x_next = model.step_function(x, u) - (1 - alpha) * gap_next  # (M4)
+    return ca.Function("policy_step_gapped", [x, xbar, ubar, KT, d, xr, alpha, w, gap_next, Sf],
+                       [x_next, u, l, ca.dot(x - xbar, Sf)], CSE)
 
 
-def _policy_step_batch(model: Model, n_alpha: int, ranged):
+def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False):
     """The policy step for n_alpha trajectories at once: states (nx, n_alpha)."""
     nx, nu = model.nx, model.nu
-    single = _policy_step(model, ranged)
+    single = _policy_step(model, ranged, gapped)
     Xs, xbar, ubar = ca.SX.sym("Xs", nx, n_alpha), ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu)
     KT, d, xr = ca.SX.sym("KT", nx, nu), ca.SX.sym("d", nu), ca.SX.sym("x_ref", nx)
     alphas, w = ca.SX.sym("alphas", n_alpha), ca.SX.sym("w", cost.parameter_count(nx, nu))
-    steps = [single(Xs[:, a], xbar, ubar, KT, d, xr, alphas[a], w) for a in range(n_alpha)]
-    return ca.Function("policy_batch", [Xs, xbar, ubar, KT, d, xr, alphas, w],
-                       [ca.horzcat(*[s[0] for s in steps]), ca.horzcat(*[s[1] for s in steps]),
-                        ca.horzcat(*[s[2] for s in steps])], CSE)
+    inputs = [Xs, xbar, ubar, KT, d, xr, alphas, w]
+    extra = [ca.SX.sym("gap_next", nx), ca.SX.sym("Sf", nx)] if gapped else []
+    steps = [single(Xs[:, a], xbar, ubar, KT, d, xr, alphas[a], w, *extra) for a in range(n_alpha)]
+    n_out = 4 if gapped else 3
+    return ca.Function("policy_batch", inputs + extra,
+                       [ca.horzcat(*[s[i] for s in steps]) for i in range(n_out)], CSE)
 
 
-def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, name: str) -> ca.Function:
-    """Rollouts for n_alpha step sizes and the choice of the largest passing Armijo's test."""
+def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, name: str,
+                          gapped: bool = False) -> ca.Function:
+    """Rollouts for n_alpha step sizes and the choice of the largest passing Armijo's test.
+
+    gapped (multiple shooting): two more arguments, the defects "gaps" and
+    "Sf" = V_xx,k fbar_k (both numpy [N+1, nx]); the rollouts close a
+    fraction alpha of every defect (M4) and the expected reduction has the
+    gap terms of (M6).
+    """
     nx, nu = model.nx, model.nu
     sym = ca.MX.sym
     x0, X, U, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U", nu, N), sym("X_ref", nx, N + 1)
@@ -269,14 +311,26 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
     # All alphas advance together, one time step per call of the batched
     # step: the n_alpha independent dependency chains interleave in the C,
     # which runs several times faster than n_alpha rollouts one after another.
-    policy = _policy_step_batch(model, n_alpha, ranged).mapaccum("policy", N)
+    policy = _policy_step_batch(model, n_alpha, ranged, gapped).mapaccum("policy", N)
     KT, D, alphas = sym("K", nx, nu * N), sym("d", nu, N), sym("alphas", n_alpha)
-    X0s = ca.repmat(x0, 1, n_alpha)
-    X_ls, U_ls, l_ls = policy(X0s, X[:, :N], U, KT, D, Xref[:, :N], ca.repmat(alphas, 1, N), ca.repmat(w, 1, N))
+    if gapped:
+        gaps, Sf = sym("gaps", nx, N + 1), sym("Sf", nx, N + 1)
+        # (M4) at k = 0: x^_0 = x0 - (1 - alpha) fbar_0 (exactly x0 at alpha = 1)
+        X0s = ca.repmat(x0, 1, n_alpha) - ca.mtimes(gaps[:, 0], (1 - alphas).T)
+        X_ls, U_ls, l_ls, c_ls = policy(X0s, X[:, :N], U, KT, D, Xref[:, :N], ca.repmat(alphas, 1, N),
+                                        ca.repmat(w, 1, N), gaps[:, 1:], Sf[:, :N])
+    else:
+        X0s = ca.repmat(x0, 1, n_alpha)
+        X_ls, U_ls, l_ls = policy(X0s, X[:, :N], U, KT, D, Xref[:, :N], ca.repmat(alphas, 1, N),
+                                  ca.repmat(w, 1, N))
     X_ls = ca.horzcat(X0s, X_ls)  # (nx, n_alpha (N+1)): numpy [N+1, n_alpha, nx]
     X_last = X_ls[:, N * n_alpha:]
     J_terminal = ca.vertcat(*[terminal(X_last[:, a], Xref[:, N], w)[0] for a in range(n_alpha)])
     J_ls = ca.sum2(ca.reshape(l_ls, n_alpha, N)) + J_terminal
+    if gapped:
+        # (M6) c(alpha) = sum_k (x^_k - X_k)^T V_xx,k fbar_k, k = 0 .. N
+        c_terminal = ca.mtimes((X_last - ca.repmat(X[:, N], 1, n_alpha)).T, Sf[:, N])
+        c = ca.sum2(ca.reshape(c_ls, n_alpha, N)) + c_terminal
     # Armijo's test and the choice of the largest passing alpha, in the C too:
     # J' < J - gamma * expected(alpha), expected = -(alpha dV1 + alpha^2 dV2).
     # A NaN cost fails the comparison, so a diverged rollout is never chosen;
@@ -286,13 +340,21 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
     X_new, U_new, step = X, U, ca.vertcat(J, 0, 0)
     for a in reversed(range(n_alpha)):  # the largest alpha is tested last, so it wins
         expected = -(alphas[a] * dV1 + alphas[a] ** 2 * dV2)
-        passes = J_ls[a] < J - gamma * expected
+        if gapped:
+            # (M6): the trial term; a predicted increase (closing gaps can
+            # cost) is accepted up to NEGATIVE_STEP_FACTOR times itself
+            expected = expected + (1 - alphas[a]) * c[a]
+            passes = J_ls[a] < J - ca.if_else(expected >= 0, gamma, NEGATIVE_STEP_FACTOR) * expected
+        else:
+            passes = J_ls[a] < J - gamma * expected
         X_new = ca.if_else(passes, X_ls[:, a::n_alpha], X_new)
         U_new = ca.if_else(passes, U_ls[:, a::n_alpha], U_new)
         step = ca.if_else(passes, ca.vertcat(J_ls[a], alphas[a], expected), step)
-    return ca.Function(name, [x0, X, U, KT, D, Xref, alphas, w, armijo], [X_new, U_new, step, J_ls],
-                       ["x0", "X", "U", "K", "d", "X_ref", "alphas", "w", "armijo"],
-                       ["X_new", "U_new", "step", "J_alphas"])
+    inputs = [x0, X, U, KT, D, Xref, alphas, w, armijo]
+    names = ["x0", "X", "U", "K", "d", "X_ref", "alphas", "w", "armijo"]
+    if gapped:
+        inputs, names = inputs + [gaps, Sf], names + ["gaps", "Sf"]
+    return ca.Function(name, inputs, [X_new, U_new, step, J_ls], names, ["X_new", "U_new", "step", "J_alphas"])
 
 
 def line_search_batches(settings: DDPSettings) -> list[int]:
@@ -315,6 +377,8 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
         (x0, X, U, K, d, X_ref, alphas, w, armijo) -> (X_new, U_new, step, J_alphas),
         step = (J', alpha, expected reduction); alpha = 0 and X_new = X when no alpha passes
     impulses(X, U) -> impulses
+    with shooting = "multiple" also defects, gapped_backward (see _gapped_functions) and
+        gapped_line_search_1 (_2): as line_search with the arguments gaps and Sf.
     CasADi matrices are column-major, so an (nx, N+1) argument has the memory
     of a C-order X[N+1, nx]; blocks are transposed where that makes the
     numpy view come out as [N, rows, cols] (compiled.casadi_shape).
@@ -362,11 +426,68 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
 
     searches = [_line_search_function(model, N, n, ranged, terminal, f"line_search_{i + 1}")
                 for i, n in enumerate(line_search_batches(settings))]
+    gapped = []
+    if settings.shooting == "multiple":
+        gapped = [_line_search_function(model, N, n, ranged, terminal, f"gapped_line_search_{i + 1}", True)
+                  for i, n in enumerate(line_search_batches(settings))]
+        gapped += _gapped_functions(model, N, back_step, roll_step, terminal, ranged)
 
     lam = model.impulse_function.map(N, "serial")(X[:, :N], U)[0]  # (2K, N): (n_0, t_0, n_1, ...) per step
     K = model.n_contacts
     impulses = ca.Function("impulses", [X, U], [ca.reshape(lam, 2, K * N)], ["X", "U"], ["impulses"])
-    return [rollout, linearize, backward, *searches, impulses]
+    return [rollout, linearize, backward, *searches, impulses, *gapped]
+
+
+def _gapped_functions(model: Model, N: int, back_step, roll_step, terminal, ranged) -> list[ca.Function]:
+    """Multiple shooting's defects and backward pass (docs/design.md, (M1)-(M6)).
+
+    defects(x0, X, U, X_ref, w) -> (J, gaps): J(X, U) without a rollout and
+        the defects, numpy [N+1, nx]: gaps[0] = x0 - X_0, gaps[k+1] = f(X_k, U_k) - X_k+1
+    gapped_backward(Gx, Gu, lx, lu, lxx, luu, U, d_warm, mu, gaps) -> (K, d, dV, Sf, ok):
+        as backward with the gaps in the value gradient (M2); Sf[k] = V_xx,k fbar_k
+        (numpy [N+1, nx]) and dV = (d1, d2) of (M5)
+    """
+    nx, nu, nq = model.nx, model.nu, model.nq
+    sym = ca.MX.sym
+    x0, X, U, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U", nu, N), sym("X_ref", nx, N + 1)
+    w = sym("w", cost.parameter_count(nx, nu))
+    X_next, l = roll_step.map("defect_map", "serial", N, [3], [])(X[:, :N], U, Xref[:, :N], w)
+    # (M1) fbar_0 = x0 - X_0, fbar_k+1 = f(X_k, U_k) - X_k+1
+    gaps = ca.horzcat(x0 - X[:, 0], X_next - X[:, 1:])
+    J = ca.sum2(l) + terminal(X[:, N], Xref[:, N], w)[0]
+    defects = ca.Function("defects", [x0, X, U, Xref, w], [J, gaps], ["x0", "X", "U", "X_ref", "w"], ["J", "gaps"])
+
+    bGx, bGu = sym("Gx", nx, nq * N), sym("Gu", nu, nq * N)
+    blx, blu, blxx, bluu = sym("lx", nx, N + 1), sym("lu", nu, N), sym("lxx", nx, N + 1), sym("luu", nu, N)
+    d_warm, mu, bgaps = sym("d_warm", nu, N), sym("mu"), sym("gaps", nx, N + 1)
+    # (M2) the value gradient handed to step k-1 is V_x,k + V_xx,k fbar_k:
+    # the gradient of V_k where the full step puts the state (the defect closed)
+    Sf_cols = [None] * (N + 1)
+    Sf_cols[N] = blxx[:, N] * bgaps[:, N]
+    Vx, Vxx = blx[:, N] + Sf_cols[N], ca.diag(blxx[:, N])
+    gap_gradient = ca.dot(Vx, bgaps[:, N])            # sum_k (V_x,k + V_xx,k fbar_k)^T fbar_k
+    gap_curvature = ca.dot(bgaps[:, N], Sf_cols[N])   # sum_k fbar_k^T V_xx,k fbar_k
+    KT_cols, d_cols = [None] * N, [None] * N
+    dV1 = dV2 = 0
+    pd_all = 1
+    for k in reversed(range(N)):  # unrolled at build time, as backward
+        out = back_step(Vx_next=Vx, Vxx_next=Vxx, Gx=bGx[:, k * nq:(k + 1) * nq], Gu=bGu[:, k * nq:(k + 1) * nq],
+                        lx=blx[:, k], lu=blu[:, k], lxx=blxx[:, k], luu=bluu[:, k], u=U[:, k],
+                        d_warm=d_warm[:, k], mu=mu)
+        Vxx, KT_cols[k], d_cols[k] = out["Vxx"], out["K"], out["d"]
+        Sf_cols[k] = ca.mtimes(Vxx, bgaps[:, k])
+        Vx = out["Vx"] + Sf_cols[k]  # (M2)
+        gap_gradient += ca.dot(Vx, bgaps[:, k])
+        gap_curvature += ca.dot(bgaps[:, k], Sf_cols[k])
+        dV1, dV2, pd_all = dV1 + out["dV1"], dV2 + out["dV2"], pd_all * out["pd"]
+    d_all = ca.horzcat(*d_cols)
+    ok = pd_all * (ca.sum1(ca.sum2(ca.fabs(d_all))) < 1e300)
+    # (M5) d1 = sum Q_u^T d + sum (V_x + V_xx fbar)^T fbar, d2 = 1/2 sum d^T Q_uu d - 1/2 sum fbar^T V_xx fbar
+    dV = ca.vertcat(dV1 + gap_gradient, dV2 - 0.5 * gap_curvature)
+    backward = ca.Function("gapped_backward", [bGx, bGu, blx, blu, blxx, bluu, U, d_warm, mu, bgaps],
+                           [ca.horzcat(*KT_cols), d_all, dV, ca.horzcat(*Sf_cols), ok],
+                           [*DERIVATIVES, "U", "d_warm", "mu", "gaps"], ["K", "d", "dV", "Sf", "ok"])
+    return [defects, backward]
 
 
 def _bounded(X: np.ndarray) -> bool:
@@ -421,6 +542,8 @@ class DDP:
         self.X_new, self.U_new, self.step, self.J_alphas = z((N + 1, nx)), z((N, nu)), z(3), z(n_a)
         self.armijo = np.array([0.0, 0.0, 0.0, settings.armijo_gamma])
         self.impulses = z(impulse_shape(model, N))
+        self.gaps, self.Sf = z((N + 1, nx)), z((N + 1, nx))  # multiple shooting: (M1), V_xx,k fbar_k
+        self._gapped = False  # (X, U) has a nonzero defect: the iteration takes the gapped functions
 
         problem = {"x0": self.x0, "U": self.U, "X_ref": self.X_ref, "w": self.w}
         derivatives = {name: getattr(self, name) for name in DERIVATIVES}
@@ -441,12 +564,37 @@ class DDP:
                  "J_alphas": self.J_alphas[start:start + n]}))
             start += n
         self._impulses = FastCall(f["impulses"], {"X": self.X, "U": self.U}, {"impulses": self.impulses})
+        if settings.shooting == "multiple":
+            self._bind_gapped(f, problem, derivatives)
         self._cost = math.nan
         self._linearized = False
         self._mu, self._dmu = settings.reg_init, 1.0
         self._weights_seen, self._weights_vector = None, None
 
+    def _bind_gapped(self, f, problem, derivatives) -> None:
+        self._defects = FastCall(f["defects"], {**problem, "X": self.X}, {"J": self.J, "gaps": self.gaps})
+        self._gapped_backward = FastCall(
+            f["gapped_backward"], {**derivatives, "U": self.U, "d_warm": self.d_warm, "mu": self.mu_in,
+                                   "gaps": self.gaps},
+            {"K": self.K, "d": self.d, "dV": self.dV, "Sf": self.Sf, "ok": self.backward_ok})
+        self._gapped_line_searches = []
+        start = 0
+        for i, n in enumerate(line_search_batches(self.settings)):
+            self._gapped_line_searches.append(FastCall(
+                f[f"gapped_line_search_{i + 1}"],
+                {"x0": self.x0, "X": self.X, "U": self.U, "K": self.K, "d": self.d, "X_ref": self.X_ref,
+                 "alphas": self.alphas[start:start + n], "w": self.w, "armijo": self.armijo,
+                 "gaps": self.gaps, "Sf": self.Sf},
+                {"X_new": self.X_new, "U_new": self.U_new, "step": self.step,
+                 "J_alphas": self.J_alphas[start:start + n]}))
+            start += n
+
     # ------------------------------------------------------------ state
+    @property
+    def gap(self) -> float:
+        """The largest |defect| of the current (X, U): 0 for a rollout (always with single shooting)."""
+        return float(np.abs(self.gaps).max()) if self._gapped else 0.0
+
     @property
     def mu(self) -> float:
         """The Levenberg-Marquardt regularisation the next backward pass starts from."""
@@ -464,13 +612,15 @@ class DDP:
     def snapshot(self) -> SolverState:
         """A copy of the solver's state: the loaded problem, the trajectory, the regularisation."""
         return SolverState(self.x0.copy(), self.X_ref.copy(), self.w.copy(), self.X.copy(), self.U.copy(),
-                           self.d_warm.copy(), self._cost, self._mu, self._dmu)
+                           self.d_warm.copy(), self._cost, self._mu, self._dmu, self.gaps.copy())
 
     def restore(self, state: SolverState) -> None:
         """Put a snapshot back: the next iterate() repeats what it did after snapshot()."""
         self.x0[:], self.X_ref[:], self.w[:] = state.x0, state.X_ref, state.weights
         self.X[:], self.U[:], self.d_warm[:] = state.X, state.U, state.d_warm
         self._cost, self._mu, self._dmu = state.cost, state.mu, state.dmu
+        self.gaps[:] = 0.0 if state.gaps is None else state.gaps
+        self._gapped = bool(self.gaps.any())
         self._linearized = False
 
     def set_relaxation(self, rho: float, rho_sep: float) -> None:
@@ -492,10 +642,12 @@ class DDP:
         self._mu = self._mu * self._dmu if self._mu * self._dmu > s.reg_min else 0.0
 
     # ------------------------------------------------------------ the public steps
-    def load(self, x0, U0, X_ref, weights) -> float:
+    def load(self, x0, U0, X_ref, weights, X0=None) -> float:
         """Set the problem and roll out U0 (clipped to the limits); returns its cost (inf if it diverges).
 
         x0: (nx,); U0: [N, nu]; X_ref: [N+1, nx]; weights: a CostWeights or its parameter vector.
+        X0: [N+1, nx], only with shooting = "multiple": the states of the
+        initial guess, kept as they are (no rollout), with their defects (M1).
         """
         # Lean on purpose: this runs at every MPC update (200 Hz).
         expected = ((self.nx,), (self.N, self.nu), (self.N + 1, self.nx))
@@ -512,12 +664,32 @@ class DDP:
         np.maximum(self.U, self.model.u_min, out=self.U)
         self.w[:] = self._weights(weights)
         self.d_warm[:] = 0.0
-        self._rollout()
+        self._gapped = False
+        if X0 is not None:
+            self._load_states(X0)
+        else:
+            self._rollout()
+            self.gaps[:] = 0.0
         # J is finite only if X is: every state enters e^T P e, and NaN * 0 is NaN.
         J = float(self.J[0])
         self._cost = J if math.isfinite(J) else math.inf
         self._linearized = False
         return self._cost
+
+    def _load_states(self, X0) -> None:
+        if self.settings.shooting != "multiple":
+            raise ValueError('an initial state trajectory X0 needs shooting = "multiple"')
+        if np.shape(X0) != (self.N + 1, self.nx):
+            raise ValueError(f"shapes: X0 {np.shape(X0)}; expected {(self.N + 1, self.nx)}")
+        self.X[:] = X0
+        if not math.isfinite(self.X.sum()):
+            raise ValueError("X0 is not finite")
+        self._defects()
+        # A NaN defect (the model diverging from a state of X0) leaves J finite
+        # but makes the step meaningless: treat it like a diverged rollout.
+        if not math.isfinite(self.gaps.sum()):
+            self.J[0] = math.inf
+        self._gapped = bool(self.gaps.any())
 
     def _weights(self, weights) -> np.ndarray:
         if isinstance(weights, np.ndarray):
@@ -539,9 +711,10 @@ class DDP:
     def backward_pass(self) -> bool:
         """Step 2: K, d and dV from the derivatives, raising mu until Q_uu is
         positive definite. False when it is not for any mu up to reg_max."""
+        backward = self._gapped_backward if self._gapped else self._backward
         while True:
             self.mu_in[0] = self._mu
-            self._backward()
+            backward()
             if self.backward_ok[0] > 0.5:  # Q_uu positive definite and d finite, checked in the C
                 return True
             self._increase_mu()
@@ -554,7 +727,7 @@ class DDP:
         updated, or None (nothing changed) when every step size fails."""
         self.armijo[0] = self._cost
         self.armijo[1:3] = self.dV
-        for search in self._line_searches:
+        for search in self._gapped_line_searches if self._gapped else self._line_searches:
             search()
             J_new, alpha, expected = self.step
             if alpha > 0.0:
@@ -563,8 +736,19 @@ class DDP:
                 self.d_warm[:] = self.d
                 self._cost = float(J_new)
                 self._linearized = False
+                if self._gapped:
+                    self._shrink_gaps(float(alpha))
                 return float(J_new), float(alpha), float(expected)
         return None
+
+    def _shrink_gaps(self, alpha: float) -> None:
+        # (M4) makes the new defects exactly (1 - alpha) fbar (up to rounding);
+        # at alpha = 1 the trial is a rollout from x0: feasible from now on (M3).
+        if alpha >= 1.0:
+            self.gaps[:] = 0.0
+            self._gapped = False
+        else:
+            self.gaps *= 1.0 - alpha
 
     def iterate(self) -> Iteration:
         """One iteration on the loaded problem: linearize (unless the last step
@@ -580,7 +764,8 @@ class DDP:
         mu = float(self.mu_in[0])
         if not solved:
             return Iteration(J, None, 0.0, 0.0, mu, StopReason.REGULARIZATION_MAX)
-        if -(self.dV[0] + self.dV[1]) < s.tolerance * max(abs(J), 1e-12):
+        # With defects the full step still closes them: never converged then.
+        if not self._gapped and -(self.dV[0] + self.dV[1]) < s.tolerance * max(abs(J), 1e-12):
             if mu > s.reg_min:
                 # A heavily regularised step predicts little only because mu is
                 # large (carried over from earlier solves): relax mu and try again
@@ -599,19 +784,21 @@ class DDP:
         J_new, alpha, expected = accepted
         self._decrease_mu()
         reduction = J - J_new
-        stop = StopReason.CONVERGED if reduction < s.tolerance * max(abs(J_new), 1e-12) else None
+        converged = not self._gapped and reduction < s.tolerance * max(abs(J_new), 1e-12)
+        stop = StopReason.CONVERGED if converged else None
         return Iteration(J_new, alpha, expected, reduction, mu, stop)
 
     # ------------------------------------------------------------ solve
-    def solve(self, x0, U0, X_ref, weights, max_iter: int | None = None) -> DDPResult:
+    def solve(self, x0, U0, X_ref, weights, max_iter: int | None = None, X0=None) -> DDPResult:
         """Minimise the tracking cost from x0, starting from controls U0.
 
         x0: (nx,); U0: [N, nu] (clipped to the limits); X_ref: [N+1, nx];
-        weights: a CostWeights or its parameter vector.
+        weights: a CostWeights or its parameter vector; X0: [N+1, nx], the
+        initial states (shooting = "multiple" only; default: U0's rollout).
         """
         start = time.perf_counter()
         max_iter = self.settings.max_iter if max_iter is None else max_iter
-        J = self.load(x0, U0, X_ref, weights)
+        J = self.load(x0, U0, X_ref, weights, X0)
         result = DDPResult(self.X, self.U, self.K, J, True, StopReason.MAX_ITER, 0, self.impulses, costs=[J])
         if not math.isfinite(J):
             return self._finish(result, start, StopReason.INITIAL_ROLLOUT_DIVERGED)
@@ -638,12 +825,15 @@ class DDP:
         self._impulses()
         if not ok:  # never hand back NaN: a flat trajectory at x0 with the given controls
             self.X[:] = self.x0
+            self.gaps[:] = 0.0
+            self._gapped = False
             self.K[:] = 0.0
             self.impulses[:] = 0.0
         result.X, result.U, result.K = self.X.copy(), self.U.copy(), self.K.copy()
         result.impulses = self.impulses.copy()
         result.cost = result.costs[-1] if ok else math.inf  # no finite trajectory: no finite cost
         result.ok, result.stop_reason = ok, reason
+        result.gap = self.gap if ok else 0.0
         result.solve_s = time.perf_counter() - start
         if reason in GIVE_UPS:
             # mu is carried from one solve to the next (a receding horizon wants

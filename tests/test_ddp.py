@@ -671,3 +671,153 @@ def test_the_line_search_batches_give_the_same_solve():
         assert other.alphas == one.alphas
         np.testing.assert_allclose(other.costs, one.costs, rtol=1e-12)
         np.testing.assert_allclose(other.U, one.U, rtol=0, atol=1e-10)
+
+
+# ------------------------------------------------------------------ multiple shooting (docs/design.md, (M1)-(M6))
+@pytest.fixture(scope="module")
+def linear_multiple():
+    return DDP(linear_model("linear_free", 1e6), N_LIN, DDPSettings(reg_init=0.0, shooting="multiple"),
+               ranged_states=())
+
+
+def linear_defects(x0, X, U):
+    """(M1) by hand for the linear system: fbar_0 = x0 - X_0, fbar_k+1 = A X_k + B U_k - X_k+1."""
+    A, B = linear_matrices()
+    return np.vstack([x0 - X[0], X[:-1] @ A.T + U @ B.T - X[1:]])
+
+
+def gapped_guess(seed=0):
+    rng = np.random.default_rng(seed)
+    return np.array([1.0, -0.5, 0.3, 0.8]), rng.normal(size=(N_LIN + 1, 4)), rng.normal(size=(N_LIN, 2))
+
+
+def test_a_gapped_guess_closes_in_one_full_step_to_lqr(linear_multiple):
+    A, B = linear_matrices()
+    x0, X0, U0 = gapped_guess()
+    K_ref, X_opt, U_opt, J_opt = lqr(A, B, np.diag(P_LIN), np.diag(R_LIN), np.diag(PN_LIN), x0, N_LIN)
+    ddp = linear_multiple
+    ddp.reset_regularization()
+    zero_ref = np.zeros((N_LIN + 1, 4))
+    J0 = ddp.load(x0, U0, zero_ref, LIN_WEIGHTS, X0)
+    # the cost of the guess as it is (no rollout), and its defects
+    assert J0 == pytest.approx(0.5 * sum(x @ np.diag(P_LIN) @ x + u @ np.diag(R_LIN) @ u for x, u in zip(X0, U0))
+                               + 0.5 * X0[-1] @ np.diag(PN_LIN) @ X0[-1], rel=1e-12)
+    np.testing.assert_allclose(ddp.gaps, linear_defects(x0, X0, U0), rtol=0, atol=1e-14)
+    step = ddp.iterate()
+    print(f"gapped LQR guess: cost {J0:.4f} -> {step.cost:.9f} (Riccati {J_opt:.9f}), alpha {step.alpha}, "
+          f"expected {step.expected:.9f}, actual {step.actual:.9f}")
+    assert step.alpha == 1.0 and ddp.gap == 0.0
+    np.testing.assert_allclose(ddp.X, X_opt, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(ddp.U, U_opt, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(ddp.K, K_ref, rtol=0, atol=1e-9)
+    assert step.cost == pytest.approx(J_opt, rel=1e-11)
+    assert np.abs(linear_defects(x0, ddp.X, ddp.U)).max() < 1e-13   # feasible: a rollout
+    assert step.expected == pytest.approx(step.actual, rel=1e-9)    # (M6) is exact here
+
+
+@pytest.mark.parametrize("alpha", [0.5, 0.125])
+def test_a_partial_step_shrinks_every_gap_by_one_minus_alpha(linear_multiple, alpha):
+    x0, X0, U0 = gapped_guess(1)
+    ddp = linear_multiple
+    ddp.reset_regularization()
+    saved = ddp.alphas.copy()
+    try:
+        ddp.alphas[:] = alpha  # bound to the compiled line search: every trial is this step size
+        ddp.load(x0, U0, np.zeros((N_LIN + 1, 4)), LIN_WEIGHTS, X0)
+        before = ddp.gaps.copy()
+        step = ddp.iterate()
+    finally:
+        ddp.alphas[:] = saved
+    assert step.alpha == alpha
+    # the true defects of the new (X, U), by hand, and the ones the solver keeps
+    after = linear_defects(x0, ddp.X, ddp.U)
+    np.testing.assert_allclose(after, (1 - alpha) * before, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ddp.gaps, after, rtol=0, atol=1e-12)
+    # linear dynamics, quadratic cost: the model (M6) is the cost change at any step size,
+    # its trial term c(alpha) included (without it the two differ by several percent here)
+    print(f"alpha {alpha}: expected {step.expected:.9f}, actual {step.actual:.9f}, "
+          f"max gap {np.abs(before).max():.3f} -> {ddp.gap:.3f}")
+    assert step.expected == pytest.approx(step.actual, rel=1e-9)
+
+
+def test_the_setting_needs_multiple_shooting_for_a_state_guess(linear_unlimited):
+    x0, X0, U0 = gapped_guess()
+    with pytest.raises(ValueError, match='shooting = "multiple"'):
+        linear_unlimited.load(x0, U0, np.zeros((N_LIN + 1, 4)), LIN_WEIGHTS, X0)
+
+
+def test_bad_shooting_values_give_one_line():
+    from controller.scenario import ScenarioError, load_scenario
+
+    for bad, says in (('"both"', "'single', 'multiple'"), ('"Single"', "'single', 'multiple'"),
+                      ("1", "expected a string")):
+        with pytest.raises(ScenarioError) as info:
+            load_scenario("hop_in_place", overrides=[f"ddp.shooting={bad}"])
+        message = str(info.value)
+        print(message)
+        assert "\n" not in message and "ddp.shooting" in message and says in message
+
+
+@pytest.fixture(scope="module")
+def hopper_multiple(hopper_ddp):
+    _, weights, x0, U0, X_ref = hopper_ddp
+    model = hopper_ddp[0].model
+    ddp = DDP(model, HOPPER_N, DDPSettings(shooting="multiple"), ranged_states=cost.bounded_states(weights, 8))
+    return ddp, weights, x0, U0, X_ref
+
+
+def test_without_gaps_the_gapped_functions_are_single_shooting(hopper_ddp, hopper_multiple):
+    """Forced onto the gapped backward pass and line search with every defect zero,
+    an iteration is the single-shooting one (the hopper, contact and limits included)."""
+    single, weights, x0, U0, X_ref = hopper_ddp
+    multi = hopper_multiple[0]
+    for ddp in (single, multi):
+        ddp.reset_regularization()
+        ddp.load(x0, U0, X_ref, weights)
+    for _ in range(3):
+        multi.gaps[:] = 0.0
+        multi._gapped = True   # what a load with a zero-defect X0 would do
+        a, b = single.iterate(), multi.iterate()
+        assert b.alpha == a.alpha and a.alpha > 0
+        assert b.expected == pytest.approx(a.expected, rel=1e-9)
+        assert b.cost == pytest.approx(a.cost, rel=1e-12)
+        np.testing.assert_allclose(multi.X, single.X, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(multi.U, single.U, rtol=0, atol=1e-9 * np.abs(single.U).max())
+        np.testing.assert_allclose(multi.K, single.K, rtol=1e-8, atol=1e-8 * np.abs(single.K).max())
+
+
+def test_multiple_shooting_from_a_rollout_is_single_shooting(hopper_ddp, hopper_multiple):
+    """No state guess: the iterates are rollouts and the solver takes the very same compiled path."""
+    single, weights, x0, U0, X_ref = hopper_ddp
+    multi = hopper_multiple[0]
+    results = []
+    for ddp in (single, multi):
+        ddp.reset_regularization()
+        results.append(ddp.solve(x0, U0, X_ref, weights, max_iter=20))
+    a, b = results
+    assert b.costs == a.costs and b.alphas == a.alphas and b.gap == 0.0
+    np.testing.assert_array_equal(b.U, a.U)
+
+
+def test_the_expected_change_is_the_cost_change_to_second_order():
+    """A smooth nonlinear problem (the cart-pole, no contact): a plan's states
+    displaced by eps (defects O(eps)), one step of size 1/2. The model (M6)
+    misses only second-order terms: the error falls 100-fold per 10-fold eps."""
+    N = 40
+    model = load("cartpole").model(ModelSettings(dt=CARTPOLE_DT, rho=0.0, rho_sep=0.0))
+    ddp = DDP(model, N, DDPSettings(reg_init=0.0, shooting="multiple"), ranged_states=())
+    X_ref = np.tile([0.0, np.pi, 0.0, 0.0], (N + 1, 1))
+    x0 = np.array([0.0, np.pi - 0.2, 0.0, 0.0])  # balancing near upright: the controls stay inside the limits
+    plan = ddp.solve(x0, np.zeros((N, 1)), X_ref, CARTPOLE_WEIGHTS, max_iter=50)
+    assert plan.ok and plan.gap == 0.0 and np.abs(plan.U).max() < 29  # smooth: no control at its limit
+    direction = np.random.default_rng(0).normal(size=(N + 1, 4))
+    ddp.alphas[:] = 0.5
+    errors = []
+    for eps in (1e-2, 1e-3, 1e-4):
+        ddp.reset_regularization()
+        ddp.load(x0, plan.U, X_ref, CARTPOLE_WEIGHTS, plan.X + eps * direction)
+        step = ddp.iterate()
+        assert step.alpha == 0.5
+        errors.append(abs(step.expected - step.actual))
+        print(f"eps {eps:.0e}: expected {step.expected:.6e}, actual {step.actual:.6e}, error {errors[-1]:.2e}")
+    assert errors[1] < 0.03 * errors[0] and errors[2] < 0.03 * errors[1]
