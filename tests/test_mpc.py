@@ -119,3 +119,26 @@ def test_references():
 def test_mpc_settings_defaults_follow_the_paper():
     s = MPCSettings()
     assert (s.horizon, s.rate_hz, s.max_iter_per_update, s.latency) == (50, 200.0, 2, "none")
+
+
+def test_multiple_shooting_warm_starts_from_the_shifted_states_with_the_gap_at_x0():
+    e = build(load_scenario("hop_in_place", plant="model", overrides=['ddp.shooting="multiple"']))
+    mpc = MPC(e.ddp, e.scenario.cost, e.scenario.mpc, Reference(e.scenario.reference, 8))
+    mpc.start(0.0, e.x0)
+    previous = mpc.active
+    loads = []
+    original = e.ddp.load
+
+    def load(x0, U0, X_ref, weights, X0=None):
+        J = original(x0, U0, X_ref, weights, X0)
+        loads.append((X0.copy(), e.ddp.gaps.copy()))
+        return J
+
+    e.ddp.load = load
+    x = previous.X[2] + 0.01  # the measured state, off the plan
+    mpc.update(2 * mpc.dt, x)
+    X0, gaps = loads[0]
+    assert np.array_equal(X0[:-2], previous.X[2:]) and np.array_equal(X0[-2:], [previous.X[-1]] * 2)
+    np.testing.assert_allclose(gaps[0], x - previous.X[2], rtol=0, atol=1e-15)  # (M1): fbar_0 = x - X_0
+    assert np.abs(gaps[1:-2]).max() < 1e-9     # the plan was a rollout: no defect along it
+    assert np.abs(gaps[-1]).max() > 1e-6       # the held last state breaks the dynamics
