@@ -227,17 +227,29 @@ def test_pronk_on_seeds_1_to_4(seed):
     check_pronk(run_scenario("quadruped_pronk", seed=seed))
 
 
+EXACT_GRADIENT = {"model.rho": 0.0, "model.rho_sep": 0.0}
+
+
 @pytest.mark.slow
-@not_yet("with the pronk's weights the exact gradient pronks too: 10 flights on seed 0 "
-         "(6-10 on 8 of seeds 0-9; 1 and 3 on seeds 1 and 7)")
-def test_exact_gradient_stands_where_the_relaxed_gradient_pronks(pronk):
-    """Kim's claim on pronk (seed 0): the exact contact gradient (rho = rho_sep = 0) extends the legs
-    and stays on the ground; the relaxed one (the pronk fixture) leaves it."""
-    exact = run_scenario("quadruped_pronk", **{"model.rho": 0.0, "model.rho_sep": 0.0})
-    print(f"exact gradient: flights {len(exact['flights'])}, trunk up to {exact['base_height_m']['max']:.3f} m")
-    assert len(pronk["flights"]) >= 5
+def test_on_straight_legs_only_the_relaxed_gradient_leaves_the_ground():
+    """Kim's claim on the quadruped (seed 0): from a straight-legged stance the exact contact gradient
+    (rho = rho_sep = 0) extends the legs and stays on the ground; the relaxed one leaves it."""
+    relaxed = run_scenario("quadruped_pronk_straight_legs")
+    exact = run_scenario("quadruped_pronk_straight_legs", **EXACT_GRADIENT)
+    print(f"straight legs: relaxed {len(relaxed['flights'])} flights, exact {len(exact['flights'])}, "
+          f"exact trunk up to {exact['base_height_m']['max']:.3f} m")
+    assert len(relaxed["flights"]) >= 5
     assert exact["flights"] == [] and all(c["touchdowns"] == 0 for c in exact["contacts"].values())
-    assert exact["base_height_m"]["max"] > 0.36   # it did try to rise (standing height 0.33 m), not a stall
+    assert exact["base_height_m"]["max"] > 0.41   # it did rise onto straight legs: not a stall
+
+
+@pytest.mark.slow
+def test_with_bent_knees_the_exact_gradient_pronks_too(pronk):
+    """What the README reports: with the pronk's bent-knee posture extending the legs is a descent
+    direction for either gradient, so the exact one leaves the ground as well (seed 0)."""
+    exact = run_scenario("quadruped_pronk", **EXACT_GRADIENT)
+    print(f"pronk, exact gradient: {len(exact['flights'])} flights, drift {exact['x_drift_m']:+.3f} m")
+    assert len(pronk["flights"]) >= 5 and len(exact["flights"]) >= 5
 
 
 def check_bound(s):
