@@ -252,9 +252,10 @@ def test_bound_on_seed_4():
 
 
 @pytest.mark.slow
-@not_yet("the planner reaches pitch 0.49 rad on both feet (a crouched hind leg, an extended front one)")
 def test_rear_lifts_the_front_foot_for_half_a_second():
     s = run_scenario("quadruped_rear")
+    print(f"rear: pitch {s['pitch_rad']}, contacts {s['contacts']}, height {s['base_height_m']}, "
+          f"failed updates {s['failed_updates']}")
     assert s["contacts"]["front"]["longest_swing_s"] >= 0.5 and s["pitch_rad"]["max"] >= 0.3
     assert not s["fell"]
 
