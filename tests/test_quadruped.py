@@ -246,9 +246,9 @@ def test_bound_moves_forward_at_0_35_m_per_s_without_falling():
 
 
 @pytest.mark.slow
-@not_yet("seed 4 (seeds 0-3 pass): the trunk drops to 0.07 m at 0.46 m/s")
-def test_bound_on_seed_4():
-    check_bound(run_scenario("quadruped_bound", seed=4))
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_bound_on_seeds_1_to_4(seed):
+    check_bound(run_scenario("quadruped_bound", seed=seed))
 
 
 @pytest.mark.slow
