@@ -266,15 +266,16 @@ def test_bound_moves_forward_at_0_35_m_per_s_without_falling():
 
 
 @pytest.mark.slow
-@not_yet("seed 4 (seeds 0-3 pass): the trunk drops to 0.07 m at 0.46 m/s")
-def test_bound_on_seed_4():
-    check_bound(run_scenario("quadruped_bound", seed=4))
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_bound_on_seeds_1_to_4(seed):
+    check_bound(run_scenario("quadruped_bound", seed=seed))
 
 
 @pytest.mark.slow
-@not_yet("the planner reaches pitch 0.49 rad on both feet (a crouched hind leg, an extended front one)")
 def test_rear_lifts_the_front_foot_for_half_a_second():
     s = run_scenario("quadruped_rear")
+    print(f"rear: pitch {s['pitch_rad']}, contacts {s['contacts']}, height {s['base_height_m']}, "
+          f"failed updates {s['failed_updates']}")
     assert s["contacts"]["front"]["longest_swing_s"] >= 0.5 and s["pitch_rad"]["max"] >= 0.3
     assert not s["fell"]
 
