@@ -271,12 +271,29 @@ def test_bound_on_seeds_1_to_4(seed):
     check_bound(run_scenario("quadruped_bound", seed=seed))
 
 
+def longest_stretch_above(heights: np.ndarray, clearance: float, dt: float) -> float:
+    """The longest run of consecutive samples of heights[T] above clearance, in s."""
+    longest = run = 0
+    for above in heights > clearance:
+        run = run + 1 if above else 0
+        longest = max(longest, run)
+    return longest * dt
+
+
 @pytest.mark.slow
-def test_rear_lifts_the_front_foot_for_half_a_second():
-    s = run_scenario("quadruped_rear")
-    print(f"rear: pitch {s['pitch_rad']}, contacts {s['contacts']}, height {s['base_height_m']}, "
-          f"failed updates {s['failed_updates']}")
-    assert s["contacts"]["front"]["longest_swing_s"] >= 0.5 and s["pitch_rad"]["max"] >= 0.3
+def test_rear_lifts_the_front_foot_above_2_cm_for_half_a_second():
+    from controller.experiment import run_experiment
+    from controller.scenario import load_scenario
+    from controller.summary import summarize
+
+    scenario = load_scenario("quadruped_rear")
+    trace = run_experiment(scenario)
+    s = summarize(trace, scenario)
+    front = ROBOT.contact_names.index("front")
+    up = longest_stretch_above(trace.contact_height[:, front], 0.02, scenario.plant.dt)
+    print(f"rear: front foot above 2 cm for {up:.3f} s, pitch {s['pitch_rad']}, contacts {s['contacts']}, "
+          f"height {s['base_height_m']}, failed updates {s['failed_updates']}")
+    assert up >= 0.5 and s["pitch_rad"]["max"] >= 0.3
     assert not s["fell"]
 
 
