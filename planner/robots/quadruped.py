@@ -20,8 +20,9 @@ inertia of each hip and knee motor (a geared motor's rotor turns gear-ratio
 times faster than its joint, so it adds rotor inertia x ratio^2 there). The
 table's links alone make an unloaded leg very light for its torque limits
 (a shank about its knee ~0.0013 kg m^2 against 30 N m): without the rotors,
-a swinging shank reaches 180 rad/s within 50 ms in the planner's rollouts
-and single-shooting warm starts diverge. Real leg actuators carry this
+a swinging shank reaches 180 rad/s within 50 ms in the planner's rollouts,
+and the bound and the pronk diverge within 2 s even with the planner's own
+model as the plant (with single or multiple shooting alike). Real leg actuators carry this
 inertia; leaving it out would model a robot that cannot be built.
 """
 
