@@ -703,6 +703,8 @@ def _read_batches(path: Path) -> tuple[dict[str, list[pa.RecordBatch]], str | No
             batches = _read_chunks(prefix, path)
         except (RuntimeError, ValueError, OSError):
             raise LogError(f"{path}: truncated or corrupt .rrd file ({reason})") from None
+    if complete == size:  # a writer (a run still going) finished the message the first read found cut
+        return batches, f"{path}: grew while it was read; read its first {complete} bytes (every complete chunk)"
     return batches, (f"{path}: truncated in the middle of a chunk; read its first {complete} of {size} bytes "
                      f"(every complete chunk)")
 
@@ -744,7 +746,7 @@ def _complete_prefix(path: Path) -> int | None:
             if end + _RRD_MESSAGE.size + length > size:
                 break  # this message was cut
             end += _RRD_MESSAGE.size + length
-    return end if _RRD_HEADER < end < size else None
+    return end if _RRD_HEADER < end <= size else None  # end == size: the cut message was written since
 
 
 class _Limited:

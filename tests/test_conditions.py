@@ -48,6 +48,7 @@ def test_judge_names_the_first_failed_condition_with_its_values_and_margin():
     ("flights.start_s > 1.0", ["true or false"]),
     ("solve_ms.p99 < 1", ["no key 'p99'"]),
     ("hops + flights > 1", ["expected a number"]),
+    ("hops.__class__ > 1", [".__class__: not a table"]),   # attributes are summary keys, never Python's
 ])
 def test_a_condition_that_cannot_be_evaluated_says_why(text, words):
     with pytest.raises(ConditionError) as e:
@@ -57,15 +58,12 @@ def test_a_condition_that_cannot_be_evaluated_says_why(text, words):
 
 
 @pytest.mark.parametrize("text, words", [
-    ("__import__('os').system('true')", ["unknown function"]),
-    ("hops.__class__ > 1", ["no key '__class__'"]),
-    ("[1, 2] == hops", ["list is not allowed"]),
-    ("'a' < 'b'", ["only numbers"]),
-    ("hops >", ["not an expression"]),
-    ("hops > (lambda: 1)", ["lambda is not allowed"]),
+    ("__import__('os').system('true')", "unknown function"),
+    ("[1, 2] == hops", "list is not allowed"),
+    ("'a' < 'b'", "only numbers"),
+    ("hops >", "not an expression"),
+    ("hops > (lambda: 1)", "lambda is not allowed"),
 ])
-def test_anything_but_the_small_language_is_refused_before_it_runs(text, words):
-    with pytest.raises(ConditionError) as e:
-        Condition(text).evaluate({"hops": {"a": 1}})
-    for word in words:
-        assert word in str(e.value)
+def test_anything_but_the_small_language_is_refused_when_parsed(text, words):
+    with pytest.raises(ConditionError, match=words):
+        Condition(text)

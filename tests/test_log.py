@@ -276,6 +276,31 @@ def test_a_file_cut_mid_chunk_is_read_up_to_its_last_complete_chunk(tmp_path, ke
     assert read_run(path).note is None
 
 
+def test_a_file_that_grows_while_it_is_read_is_read_whole(tmp_path, monkeypatch):
+    """A run still writing its log: the first read meets a message cut at the end of the file, and by the
+    time the reader looks for the last complete message the writer has finished it."""
+    from controller import log
+
+    path = tmp_path / "run.rrd"
+    full = fill(new_trace("hopper"), 1500)
+    log_run(path, full, load_scenario("hop_in_place"))
+    data = path.read_bytes()[: log._complete_prefix(path)]  # every message, without the end marker and footer
+    path.write_bytes(data[: len(data) // 2])
+    read_chunks = log._read_chunks
+
+    def cut_then_grown(file, shown):
+        if file == path and len(path.read_bytes()) < len(data):
+            error = RuntimeError("Failed to decode frame: message payload exceeds file size")
+            path.write_bytes(data)  # the writer catches up before the reader looks again
+            raise error
+        return read_chunks(file, shown)
+
+    monkeypatch.setattr(log, "_read_chunks", cut_then_grown)
+    run = read_run(path)
+    assert run.note is not None and "grew while it was read" in run.note
+    assert_same_trace(full, run.trace, n_plant=full.n_plant, n_mpc=full.n_mpc)
+
+
 def test_a_file_cut_in_its_footer_loses_nothing(tmp_path):
     path = tmp_path / "run.rrd"
     full = fill(new_trace("hopper"), 600)

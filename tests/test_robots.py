@@ -128,15 +128,10 @@ def test_an_asymmetric_actuator_limit_reaches_the_model_plant_and_check(tmp_path
     assert list(robot.u_min) == [-hopper.u_max[0], -50.0] and list(robot.u_max) == [hopper.u_max[0], 400.0]
     model = robot.model()
     assert list(model.u_min) == [-hopper.u_max[0], -50.0] and list(model.u_max) == [hopper.u_max[0], 400.0]
-    mjcf = hopper.mjcf_path.read_text()
     symmetric = f'ctrlrange="-{hopper.u_max[1]:g} {hopper.u_max[1]:g}"'
-    assert mjcf.count(symmetric) == 1
-    path = tmp_path / "hopper.xml"
-    path.write_text(mjcf)
-    items = {i.name: i for i in check_robot(robot, mjcf=path, samples=5)}
+    items = check_with_edited_mjcf(robot, tmp_path, symmetric, symmetric)
     assert not items["actuator 'f' limit"].ok
-    path.write_text(mjcf.replace(symmetric, 'ctrlrange="-50 400"'))
-    items = {i.name: i for i in check_robot(robot, mjcf=path, samples=5)}
+    items = check_with_edited_mjcf(robot, tmp_path, symmetric, 'ctrlrange="-50 400"')
     assert all(item.ok for item in items.values()), [i for i in items.values() if not i.ok]
 
 
@@ -175,22 +170,25 @@ def test_one_changed_mass_fails_check_robot_naming_the_body(user_folder, tmp_pat
     assert "MISMATCH" in result.stdout and "mass matrix M(q)" in result.stdout
 
 
+def check_with_edited_mjcf(robot, folder: Path, old: str, new: str, samples: int = 5) -> dict:
+    """check-robot's items ({name: Item}) for the robot against a copy of its MJCF with old replaced by new."""
+    mjcf = robot.mjcf_path.read_text()
+    assert mjcf.count(old) == 1
+    path = folder / robot.mjcf_path.name
+    path.write_text(mjcf.replace(old, new))
+    return {i.name: i for i in check_robot(robot, mjcf=path, samples=samples)}
+
+
 def test_a_moved_site_fails_check_robot_naming_the_point(tmp_path):
-    robot = robots.load("hopper")
-    mjcf = robot.mjcf_path.read_text().replace('<site name="foot" pos="0 0 0"', '<site name="foot" pos="0 0 0.001"')
-    path = tmp_path / "hopper.xml"
-    path.write_text(mjcf)
-    items = {i.name: i for i in check_robot(robot, mjcf=path, samples=20)}
+    items = check_with_edited_mjcf(robots.load("hopper"), tmp_path, '<site name="foot" pos="0 0 0"',
+                                   '<site name="foot" pos="0 0 0.001"', samples=20)
     assert not items["sites of named points"].ok and items["sites of named points"].where == "point 'foot'"
     assert items["mass matrix M(q)"].ok
 
 
 def test_a_contact_without_its_site_fails_check_robot_rather_than_going_unchecked(tmp_path):
-    robot = robots.load("hopper")
-    mjcf = robot.mjcf_path.read_text().replace('<site name="foot" pos="0 0 0"', '<site name="toe" pos="0 0 0"')
-    path = tmp_path / "hopper.xml"
-    path.write_text(mjcf)
-    items = {i.name: i for i in check_robot(robot, mjcf=path, samples=5)}
+    items = check_with_edited_mjcf(robots.load("hopper"), tmp_path, '<site name="foot" pos="0 0 0"',
+                                   '<site name="toe" pos="0 0 0"')
     jacobians = items["contact Jacobians"]
     assert not jacobians.ok and jacobians.where == "contact 'foot' (the MJCF has no site 'foot')"
 
