@@ -18,7 +18,8 @@ arguments are bound by name, see compiled.FastCall):
    ``J' < J - gamma * expected(alpha)``, ``expected(alpha) = -(alpha dV1 +
    alpha^2 dV2)`` (dV1 = sum d^T Q_u, dV2 = sum 1/2 d^T Q_uu d: the quadratic
    model's predicted reduction at that step size). The largest step sizes
-   are tried first (``first_batch`` of them); the others only if none passes.
+   are tried first (``first_batch`` of them); the others only if none passes
+   (in one call, or ``later_batch`` at a time).
 
 With ``shooting = "multiple"`` (feasibility-driven DDP, docs/design.md
 (M1)-(M6)) a problem may be loaded with a state guess X0 that breaks the
@@ -91,6 +92,8 @@ class DDPSettings:
     min_alpha: float = setting(1e-3, "in (0, 1]")
     first_batch: int = setting(1, ">= 1")           # step sizes tried in the line search's first call (the
                                                     # largest); the others only if none passes
+    later_batch: int = setting(0, ">= 0")           # step sizes per later call, largest first, until one
+                                                    # passes (0: all the others in one call)
     reg_init: float = setting(1e-6, ">= 0")         # Levenberg-Marquardt mu at the first solve
     reg_min: float = setting(1e-6, ">= 0")          # Tassa's schedule: mu below this is set to 0
     reg_max: float = setting(1e10, "> 0")           # give up above this
@@ -358,9 +361,12 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
 
 
 def line_search_batches(settings: DDPSettings) -> list[int]:
-    """The batch sizes of the line search's calls: the first_batch largest step sizes, then the rest."""
+    """The batch sizes of the line search's calls: the first_batch largest step sizes, then the
+    others in calls of later_batch (0: in one call)."""
     first = min(settings.first_batch, settings.n_alphas)
-    return [first] + ([settings.n_alphas - first] if first < settings.n_alphas else [])
+    rest = settings.n_alphas - first
+    later = settings.later_batch or rest
+    return [first] + [min(later, rest - start) for start in range(0, rest, later)] if rest else [first]
 
 
 def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) -> list[ca.Function]:
@@ -373,12 +379,12 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
         G = d qd'/d(x, u), the velocity rows of (Fx, Fu): numpy [N, nq, nx], [N, nq, nu];
         lx, lxx [N+1, nx] (the last row: terminal), lu, luu [N, nu]
     backward(Gx, Gu, lx, lu, lxx, luu, U, d_warm, mu) -> (K, d, dV, ok)
-    line_search_1, line_search_2 (the second only when the step sizes come in two batches):
-        (x0, X, U, K, d, X_ref, alphas, w, armijo) -> (X_new, U_new, step, J_alphas),
+    line_search_n for each batch size n of line_search_batches (one function per size, called
+        with each batch's step sizes): (x0, X, U, K, d, X_ref, alphas, w, armijo) -> (X_new, U_new, step, J_alphas),
         step = (J', alpha, expected reduction); alpha = 0 and X_new = X when no alpha passes
     impulses(X, U) -> impulses
     with shooting = "multiple" also defects, gapped_backward (see _gapped_functions) and
-        gapped_line_search_1 (_2): as line_search with the arguments gaps and Sf.
+        gapped_line_search_n: as line_search_n with the arguments gaps and Sf.
     CasADi matrices are column-major, so an (nx, N+1) argument has the memory
     of a C-order X[N+1, nx]; blocks are transposed where that makes the
     numpy view come out as [N, rows, cols] (compiled.casadi_shape).
@@ -424,12 +430,12 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
                            [ca.horzcat(*KT_cols), d_all, ca.vertcat(dV1, dV2), ok],
                            [*DERIVATIVES, "U", "d_warm", "mu"], ["K", "d", "dV", "ok"])
 
-    searches = [_line_search_function(model, N, n, ranged, terminal, f"line_search_{i + 1}")
-                for i, n in enumerate(line_search_batches(settings))]
+    sizes = sorted(set(line_search_batches(settings)))
+    searches = [_line_search_function(model, N, n, ranged, terminal, f"line_search_{n}") for n in sizes]
     gapped = []
     if settings.shooting == "multiple":
-        gapped = [_line_search_function(model, N, n, ranged, terminal, f"gapped_line_search_{i + 1}", True)
-                  for i, n in enumerate(line_search_batches(settings))]
+        gapped = [_line_search_function(model, N, n, ranged, terminal, f"gapped_line_search_{n}", True)
+                  for n in sizes]
         gapped += _gapped_functions(model, N, back_step, roll_step, terminal, ranged)
 
     lam = model.impulse_function.map(N, "serial")(X[:, :N], U)[0]  # (2K, N): (n_0, t_0, n_1, ...) per step
@@ -555,9 +561,9 @@ class DDP:
                                   {"K": self.K, "d": self.d, "dV": self.dV, "ok": self.backward_ok})
         self._line_searches = []
         start = 0
-        for i, n in enumerate(line_search_batches(settings)):
+        for n in line_search_batches(settings):
             self._line_searches.append(FastCall(
-                f[f"line_search_{i + 1}"],
+                f[f"line_search_{n}"],
                 {"x0": self.x0, "X": self.X, "U": self.U, "K": self.K, "d": self.d, "X_ref": self.X_ref,
                  "alphas": self.alphas[start:start + n], "w": self.w, "armijo": self.armijo},
                 {"X_new": self.X_new, "U_new": self.U_new, "step": self.step,
@@ -579,9 +585,9 @@ class DDP:
             {"K": self.K, "d": self.d, "dV": self.dV, "Sf": self.Sf, "ok": self.backward_ok})
         self._gapped_line_searches = []
         start = 0
-        for i, n in enumerate(line_search_batches(self.settings)):
+        for n in line_search_batches(self.settings):
             self._gapped_line_searches.append(FastCall(
-                f[f"gapped_line_search_{i + 1}"],
+                f[f"gapped_line_search_{n}"],
                 {"x0": self.x0, "X": self.X, "U": self.U, "K": self.K, "d": self.d, "X_ref": self.X_ref,
                  "alphas": self.alphas[start:start + n], "w": self.w, "armijo": self.armijo,
                  "gaps": self.gaps, "Sf": self.Sf},

@@ -535,7 +535,7 @@ def test_armijo_rejects_a_step_that_gains_less_than_predicted(line_search_8):
     gamma = 0.01
 
     def search(d, dV1, dV2):
-        res = f["line_search_1"](x0=x0, X=X, U=U.T, K=np.zeros((4, 2 * N_LIN)), d=d.T, X_ref=X_ref.T,
+        res = f["line_search_8"](x0=x0, X=X, U=U.T, K=np.zeros((4, 2 * N_LIN)), d=d.T, X_ref=X_ref.T,
                                  alphas=alphas, w=w, armijo=[J, dV1, dV2, gamma])
         return np.asarray(res["step"]).ravel(), np.asarray(res["J_alphas"]).ravel(), np.asarray(res["X_new"])
 
@@ -648,6 +648,16 @@ def test_the_impulses_belong_to_the_returned_plan(hopper_ddp, plans):
     np.testing.assert_array_equal(result.impulses, kept)
 
 
+def test_line_search_batches_cover_the_step_sizes_once_in_order():
+    from planner.ddp import line_search_batches
+
+    assert line_search_batches(DDPSettings()) == [1, 7]
+    assert line_search_batches(DDPSettings(later_batch=1)) == [1] * 8
+    assert line_search_batches(DDPSettings(first_batch=2, later_batch=4)) == [2, 4, 2]
+    assert line_search_batches(DDPSettings(first_batch=8, later_batch=3)) == [8]
+    assert line_search_batches(DDPSettings(n_alphas=3, later_batch=5)) == [1, 2]
+
+
 def test_the_impulses_are_per_contact():
     from planner.ddp import impulse_shape
 
@@ -656,18 +666,21 @@ def test_the_impulses_are_per_contact():
 
 
 def test_the_line_search_batches_give_the_same_solve():
-    """alpha = 1 first, the two largest first, or all eight in one call: the same step sizes win."""
+    """alpha = 1 first, the two largest first, all eight in one call, or one or three at a time after
+    alpha = 1: the same step sizes win."""
     model = load("cartpole").model(ModelSettings(dt=0.02, rho=0.0, rho_sep=0.0))
     weights = cost.CostWeights(state=(1.0, 10.0, 0.1, 0.1), control=(1e-2,), terminal=(10.0, 100.0, 1.0, 1.0))
     N = 40
     X_ref = np.tile([0.0, np.pi, 0.0, 0.0], (N + 1, 1))
     results = {}
-    for first_batch in (1, 2, 8):
-        ddp = DDP(model, N, DDPSettings(first_batch=first_batch, value_gradient="first_order"), ranged_states=())
-        results[first_batch] = ddp.solve(np.zeros(4), np.zeros((N, 1)), X_ref, weights)
-    one = results[1]
-    assert any(0 < a < 1 for a in one.alphas), "the test needs steps shorter than 1"
-    for other in (results[2], results[8]):  # other C, the same arithmetic up to the compiler's contractions
+    for first_batch, later_batch in ((1, 0), (2, 0), (8, 0), (1, 1), (1, 3)):
+        ddp = DDP(model, N, DDPSettings(first_batch=first_batch, later_batch=later_batch,
+                                        value_gradient="first_order"), ranged_states=())
+        results[first_batch, later_batch] = ddp.solve(np.zeros(4), np.zeros((N, 1)), X_ref, weights)
+    one = results[1, 0]
+    assert sorted(set(one.alphas)) != [1.0] and len(set(one.alphas) - {0.0, 1.0}) >= 2, \
+        "the test needs steps of several sizes shorter than 1"
+    for key, other in results.items():  # other C, the same arithmetic up to the compiler's contractions
         assert other.alphas == one.alphas
         np.testing.assert_allclose(other.costs, one.costs, rtol=1e-12)
         np.testing.assert_allclose(other.U, one.U, rtol=0, atol=1e-10)
