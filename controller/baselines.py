@@ -64,10 +64,10 @@ def transition_fd(m, d, x, u, A, B) -> None:
 
 def fd_linearize(repetitions: int = 50) -> dict:
     """Finite differences on the MJCF against the compiled linearisation, one planner horizon."""
-    from controller.bench import problem
+    from controller.experiment import startup_problem
     from controller.scenario import load_scenario
 
-    p = problem(FD_SCENARIO)
+    p = startup_problem(FD_SCENARIO)
     ddp = p.solver()
     weights, x0, U0, X_ref = p.inputs()
     plan = ddp.solve(x0, U0, X_ref, weights, max_iter=3)  # a realistic horizon: a few iterations in
@@ -110,8 +110,8 @@ def swingup_problem():
     """The swing-up OCP of the IPOPT baseline: the scenario's start-up problem with U0 = 0.1 N."""
     import dataclasses
 
-    from controller.bench import problem
-    p = problem(SWINGUP_SCENARIO)
+    from controller.experiment import startup_problem
+    p = startup_problem(SWINGUP_SCENARIO)
     return dataclasses.replace(p, U0=np.full_like(p.U0, SWINGUP_U0))
 
 

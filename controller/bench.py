@@ -10,38 +10,22 @@ the MPC period, real-time factor); the baselines are in controller/baselines.py.
 
 from __future__ import annotations
 
-import numpy as np
-
-from controller.experiment import build
-from controller.scenario import Scenario, load_scenario
-from planner.bench import Problem, machine, problem_entry, time_startup
+from controller.experiment import startup_problem
+from planner.bench import machine, problem_entry, time_startup
 
 BENCH_SCENARIOS = ("hop_in_place", "cartpole_swingup", "quadruped_stand")
 LINE_SEARCH_SCENARIO = "hop_in_place"   # the line-search variants are compared on this one
 CLOSED_LOOP_SCENARIOS = ("hop_in_place", "quadruped_stand")  # the first one's figures head the output
 
 
-def problem(name: str, **ddp_changes) -> Problem:
-    """The start-up planning problem of a scenario (its model, horizon, cost and DDP settings)."""
-    import dataclasses
-
-    scenario: Scenario = load_scenario(name)
-    experiment = build(scenario)
-    model, N = experiment.ddp.model, experiment.ddp.N
-    X_ref = np.zeros((N + 1, model.nx))
-    experiment.mpc.reference.horizon(0.0, N, model.dt, X_ref, static=True)
-    return Problem(model, N, scenario.cost, np.asarray(scenario.initial_state, float),
-                   np.tile(model.nominal_control(), (N, 1)), X_ref,
-                   dataclasses.replace(scenario.ddp, **ddp_changes))
-
-
 def planner_figures(quick: bool) -> dict:
     repetitions = 50 if quick else 400
     out = {}
     for name in BENCH_SCENARIOS:
-        p = problem(name)
+        p = startup_problem(name)
         entry = problem_entry(p, repetitions, compare_line_searches=(name == LINE_SEARCH_SCENARIO))
-        startup = time_startup(f"from controller.bench import problem; ddp = problem({name!r}).solver()")
+        startup = time_startup(f"from controller.experiment import startup_problem; "
+                               f"ddp = startup_problem({name!r}).solver()")
         out[p.model.name] = {"scenario": name, **entry, **startup}
     return out
 

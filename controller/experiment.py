@@ -17,6 +17,7 @@ it starts (:func:`check_fits`).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import statistics
 import tempfile
@@ -32,6 +33,7 @@ from controller.reference import Reference
 from controller.scenario import Scenario, load_scenario
 from controller.trace import Trace
 from planner import cost
+from planner.bench import Problem
 from planner.ddp import DDP
 
 
@@ -240,3 +242,16 @@ def bench_logging(quick: bool = False, repetitions: int | None = None) -> dict:
             "rtf_logged": statistics.median(wall for wall, _ in logged),
             "rtf_unlogged": statistics.median(wall for wall, _ in unlogged),
             "ratio": statistics.median(paired), "cpu_ratio": statistics.median(paired_cpu)}
+
+
+def startup_problem(name: str, **ddp_changes) -> Problem:
+    """The start-up planning problem of a scenario (its model, horizon, cost and DDP settings): from its
+    initial state, the robot's nominal control held, the reference at t = 0. What ``ciddp bench`` times."""
+    scenario: Scenario = load_scenario(name)
+    experiment = build(scenario)
+    model, N = experiment.ddp.model, experiment.ddp.N
+    X_ref = np.zeros((N + 1, model.nx))
+    experiment.mpc.reference.horizon(0.0, N, model.dt, X_ref, static=True)
+    return Problem(model, N, scenario.cost, np.asarray(scenario.initial_state, float),
+                   np.tile(model.nominal_control(), (N, 1)), X_ref,
+                   dataclasses.replace(scenario.ddp, **ddp_changes))

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from controller import baselines
-from controller.bench import BENCH_SCENARIOS, problem
+from controller.bench import BENCH_SCENARIOS
+from controller.experiment import startup_problem
 from planner import bench
 from planner.ddp import DDPSettings, StopReason
 
@@ -41,7 +42,7 @@ def test_the_variant_names_say_what_runs():
 
 
 def test_timing_leaves_the_solver_where_it_was():
-    p = problem("hop_in_place")
+    p = startup_problem("hop_in_place")
     timed = bench._Timed(p.solver(), *p.inputs())
     [summary] = bench.time_iterations([timed], 3)
     after = timed.ddp.snapshot()
@@ -58,7 +59,7 @@ def test_machine_names_the_cpu_and_the_compiler():
 
 def test_the_bench_problems_are_scenarios_start_up_problems():
     assert "hop_in_place" in BENCH_SCENARIOS
-    p = problem("hop_in_place")
+    p = startup_problem("hop_in_place")
     assert (p.N, p.model.dt, p.model.name) == (50, 0.005, "hopper")
     assert p.X_ref[0, 1] == 0.6 and np.allclose(p.U0, p.model.nominal_control())
 
