@@ -383,13 +383,13 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
         with each batch's step sizes): (x0, X, U, K, d, X_ref, alphas, w, armijo) -> (X_new, U_new, step, J_alphas),
         step = (J', alpha, expected reduction); alpha = 0 and X_new = X when no alpha passes
     impulses(X, U) -> impulses
-    with shooting = "multiple" also defects, gapped_backward (see _gapped_functions) and
+    with shooting = "multiple" also defects (_defects_function), gapped_backward (_backward_function) and
         gapped_line_search_n: as line_search_n with the arguments gaps and Sf.
     CasADi matrices are column-major, so an (nx, N+1) argument has the memory
     of a C-order X[N+1, nx]; blocks are transposed where that makes the
     numpy view come out as [N, rows, cols] (compiled.casadi_shape).
     """
-    nx, nu, nq = model.nx, model.nu, model.nq
+    nx, nu = model.nx, model.nu
     n_w = cost.parameter_count(nx, nu)
     roll_step, terminal, lin_step = _stage_functions(model, ranged)
     sym = ca.MX.sym
@@ -411,24 +411,7 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
                             ["X", "U", "X_ref", "w", "rho"], list(DERIVATIVES))
 
     back_step = backward_step(model, settings)
-    bGx, bGu = sym("Gx", nx, nq * N), sym("Gu", nu, nq * N)
-    blx, blu, blxx, bluu = sym("lx", nx, N + 1), sym("lu", nu, N), sym("lxx", nx, N + 1), sym("luu", nu, N)
-    d_warm, mu = sym("d_warm", nu, N), sym("mu")
-    Vx, Vxx = blx[:, N], ca.diag(blxx[:, N])
-    KT_cols, d_cols = [None] * N, [None] * N
-    dV1 = dV2 = 0
-    pd_all = 1
-    for k in reversed(range(N)):  # unrolled at build time: the C has no Python in it
-        out = back_step(Vx_next=Vx, Vxx_next=Vxx, Gx=bGx[:, k * nq:(k + 1) * nq], Gu=bGu[:, k * nq:(k + 1) * nq],
-                        lx=blx[:, k], lu=blu[:, k], lxx=blxx[:, k], luu=bluu[:, k], u=U[:, k],
-                        d_warm=d_warm[:, k], mu=mu)
-        Vx, Vxx, KT_cols[k], d_cols[k] = out["Vx"], out["Vxx"], out["K"], out["d"]
-        dV1, dV2, pd_all = dV1 + out["dV1"], dV2 + out["dV2"], pd_all * out["pd"]
-    d_all = ca.horzcat(*d_cols)
-    ok = pd_all * (ca.sum1(ca.sum2(ca.fabs(d_all))) < 1e300)  # false for NaN and Inf too
-    backward = ca.Function("backward", [bGx, bGu, blx, blu, blxx, bluu, U, d_warm, mu],
-                           [ca.horzcat(*KT_cols), d_all, ca.vertcat(dV1, dV2), ok],
-                           [*DERIVATIVES, "U", "d_warm", "mu"], ["K", "d", "dV", "ok"])
+    backward = _backward_function(model, N, back_step)
 
     sizes = sorted(set(line_search_batches(settings)))
     searches = [_line_search_function(model, N, n, ranged, terminal, f"line_search_{n}") for n in sizes]
@@ -436,7 +419,8 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
     if settings.shooting == "multiple":
         gapped = [_line_search_function(model, N, n, ranged, terminal, f"gapped_line_search_{n}", True)
                   for n in sizes]
-        gapped += _gapped_functions(model, N, back_step, roll_step, terminal, ranged)
+        gapped += [_defects_function(model, N, roll_step, terminal),
+                   _backward_function(model, N, back_step, gapped=True)]
 
     lam = model.impulse_function.map(N, "serial")(X[:, :N], U)[0]  # (2K, N): (n_0, t_0, n_1, ...) per step
     K = model.n_contacts
@@ -444,56 +428,70 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
     return [rollout, linearize, backward, *searches, impulses, *gapped]
 
 
-def _gapped_functions(model: Model, N: int, back_step, roll_step, terminal, ranged) -> list[ca.Function]:
-    """Multiple shooting's defects and backward pass (docs/design.md, (M1)-(M6)).
+def _backward_function(model: Model, N: int, back_step, gapped: bool = False) -> ca.Function:
+    """The backward pass, N steps of (20)-(26') unrolled at build time (the C has no Python in it).
 
-    defects(x0, X, U, X_ref, w) -> (J, gaps): J(X, U) without a rollout and
-        the defects, numpy [N+1, nx]: gaps[0] = x0 - X_0, gaps[k+1] = f(X_k, U_k) - X_k+1
-    gapped_backward(Gx, Gu, lx, lu, lxx, luu, U, d_warm, mu, gaps) -> (K, d, dV, Sf, ok):
-        as backward with the gaps in the value gradient (M2); Sf[k] = V_xx,k fbar_k
-        (numpy [N+1, nx]) and dV = (d1, d2) of (M5)
+    backward(Gx, Gu, lx, lu, lxx, luu, U, d_warm, mu) -> (K, d, dV, ok), dV = (dV1, dV2);
+    gapped (multiple shooting, docs/design.md): gapped_backward(..., gaps) -> (K, d, dV, Sf, ok)
+        with the defects in the value gradient (M2), Sf[k] = V_xx,k fbar_k (numpy [N+1, nx])
+        and dV = (d1, d2) of (M5).
     """
     nx, nu, nq = model.nx, model.nu, model.nq
+    sym = ca.MX.sym
+    bGx, bGu = sym("Gx", nx, nq * N), sym("Gu", nu, nq * N)
+    blx, blu, blxx, bluu = sym("lx", nx, N + 1), sym("lu", nu, N), sym("lxx", nx, N + 1), sym("luu", nu, N)
+    U, d_warm, mu, gaps = sym("U", nu, N), sym("d_warm", nu, N), sym("mu"), sym("gaps", nx, N + 1)
+    Sf_cols = [None] * (N + 1)
+    gap_terms = []  # per step: (V_x,k + V_xx,k fbar_k)^T fbar_k and fbar_k^T V_xx,k fbar_k, for (M5)
+
+    def close_gap(k, Vx, Sf):
+        # (M2) the value gradient handed to step k-1 is V_x,k + V_xx,k fbar_k:
+        # the gradient of V_k where the full step puts the state (the defect closed)
+        Sf_cols[k] = Sf
+        Vx = Vx + Sf
+        gap_terms.append((ca.dot(Vx, gaps[:, k]), ca.dot(gaps[:, k], Sf)))
+        return Vx
+
+    Vx, Vxx = blx[:, N], ca.diag(blxx[:, N])
+    if gapped:
+        Vx = close_gap(N, Vx, blxx[:, N] * gaps[:, N])
+    KT_cols, d_cols = [None] * N, [None] * N
+    dV1 = dV2 = 0
+    pd_all = 1
+    for k in reversed(range(N)):
+        out = back_step(Vx_next=Vx, Vxx_next=Vxx, Gx=bGx[:, k * nq:(k + 1) * nq], Gu=bGu[:, k * nq:(k + 1) * nq],
+                        lx=blx[:, k], lu=blu[:, k], lxx=blxx[:, k], luu=bluu[:, k], u=U[:, k],
+                        d_warm=d_warm[:, k], mu=mu)
+        Vx, Vxx, KT_cols[k], d_cols[k] = out["Vx"], out["Vxx"], out["K"], out["d"]
+        if gapped:
+            Vx = close_gap(k, Vx, ca.mtimes(Vxx, gaps[:, k]))
+        dV1, dV2, pd_all = dV1 + out["dV1"], dV2 + out["dV2"], pd_all * out["pd"]
+    d_all = ca.horzcat(*d_cols)
+    ok = pd_all * (ca.sum1(ca.sum2(ca.fabs(d_all))) < 1e300)  # false for NaN and Inf too
+    inputs = [bGx, bGu, blx, blu, blxx, bluu, U, d_warm, mu]
+    names = [*DERIVATIVES, "U", "d_warm", "mu"]
+    if not gapped:
+        return ca.Function("backward", inputs, [ca.horzcat(*KT_cols), d_all, ca.vertcat(dV1, dV2), ok],
+                           names, ["K", "d", "dV", "ok"])
+    # (M5) d1 = sum Q_u^T d + sum (V_x + V_xx fbar)^T fbar, d2 = 1/2 sum d^T Q_uu d - 1/2 sum fbar^T V_xx fbar
+    gradients, curvatures = zip(*gap_terms)  # from the terminal step back
+    gap_gradient, gap_curvature = sum(gradients[1:], gradients[0]), sum(curvatures[1:], curvatures[0])
+    dV = ca.vertcat(dV1 + gap_gradient, dV2 - 0.5 * gap_curvature)
+    return ca.Function("gapped_backward", inputs + [gaps], [ca.horzcat(*KT_cols), d_all, dV, ca.horzcat(*Sf_cols), ok],
+                       names + ["gaps"], ["K", "d", "dV", "Sf", "ok"])
+
+
+def _defects_function(model: Model, N: int, roll_step, terminal) -> ca.Function:
+    """defects(x0, X, U, X_ref, w) -> (J, gaps): J(X, U) without a rollout and the defects (M1),
+    numpy [N+1, nx]: gaps[0] = x0 - X_0, gaps[k+1] = f(X_k, U_k) - X_k+1."""
+    nx, nu = model.nx, model.nu
     sym = ca.MX.sym
     x0, X, U, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U", nu, N), sym("X_ref", nx, N + 1)
     w = sym("w", cost.parameter_count(nx, nu))
     X_next, l = roll_step.map("defect_map", "serial", N, [3], [])(X[:, :N], U, Xref[:, :N], w)
-    # (M1) fbar_0 = x0 - X_0, fbar_k+1 = f(X_k, U_k) - X_k+1
-    gaps = ca.horzcat(x0 - X[:, 0], X_next - X[:, 1:])
+    gaps = ca.horzcat(x0 - X[:, 0], X_next - X[:, 1:])  # (M1)
     J = ca.sum2(l) + terminal(X[:, N], Xref[:, N], w)[0]
-    defects = ca.Function("defects", [x0, X, U, Xref, w], [J, gaps], ["x0", "X", "U", "X_ref", "w"], ["J", "gaps"])
-
-    bGx, bGu = sym("Gx", nx, nq * N), sym("Gu", nu, nq * N)
-    blx, blu, blxx, bluu = sym("lx", nx, N + 1), sym("lu", nu, N), sym("lxx", nx, N + 1), sym("luu", nu, N)
-    d_warm, mu, bgaps = sym("d_warm", nu, N), sym("mu"), sym("gaps", nx, N + 1)
-    # (M2) the value gradient handed to step k-1 is V_x,k + V_xx,k fbar_k:
-    # the gradient of V_k where the full step puts the state (the defect closed)
-    Sf_cols = [None] * (N + 1)
-    Sf_cols[N] = blxx[:, N] * bgaps[:, N]
-    Vx, Vxx = blx[:, N] + Sf_cols[N], ca.diag(blxx[:, N])
-    gap_gradient = ca.dot(Vx, bgaps[:, N])            # sum_k (V_x,k + V_xx,k fbar_k)^T fbar_k
-    gap_curvature = ca.dot(bgaps[:, N], Sf_cols[N])   # sum_k fbar_k^T V_xx,k fbar_k
-    KT_cols, d_cols = [None] * N, [None] * N
-    dV1 = dV2 = 0
-    pd_all = 1
-    for k in reversed(range(N)):  # unrolled at build time, as backward
-        out = back_step(Vx_next=Vx, Vxx_next=Vxx, Gx=bGx[:, k * nq:(k + 1) * nq], Gu=bGu[:, k * nq:(k + 1) * nq],
-                        lx=blx[:, k], lu=blu[:, k], lxx=blxx[:, k], luu=bluu[:, k], u=U[:, k],
-                        d_warm=d_warm[:, k], mu=mu)
-        Vxx, KT_cols[k], d_cols[k] = out["Vxx"], out["K"], out["d"]
-        Sf_cols[k] = ca.mtimes(Vxx, bgaps[:, k])
-        Vx = out["Vx"] + Sf_cols[k]  # (M2)
-        gap_gradient += ca.dot(Vx, bgaps[:, k])
-        gap_curvature += ca.dot(bgaps[:, k], Sf_cols[k])
-        dV1, dV2, pd_all = dV1 + out["dV1"], dV2 + out["dV2"], pd_all * out["pd"]
-    d_all = ca.horzcat(*d_cols)
-    ok = pd_all * (ca.sum1(ca.sum2(ca.fabs(d_all))) < 1e300)
-    # (M5) d1 = sum Q_u^T d + sum (V_x + V_xx fbar)^T fbar, d2 = 1/2 sum d^T Q_uu d - 1/2 sum fbar^T V_xx fbar
-    dV = ca.vertcat(dV1 + gap_gradient, dV2 - 0.5 * gap_curvature)
-    backward = ca.Function("gapped_backward", [bGx, bGu, blx, blu, blxx, bluu, U, d_warm, mu, bgaps],
-                           [ca.horzcat(*KT_cols), d_all, dV, ca.horzcat(*Sf_cols), ok],
-                           [*DERIVATIVES, "U", "d_warm", "mu", "gaps"], ["K", "d", "dV", "Sf", "ok"])
-    return [defects, backward]
+    return ca.Function("defects", [x0, X, U, Xref, w], [J, gaps], ["x0", "X", "U", "X_ref", "w"], ["J", "gaps"])
 
 
 def _bounded(X: np.ndarray) -> bool:
