@@ -133,16 +133,12 @@ class MPC:
     def _shifted_controls(self, t: float, out: np.ndarray) -> None:
         """The previous plan's controls from time t on, the last one held."""
         plan = self._latest_plan()
-        start = self._shift(t, plan)
-        out[:self.N - start] = plan.U[start:]
-        out[self.N - start:] = plan.U[-1]
+        _shifted(plan.U, self._shift(t, plan), out)
 
     def _shifted_states(self, t: float, out: np.ndarray) -> None:
         """The previous plan's states from time t on, the last one held."""
         plan = self._latest_plan()
-        start = self._shift(t, plan)
-        out[:self.N + 1 - start] = plan.X[start:]
-        out[self.N + 1 - start:] = plan.X[-1]
+        _shifted(plan.X, self._shift(t, plan), out)
 
     def _shift(self, t: float, plan: Plan) -> int:
         return min(max(int(round((t - plan.t0) / self.dt)), 0), self.N - 1)
@@ -179,3 +175,10 @@ class MPC:
         frac = min(max(s - k, 0.0), 1.0)
         # Not clipped here: the plant clips to its actuator limits and counts saturation.
         return plan.offset[k] - frac * plan.slope[k] + plan.K[k] @ x
+
+
+def _shifted(rows: np.ndarray, start: int, out: np.ndarray) -> None:
+    """out[i] = rows[start + i], the last row held once rows run out (out has as many rows as rows)."""
+    kept = len(out) - start
+    out[:kept] = rows[start:]
+    out[kept:] = rows[-1]
