@@ -16,6 +16,7 @@ This module is the only place in the project that steps MuJoCo.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -101,8 +102,8 @@ class Kinematics:
         q = ca.SX.sym("q", robot.nq)
         points = robot.points(q)
         heights = ca.vertcat(*[points[c.point][1] for c in robot.contacts]) if robot.contacts else ca.SX(0, 1)
-        self._heights = FastCall(ca.Function("contact_heights", [q], [ca.densify(heights)]),
-                                 [robot.nq], [len(robot.contacts)])
+        self.heights_function = ca.Function("contact_heights", [q], [ca.densify(heights)])
+        self._heights = FastCall(self.heights_function, [robot.nq], [len(robot.contacts)])
         # d(base point)/dq, transposed: a push p (N s) on the base is J^T p in joint space.
         self._push_map = ca.Function("push_map", [q], [ca.densify(ca.jacobian(points[robot.base_point], q).T)])
         self._points = robot.point_function()
@@ -189,25 +190,41 @@ class _PlantBase:
 
     def step(self, u) -> np.ndarray:
         """Advance one dt under the commanded control u (nu,); returns the control applied."""
-        u = np.asarray(u, dtype=float).reshape(-1)
-        if u.shape != (self.nu,):
-            raise ValueError(f"control must have {self.nu} entries, got shape {np.shape(u)}")
+        u = self._control_vector(u)
         if not math.isfinite(u.dot(u)):  # one dot product: cheaper than isfinite + all
-            raise PlantError(f"step {self.steps}: control u = {u.tolist()} is not finite")
+            raise self._control_error(u)
         commanded = np.minimum(np.maximum(u, self.u_min), self.u_max)
         if np.count_nonzero(commanded != u):
             self.saturated_steps += 1
         applied = self._delayed(commanded)
-        if self._noise is not None:  # actuator error, uniform in [-a, a], kept within the physical limit
-            noise = self._noise * (2.0 * self._rng.random(self.nu) - 1.0)
-            applied = np.minimum(np.maximum(applied + noise, self.u_min), self.u_max)
+        if self._noise is not None:
+            applied = np.minimum(np.maximum(applied + self._draw_noise(), self.u_min), self.u_max)
         self._advance(applied, self._pushes.get(self.steps))
         self.steps += 1
         x = self.state()
         if not x.dot(x) < MAX_VALUE ** 2:  # False for NaN and Inf too
-            raise PlantError(f"step {self.steps - 1}: state is not finite (or beyond {MAX_VALUE:g}) "
-                             f"after the step: x = {x.tolist()}")
+            raise self._state_error(x)
         return applied
+
+    def _control_vector(self, u) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self.nu,):
+            u = u.reshape(-1)
+            if u.shape != (self.nu,):
+                raise ValueError(f"control must have {self.nu} entries, got shape {np.shape(u)}")
+        return u
+
+    def _draw_noise(self) -> np.ndarray:
+        """This step's actuator error, uniform in [-a, a] (the applied control is clipped after it)."""
+        return self._noise * (2.0 * self._rng.random(self.nu) - 1.0)
+
+    def _control_error(self, u: np.ndarray) -> PlantError:
+        return PlantError(f"step {self.steps}: control u = {u.tolist()} is not finite")
+
+    def _state_error(self, x: np.ndarray) -> PlantError:
+        """The state after step (steps - 1) is not finite."""
+        return PlantError(f"step {self.steps - 1}: state is not finite (or beyond {MAX_VALUE:g}) "
+                          f"after the step: x = {x.tolist()}")
 
     def _delayed(self, commanded: np.ndarray) -> np.ndarray:
         if not self._queue:
@@ -345,7 +362,10 @@ class MujocoPlant(_PlantBase):
     same-named site is checked against the planner's kinematics at load.
     """
 
-    def __init__(self, robot: Robot, settings: PlantSettings = PlantSettings(), seed: int = 0):
+    def __init__(self, robot: Robot, settings: PlantSettings = PlantSettings(), seed: int = 0, *,
+                 native: bool = True):
+        """native: step in C (NativeStep, the same numbers; falls back to Python with a warning
+        where it cannot be compiled); False: the Python step."""
         import mujoco
 
         self._mj = mujoco
@@ -363,8 +383,10 @@ class MujocoPlant(_PlantBase):
         # the bindings cost about a microsecond each, at 1 kHz in the hot loop.
         d = self.data
         self._qpos, self._qvel, self._qacc, self._ctrl = d.qpos, d.qvel, d.qacc, d.ctrl
-        self._plain_ctrl = (np.array_equal(self.map.actuator_ids, np.arange(self.model.nu))
-                            and np.all(self.map.ctrl_scale == 1.0))
+        self._plain_ctrl = bool(np.array_equal(self.map.actuator_ids, np.arange(self.model.nu))
+                                and np.all(self.map.ctrl_scale == 1.0))
+        self._native = NativeStep.build(self) if native else None
+        self._contact_fresh = False  # the native step's contact reading is of the current state
         self.reset()
 
     def _apply_perturbations(self) -> None:
@@ -400,6 +422,7 @@ class MujocoPlant(_PlantBase):
         x = self._checked_state(x, "set_state")
         self.map.set_state(self.data, x)
         self._mj.mj_forward(self.model, self.data)
+        self._contact_fresh = False
 
     def state(self) -> np.ndarray:
         if self.map.identity:  # qpos is already the planner's q (as in mjcf/*.xml): skip the gather
@@ -409,6 +432,32 @@ class MujocoPlant(_PlantBase):
     def _reset_state(self, x0: np.ndarray) -> None:
         self._mj.mj_resetData(self.model, self.data)
         self.set_state(x0)  # mj_forward: contact() is defined before the first step
+        if self._native is not None:
+            self._native.reset()
+
+    def step(self, u) -> np.ndarray:
+        """Advance one dt under the commanded control u (nu,); returns the control applied."""
+        native = self._native
+        if native is None:
+            return super().step(u)
+        u = self._control_vector(u)
+        native.u[:] = u
+        if self._noise is not None:
+            native.noise[:] = self._draw_noise()
+        push = self._pushes.get(self.steps)
+        if push is not None:
+            native.push[:] = push / self.dt
+        status = native.step(self._noise is not None, push is not None)
+        self.saturated_steps += native.context.saturated
+        self._contact_fresh = status == NativeStep.OK
+        if status == NativeStep.CONTROL_NOT_FINITE:
+            raise self._control_error(u)
+        if status == NativeStep.ACCELERATION_DIVERGED:
+            raise self._acceleration_error()
+        self.steps += 1
+        if status == NativeStep.STATE_DIVERGED:
+            raise self._state_error(self.state())
+        return native.applied.copy()
 
     def _advance(self, u: np.ndarray, push: np.ndarray | None) -> None:
         m, d = self.model, self.data
@@ -429,12 +478,24 @@ class MujocoPlant(_PlantBase):
         because autoreset is disabled in mjcf/*.xml: raise, never reset and go on."""
         a = self._qacc
         if not a.dot(a) < MAX_VALUE ** 2:
-            raise PlantError(f"step {self.steps}: MuJoCo acceleration diverged: qacc = {a.tolist()}, "
-                             f"x = {self.state().tolist()}")
+            raise self._acceleration_error()
+
+    def _acceleration_error(self) -> PlantError:
+        return PlantError(f"step {self.steps}: MuJoCo acceleration diverged: qacc = {self._qacc.tolist()}, "
+                          f"x = {self.state().tolist()}")
 
     # ----------------------------------------------------------- contact
     def contact(self) -> ContactReading:
         """Force on each contact geom summed over its contacts (from the last mj_step), in the world."""
+        native = self._native
+        if native is None:
+            return self._read_contact()
+        if not self._contact_fresh:
+            native.read_contact()
+            self._contact_fresh = True
+        return ContactReading(native.force.copy(), native.height.copy())
+
+    def _read_contact(self) -> ContactReading:
         force = np.zeros((self.n_contacts, 2))
         if self.n_contacts == 0:
             return ContactReading(force, np.zeros(0))
@@ -459,6 +520,101 @@ class MujocoPlant(_PlantBase):
                 force[k, 1] += sign * (f[0] * axes[0] + f[1] * axes[3] + f[2] * axes[6])
         q = self._qpos if self.map.identity else self.state()[: self.nq]
         return ContactReading(force, self.kinematics.contact_heights(q[: self.nq]))
+
+
+# ---------------------------------------------------------------------- the step in C
+class _Context(ctypes.Structure):
+    """The C step's Context (controller/plant_step.c): the same fields in the same order."""
+
+    _i, _pi, _pd = ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_double)
+    _fields_ = [("m", ctypes.c_void_p), ("d", ctypes.c_void_p),
+                ("nu", _i), ("nq", _i), ("n_contacts", _i), ("identity", _i), ("plain_ctrl", _i),
+                ("base_body", _i), ("latency_steps", _i), ("queue_head", _i), ("has_noise", _i),
+                ("has_push", _i), ("saturated", _i),
+                ("qpos_index", _pi), ("dof_index", _pi), ("actuator_ids", _pi), ("geom_contact", _pi),
+                ("signs", _pd), ("ctrl_scale", _pd), ("u_min", _pd), ("u_max", _pd),
+                ("u", _pd), ("noise", _pd), ("push", _pd), ("queue", _pd), ("applied", _pd), ("x", _pd),
+                ("force", _pd), ("height", _pd), ("q_work", _pd), ("heights_w", _pd),
+                ("heights_iw", ctypes.POINTER(ctypes.c_longlong))]
+
+
+class NativeStep:
+    """A MujocoPlant's step as one C call (controller/plant_step.c): the Python step's numbers,
+    bit for bit, without its numpy calls.
+
+    The caller writes ``u`` (and ``noise``, ``push`` when the step has them),
+    calls ``step`` and reads ``applied``; ``force``, ``height`` are the
+    contact reading after the step (``read_contact`` makes it afresh).
+    """
+
+    OK, CONTROL_NOT_FINITE, ACCELERATION_DIVERGED, STATE_DIVERGED = 0, 1, 2, 3
+    SOURCE = Path(__file__).with_name("plant_step.c")
+
+    @classmethod
+    def build(cls, plant: "MujocoPlant") -> "NativeStep | None":
+        """Compile (or find in the cache) the C step for this plant's robot; None (with one warning)
+        where it cannot be built."""
+        import mujoco
+        from planner.compiled import compile_library, generate_source
+
+        package = Path(mujoco.__file__).parent
+        libraries = sorted(package.glob("libmujoco.so*")) + sorted(package.glob("libmujoco*.dylib"))
+        if not libraries or not (package / "include" / "mujoco" / "mujoco.h").is_file():
+            return None
+        heights = plant.kinematics.heights_function
+        source = (f"/* mujoco {mujoco.__version__} */\n" + generate_source([heights], "contact_heights")
+                  + cls.SOURCE.read_text())
+        flags = ("-O2", "-ffp-contract=off", "-fPIC", "-shared", f"-I{package / 'include'}",
+                 str(libraries[0]), f"-Wl,-rpath,{package}", "-lm")
+        path, _ = compile_library(source, f"ciddp_plant_{plant.robot.name}", flags=flags,
+                                  fallback="stepping MuJoCo from Python")
+        return None if path is None else cls(path, plant, heights)
+
+    def __init__(self, library: Path, plant: "MujocoPlant", heights: ca.Function):
+        lib = ctypes.CDLL(str(library))
+        self._step, self._read = lib.ciddp_plant_step, lib.ciddp_read_contact
+        self._step.argtypes = self._read.argtypes = [ctypes.POINTER(_Context)]
+        self._step.restype, self._read.restype = ctypes.c_int, None
+        nu, nq, K = plant.nu, plant.nq, plant.n_contacts
+        mj_map, model = plant.map, plant.model
+        geom_contact = np.full(model.ngeom, -1, dtype=np.intc)
+        geom_contact[mj_map.contact_geoms] = np.arange(K)
+        z = np.zeros
+        self.u, self.noise, self.push, self.applied = z(nu), z(nu), z(2), z(nu)
+        self.x, self.force, self.height = z(2 * nq), z((K, 2)), z(K)
+        self._queue = z((max(plant.settings.latency_steps, 1), nu))
+        ints = {"qpos_index": mj_map.qpos_index, "dof_index": mj_map.dof_index,
+                "actuator_ids": mj_map.actuator_ids, "geom_contact": geom_contact}
+        doubles = {"signs": mj_map.signs, "ctrl_scale": mj_map.ctrl_scale, "u_min": plant.u_min,
+                   "u_max": plant.u_max, "u": self.u, "noise": self.noise, "push": self.push,
+                   "queue": self._queue, "applied": self.applied, "x": self.x, "force": self.force,
+                   "height": self.height, "q_work": z(nq), "heights_w": z(max(heights.sz_w(), 1))}
+        # The C reads these arrays through pointers: they must live as long as the context.
+        self._arrays = {**{k: np.ascontiguousarray(v, dtype=np.intc) for k, v in ints.items()},
+                        **{k: np.ascontiguousarray(v, dtype=np.float64) for k, v in doubles.items()},
+                        "heights_iw": z(max(heights.sz_iw(), 1), dtype=np.longlong)}
+        pointers = {k: a.ctypes.data_as(dict(_Context._fields_)[k]) for k, a in self._arrays.items()}
+        self.context = _Context(m=plant.model._address, d=plant.data._address, nu=nu, nq=nq, n_contacts=K,
+                                identity=int(mj_map.identity), plain_ctrl=int(plant._plain_ctrl),
+                                base_body=mj_map.base_body, latency_steps=plant.settings.latency_steps,
+                                **pointers)
+        self._plant = plant  # its MjModel and MjData: the C holds their addresses
+        self._context_ref = ctypes.byref(self.context)
+
+    def reset(self) -> None:
+        """An empty command queue (zeros), as after the plant's reset."""
+        self._queue[:] = 0.0
+        self.context.queue_head = 0
+
+    def step(self, noise: bool, push: bool) -> int:
+        """One plant step; returns OK or the divergence found (CONTROL_NOT_FINITE, ...)."""
+        c = self.context
+        c.has_noise, c.has_push = noise, push
+        return self._step(self._context_ref)
+
+    def read_contact(self) -> None:
+        """force and height of the current state."""
+        self._read(self._context_ref)
 
 
 # ---------------------------------------------------------------------- the twin

@@ -49,7 +49,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
+CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-lm")  # the hot path's; the compiler's arguments
 SLOW_BUILD_S = 1.0          # a build longer than this prints "ciddp: compiling <tag> ..."
 STALE_BUILD_S = 3600.0      # a build directory this old is abandoned, whoever made it
 BUILD_PREFIX = ".build-"    # build directories inside the cache: .build-<host>-<pid>-<random>
@@ -112,9 +112,9 @@ def cpu_identity() -> str:
     return f"{model or platform.processor() or platform.machine()} | {flags}"
 
 
-def cache_key(source: str, cc: str) -> str:
-    """The hash naming a library: C source, flags, CasADi, CPU and compiler."""
-    parts = [source, " ".join(CFLAGS), ca.__version__, cpu_identity(), compiler_version(cc)]
+def cache_key(source: str, cc: str, flags: tuple[str, ...]) -> str:
+    """The hash naming a library: C source, flags (with the libraries it links), CasADi, CPU and compiler."""
+    parts = [source, " ".join(flags), ca.__version__, cpu_identity(), compiler_version(cc)]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
 
 
@@ -235,7 +235,8 @@ def _announce_if_slow(tag: str):
         timer.cancel()
 
 
-def _build(cc: str, source: str, tag: str, root: Path, so_name: str) -> tuple[Path | None, str | None]:
+def _build(cc: str, source: str, tag: str, root: Path, so_name: str,
+           flags: tuple[str, ...]) -> tuple[Path | None, str | None]:
     """Compile into root/so_name; (path, None) on success, (None, reason) on failure.
 
     OSError from root itself (cannot create or write it) propagates.
@@ -248,7 +249,7 @@ def _build(cc: str, source: str, tag: str, root: Path, so_name: str) -> tuple[Pa
             c_file, tmp_so = tmp / f"{tag}.c", tmp / "lib.so"
             c_file.write_text(source)
             try:
-                proc = subprocess.run([cc, *CFLAGS, str(c_file), "-o", str(tmp_so), "-lm"],
+                proc = subprocess.run([cc, str(c_file), "-o", str(tmp_so), *flags],
                                       capture_output=True, text=True)
             except OSError as err:
                 return None, str(err)
@@ -272,44 +273,59 @@ def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str,
     info = {"compiled": True, "cached": False, "seconds": 0.0, "path": None, "persistent": True}
     if os.environ.get("CIDDP_INTERPRETED"):
         return _interpreted(functions, info)
+    path, info = compile_library(generate_source(functions, tag), tag, fallback="running interpreted CasADi")
+    if path is None:
+        return _interpreted(functions, info)
+    return _load(functions, path), info
+
+
+def compile_library(source: str, tag: str, *, flags: tuple[str, ...] = CFLAGS,
+                    fallback: str) -> tuple[Path | None, dict]:
+    """C source compiled into a shared library, or found in the cache: (its path, info).
+
+    flags: the compiler's arguments besides the source and the output (libraries too).
+    The path is None when it cannot be compiled: then one warning (once per
+    process and kind) says why and what happens instead, ``fallback``
+    (e.g. "running interpreted CasADi"). info as in :func:`compile_functions`.
+    """
+    info = {"compiled": False, "cached": False, "seconds": 0.0, "path": None, "persistent": True}
     cc = find_compiler()
     if cc is None:
         wanted = f"CC={os.environ['CC']}" if os.environ.get("CC") else "cc, gcc"
-        _warn_once("compiler", f"running interpreted CasADi (slower): no C compiler found ({wanted} not found; "
-                               f"set CC or install gcc)")
-        return _interpreted(functions, info)
-    source = generate_source(functions, tag)
-    so_name = f"{tag}-{cache_key(source, cc)}.so"
+        _warn_once(f"compiler {fallback}", f"{fallback} (slower): no C compiler found ({wanted} not found; "
+                                           f"set CC or install gcc)")
+        return None, info
+    so_name = f"{tag}-{cache_key(source, cc, flags)}.so"
     cache = cache_dir()
     if cache is not None and _is_file(cache / so_name):
-        info.update(cached=True, path=str(cache / so_name))
-        return _load(functions, cache / so_name), info
+        info.update(compiled=True, cached=True, path=str(cache / so_name))
+        return cache / so_name, info
 
     start = time.perf_counter()
     so_path = failure = None
     try:
         if cache is None:
             raise OSError("no cache directory: CIDDP_CACHE_DIR is unset and HOME is empty or unset")
-        so_path, failure = _build(cc, source, tag, cache, so_name)
+        so_path, failure = _build(cc, source, tag, cache, so_name, flags)
     except OSError as err:
         where = cache if cache is not None else "(none)"
         reason = err.strerror or str(err)
         try:
             private = _private_cache()
-            so_path, failure = _build(cc, source, tag, private, so_name)
+            so_path, failure = _build(cc, source, tag, private, so_name, flags)
             _warn_once("cache", f"cannot write the compile cache {where} ({reason}); compiling into a private "
                                 f"temporary directory instead, again in every process (set CIDDP_CACHE_DIR to a "
                                 f"writable directory to keep the compiled code)")
             info["persistent"] = False
         except OSError as err2:
-            _warn_once("cache", f"running interpreted CasADi (slower): cannot write the compile cache {where} "
-                                f"({reason}) nor a temporary directory ({err2.strerror or err2})")
-            return _interpreted(functions, info)
+            _warn_once(f"cache {fallback}", f"{fallback} (slower): cannot write the compile cache {where} "
+                                            f"({reason}) nor a temporary directory ({err2.strerror or err2})")
+            return None, info
     if failure is not None:
-        _warn_once("compiler", f"running interpreted CasADi (slower): {cc} failed: {failure}")
-        return _interpreted(functions, info)
-    info.update(seconds=time.perf_counter() - start, path=str(so_path))
-    return _load(functions, so_path), info
+        _warn_once(f"compiler {fallback}", f"{fallback} (slower): {cc} failed: {failure}")
+        return None, info
+    info.update(compiled=True, seconds=time.perf_counter() - start, path=str(so_path))
+    return so_path, info
 
 
 def _is_file(path: Path) -> bool:

@@ -11,6 +11,7 @@ import pytest
 
 from controller.check_robot import check_robot
 from controller.plant import ContactReading, ModelPlant, MujocoPlant, Plant, PlantError, PlantSettings, Push, make_plant
+from planner import compiled
 from planner.model import ModelSettings
 from planner.robots import cartpole, hopper, load
 
@@ -123,13 +124,9 @@ def test_mjcf_options_limits_and_foot_geometry():
 
 def test_flipped_joint_axes_are_converted_by_the_plant(tmp_path):
     """An MJCF whose theta and r point the other way gives the same planner trajectory."""
-    text = (REPO_ROOT / "mjcf" / "hopper.xml").read_text()
-    flipped = (text.replace('axis="0 -1 0" range="-0.8 0.8"', 'axis="0 1 0" range="-0.8 0.8"')
-                   .replace('axis="0 0 -1" range="0.15 0.45"', 'axis="0 0 1" range="-0.45 -0.15"')
-                   .replace('qpos="0 0.3 0 0.3"', 'qpos="0 0.3 0 -0.3"'))
+    path = flipped_hopper_mjcf(tmp_path)
+    flipped = path.read_text()
     assert flipped.count('axis="0 1 0"') == 1 and 'range="-0.45 -0.15"' in flipped
-    path = tmp_path / "hopper_flipped.xml"
-    path.write_text(flipped)
     plain, other = MujocoPlant(HOPPER), MujocoPlant(HOPPER, PlantSettings(mjcf=str(path)))
     np.testing.assert_array_equal(other.signs, [1, 1, -1, -1])
     x0 = np.array([0.0, 0.6, 0.1, 0.3, 0.2, 0.0, -0.5, 0.1])
@@ -349,10 +346,65 @@ def test_clipping_is_applied_and_counted():
     assert np.all(np.abs(plant.data.ctrl) <= HOPPER.u_max)
 
 
+def flipped_hopper_mjcf(directory: Path) -> Path:
+    """The hopper's MJCF with theta and r pointing the other way (signs -1 in the plant's map)."""
+    text = (REPO_ROOT / "mjcf" / "hopper.xml").read_text()
+    path = directory / "hopper_flipped.xml"
+    path.write_text(text.replace('axis="0 -1 0" range="-0.8 0.8"', 'axis="0 1 0" range="-0.8 0.8"')
+                        .replace('axis="0 0 -1" range="0.15 0.45"', 'axis="0 0 1" range="-0.45 -0.15"')
+                        .replace('qpos="0 0.3 0 0.3"', 'qpos="0 0.3 0 -0.3"'))
+    return path
+
+
+PERTURBED = dict(actuator_noise=(2.0, 10.0), latency_steps=2, mass_scale=1.15, friction=0.3,
+                 pushes=(Push(0.05, (0.8, 0.0)), Push(0.3, (-0.5, 0.3))))
+
+
+@pytest.mark.parametrize("case", ["plain", "perturbed", "flipped axes"])
+def test_the_step_in_c_is_the_python_step_bit_for_bit(case, tmp_path):
+    settings = {"plain": {}, "perturbed": PERTURBED, "flipped axes": {"mjcf": str(flipped_hopper_mjcf(tmp_path))}}[case]
+    c_step = MujocoPlant(HOPPER, PlantSettings(**settings), seed=4)
+    python_step = MujocoPlant(HOPPER, PlantSettings(**settings), seed=4, native=False)
+    assert c_step._native is not None and python_step._native is None
+    rng = np.random.default_rng(1)
+    kicks = rng.uniform(-1, 1, (800, 2)) * [12.0, 120.0] * (rng.random((800, 1)) < 0.1)  # some beyond the limits
+
+    def hopping():  # a springy leg whose rest length swings (flight, landing, stance), kicked now and then
+        steps = iter(range(len(kicks)))
+
+        def control(x):
+            j = next(steps)
+            return leg_controller(x, r0=0.3 + 0.08 * math.sin(j / 40.0)) + kicks[j]
+        return control
+
+    runs = []
+    for plant in (c_step, python_step):
+        plant.reset(np.array([0.02, 0.45, 0.1, 0.3, 0.0, 0.0, 0.0, 0.0]))
+        runs.append(run(plant, hopping(), len(kicks)))
+    (X1, U1, C1), (X2, U2, C2) = runs
+    assert np.array_equal(X1, X2) and np.array_equal(U1, U2)
+    assert np.array_equal([c.force for c in C1], [c.force for c in C2])
+    assert np.array_equal([c.height for c in C1], [c.height for c in C2])
+    assert c_step.saturated_steps == python_step.saturated_steps > 20
+    in_contact = np.array([c.force[0, 0] > 0 for c in C1])
+    assert 50 < in_contact.sum() < 790  # both flight and stance were stepped
+
+
+def test_without_a_compiler_the_plant_steps_in_python_and_says_so(monkeypatch, tmp_path):
+    monkeypatch.setenv("CIDDP_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setattr(compiled, "_warned", set())
+    with pytest.warns(RuntimeWarning, match=r"stepping MuJoCo from Python \(slower\): no C compiler found"):
+        plant = MujocoPlant(HOPPER)
+    assert plant._native is None
+    X, _, C = run(plant, leg_controller, 300)
+    assert abs(X[-1, 1] - X[0, 1]) < 0.01 and normal_force(C[-1]) > 0.9 * TOTAL_WEIGHT
+
+
 # ---------------------------------------------------------------------- errors
-@pytest.mark.parametrize("kind", ["mujoco", "model"])
+@pytest.mark.parametrize("kind", ["mujoco", "mujoco, python step", "model"])
 def test_non_finite_control_raises_naming_step_and_value(kind):
-    plant = hopper_plant(kind)
+    plant = (MujocoPlant(HOPPER, native=False) if kind == "mujoco, python step" else hopper_plant(kind))
     for _ in range(5):
         plant.step([0.0, SUPPORTED])
     with pytest.raises(PlantError, match=r"step 5: control u = \[0\.0, nan\]"):
@@ -361,13 +413,19 @@ def test_non_finite_control_raises_naming_step_and_value(kind):
         plant.step([float("inf"), 0.0])
 
 
-def test_non_finite_state_raises_instead_of_resetting(monkeypatch, tmp_path):
+@pytest.mark.parametrize("native", [True, False], ids=["step in C", "python step"])
+def test_non_finite_state_raises_instead_of_resetting(monkeypatch, tmp_path, native):
     monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to ./MUJOCO_LOG.TXT
-    plant = hopper_plant("mujoco")
+    plant = MujocoPlant(HOPPER, native=native)
     plant.step([0.0, SUPPORTED])
     plant.data.qvel[0] = np.nan     # what a diverging simulation looks like
-    with pytest.raises(PlantError, match=r"step 1: .*nan"):
+    with pytest.raises(PlantError, match=r"step 1: MuJoCo acceleration diverged: qacc = \[nan"):
         plant.step([0.0, SUPPORTED])
+    plant.reset()
+    plant.data.qvel[0] = 2e10       # a base flying off sideways: finite accelerations, a state beyond 1e10
+    with pytest.raises(PlantError, match=r"step 0: state is not finite \(or beyond 1e\+10\) after the step: x = "):
+        plant.step([0.0, SUPPORTED])
+    assert plant.steps == 1
     twin = hopper_plant("model")
     twin._x[5] = np.inf
     with pytest.raises(PlantError, match=r"step 0: state is not finite"):

@@ -364,7 +364,9 @@ def test_the_compiled_planners_are_built_once_before_the_pool(tmp_path, monkeypa
     plan = sw.Plan(sw.read_sweep(path))
     warm = sw.warm_compiled_cache(plan, plan.runs())
     assert warm["libraries"] == 2
-    assert len(list((tmp_path / "cache").glob("*.so"))) == 2
+    # the two planners, and the plant's step in C (the same for every run: built once here too)
+    assert len(list((tmp_path / "cache").glob("ciddp_hopper_*.so"))) == 2
+    assert len(list((tmp_path / "cache").glob("ciddp_plant_hopper-*.so"))) == 1
     rows = rows_of(sw.run_sweep(str(path), out=str(tmp_path / "out"), workers=2).directory)
     assert len(rows) == 4 and all(r["compile_s"] == 0.0 and r["error"] is None for r in rows)
 
