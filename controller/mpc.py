@@ -66,7 +66,7 @@ class Plan:
         # with a_k = U_k - K_k X_k and b_k = K_k (X_k+1 - X_k): precomputed once
         # per plan, so that the 1 kHz policy is three small numpy operations.
         self.offset = self.U - np.einsum("kij,kj->ki", self.K, self.X[:-1])
-        self.slope = np.einsum("kij,kj->ki", self.K, np.diff(self.X, axis=0))
+        self.slope = np.einsum("kij,kj->ki", self.K, self.X[1:] - self.X[:-1])
 
 
 @dataclass

@@ -71,8 +71,10 @@ class Reference:
     def horizon(self, t: float, N: int, dt: float, out: np.ndarray, static: bool = False) -> np.ndarray:
         """Fill out[N+1, nx] with x_ref at t, t + dt, ..., t + N dt (static: all at t)."""
         s = self.settings
-        times = np.full(N + 1, t) if static else t + dt * np.arange(N + 1)
         out[:] = self.target
+        if s.kind == "constant":
+            return out
+        times = np.full(N + 1, t) if static else t + dt * np.arange(N + 1)
         if s.kind == "step" and self.initial is not None:
             out[times < s.step_time] = self.initial
         elif s.kind == "waypoints":

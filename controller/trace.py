@@ -69,18 +69,25 @@ class Trace:
         return bigger
 
     def append_plant(self, t, x, u, force, contact_height, x_ref) -> None:
-        if self.n_plant == len(self._plant["t"]):
-            self._plant = self._grow(self._plant, self.n_plant, self._allocate_plant)
-        _put(self._plant, self.n_plant, t=t, x=x, u=u, force=force, contact_height=contact_height, x_ref=x_ref)
-        self.n_plant += 1
+        row, p = self.n_plant, self._plant
+        if row == len(p["t"]):
+            p = self._plant = self._grow(p, row, self._allocate_plant)
+        # One statement per field (no loop over a dict of them): this runs at every plant step.
+        p["t"][row] = t
+        p["x"][row] = x
+        p["u"][row] = u
+        p["force"][row] = force
+        p["contact_height"][row] = contact_height
+        p["x_ref"][row] = x_ref
+        self.n_plant = row + 1
 
     def append_mpc(self, t, cost, iterations, alpha, regularization, solve_ms, failed, wall_s,
                    X_plan, U_plan, impulse_plan) -> None:
         if self.n_mpc == len(self._mpc["mpc_t"]):
             self._mpc = self._grow(self._mpc, self.n_mpc, self._allocate_mpc)
-        _put(self._mpc, self.n_mpc, mpc_t=t, cost=cost, iterations=iterations, alpha=alpha,
-             regularization=regularization, solve_ms=solve_ms, failed=failed, wall_s=wall_s,
-             X_plan=X_plan, U_plan=U_plan, impulse_plan=impulse_plan)
+        values = (t, cost, iterations, alpha, regularization, solve_ms, failed, wall_s, X_plan, U_plan, impulse_plan)
+        for key, value in zip(MPC_FIELDS, values):
+            self._mpc[key][self.n_mpc] = value
         self.n_mpc += 1
 
     def __getattr__(self, name):
@@ -102,8 +109,3 @@ class Trace:
         trace._mpc = {k: np.asarray(arrays[k]).copy() for k in MPC_FIELDS}
         trace.n_plant, trace.n_mpc = len(trace._plant["t"]), len(trace._mpc["mpc_t"])
         return trace
-
-
-def _put(store: dict, row: int, **values) -> None:
-    for key, value in values.items():
-        store[key][row] = value

@@ -496,7 +496,7 @@ def _defects_function(model: Model, N: int, roll_step, terminal) -> ca.Function:
 
 def _bounded(X: np.ndarray) -> bool:
     """A trajectory every entry of which is finite and below 1e10 (the plant's divergence bound)."""
-    return bool(np.abs(X).max() < 1e10) if X.size else True
+    return bool(X.max() < 1e10 and X.min() > -1e10) if X.size else True  # False for NaN too
 
 
 def impulse_shape(model: Model, N: int) -> tuple[int, int, int]:
@@ -822,7 +822,8 @@ class DDP:
 
     def _finish(self, result: DDPResult, start: float, reason: StopReason) -> DDPResult:
         ok = reason != StopReason.INITIAL_ROLLOUT_DIVERGED and _bounded(self.X)
-        if not np.isfinite(self.K).all():
+        # A finite sum has no NaN or Inf in it: the entry-wise test only when it is not.
+        if not math.isfinite(self.K.sum()) and not np.isfinite(self.K).all():
             # A backward pass that gave up (regularisation at its maximum) leaves
             # non-finite gains behind: the plan keeps its controls, without feedback.
             self.K[:] = 0.0
