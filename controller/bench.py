@@ -11,7 +11,8 @@ the MPC period, real-time factor); the baselines are in controller/baselines.py.
 from __future__ import annotations
 
 from controller.experiment import startup_problem
-from planner.bench import machine, problem_entry, time_startup
+from controller.scenario import load_scenario
+from planner.bench import machine, problem_entry, time_from_states, time_startup
 
 BENCH_SCENARIOS = ("hop_in_place", "cartpole_swingup", "quadruped_stand")
 LINE_SEARCH_SCENARIO = "hop_in_place"   # the line-search variants are compared on this one
@@ -27,7 +28,31 @@ def planner_figures(quick: bool) -> dict:
         startup = time_startup(f"from controller.experiment import startup_problem; "
                                f"ddp = startup_problem({name!r}).solver()")
         out[p.model.name] = {"scenario": name, **entry, **startup}
+        if name in CLOSED_LOOP_SCENARIOS:
+            out[p.model.name]["in_mpc"] = in_mpc_figures(name, quick)
     return out
+
+
+def in_mpc_figures(name: str, quick: bool) -> dict:
+    """The solver's figures on the problems the MPC loop gives it: every update's problem
+    (measured state, shifted warm start, reference, regularisation) recorded from a closed loop
+    of the scenario on its plant, then each timed from its state (planner.bench.time_from_states)."""
+    from controller.experiment import build, run_experiment
+
+    scenario = load_scenario(name, duration=0.5 if quick else 2.0)
+    experiment = build(scenario)
+    ddp = experiment.ddp
+    states, solve = [], ddp.solve
+
+    def recording_solve(x0, U0, X_ref, weights, max_iter=None, X0=None):
+        ddp.load(x0, U0, X_ref, weights, X0)
+        states.append(ddp.snapshot())
+        return solve(x0, U0, X_ref, weights, max_iter, X0)
+
+    ddp.solve = recording_solve
+    run_experiment(scenario, experiment=experiment)
+    updates = states[2:]  # the first two: the start-up solves
+    return {"duration_s": scenario.duration, **time_from_states(ddp, updates, 3 if quick else 5)}
 
 
 def run(quick: bool = False) -> dict:

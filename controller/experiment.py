@@ -65,7 +65,9 @@ def initial_state(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
     return np.asarray(scenario.initial_state, dtype=float) + noise * rng.uniform(-1.0, 1.0, noise.size)
 
 
-def build(scenario: Scenario, clock=time.perf_counter) -> Experiment:
+def build(scenario: Scenario, clock=time.perf_counter, *, native_plant: bool = True) -> Experiment:
+    """The experiment of a scenario; native_plant: a MuJoCo plant's step in C (False: in Python,
+    the same numbers, slower)."""
     robot = scenario.robot_spec
     model = robot.model(scenario.model)
     ddp = DDP(model, scenario.mpc.horizon, scenario.ddp,
@@ -73,7 +75,7 @@ def build(scenario: Scenario, clock=time.perf_counter) -> Experiment:
     reference = Reference(scenario.reference, model.nx)
     mpc = MPC(ddp, scenario.cost, scenario.mpc, reference, clock=clock)
     start_rng, plant_seed = seeds(scenario)
-    plant = make_plant(robot, scenario.plant, seed=plant_seed)
+    plant = make_plant(robot, scenario.plant, seed=plant_seed, native=native_plant)
     return Experiment(scenario, ddp, mpc, plant, initial_state(scenario, start_rng))
 
 
@@ -167,23 +169,41 @@ def _record_update(trace: Trace, t: float, info: UpdateInfo, wall_s: float) -> N
 
 def bench_closed_loop(quick: bool = False, scenario_name: str = "hop_in_place") -> dict:
     """A scenario closed loop on its plant, no logging: update times (against the MPC period) and
-    the real-time factor."""
+    the real-time factor, with the MuJoCo plant's step in C; and the same loop with the plant's
+    Python step (the same numbers), the two alternating on fresh experiments.
+
+    closed_loop_rtf, mpc_update_ms: medians over the C-step runs (the update times pooled);
+    python_plant_step: the real-time factor with the Python step; c_plant_step_speedup: the
+    median of each C-step run's real-time factor over the Python-step run just before it."""
     scenario = load_scenario(scenario_name, duration=1.0 if quick else 3.0)
-    exp = build(scenario)
-    began = time.perf_counter()
-    trace = run_experiment(scenario, experiment=exp)
-    wall = time.perf_counter() - began
-    updates = trace.solve_ms[1:]  # the first one is the start-up solve
+    pairs = 1 if quick else 3
+
+    def one_run(native: bool) -> tuple[float, Trace]:
+        exp = build(scenario, native_plant=native)
+        began = time.perf_counter()
+        trace = run_experiment(scenario, experiment=exp)
+        return scenario.duration / (time.perf_counter() - began), trace
+
+    runs = {True: [], False: []}
+    for _ in range(pairs):
+        for native in (False, True):
+            runs[native].append(one_run(native))
+    c_rtf = [rtf for rtf, _ in runs[True]]
+    python_rtf = [rtf for rtf, _ in runs[False]]
+    updates = np.concatenate([trace.solve_ms[1:] for _, trace in runs[True]])  # [0]: the start-up solve
+    trace = runs[True][0][1]
     return {
         "scenario": scenario.name,
         "plant": scenario.plant.kind,
         "duration_s": scenario.duration,
-        "mpc_update_ms": {"median": statistics.median(updates),
-                          "p95": float(np.percentile(updates, 95))},
+        "repetitions": pairs,
+        "mpc_update_ms": {"median": float(np.median(updates)), "p95": float(np.percentile(updates, 95))},
         "mpc_period_ms": 1e3 / scenario.mpc.rate_hz,
         "startup_ms": float(trace.solve_ms[0]),
-        "closed_loop_rtf": scenario.duration / wall,
+        "closed_loop_rtf": statistics.median(c_rtf),
         "failed_updates": int(trace.failed.sum()),
+        "python_plant_step": {"closed_loop_rtf": statistics.median(python_rtf)},
+        "c_plant_step_speedup": statistics.median(c / p for c, p in zip(c_rtf, python_rtf)),
     }
 
 

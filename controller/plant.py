@@ -660,10 +660,13 @@ class ModelPlant(_PlantBase):
         return ContactReading(lam / self.dt, self.kinematics.contact_heights(self._x[: self.nq]))
 
 
-def make_plant(robot: Robot, settings: PlantSettings = PlantSettings(), seed: int = 0) -> Plant:
-    """The plant settings.kind names: "mujoco" (MujocoPlant) or "model" (ModelPlant)."""
+def make_plant(robot: Robot, settings: PlantSettings = PlantSettings(), seed: int = 0, *,
+               native: bool = True) -> Plant:
+    """The plant settings.kind names: "mujoco" (MujocoPlant) or "model" (ModelPlant).
+
+    native: MujocoPlant's step in C (the same numbers as its Python step, False)."""
     if settings.kind == "mujoco":
-        return MujocoPlant(robot, settings, seed)
+        return MujocoPlant(robot, settings, seed, native=native)
     if settings.kind == "model":
         return ModelPlant(robot, settings, seed)
     raise ValueError(f"plant.kind: expected one of {', '.join(KINDS)}, got {settings.kind!r}")

@@ -9,6 +9,8 @@ files: controller/bench.py); for each, :func:`problem_entry` measures:
 - ``linearize_ms``, ``backward_ms``, ``line_search_ms``: each step alone (medians);
 - ``solve_2iter_ms``: an MPC-style ``solve(max_iter=2)`` from a warm start,
   including the initial rollout and the input checks (median);
+- :func:`time_from_states`: the same figures from recorded solver states
+  (``ciddp bench`` records those of a closed loop: ``in_mpc``);
 - ``line_search_variants`` (when asked): the three figures above for the line
   search in one batch of ``n_alphas`` rollouts against alpha = 1 (or the
   two largest) first and the rest only if it fails, interleaved in one run;
@@ -134,6 +136,40 @@ def time_iterations(timed: list[_Timed], repetitions: int) -> list[dict]:
     for t in timed:
         t.ddp.restore(t.state)
     return [t.summary() for t in timed]
+
+
+def time_from_states(ddp: DDP, states: list, repetitions: int) -> dict:
+    """One iteration and its steps timed from each of the solver states (DDP.snapshot() just after
+    a load, e.g. the problems a receding-horizon loop gave it), every state `repetitions` times.
+
+    Medians over all samples; ``alpha_one_fraction``: of the iterations that searched, those
+    accepting the full step (one rollout when first_batch = 1)."""
+    clock = time.perf_counter_ns
+    samples = {"iteration": [], "linearize": [], "backward": [], "line_search": []}
+    searched = alpha_one = 0
+    for _ in range(repetitions):
+        for state in states:
+            ddp.restore(state)
+            t0 = clock()
+            step = ddp.iterate()
+            samples["iteration"].append(clock() - t0)
+            if step.alpha is not None:
+                searched += 1
+                alpha_one += step.alpha == 1.0
+            ddp.restore(state)
+            t0 = clock()
+            ddp.linearize()
+            t1 = clock()
+            ddp.backward_pass()
+            t2 = clock()
+            ddp.line_search()
+            t3 = clock()
+            for name, dt in (("linearize", t1 - t0), ("backward", t2 - t1), ("line_search", t3 - t2)):
+                samples[name].append(dt)
+    return {"iteration_ms": {"median": _ms(samples["iteration"]), "p95": _p95_ms(samples["iteration"])},
+            "linearize_ms": _ms(samples["linearize"]), "backward_ms": _ms(samples["backward"]),
+            "line_search_ms": _ms(samples["line_search"]), "alpha_one_fraction": alpha_one / max(searched, 1),
+            "states": len(states), "repetitions": repetitions}
 
 
 def problem_entry(problem: Problem, repetitions: int, compare_line_searches: bool = False) -> dict:

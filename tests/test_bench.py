@@ -70,3 +70,34 @@ def test_the_closed_loop_figures_name_the_mpc_period_they_must_beat():
     loop = bench_closed_loop(quick=True, scenario_name="quadruped_stand")
     assert loop["scenario"] == "quadruped_stand" and loop["mpc_period_ms"] == 10.0 and loop["duration_s"] == 1.0
     assert 0 < loop["mpc_update_ms"]["median"] <= loop["mpc_update_ms"]["p95"] and loop["closed_loop_rtf"] > 0
+    # one pair (quick): the C step's run against the Python step's, and their ratio
+    python_rtf = loop["python_plant_step"]["closed_loop_rtf"]
+    assert loop["repetitions"] == 1 and python_rtf > 0
+    assert loop["c_plant_step_speedup"] == loop["closed_loop_rtf"] / python_rtf
+
+
+def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
+    from controller.bench import in_mpc_figures
+    from planner.bench import time_from_states
+
+    figures = in_mpc_figures("hop_in_place", quick=True)
+    # 0.5 s at 200 Hz: 100 updates, the first of them the start-up (two solves, not counted)
+    assert figures["states"] == 99 and figures["repetitions"] == 3
+    assert 0.5 < figures["alpha_one_fraction"] <= 1.0   # warm starts: the full step mostly passes
+    assert 0 < figures["linearize_ms"] and 0 < figures["backward_ms"] and 0 < figures["iteration_ms"]["median"]
+
+    # The fraction counts what the iterations did: one state whose full step fails, one where it passes.
+    p = startup_problem("hop_in_place")
+    ddp = p.solver()
+    ddp.load(p.x0, p.U0, p.X_ref, p.weights)
+    first = ddp.snapshot()
+    alpha = ddp.iterate().alpha
+    ddp.load(p.x0, ddp.U.copy(), p.X_ref, p.weights)
+    states = [first, ddp.snapshot()]
+    alphas = []
+    for state in states:
+        ddp.restore(state)
+        alphas.append(ddp.iterate().alpha)
+    expected = sum(a == 1.0 for a in alphas if a is not None) / sum(a is not None for a in alphas)
+    assert alphas[0] == alpha
+    assert time_from_states(ddp, states, 2)["alpha_one_fraction"] == expected
