@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import warnings
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -560,6 +561,8 @@ class NativeStep:
         package = Path(mujoco.__file__).parent
         libraries = sorted(package.glob("libmujoco.so*")) + sorted(package.glob("libmujoco*.dylib"))
         if not libraries or not (package / "include" / "mujoco" / "mujoco.h").is_file():
+            warnings.warn(f"stepping MuJoCo from Python (slower): the mujoco package at {package} has no "
+                          f"C library or headers to build the C step against", RuntimeWarning, stacklevel=3)
             return None
         heights = plant.kinematics.heights_function
         source = (f"/* mujoco {mujoco.__version__} */\n" + generate_source([heights], "contact_heights")
@@ -568,7 +571,14 @@ class NativeStep:
                  str(libraries[0]), f"-Wl,-rpath,{package}", "-lm")
         path, _ = compile_library(source, f"ciddp_plant_{plant.robot.name}", flags=flags,
                                   fallback="stepping MuJoCo from Python")
-        return None if path is None else cls(path, plant, heights)
+        if path is None:
+            return None
+        try:
+            return cls(path, plant, heights)
+        except OSError as err:  # built, but the system cannot load it (e.g. libmujoco not found)
+            warnings.warn(f"stepping MuJoCo from Python (slower): cannot load {path}: {err}", RuntimeWarning,
+                          stacklevel=3)
+            return None
 
     def __init__(self, library: Path, plant: "MujocoPlant", heights: ca.Function):
         lib = ctypes.CDLL(str(library))

@@ -401,6 +401,25 @@ def test_without_a_compiler_the_plant_steps_in_python_and_says_so(monkeypatch, t
     assert abs(X[-1, 1] - X[0, 1]) < 0.01 and normal_force(C[-1]) > 0.9 * TOTAL_WEIGHT
 
 
+@pytest.mark.parametrize("what", ["no headers", "unloadable"])
+def test_a_c_step_that_cannot_be_built_or_loaded_falls_back_with_a_warning(monkeypatch, tmp_path, what):
+    import ctypes
+
+    if what == "no headers":  # a mujoco package without its C library and include/
+        monkeypatch.setattr(mujoco, "__file__", str(tmp_path / "mujoco" / "__init__.py"))
+        expected = r"the mujoco package at .* has no C library or headers"
+    else:
+        def refuse(*args, **kwargs):
+            raise OSError("libmujoco.so: cannot open shared object file")
+        monkeypatch.setattr(ctypes, "CDLL", refuse)
+        expected = r"cannot load .*libmujoco.so: cannot open"
+    with pytest.warns(RuntimeWarning, match=r"stepping MuJoCo from Python \(slower\): " + expected):
+        plant = MujocoPlant(HOPPER)
+    assert plant._native is None
+    X, _, _ = run(plant, leg_controller, 50)
+    assert np.isfinite(X).all()
+
+
 # ---------------------------------------------------------------------- errors
 @pytest.mark.parametrize("kind", ["mujoco", "mujoco, python step", "model"])
 def test_non_finite_control_raises_naming_step_and_value(kind):
