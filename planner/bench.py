@@ -78,6 +78,21 @@ def _p95_ms(samples_ns) -> float:
     return float(np.percentile(samples_ns, 95)) / 1e6
 
 
+def _time_steps(ddp: DDP, state, samples: dict) -> None:
+    """From the solver state, time linearize, backward_pass and line_search one by one (ns)."""
+    clock = time.perf_counter_ns
+    ddp.restore(state)
+    t0 = clock()
+    ddp.linearize()
+    t1 = clock()
+    ddp.backward_pass()
+    t2 = clock()
+    ddp.line_search()
+    t3 = clock()
+    for name, dt in (("linearize", t1 - t0), ("backward", t2 - t1), ("line_search", t3 - t2)):
+        samples[name].append(dt)
+
+
 class _Timed:
     """A DDP at a fixed realistic state, and the timings of its steps from that state."""
 
@@ -99,17 +114,7 @@ class _Timed:
         self.accepted += bool(step.alpha)
 
     def pieces(self):
-        ddp, clock = self.ddp, time.perf_counter_ns
-        ddp.restore(self.state)
-        t0 = clock()
-        ddp.linearize()
-        t1 = clock()
-        ddp.backward_pass()
-        t2 = clock()
-        ddp.line_search()
-        t3 = clock()
-        for name, dt in (("linearize", t1 - t0), ("backward", t2 - t1), ("line_search", t3 - t2)):
-            self.samples[name].append(dt)
+        _time_steps(self.ddp, self.state, self.samples)
 
     def solve_2iter(self):
         ddp, clock = self.ddp, time.perf_counter_ns
@@ -156,16 +161,7 @@ def time_from_states(ddp: DDP, states: list, repetitions: int) -> dict:
             if step.alpha is not None:
                 searched += 1
                 alpha_one += step.alpha == 1.0
-            ddp.restore(state)
-            t0 = clock()
-            ddp.linearize()
-            t1 = clock()
-            ddp.backward_pass()
-            t2 = clock()
-            ddp.line_search()
-            t3 = clock()
-            for name, dt in (("linearize", t1 - t0), ("backward", t2 - t1), ("line_search", t3 - t2)):
-                samples[name].append(dt)
+            _time_steps(ddp, state, samples)
     return {"iteration_ms": {"median": _ms(samples["iteration"]), "p95": _p95_ms(samples["iteration"])},
             "linearize_ms": _ms(samples["linearize"]), "backward_ms": _ms(samples["backward"]),
             "line_search_ms": _ms(samples["line_search"]), "alpha_one_fraction": alpha_one / max(searched, 1),
