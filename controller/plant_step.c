@@ -89,7 +89,8 @@ void ciddp_read_contact(Context *c) {
   for (int i = 0; i < d->ncon; i++) {
     const mjContact *con = d->contact + i;
     if (con->efc_address < 0) continue;
-    int k2 = c->geom_contact[con->geom[1]], k1 = c->geom_contact[con->geom[0]];
+    int g1 = con->geom[0], g2 = con->geom[1];  /* -1 for a flex */
+    int k1 = g1 >= 0 ? c->geom_contact[g1] : -1, k2 = g2 >= 0 ? c->geom_contact[g2] : -1;
     int k = k2 >= 0 ? k2 : k1;
     if (k < 0) continue;
     mj_contactForce(m, d, i, f);
@@ -109,7 +110,7 @@ int ciddp_plant_step(Context *c) {
   const mjModel *m = c->m;
   mjData *d = c->d;
   int nu = c->nu;
-  double commanded[nu], applied[nu];
+  double commanded[nu > 0 ? nu : 1], applied[nu > 0 ? nu : 1];  /* a variable-length array may not be empty */
   if (!isfinite(squared_norm(c->u, nu))) return CONTROL_NOT_FINITE;
   c->saturated = 0;
   for (int i = 0; i < nu; i++) {
