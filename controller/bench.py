@@ -42,14 +42,14 @@ def in_mpc_figures(name: str, quick: bool) -> dict:
     scenario = load_scenario(name, duration=0.5 if quick else 2.0)
     experiment = build(scenario)
     ddp = experiment.ddp
-    states, solve = [], ddp.solve
+    states, load = [], ddp.load
 
-    def recording_solve(x0, U0, X_ref, weights, max_iter=None, X0=None):
-        ddp.load(x0, U0, X_ref, weights, X0)
+    def recording_load(*problem):  # every solve starts with a load: keep the state it leaves
+        cost = load(*problem)
         states.append(ddp.snapshot())
-        return solve(x0, U0, X_ref, weights, max_iter, X0)
+        return cost
 
-    ddp.solve = recording_solve
+    ddp.load = recording_load
     run_experiment(scenario, experiment=experiment)
     updates = states[2:]  # the first two: the start-up solves
     return {"duration_s": scenario.duration, **time_from_states(ddp, updates, 3 if quick else 5)}
