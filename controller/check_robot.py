@@ -69,9 +69,8 @@ class _Comparison:
         self.M = ca.Function("M", [q], [system.mass_matrix])
         self.c = ca.Function("c", [q, qd], [system.bias])
         self.points, self.point_names = robot.point_function(), robot.point_names
-        points = robot.points(q)
-        jac = [ca.jacobian(points[c.point][i], q) for c in robot.contacts for i in (1, 0)]
-        self.J = ca.Function("J", [q], [ca.densify(ca.vertcat(*jac))]) if jac else None
+        # rows (normal z, tangential x) per contact, as the planner uses them
+        self.J = ca.Function("J", [q], [ca.densify(system.contact.jacobian)]) if system.contact else None
 
     def set(self, q, qd) -> None:
         self.map.set_state(self.data, np.concatenate([q, qd]))
@@ -106,8 +105,7 @@ def _worst(errors: dict[str, float]) -> tuple[float, str]:
     return (errors.get(key, 0.0), key)
 
 
-def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, seed: int = 0,
-                tolerance: float = TOLERANCE) -> list[Item]:
+def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, seed: int = 0) -> list[Item]:
     """Compare the robot file with its MJCF; the items in the order they are checked."""
     if samples < 1:
         raise ValueError(f"samples: must be >= 1, got {samples}")
@@ -116,7 +114,7 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
 
     def add(name: str, errors: dict[str, float]) -> None:
         worst, where = _worst(errors)
-        items.append(Item(name, float(worst), where, bool(worst <= tolerance)))
+        items.append(Item(name, float(worst), where, bool(worst <= TOLERANCE)))
 
     for body in robot.bodies:
         b = cmp.body_id(body.name)
@@ -134,8 +132,12 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
         add(f"actuator {actuator.name!r} limit",
             {f"actuator {actuator.name!r}": _limit_error((cmp.map.u_min[k], cmp.map.u_max[k]),
                                                         (actuator.lower, actuator.upper))})
-    mujoco_mass = float(sum(cmp.model.body_mass[cmp.body_id(b.name)] for b in robot.bodies))
-    add("total mass", {"all bodies": abs(mujoco_mass - robot.total_mass)})
+    for k, contact in enumerate(robot.contacts):  # the contact geoms have priority: their friction is the plant's
+        geom = cmp.map.contact_geoms[k]
+        add(f"contact {contact.name!r} friction",
+            {f"contact {contact.name!r} (geom {contact.geom!r})": abs(cmp.model.geom_friction[geom, 0] - contact.mu)})
+    # Every body of the MJCF, so that one the robot file does not know of shows here.
+    add("total mass", {"all bodies": abs(float(cmp.model.body_mass.sum()) - robot.total_mass)})
 
     rng = np.random.default_rng(seed)
     Q = sample_configurations(robot, rng, samples)

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import casadi as ca
 import mujoco
 import numpy as np
 import pytest
 
+from controller.check_robot import check_robot
 from controller.plant import MujocoPlant, PlantSettings
 from planner.robots import load
 from planner.robots.quadruped import QuadrupedParams, make_robot
@@ -20,30 +20,6 @@ G = 9.81
 
 def plant(**settings) -> MujocoPlant:
     return MujocoPlant(ROBOT, PlantSettings(**settings), 0)
-
-
-def random_configuration(rng) -> np.ndarray:
-    """A q within the joint ranges (the trunk anywhere, pitched up to 1 rad either way)."""
-    lower = [-1.0, 0.0, -1.0] + [j.lower for j in ROBOT.joints[3:]]
-    upper = [1.0, 1.0, 1.0] + [j.upper for j in ROBOT.joints[3:]]
-    return rng.uniform(lower, upper)
-
-
-def mujoco_terms(p: MujocoPlant, q, qd):
-    """MuJoCo's M (mj_fullM), bias (qfrc_bias) and site positions at (q, qd), in planner coordinates."""
-    idx, s = p.map.dof_index, p.map.signs
-    m, d = p.model, p.data
-    p.set_state(np.concatenate([q, qd]))
-    M = np.zeros((m.nv, m.nv))
-    mujoco.mj_fullM(m, d, M)
-    return M[np.ix_(idx, idx)] * np.outer(s, s), s * d.qfrc_bias[idx]
-
-
-def site_jacobian(p: MujocoPlant, name: str) -> np.ndarray:
-    """(2, nq) translational Jacobian (x, z rows) of a site, in planner coordinates."""
-    jacp = np.zeros((3, p.model.nv))
-    mujoco.mj_jacSite(p.model, p.data, jacp, None, p.map.site(name))
-    return jacp[[0, 2]][:, p.map.dof_index] * p.map.signs
 
 
 # ---------------------------------------------------------------------- the table
@@ -63,34 +39,13 @@ def test_table_numbers():
 
 
 def test_dynamics_and_sites_match_mujoco_at_random_configurations():
+    # check-robot: masses, inertias, M(q), c(q, qd), every site and the contact Jacobians to 1e-9
+    items = check_robot(ROBOT, samples=120, seed=9)
+    assert all(item.ok for item in items), [i for i in items if not i.ok]
     p = plant()
-    model = ROBOT.model()
-    m = p.model
-    jacobian = model.system.contact.jacobian
-    contact_jacobian = ca.Function("J", [model.system.q], [jacobian])
     sites = [name for name in ROBOT.point_names if p.map.site(name) >= 0]
     assert set(sites) == set(ROBOT.point_names) - {"front_toe", "hind_toe"}  # the toes are on no body
-    kinematics = p.kinematics
-    rng = np.random.default_rng(9)
-    worst = dict(M=0.0, bias=0.0, sites=0.0, contact_jacobian=0.0)
-    for _ in range(120):
-        q = random_configuration(rng)
-        qd = rng.normal(scale=2.0, size=NQ)
-        M, bias = mujoco_terms(p, q, qd)
-        worst["M"] = max(worst["M"], np.abs(M - model.mass_matrix(q)).max())
-        worst["bias"] = max(worst["bias"], np.abs(bias - model.bias(q, qd)).max())
-        points = kinematics.points(q)
-        for name in sites:
-            xpos = p.data.site_xpos[p.map.site(name)][[0, 2]]
-            worst["sites"] = max(worst["sites"], np.abs(xpos - points[name]).max())
-        J = np.asarray(contact_jacobian(q))  # rows (n_0, t_0, n_1, t_1): z then x per contact
-        for k, contact in enumerate(ROBOT.contacts):
-            site_J = site_jacobian(p, contact.site)
-            planner_J = J[[2 * k + 1, 2 * k]]
-            worst["contact_jacobian"] = max(worst["contact_jacobian"], np.abs(site_J - planner_J).max())
-    print("quadruped planner vs MuJoCo at 120 configurations, worst abs error:", worst)
-    assert max(worst.values()) < 1e-9, worst
-    assert m.body_mass.sum() == pytest.approx(6.0, abs=1e-12)
+    assert p.model.body_mass.sum() == pytest.approx(6.0, abs=1e-12)
 
 
 def test_mjcf_options_and_ranges_are_the_tables():

@@ -193,6 +193,23 @@ def test_a_contact_without_its_site_fails_check_robot_rather_than_going_unchecke
     assert not jacobians.ok and jacobians.where == "contact 'foot' (the MJCF has no site 'foot')"
 
 
+def test_a_foot_friction_other_than_the_robot_files_fails_check_robot(tmp_path):
+    hopper = robots.load("hopper")
+    foot = next(line.strip() for line in hopper.mjcf_path.read_text().splitlines()
+                if line.strip().startswith("<geom") and 'friction="0.8' in line)
+    items = check_with_edited_mjcf(hopper, tmp_path, foot, foot.replace('friction="0.8', 'friction="0.5'))
+    friction = items["contact 'foot' friction"]
+    assert not friction.ok and abs(friction.worst - 0.3) < 1e-12 and "geom" in friction.where
+    assert items["mass matrix M(q)"].ok
+
+
+def test_a_body_the_robot_file_does_not_know_of_fails_the_total_mass(tmp_path):
+    hopper = robots.load("hopper")
+    extra = '<body name="payload" pos="0 0 0.5"><inertial pos="0 0 0" mass="0.25" diaginertia="1e-4 1e-4 1e-4"/></body>'
+    items = check_with_edited_mjcf(hopper, tmp_path, "</worldbody>", extra + "</worldbody>")
+    assert not items["total mass"].ok and abs(items["total mass"].worst - 0.25) < 1e-12
+
+
 def test_robots_lists_dimensions_contacts_files_and_scenarios():
     result = ciddp("robots", "--json", cwd=REPO)
     assert result.returncode == 0, result.stderr
