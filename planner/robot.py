@@ -191,9 +191,6 @@ class Robot:
     def joint_index(self, name: str) -> int:
         return self.joint_names.index(name)
 
-    def body(self, name: str) -> Body:
-        return next(b for b in self.bodies if b.name == name)
-
     @property
     def mjcf_path(self) -> Path:
         """The MJCF file, resolved relative to the robot file."""

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from planner.robot import Robot
 
-PACKAGE_DIR = _HERE = Path(__file__).resolve().parent  # the registered robots' folder
+PACKAGE_DIR = Path(__file__).resolve().parent  # the registered robots' folder
 _loaded: dict[str, Robot] = {}
 
 
@@ -26,7 +26,7 @@ class RobotError(ValueError):
 
 def names() -> tuple[str, ...]:
     """The registered robots: the modules of this package, by name."""
-    return tuple(sorted(m.name for m in pkgutil.iter_modules([str(_HERE)]) if not m.name.startswith("_")))
+    return tuple(sorted(m.name for m in pkgutil.iter_modules([str(PACKAGE_DIR)]) if not m.name.startswith("_")))
 
 
 def looks_like_path(name_or_path: str) -> bool:
@@ -43,7 +43,7 @@ def load(name_or_path: str, relative_to: Path | None = None) -> Robot:
     if name_or_path not in names():
         raise RobotError(f"unknown robot {name_or_path!r} (known: {', '.join(names())}; "
                          f"or give the path of a robot file)")
-    return _load_file(_HERE / f"{name_or_path}.py")
+    return _load_file(PACKAGE_DIR / f"{name_or_path}.py")
 
 
 def _load_file(path: Path) -> Robot:
@@ -52,7 +52,7 @@ def _load_file(path: Path) -> Robot:
         return _loaded[key]
     if not path.is_file():
         raise RobotError(f"{path}: robot file not found")
-    if path.parent == _HERE:
+    if path.parent == PACKAGE_DIR:
         module = importlib.import_module(f"planner.robots.{path.stem}")
     else:
         module = _import_file(path)

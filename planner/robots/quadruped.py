@@ -15,7 +15,7 @@ shank's end; its lowest point (centre - (0, foot_radius)) touches the ground.
 The MJCF replica is ``mjcf/quadruped.xml``; ``ciddp check-robot quadruped``
 holds the two together.
 
-An addition to the issue's table: ``joint_armature``, the reflected rotor
+Besides the links, ``joint_armature``: the reflected rotor
 inertia of each hip and knee motor (a geared motor's rotor turns gear-ratio
 times faster than its joint, so it adds rotor inertia x ratio^2 there). The
 table's links alone make an unloaded leg very light for its torque limits
@@ -67,10 +67,6 @@ class QuadrupedParams:
     knee_max: float = -0.1
     stand_hip: float = 0.7            # rad: with the knee below, each foot under its hip
     stand_knee: float = -1.4          # rad
-
-    @property
-    def total_mass(self) -> float:
-        return self.trunk_mass + 2 * (self.thigh_mass + self.shank_mass)
 
     @property
     def stand_height(self) -> float:
