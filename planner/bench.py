@@ -38,14 +38,15 @@ import tempfile
 import time
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
-from planner import cost
+from planner import compiled, cost
 from planner.cost import CostWeights
 from planner.ddp import DDP, DDPSettings
 from planner.model import Model
 
-LINE_SEARCH_VARIANTS = (8, 1, 2)  # first_batch values compared (8 = n_alphas: one batch)
+LINE_SEARCH_VARIANTS = (None, 1, 2)  # first_batch values compared (None: n_alphas, one batch)
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,29 @@ def _time_steps(ddp: DDP, state, samples: dict) -> None:
         samples[name].append(dt)
 
 
+def _time_iteration(ddp: DDP, state, samples: dict) -> None:
+    """From the solver state, time one iterate() (ns) and keep its step size (None: no line search)."""
+    clock = time.perf_counter_ns
+    ddp.restore(state)
+    t0 = clock()
+    step = ddp.iterate()
+    samples["iteration"].append(clock() - t0)
+    samples["alpha"].append(step.alpha)
+
+
+def _new_samples(*extra: str) -> dict:
+    return {name: [] for name in ("iteration", "alpha", "linearize", "backward", "line_search", *extra)}
+
+
+def _step_figures(samples: dict) -> dict:
+    """Medians (ms) of the iteration and its steps, and the share of line searches taking alpha = 1."""
+    searched = [a for a in samples["alpha"] if a is not None]
+    return {"iteration_ms": {"median": _ms(samples["iteration"]), "p95": _p95_ms(samples["iteration"])},
+            "linearize_ms": _ms(samples["linearize"]), "backward_ms": _ms(samples["backward"]),
+            "line_search_ms": _ms(samples["line_search"]),
+            "alpha_one_fraction": sum(a == 1.0 for a in searched) / max(len(searched), 1)}
+
+
 class _Timed:
     """A DDP at a fixed realistic state, and the timings of its steps from that state."""
 
@@ -102,16 +126,10 @@ class _Timed:
         self.U_warm = warm.U.copy()
         ddp.load(x0, self.U_warm, X_ref, weights)
         self.state = ddp.snapshot()
-        self.samples = {"iteration": [], "linearize": [], "backward": [], "line_search": [], "solve_2iter": []}
-        self.accepted = 0
+        self.samples = _new_samples("solve_2iter")
 
     def iteration(self):
-        ddp, clock = self.ddp, time.perf_counter_ns
-        ddp.restore(self.state)
-        t0 = clock()
-        step = ddp.iterate()
-        self.samples["iteration"].append(clock() - t0)
-        self.accepted += bool(step.alpha)
+        _time_iteration(self.ddp, self.state, self.samples)
 
     def pieces(self):
         _time_steps(self.ddp, self.state, self.samples)
@@ -125,10 +143,8 @@ class _Timed:
 
     def summary(self) -> dict:
         s = self.samples
-        return {"iteration_ms": {"median": _ms(s["iteration"]), "p95": _p95_ms(s["iteration"])},
-                "linearize_ms": _ms(s["linearize"]), "backward_ms": _ms(s["backward"]),
-                "line_search_ms": _ms(s["line_search"]), "solve_2iter_ms": _ms(s["solve_2iter"]),
-                "step_accepted_fraction": self.accepted / max(len(s["iteration"]), 1)}
+        return {**_step_figures(s), "solve_2iter_ms": _ms(s["solve_2iter"]),
+                "step_accepted_fraction": sum(bool(a) for a in s["alpha"]) / max(len(s["alpha"]), 1)}
 
 
 def time_iterations(timed: list[_Timed], repetitions: int) -> list[dict]:
@@ -149,29 +165,19 @@ def time_from_states(ddp: DDP, states: list, repetitions: int) -> dict:
 
     Medians over all samples; ``alpha_one_fraction``: of the iterations that searched, those
     accepting the full step (one rollout when first_batch = 1)."""
-    clock = time.perf_counter_ns
-    samples = {"iteration": [], "linearize": [], "backward": [], "line_search": []}
-    searched = alpha_one = 0
+    samples = _new_samples()
     for _ in range(repetitions):
         for state in states:
-            ddp.restore(state)
-            t0 = clock()
-            step = ddp.iterate()
-            samples["iteration"].append(clock() - t0)
-            if step.alpha is not None:
-                searched += 1
-                alpha_one += step.alpha == 1.0
+            _time_iteration(ddp, state, samples)
             _time_steps(ddp, state, samples)
-    return {"iteration_ms": {"median": _ms(samples["iteration"]), "p95": _p95_ms(samples["iteration"])},
-            "linearize_ms": _ms(samples["linearize"]), "backward_ms": _ms(samples["backward"]),
-            "line_search_ms": _ms(samples["line_search"]), "alpha_one_fraction": alpha_one / max(searched, 1),
-            "states": len(states), "repetitions": repetitions}
+    return {**_step_figures(samples), "states": len(states), "repetitions": repetitions}
 
 
 def problem_entry(problem: Problem, repetitions: int, compare_line_searches: bool = False) -> dict:
     """The figures of one problem; with the line-search variants beside them when asked."""
     default = problem.settings
-    variants = LINE_SEARCH_VARIANTS if compare_line_searches else (default.first_batch,)
+    variants = (tuple(v or default.n_alphas for v in LINE_SEARCH_VARIANTS) if compare_line_searches
+                else (default.first_batch,))
     if default.first_batch not in variants:
         variants = (default.first_batch, *variants)
     timed = {fb: _Timed(problem.solver(first_batch=fb), *problem.inputs()) for fb in variants}
@@ -217,13 +223,9 @@ def time_startup(build_code: str) -> dict:
 
 
 def machine() -> dict:
-    import casadi
-
-    from planner import compiled
-
     cc = compiled.find_compiler()
     return {"cpu": compiled.cpu_identity().split(" | ")[0], "cores": os.cpu_count(),
-            "python": platform.python_version(), "casadi": casadi.__version__, "numpy": np.__version__,
+            "python": platform.python_version(), "casadi": ca.__version__, "numpy": np.__version__,
             "compiler": compiled.compiler_version(cc) if cc else None, "platform": platform.platform()}
 
 

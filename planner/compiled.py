@@ -132,6 +132,11 @@ def _warn_once(kind: str, message: str) -> None:
         warnings.warn(message, RuntimeWarning, stacklevel=3)
 
 
+def _new_info() -> dict:
+    """What compile_library reports before it has done anything (see compile_functions)."""
+    return {"compiled": False, "cached": False, "seconds": 0.0, "path": None, "persistent": True}
+
+
 def _interpreted(functions, info: dict) -> tuple[dict[str, ca.Function], dict]:
     return {f.name(): f for f in functions}, {**info, "compiled": False, "cached": False}
 
@@ -270,9 +275,8 @@ def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str,
     (time spent compiling), "path" (the library) and "persistent" (False
     when the library lives in a private temporary directory).
     """
-    info = {"compiled": True, "cached": False, "seconds": 0.0, "path": None, "persistent": True}
     if os.environ.get("CIDDP_INTERPRETED"):
-        return _interpreted(functions, info)
+        return _interpreted(functions, _new_info())
     path, info = compile_library(generate_source(functions, tag), tag, fallback="running interpreted CasADi")
     if path is None:
         return _interpreted(functions, info)
@@ -288,7 +292,7 @@ def compile_library(source: str, tag: str, *, flags: tuple[str, ...] = CFLAGS,
     process and kind) says why and what happens instead, ``fallback``
     (e.g. "running interpreted CasADi"). info as in :func:`compile_functions`.
     """
-    info = {"compiled": False, "cached": False, "seconds": 0.0, "path": None, "persistent": True}
+    info = _new_info()
     cc = find_compiler()
     if cc is None:
         wanted = f"CC={os.environ['CC']}" if os.environ.get("CC") else "cc, gcc"
@@ -312,6 +316,9 @@ def compile_library(source: str, tag: str, *, flags: tuple[str, ...] = CFLAGS,
         reason = err.strerror or str(err)
         try:
             private = _private_cache()
+            if _is_file(private / so_name):  # built earlier in this process
+                info.update(compiled=True, cached=True, persistent=False, path=str(private / so_name))
+                return private / so_name, info
             so_path, failure = _build(cc, source, tag, private, so_name, flags)
             _warn_once("cache", f"cannot write the compile cache {where} ({reason}); compiling into a private "
                                 f"temporary directory instead, again in every process (set CIDDP_CACHE_DIR to a "

@@ -4,7 +4,7 @@ Stage cost  l(x, u) = 1/2 (x - x_ref)^T P (x - x_ref) + 1/2 u^T R u + pen(x)
 terminal    l_N(x)  = 1/2 (x - x_ref)^T P_N (x - x_ref) + pen(x)
 with diagonal P, R, P_N and the soft range penalty
 pen(x) = w/2 * sum_i (max(0, x_i - hi_i)^2 + max(0, lo_i - x_i)^2),
-which keeps states (the hopper's hip angle and leg length) inside a range
+which keeps states (a joint angle, a leg length) inside a range
 without a hard constraint. The weights are runtime inputs of the compiled
 functions: changing them never recompiles.
 """

@@ -54,6 +54,7 @@ import numpy as np
 from planner import boxqp, cost
 from planner.compiled import FastCall, compile_functions
 from planner.model import CSE, Model
+from planner.settings import check as check_settings
 from planner.settings import setting
 
 # The six derivative arrays of linearize, in this order everywhere (function
@@ -108,7 +109,7 @@ class DDPSettings:
     # "first_order": Q_x + K^T Q_u (as Crocoddyl), for which dV1 is the exact
     #   derivative of the cost along the line search's path, so every step is
     #   a descent direction; it takes far fewer iterations when controls jump
-    #   between their limits (a cart-pole swing-up from rest). The two agree
+    #   between their limits (a swing-up from rest). The two agree
     #   without clamped controls and regularisation.
     value_gradient: str = setting("model", choices=VALUE_GRADIENTS)
     # "single": every iterate is a rollout of its controls from x0 (feasible);
@@ -131,8 +132,8 @@ class DDPResult:
     ok: bool                 # False only when no finite trajectory could be produced
     stop_reason: StopReason
     iterations: int
-    impulses: np.ndarray     # [N, ...] hard contact impulses (N s) along (X, U), shaped as the model's
-                             # impulse function per step (impulse_shape; today (normal, tangential): [N, 2])
+    impulses: np.ndarray     # [N, K, 2] hard contact impulses (N s) along (X, U), (normal, tangential)
+                             # per contact (impulse_shape)
     costs: list = field(default_factory=list)      # cost after each accepted step (index 0: initial)
     expected: list = field(default_factory=list)   # expected reduction of each accepted step
     actual: list = field(default_factory=list)     # actual reduction of each accepted step
@@ -167,7 +168,7 @@ class SolverState:
     cost: float
     mu: float
     dmu: float
-    gaps: np.ndarray | None = None  # multiple shooting's defects [N+1, nx]
+    gaps: np.ndarray        # multiple shooting's defects [N+1, nx] (zeros for a rollout)
 
 
 # ---------------------------------------------------------------- symbolic pieces
@@ -496,7 +497,7 @@ def _defects_function(model: Model, N: int, roll_step, terminal) -> ca.Function:
 
 def _bounded(X: np.ndarray) -> bool:
     """A trajectory every entry of which is finite and below 1e10 (the plant's divergence bound)."""
-    return bool(X.max() < 1e10 and X.min() > -1e10) if X.size else True  # False for NaN too
+    return bool(X.max() < 1e10 and X.min() > -1e10)  # False for NaN too
 
 
 def impulse_shape(model: Model, N: int) -> tuple[int, int, int]:
@@ -522,8 +523,7 @@ class DDP:
         use (cost.bounded_states(weights, nx)); None allows all, at some cost."""
         if N < 1:
             raise ValueError(f"horizon must be >= 1, got {N}")
-        if settings.first_batch < 1:
-            raise ValueError(f"first_batch must be >= 1, got {settings.first_batch}")
+        check_settings(settings, "ddp")  # each field's rule, as the scenario loader applies them
         self.model, self.N, self.settings = model, N, settings
         nx, nu, nq, n_a = model.nx, model.nu, model.nq, settings.n_alphas
         self.nx, self.nu = nx, nu
@@ -557,16 +557,7 @@ class DDP:
         self._backward = FastCall(f["backward"], {**derivatives, "U": self.U, "d_warm": self.d_warm,
                                                   "mu": self.mu_in},
                                   {"K": self.K, "d": self.d, "dV": self.dV, "ok": self.backward_ok})
-        self._line_searches = []
-        start = 0
-        for n in line_search_batches(settings):
-            self._line_searches.append(FastCall(
-                f[f"line_search_{n}"],
-                {"x0": self.x0, "X": self.X, "U": self.U, "K": self.K, "d": self.d, "X_ref": self.X_ref,
-                 "alphas": self.alphas[start:start + n], "w": self.w, "armijo": self.armijo},
-                {"X_new": self.X_new, "U_new": self.U_new, "step": self.step,
-                 "J_alphas": self.J_alphas[start:start + n]}))
-            start += n
+        self._line_searches = self._bind_line_searches(f, "line_search_")
         self._impulses = FastCall(f["impulses"], {"X": self.X, "U": self.U}, {"impulses": self.impulses})
         if settings.shooting == "multiple":
             self._bind_gapped(f, problem, derivatives)
@@ -581,17 +572,21 @@ class DDP:
             f["gapped_backward"], {**derivatives, "U": self.U, "d_warm": self.d_warm, "mu": self.mu_in,
                                    "gaps": self.gaps},
             {"K": self.K, "d": self.d, "dV": self.dV, "Sf": self.Sf, "ok": self.backward_ok})
-        self._gapped_line_searches = []
-        start = 0
+        self._gapped_line_searches = self._bind_line_searches(f, "gapped_line_search_",
+                                                              {"gaps": self.gaps, "Sf": self.Sf})
+
+    def _bind_line_searches(self, f, prefix: str, extra_inputs=None) -> list[FastCall]:
+        """One bound call per batch of line_search_batches, each on its slice of the step sizes."""
+        calls, start = [], 0
         for n in line_search_batches(self.settings):
-            self._gapped_line_searches.append(FastCall(
-                f[f"gapped_line_search_{n}"],
+            calls.append(FastCall(
+                f[f"{prefix}{n}"],
                 {"x0": self.x0, "X": self.X, "U": self.U, "K": self.K, "d": self.d, "X_ref": self.X_ref,
-                 "alphas": self.alphas[start:start + n], "w": self.w, "armijo": self.armijo,
-                 "gaps": self.gaps, "Sf": self.Sf},
+                 "alphas": self.alphas[start:start + n], "w": self.w, "armijo": self.armijo, **(extra_inputs or {})},
                 {"X_new": self.X_new, "U_new": self.U_new, "step": self.step,
                  "J_alphas": self.J_alphas[start:start + n]}))
             start += n
+        return calls
 
     # ------------------------------------------------------------ state
     @property
@@ -623,7 +618,7 @@ class DDP:
         self.x0[:], self.X_ref[:], self.w[:] = state.x0, state.X_ref, state.weights
         self.X[:], self.U[:], self.d_warm[:] = state.X, state.U, state.d_warm
         self._cost, self._mu, self._dmu = state.cost, state.mu, state.dmu
-        self.gaps[:] = 0.0 if state.gaps is None else state.gaps
+        self.gaps[:] = state.gaps
         self._gapped = bool(self.gaps.any())
         self._linearized = False
 
@@ -838,7 +833,7 @@ class DDP:
         result.impulses = self.impulses.copy()
         result.cost = result.costs[-1] if ok else math.inf  # no finite trajectory: no finite cost
         result.ok, result.stop_reason = ok, reason
-        result.gap = self.gap if ok else 0.0
+        result.gap = self.gap  # 0 when not ok: the flat trajectory has no defects
         result.solve_s = time.perf_counter() - start
         if reason in GIVE_UPS:
             # mu is carried from one solve to the next (a receding horizon wants

@@ -178,6 +178,9 @@ def compile_twice_expecting_one_warning(expected_in_message: str):
     np.testing.assert_allclose(evaluate(again)[0], 1.5 * EXPECTED, rtol=1e-15)
     private = Path(info["path"]).parent
     assert private == compiled._private_root and Path(tempfile.gettempdir()) in private.parents
+    # the same library again in this process: found in the private directory, not compiled again
+    _, info3 = compiled.compile_functions(functions(), "t")
+    assert info3["cached"] and not info3["persistent"] and info3["path"] == info["path"]
     return info
 
 
@@ -255,12 +258,13 @@ def test_a_slow_build_says_so_once(cache, monkeypatch, capsys, tmp_path):
     assert capsys.readouterr().err == ""
 
 
-def test_a_quick_build_is_quiet(cache, capsys):
+def test_a_quick_build_is_quiet(cache, capsys, monkeypatch):
+    # A build quicker than SLOW_BUILD_S prints nothing (the threshold raised so a loaded machine cannot
+    # make this build count as slow).
+    monkeypatch.setattr(compiled, "SLOW_BUILD_S", 60.0)
     x = ca.SX.sym("x")
-    start = time.perf_counter()
     compiled.compile_functions([ca.Function("tiny", [x], [x + 1], ["x"], ["y"])], "quick")
-    if time.perf_counter() - start < compiled.SLOW_BUILD_S * 0.8:
-        assert "compiling" not in capsys.readouterr().err
+    assert "compiling" not in capsys.readouterr().err
 
 
 BUILD_IN_CHILD = textwrap.dedent("""

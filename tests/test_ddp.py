@@ -182,6 +182,15 @@ def test_limits_linear(linear_limited):
 
 
 # ------------------------------------------------------------------ robustness
+def test_settings_break_their_rules_through_the_python_api_too():
+    # as a scenario's [ddp] table would: one line naming the field (a typo would otherwise run single shooting)
+    model = linear_model("linear_rules", 1.0)
+    for changes, field in (({"shooting": "Multiple"}, "shooting"), ({"n_alphas": 0}, "n_alphas"),
+                           ({"first_batch": 0}, "first_batch"), ({"min_alpha": 2.0}, "min_alpha")):
+        with pytest.raises(ValueError, match=rf"^ddp\.{field}: "):
+            DDP(model, N_LIN, DDPSettings(**changes), ranged_states=())
+
+
 def test_nan_input_raises(linear_limited):
     ddp = linear_limited
     good = (np.zeros(4), np.zeros((N_LIN, 2)), np.zeros((N_LIN + 1, 4)))
@@ -233,7 +242,6 @@ def test_diverging_start_gives_a_finite_result(cartpole_ddp):
 def test_hopper_bad_state_gives_a_finite_result(hopper_ddp):
     ddp, weights, x0, U0, X_ref = hopper_ddp
     ddp.set_relaxation(0.1, 0.01)
-    p = HP
     deep = x0.copy()
     deep[1] -= 0.2                # foot 20 cm into the ground: a 40 m/s drift correction
     fast = x0.copy()
@@ -315,7 +323,7 @@ def hopper_ddp():
     return ddp, weights, x0, U0, X_ref
 
 
-def longest_flight(model, X, clearance=0.01):
+def longest_flight(X, clearance=0.01):
     """Longest run of consecutive states with the foot above `clearance` (steps)."""
     feet = HOPPER.points_along(np.asarray(X)[:, :4])["foot"][:, 1]
     best = run = 0
@@ -339,8 +347,8 @@ def plans(hopper_ddp):
     return {"relaxed": hopper_plan(hopper_ddp, 0.1, 0.01), "exact": hopper_plan(hopper_ddp, 0.0, 0.0)}
 
 
-def describe(name, result, model):
-    steps, feet = longest_flight(model, result.X)
+def describe(name, result):
+    steps, feet = longest_flight(result.X)
     print(f"hopper, {name} gradient: {result.stop_reason} after {result.iterations} iterations, cost "
           f"{result.costs[0]:.2f} -> {result.cost:.2f}, longest flight {steps} steps ({steps * 5} ms) with the "
           f"foot above 1 cm, max foot height {feet.max() * 100:.1f} cm, max base height {result.X[:, 1].max():.3f} m")
@@ -350,7 +358,7 @@ def describe(name, result, model):
 def test_hopper_plan_with_relaxed_gradient_has_a_flight(plans, hopper_ddp):
     ddp = hopper_ddp[0]
     result = plans["relaxed"]
-    steps, feet = describe("relaxed (rho 0.1, rho_sep 0.01)", result, ddp.model)
+    steps, feet = describe("relaxed (rho 0.1, rho_sep 0.01)", result)
     assert result.ok
     assert steps >= 8                      # at least 40 ms with the foot above 1 cm
     assert feet.min() >= -1e-3             # the plan never goes into the ground
@@ -365,8 +373,8 @@ def test_hopper_plan_with_exact_gradient(plans, hopper_ddp):
     relaxed gradient's plan."""
     ddp = hopper_ddp[0]
     exact, relaxed = plans["exact"], plans["relaxed"]
-    steps, feet = describe("exact (rho = rho_sep = 0)", exact, ddp.model)
-    relaxed_steps, _ = longest_flight(ddp.model, relaxed.X)
+    steps, feet = describe("exact (rho = rho_sep = 0)", exact)
+    relaxed_steps, _ = longest_flight(relaxed.X)
     assert exact.ok
     check_limited_result(exact, ddp.model)
     assert steps >= 8
