@@ -111,8 +111,8 @@ int ciddp_plant_step(Context *c) {
   mjData *d = c->d;
   int nu = c->nu;
   double commanded[nu > 0 ? nu : 1], applied[nu > 0 ? nu : 1];  /* a variable-length array may not be empty */
-  if (!isfinite(squared_norm(c->u, nu))) return CONTROL_NOT_FINITE;
   c->saturated = 0;
+  if (!isfinite(squared_norm(c->u, nu))) return CONTROL_NOT_FINITE;
   for (int i = 0; i < nu; i++) {
     commanded[i] = clip(c->u[i], c->u_min[i], c->u_max[i]);
     if (commanded[i] != c->u[i]) c->saturated = 1;

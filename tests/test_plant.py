@@ -420,16 +420,48 @@ def test_a_c_step_that_cannot_be_built_or_loaded_falls_back_with_a_warning(monke
     assert np.isfinite(X).all()
 
 
+def test_the_step_in_c_is_the_python_step_for_two_contacts_too():
+    """The quadruped (two feet: the geom-to-contact map, each foot's own sums), dropped from 8 cm
+    onto a PD leg posture, with noise, latency, a push and kicks beyond the torque limits."""
+    quadruped = load("quadruped")
+    settings = PlantSettings(actuator_noise=(1.0, 1.0, 1.0, 1.0), latency_steps=2, pushes=(Push(0.25, (0.6, 0.2)),))
+    c_step, python_step = MujocoPlant(quadruped, settings, seed=3), MujocoPlant(quadruped, settings, seed=3, native=False)
+    assert c_step._native is not None and python_step._native is None
+    standing, nominal = np.array(quadruped.standing), np.array(quadruped.nominal_control)
+    kicks = np.random.default_rng(2).uniform(-40, 40, (600, 4)) * (np.arange(600)[:, None] % 37 == 0)
+
+    def posture():
+        steps = iter(range(len(kicks)))
+
+        def control(x):  # PD on the four leg joints towards the standing posture
+            return nominal + 60.0 * (standing[3:7] - x[3:7]) - 2.0 * x[10:14] + kicks[next(steps)]
+        return control
+
+    runs = []
+    for plant in (c_step, python_step):
+        plant.reset(standing + np.r_[0.0, 0.08, np.zeros(12)])
+        runs.append(run(plant, posture(), len(kicks)))
+    (X1, U1, C1), (X2, U2, C2) = runs
+    assert np.array_equal(X1, X2) and np.array_equal(U1, U2)
+    assert np.array_equal([c.force for c in C1], [c.force for c in C2])
+    assert np.array_equal([c.height for c in C1], [c.height for c in C2])
+    assert c_step.saturated_steps == python_step.saturated_steps > 0
+    touching = np.array([c.force[:, 0] > 0 for c in C1])  # [steps, foot]
+    assert np.all((touching.sum(axis=0) > 50) & (touching.sum(axis=0) < 590))  # each foot in flight and down
+
+
 # ---------------------------------------------------------------------- errors
 @pytest.mark.parametrize("kind", ["mujoco", "mujoco, python step", "model"])
 def test_non_finite_control_raises_naming_step_and_value(kind):
     plant = (MujocoPlant(HOPPER, native=False) if kind == "mujoco, python step" else hopper_plant(kind))
-    for _ in range(5):
+    for _ in range(4):
         plant.step([0.0, SUPPORTED])
+    plant.step([20.0, SUPPORTED])  # a clipped hip torque: one saturated step, which a refused control must not add to
     with pytest.raises(PlantError, match=r"step 5: control u = \[0\.0, nan\]"):
         plant.step([0.0, float("nan")])
     with pytest.raises(PlantError, match=r"step 5: .*inf"):
         plant.step([float("inf"), 0.0])
+    assert plant.saturated_steps == 1
 
 
 @pytest.mark.parametrize("native", [True, False], ids=["step in C", "python step"])
