@@ -10,6 +10,8 @@ the MPC period, real-time factor); the baselines are in controller/baselines.py.
 
 from __future__ import annotations
 
+import os
+
 from controller.experiment import startup_problem
 from controller.scenario import load_scenario
 from planner.bench import machine, problem_entry, time_from_states, time_startup
@@ -60,14 +62,14 @@ def run(quick: bool = False) -> dict:
     from controller import baselines
     from controller.experiment import bench_closed_loop
 
+    load_before = os.getloadavg()  # the machine may be shared: what else ran shows here
     result = planner_figures(quick)
     loops = {name: bench_closed_loop(quick=quick, scenario_name=name) for name in CLOSED_LOOP_SCENARIOS}
     closed_loop = loops[CLOSED_LOOP_SCENARIOS[0]]
     # The first closed loop's headline numbers at the top level, beside the planner's.
-    result.update({key: closed_loop[key] for key in ("mpc_update_ms", "closed_loop_rtf") if key in closed_loop})
-    result["closed_loop"] = closed_loop
+    result.update({key: closed_loop[key] for key in ("mpc_update_ms", "closed_loop_rtf")})
     result["closed_loops"] = loops
     result["baselines"] = baselines.run(quick=quick)
-    result["machine"] = machine()
+    result["machine"] = {**machine(), "load_average_1min": {"start": load_before[0], "end": os.getloadavg()[0]}}
     result["quick"] = quick
     return result

@@ -132,8 +132,7 @@ def run_experiment(scenario: Scenario, sinks=(), *, clock=time.perf_counter,
     exp = experiment or build(scenario, clock)
     plant, mpc = exp.plant, exp.mpc
     plant_dt = plant.dt
-    steps_per_update = int(round(mpc.period / plant_dt))
-    n_steps = int(round(scenario.duration / plant_dt))
+    n_steps, steps_per_update = loop_counts(scenario)
     trace = Trace(plant.nx, plant.nu, exp.ddp.N, plant_dt, mpc.period, n_contacts=plant.n_contacts,
                   capacity_plant=min(n_steps + 1, INITIAL_PLANT_ROWS),
                   capacity_mpc=min(n_steps // steps_per_update + 2, INITIAL_PLANT_ROWS // steps_per_update + 2))
@@ -268,10 +267,9 @@ def startup_problem(name: str, **ddp_changes) -> Problem:
     """The start-up planning problem of a scenario (its model, horizon, cost and DDP settings): from its
     initial state, the robot's nominal control held, the reference at t = 0. What ``ciddp bench`` times."""
     scenario: Scenario = load_scenario(name)
-    experiment = build(scenario)
-    model, N = experiment.ddp.model, experiment.ddp.N
-    X_ref = np.zeros((N + 1, model.nx))
-    experiment.mpc.reference.horizon(0.0, N, model.dt, X_ref, static=True)
+    model, N = scenario.robot_spec.model(scenario.model), scenario.mpc.horizon  # as build() makes them
+    X_ref = Reference(scenario.reference, model.nx).horizon(0.0, N, model.dt, np.zeros((N + 1, model.nx)),
+                                                            static=True)
     return Problem(model, N, scenario.cost, np.asarray(scenario.initial_state, float),
                    np.tile(model.nominal_control(), (N, 1)), X_ref,
                    dataclasses.replace(scenario.ddp, **ddp_changes))
