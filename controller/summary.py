@@ -27,8 +27,6 @@ FLIGHT_CLEARANCE_M = 0.01     # a contact point above this height is in the air
 MIN_FLIGHT_S = 0.02           # shorter lifts are contact chatter, not hops or swings
 SATURATION_TOL = 1e-9         # a control this close to its limit is saturated
 LAST_WINDOW_S = 2.0           # the mean x velocity is taken over the run's last 2 s
-FALL_HEIGHT_M = 0.15          # a legged robot whose base drops below this has fallen ...
-FALL_PITCH_RAD = 1.0          # ... and so has one pitched beyond this
 _EPS_S = 1e-9                 # k * dt compared with a threshold in seconds
 
 
@@ -155,8 +153,8 @@ def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray
     penetration = float(max(0.0, -np.min(trace.contact_height))) if trace.n_plant else None
     fell = None
     if trace.n_plant:
-        fell = bool(np.min(height) < FALL_HEIGHT_M
-                    or (pitch is not None and np.max(np.abs(pitch)) > FALL_PITCH_RAD))
+        fell = bool(np.min(height) < robot.fall_height
+                    or (pitch is not None and np.max(np.abs(pitch)) > robot.fall_pitch))
     return {"hops": len(found), "flights": found, "flight_time_s": flight_time,
             "stance_time_s": duration - flight_time, "max_penetration_m": penetration,
             "contacts": contact_figures(trace, robot), "fell": fell}

@@ -139,6 +139,8 @@ class Robot:
     drawing: Drawing
     gravity: float = 9.81
     pitch: str | None = None                   # the joint that is the base's pitch, if any
+    fall_height: float = 0.15                  # m: a base point below this has fallen (a run's "fell")
+    fall_pitch: float = 1.0                    # rad: so has a base pitched beyond this (with `pitch`)
     goals: tuple[Goal, ...] = ()
     scenario_defaults: dict = field(default_factory=dict)  # {"mpc.horizon": 50, ...}
     params: object = None                      # the parameter table the robot was built from
@@ -321,6 +323,8 @@ def check_robot_data(robot: Robot) -> None:
     known("base_point", robot.base_point, point_names, "points")
     if robot.pitch is not None:
         known("pitch", robot.pitch, robot.joint_names, "joints")
+    if not (math.isfinite(robot.fall_height) and robot.fall_pitch > 0):
+        fail(f"fall_height must be finite and fall_pitch > 0, got {robot.fall_height}, {robot.fall_pitch}")
     for field_name, n in (("standing", robot.nx), ("nominal_control", robot.nu)):
         value = np.asarray(getattr(robot, field_name), dtype=float)
         if value.shape != (n,) or not np.all(np.isfinite(value)):

@@ -70,6 +70,7 @@ def make_robot(p: HopperParams = HopperParams()) -> Robot:
         drawing=Drawing(links=(("base", "foot"),), boxes=(("base", (0.08, 0.05, 0.04)),),
                         reference_point="base", camera_height=0.32, camera_distance=1.0),
         gravity=p.gravity,
+        fall_height=0.15,  # m: half the standing base height: the base is on the ground
         scenario_defaults={"mpc.horizon": 50, "mpc.rate_hz": 200.0},
         params=p,
     )

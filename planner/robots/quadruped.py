@@ -171,6 +171,7 @@ def make_robot(p: QuadrupedParams = QuadrupedParams()) -> Robot:
                         reference_point="base", camera_height=0.3, camera_distance=1.5),
         gravity=p.gravity,
         pitch="pitch",
+        fall_height=0.15, fall_pitch=1.0,  # below half its standing height, or tipped past ~57 degrees
         scenario_defaults={"model.dt": 0.01, "mpc.horizon": 40, "mpc.rate_hz": 100.0},
         params=p,
     )
