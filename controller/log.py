@@ -838,13 +838,9 @@ def _flat(lists: list[pa.Array], dtype) -> np.ndarray:
 
 
 def _rebuild_trace(path: Path, header: dict, batches) -> Trace:
-    nx, nu, N, K = header["nx"], header["nu"], header["horizon"], header["n_contacts"]
-    plant_shapes = {"t": (), "x": (nx,), "u": (nu,), "force": (K, 2), "contact_height": (K,),
-                    "x_ref": (nx,)}
-    mpc_shapes = {"mpc_t": (), "cost": (), "iterations": (), "alpha": (), "regularization": (),
-                  "solve_ms": (), "failed": (), "wall_s": (), "X_plan": (N + 1, nx),
-                  "U_plan": (N, nu), "impulse_plan": (N, K, 2)}
-    dtypes = {"iterations": np.int64, "failed": np.bool_}
+    # The Trace's own layout (each field's per-row shape and dtype), from an empty Trace of the header's sizes.
+    layout = Trace(header["nx"], header["nu"], header["horizon"], header["plant_dt"], header["mpc_dt"],
+                   n_contacts=header["n_contacts"], capacity_plant=0, capacity_mpc=0)
     plant = batches.get("/raw/plant", [])
     mpc = batches.get("/raw/mpc", [])
     try:
@@ -855,12 +851,13 @@ def _rebuild_trace(path: Path, header: dict, batches) -> Trace:
     plant_order = _row_order(path, "raw/plant", plant_rows)
     mpc_order = _row_order(path, "raw/mpc", mpc_rows)
     arrays = {}
-    for fields, shapes, blist, rows, order in ((PLANT_FIELDS, plant_shapes, plant, plant_rows, plant_order),
-                                               (MPC_FIELDS, mpc_shapes, mpc, mpc_rows, mpc_order)):
+    for fields, blist, rows, order in ((PLANT_FIELDS, plant, plant_rows, plant_order),
+                                       (MPC_FIELDS, mpc, mpc_rows, mpc_order)):
         for f in fields:
+            empty = getattr(layout, f)   # [0, ...] of the field's dtype
             try:  # the row count is explicit: a field may have no values per row (no contacts)
-                values = _flat(_column_values(blist, f), dtypes.get(f, np.float64))
-                arrays[f] = values.reshape((len(rows),) + shapes[f])[order]
+                values = _flat(_column_values(blist, f), empty.dtype)
+                arrays[f] = values.reshape((len(rows),) + empty.shape[1:])[order]
             except LogError:
                 raise LogError(f"{path}: corrupt log (raw field {f!r} missing)") from None
             except (ValueError, IndexError):
