@@ -80,14 +80,6 @@ def _require_suffix(path: str, flag: str, suffixes: tuple[str, ...]) -> None:
         raise CliError(f"{flag} {path}: expected a {' or '.join(suffixes)} file")
 
 
-def _refuse_existing(path: str, flag: str) -> Path:
-    """The path of a file to create later; CliError if it exists (nothing is ever overwritten)."""
-    p = Path(path)
-    if p.exists() or p.is_symlink():
-        raise CliError(f"{flag} {path}: already exists; choose another name (nothing is overwritten)")
-    return p
-
-
 # ----------------------------------------------------------------------------- commands
 def cmd_list(args) -> int:
     scenarios = list_scenarios()
@@ -180,15 +172,7 @@ def _serve_until_interrupted(url: str) -> None:
 
 
 def cmd_replay(args) -> int:
-    if Path(args.file).is_dir():
-        raise CliError(f"{args.file}: is a directory, not a log file")
-    if not Path(args.file).is_file():
-        raise CliError(f"{args.file}: no such file")
-    if args.json:
-        _refuse_existing(args.json, "--json")
-    if args.video:
-        _require_suffix(args.video, "--video", (".gif", ".mp4"))
-        _refuse_existing(args.video, "--video")
+    # replay_main checks the log and every output before any work.
     from controller.replay import replay_main
     return replay_main(args.file, args.json, args.plots, args.video, args.verify)
 

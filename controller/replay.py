@@ -29,6 +29,7 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
     from controller.render import RenderError
     from controller.scenario import ScenarioError
     try:
+        _check_video_name(video_path)
         run = read_run(path)
         if run.note:
             print(f"note: {run.note}", file=sys.stderr)
@@ -57,6 +58,15 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
         return 2
 
 
+VIDEO_SUFFIXES = (".gif", ".mp4")
+
+
+def _check_video_name(video_path) -> None:
+    # Before the log is read: a bad name is refused before any work.
+    if video_path is not None and Path(video_path).suffix.lower() not in VIDEO_SUFFIXES:
+        raise ReplayError(f"--video {video_path}: expected a {' or '.join(VIDEO_SUFFIXES)} file")
+
+
 def _planned_outputs(run: RunLog, json_path, plots_dir, video_path) -> list[Path]:
     outputs = [Path(p) for p in (json_path, video_path) if p is not None]
     if plots_dir is not None:
@@ -67,7 +77,7 @@ def _planned_outputs(run: RunLog, json_path, plots_dir, video_path) -> list[Path
 def _refuse_existing(outputs: list[Path]) -> None:
     # Checked before any work, so a refused replay writes nothing at all.
     for out in outputs:
-        if out.exists():
+        if out.exists() or out.is_symlink():  # a dangling link too: the writers would refuse it after the work
             raise ReplayError(f"{out}: already exists; not overwriting it")
 
 
