@@ -418,21 +418,30 @@ def _package_versions() -> tuple[tuple[str, str | None], ...]:
     return tuple(found)
 
 
+SOURCE_TREE = Path(__file__).resolve().parent.parent  # the folder holding the controller package
+
+
 class GitDescribe:
-    """`git describe --dirty` of the source tree (the commit, + "-dirty"), run in the background.
+    """`git describe --dirty` of ciddp's source tree (the commit, + "-dirty"), run in the background.
 
     Started when a RunLogger is made, so that it runs while the experiment
-    is built; result() waits for it. None when ciddp is not in a git checkout."""
+    is built; result() waits for it. None when `tree` (default: the folder
+    holding this package) is not the top of a git checkout: an installed
+    ciddp inside a user's own git project must not record that project's
+    commit as ciddp's."""
 
-    def __init__(self):
+    def __init__(self, tree: Path = SOURCE_TREE):
+        self._process = None
+        self._result: str | None = None
+        if not (tree / ".git").exists():  # a folder in a checkout, or a file in a git worktree
+            return
         try:
             self._process = subprocess.Popen(
                 ["git", "describe", "--always", "--dirty", "--abbrev=40"],
-                cwd=Path(__file__).resolve().parent, stdin=subprocess.DEVNULL,
+                cwd=tree, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         except OSError:
-            self._process = None
-        self._result: str | None = None
+            pass
 
     def result(self) -> str | None:
         if self._process is not None:

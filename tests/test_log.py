@@ -104,6 +104,18 @@ def test_round_trip_is_bit_exact(tmp_path, robot):
     assert run.complete and not run.interrupted and run.summary is None
 
 
+def test_git_commit_only_from_the_top_of_a_checkout(tmp_path):
+    """An installed ciddp inside a user's own git project records no commit, not the project's."""
+    project = tmp_path / "project"
+    (project / "site-packages").mkdir(parents=True)
+    git = ["git", "-C", str(project), "-c", "user.name=u", "-c", "user.email=u@example.org"]
+    subprocess.run(git + ["init", "-q"], check=True)
+    subprocess.run(git + ["commit", "-q", "--allow-empty", "-m", "the user's commit"], check=True)
+    commit = subprocess.run(git + ["rev-parse", "HEAD"], check=True, capture_output=True, text=True).stdout.strip()
+    assert log.GitDescribe(project).result() == commit          # the top of the checkout: its commit
+    assert log.GitDescribe(project / "site-packages").result() is None  # a folder inside it: none
+
+
 def test_summary_and_interrupted_flag_are_kept(tmp_path):
     trace = fill(new_trace("hopper"), 200)
     trace.interrupted = True  # what the run does on Ctrl-C, before close()
