@@ -35,7 +35,7 @@ from controller.summary import format_summary, summarize
 EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130          # the shell's convention for SIGINT
 DEFAULT_LOG_DIR = Path("runs") / "out"   # relative: under the directory ciddp runs in
-DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's default (controller.log has the same)
+DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's own default
 
 # Modules that define exceptions meaning "the user's input is bad". They are
 # looked up only if already imported: a module never imported raised nothing.

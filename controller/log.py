@@ -76,7 +76,6 @@ FLUSH_EVERY_S = 1.0     # simulated seconds between sends (a few dozen send_colu
 SCENE_EVERY_S = 0.01    # simulated seconds between 3D scene frames
 PLAN_EVERY_S = 0.1      # simulated seconds between drawn plans (raw/mpc keeps every plan)
 FORCE_ARROW_M_PER_N = 0.005  # contact-force arrow length in the 3D scene
-DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's own default
 
 SOLVER_SERIES = ("iterations", "alpha", "regularization", "failed_total", "wall_s")  # planner/solver
 _TEXT = "TextDocument:text"
@@ -130,7 +129,7 @@ class LiveViewer:
     """
 
     mode: str
-    url: str = DEFAULT_VIEWER_URL
+    url: str
 
     MODES = ("connect", "spawn", "serve")
 
@@ -563,7 +562,6 @@ class Drawing:
         self.contact_names = robot.contact_names
         spec = robot.drawing
         index = {name: k for k, name in enumerate(robot.point_names)}
-        self.links = spec.links
         self._link_points = np.array([index[name] for link in spec.links for name in link], dtype=np.int64)
         self._link_lengths = [len(link) for link in spec.links]
         self.boxes = spec.boxes
@@ -696,8 +694,6 @@ def _read_batches(path: Path) -> tuple[dict[str, list[pa.RecordBatch]], str | No
     and a note if only a prefix of the file could be read."""
     try:
         return _read_chunks(path, path), None
-    except LogError:
-        raise
     except (RuntimeError, ValueError, OSError) as err:
         reason = str(err).splitlines()[0] if str(err) else type(err).__name__
         complete = _complete_prefix(path)
@@ -706,8 +702,8 @@ def _read_batches(path: Path) -> tuple[dict[str, list[pa.RecordBatch]], str | No
     size = path.stat().st_size
     with tempfile.TemporaryDirectory() as directory:
         prefix = Path(directory) / path.name
-        with open(path, "rb") as src, open(prefix, "wb") as dst:
-            shutil.copyfileobj(_Limited(src, complete), dst)
+        shutil.copyfile(path, prefix)
+        os.truncate(prefix, min(complete, prefix.stat().st_size))  # never padded: a file cut since stays cut
         try:
             batches = _read_chunks(prefix, path)
         except (RuntimeError, ValueError, OSError):
@@ -756,19 +752,6 @@ def _complete_prefix(path: Path) -> int | None:
                 break  # this message was cut
             end += _RRD_MESSAGE.size + length
     return end if _RRD_HEADER < end <= size else None  # end == size: the cut message was written since
-
-
-class _Limited:
-    """A binary file read up to `n` bytes."""
-
-    def __init__(self, f, n: int):
-        self.f, self.left = f, n
-
-    def read(self, size: int = -1) -> bytes:
-        size = self.left if size < 0 else min(size, self.left)
-        data = self.f.read(size)
-        self.left -= len(data)
-        return data
 
 
 def _last_json(path: Path, batches, entity: str, kind: type = dict):
