@@ -674,18 +674,18 @@ def read_run(path: str | os.PathLike) -> RunLog:
     batches, note = _read_batches(path)
     header = _read_header(path, batches)
     trace = _rebuild_trace(path, header, batches)
-    status = _last_json(path, batches, "/meta/status", dict)
+    status = _last_json(path, batches, "/meta/status")
     if status is not None and not isinstance(status.get("interrupted"), bool):
         raise LogError(f"{path}: corrupt meta/status (no interrupted flag)")
     interrupted = True if status is None else status["interrupted"]
     trace.interrupted = interrupted
-    scenario_dict = _last_json(path, batches, "/meta/scenario", dict)
+    scenario_dict = _last_json(path, batches, "/meta/scenario")
     if scenario_dict is None:
         raise LogError(f"{path}: corrupt ciddp log (no meta/scenario)")
     return RunLog(trace=trace,
                   scenario_dict=scenario_dict,
-                  versions=_last_json(path, batches, "/meta/versions", dict) or {},
-                  summary=_last_json(path, batches, "/meta/summary", dict),
+                  versions=_last_json(path, batches, "/meta/versions") or {},
+                  summary=_last_json(path, batches, "/meta/summary"),
                   header=header, complete=status is not None, interrupted=interrupted, note=note)
 
 
@@ -754,8 +754,11 @@ def _complete_prefix(path: Path) -> int | None:
     return end if _RRD_HEADER < end <= size else None  # end == size: the cut message was written since
 
 
-def _last_json(path: Path, batches, entity: str, kind: type = dict):
-    """The last static TextDocument logged at `entity`, parsed as JSON; None if there is none."""
+def _last_json(path: Path, batches, entity: str, label: str | None = None) -> dict | None:
+    """The last static TextDocument logged at `entity`, parsed as a JSON object; None if there is none.
+
+    `label`: what an error message calls it (default: the entity path)."""
+    label = label or entity.lstrip("/")
     texts = [b.column(_TEXT)[b.num_rows - 1][0].as_py()
              for b in batches.get(entity, []) if _TEXT in b.schema.names and b.num_rows]
     if not texts:
@@ -763,10 +766,9 @@ def _last_json(path: Path, batches, entity: str, kind: type = dict):
     try:
         value = json.loads(texts[-1])
     except (json.JSONDecodeError, TypeError):
-        raise LogError(f"{path}: corrupt {entity.lstrip('/')} (not JSON)") from None
-    if not isinstance(value, kind):
-        raise LogError(f"{path}: corrupt {entity.lstrip('/')} (a JSON {type(value).__name__}, "
-                       f"expected an object)")
+        raise LogError(f"{path}: corrupt {label} (not JSON)") from None
+    if not isinstance(value, dict):
+        raise LogError(f"{path}: corrupt {label} (a JSON {type(value).__name__}, expected an object)")
     return value
 
 
@@ -777,15 +779,8 @@ _HEADER_FIELDS = {"robot": str, "nx": _COUNT, "nu": _COUNT, "horizon": _COUNT, "
 
 
 def _read_header(path: Path, batches) -> dict:
-    try:
-        header = _last_json(path, batches, "/meta/ciddp", object)
-    except LogError:
-        raise LogError(f"{path}: corrupt meta/ciddp header (not JSON)") from None
-    if not isinstance(header, dict):
-        if header is None:
-            raise LogError(f"{path}: not a ciddp log (no meta/ciddp header)")
-        raise LogError(f"{path}: corrupt meta/ciddp header (a JSON {type(header).__name__}, expected an object)")
-    if header.get("format") != FORMAT:
+    header = _last_json(path, batches, "/meta/ciddp", "meta/ciddp header")
+    if header is None or header.get("format") != FORMAT:
         raise LogError(f"{path}: not a ciddp log (no meta/ciddp header)")
     if header.get("format_version") != FORMAT_VERSION:
         raise LogError(f"{path}: ciddp log format {header.get('format_version')}, "
