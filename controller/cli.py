@@ -27,7 +27,7 @@ import warnings
 from datetime import datetime, timezone
 from pathlib import Path
 
-from controller.outputs import OutputError, claim, claim_next_free, finite_or_none, release, safe_stem, write_json
+from controller.outputs import OutputError, claim, claim_next_free, release, safe_stem, strict_json, write_json
 from controller.progress import ProgressPrinter
 from controller.scenario import ScenarioError, list_scenarios, load_scenario
 from controller.summary import format_summary, summarize
@@ -179,7 +179,7 @@ def cmd_replay(args) -> int:
 
 def cmd_bench(args) -> int:
     from controller import bench
-    print(json.dumps(finite_or_none(bench.run(quick=args.quick)), indent=2))
+    print(strict_json(bench.run(quick=args.quick)), end="")
     return 0
 
 
@@ -217,7 +217,7 @@ def cmd_check_robot(args) -> int:
         raise CliError(f"--samples {args.samples}: must be >= 1")
     items = check_robot(robot, mjcf=mjcf, samples=args.samples)
     if args.json:
-        print(json.dumps(finite_or_none(report_dict(robot, items, mjcf, args.samples)), indent=2))
+        print(strict_json(report_dict(robot, items, mjcf, args.samples)), end="")
     else:
         print(format_report(robot, items, mjcf, args.samples))
     return 0 if all(item.ok for item in items) else 1
