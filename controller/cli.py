@@ -29,7 +29,7 @@ from pathlib import Path
 
 from controller.outputs import OutputError, claim, claim_next_free, release, safe_stem, strict_json, write_json
 from controller.progress import ProgressPrinter
-from controller.scenario import ScenarioError, list_scenarios, load_scenario
+from controller.scenario import ScenarioError, display_path, list_scenarios, load_scenario
 from controller.summary import format_summary, summarize
 
 EXIT_USER_ERROR = 2
@@ -198,14 +198,9 @@ def cmd_robots(args) -> int:
     for r in rows:
         contacts = ", ".join(r["contacts"]) or "none"
         print(f"{r['name']:<10} nq {r['nq']}  nu {r['nu']}  contacts: {contacts}")
-        print(f"{'':<10} file {_shown(r['file'])}   mjcf {_shown(r['mjcf'])}")
+        print(f"{'':<10} file {display_path(Path(r['file']))}   mjcf {display_path(Path(r['mjcf']))}")
         print(f"{'':<10} scenarios: {', '.join(r['scenarios']) or 'none'}")
     return 0
-
-
-def _shown(path: str) -> str:
-    from controller.scenario import _display
-    return _display(Path(path))
 
 
 def cmd_check_robot(args) -> int:

@@ -28,6 +28,7 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
     """`ciddp replay`: 0 on success, 1 if --verify found a difference, 2 on a user error."""
     from controller.render import RenderError
     from controller.scenario import ScenarioError
+    from controller.summary import format_summary
     try:
         _check_video_name(video_path)
         run = read_run(path)
@@ -37,7 +38,7 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
         _refuse_existing(outputs)
         scenario = _scenario(run, path)
         summary = _summary(run, scenario)
-        print(_format_summary(summary))
+        print(format_summary(summary))
         if json_path is not None:
             write_json(Path(json_path), summary, "--json")
         if plots_dir is not None:
@@ -98,11 +99,6 @@ def _summary(run: RunLog, scenario) -> dict:
 
 def _canonical(summary: dict) -> str:
     return json.dumps(summary, sort_keys=True, default=str)
-
-
-def _format_summary(summary: dict) -> str:
-    from controller.summary import format_summary
-    return format_summary(summary)
 
 
 # ---------------------------------------------------------------------------
@@ -265,12 +261,12 @@ def _plot_configuration(plt, run: RunLog):
 
 def _plot_gait(plt, run: RunLog):
     """Stance per contact over time (a bar where the contact is on the ground), as gait papers draw it."""
-    from controller.summary import FLIGHT_CLEARANCE_M, _runs
+    from controller.summary import FLIGHT_CLEARANCE_M, true_runs
     trace, names = run.trace, run.header["contact_names"]
     fig, ax = plt.subplots(figsize=(8, 1.4 + 0.4 * len(names)))
     for k, name in enumerate(names):
         stance = trace.contact_height[:, k] <= FLIGHT_CLEARANCE_M
-        bars = [(trace.t[a], (b - a) * trace.plant_dt) for a, b in _runs(stance)]
+        bars = [(trace.t[a], (b - a) * trace.plant_dt) for a, b in true_runs(stance)]
         ax.broken_barh(bars, (k - 0.35, 0.7), color="0.2")
     ax.set_yticks(range(len(names)), names)
     ax.set_ylim(-0.6, len(names) - 0.4)

@@ -397,7 +397,7 @@ def scenario_to_dict(s: Scenario) -> dict:
 
 
 # ----------------------------------------------------------------------------- files and overrides
-def _display(path: Path) -> str:
+def display_path(path: Path) -> str:
     """A path as the user will recognise it: relative to the cwd when inside it."""
     try:
         rel = os.path.relpath(path)
@@ -425,7 +425,7 @@ def _read_toml(name_or_path: str, relative_to: Path | None = None) -> tuple[dict
     path = scenario_path(name_or_path)
     if relative_to is not None and _looks_like_path(name_or_path) and not path.is_absolute():
         path = relative_to / path
-    source = name_or_path if _looks_like_path(name_or_path) else _display(path)
+    source = name_or_path if _looks_like_path(name_or_path) else display_path(path)
     if path.is_dir():
         raise ScenarioError(f"{source}: is a directory, not a scenario file")
     if not path.is_file():

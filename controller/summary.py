@@ -32,7 +32,7 @@ FALL_PITCH_RAD = 1.0          # ... and so has one pitched beyond this
 _EPS_S = 1e-9                 # k * dt compared with a threshold in seconds
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Maximal runs of True as half-open index ranges [start, stop)."""
     padded = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
     edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
@@ -41,7 +41,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def _long_runs(mask: np.ndarray, dt: float) -> list[tuple[int, int]]:
     """The runs of True that last at least MIN_FLIGHT_S."""
-    return [(a, b) for a, b in _runs(mask) if (b - a) * dt >= MIN_FLIGHT_S - _EPS_S]
+    return [(a, b) for a, b in true_runs(mask) if (b - a) * dt >= MIN_FLIGHT_S - _EPS_S]
 
 
 def base_height(trace: Trace, robot: Robot) -> np.ndarray:
@@ -98,7 +98,7 @@ def goal_reached(trace: Trace, robot: Robot, goal: Goal) -> tuple[float | None, 
         error = _wrapped(error) if robot.joints[k].angle else np.abs(error)
         inside &= error < tolerance
     at, held = None, 0.0
-    for a, b in _runs(inside):
+    for a, b in true_runs(inside):
         duration = (b - a) * dt
         held = max(held, duration)
         if at is None and (duration >= goal.hold_s - _EPS_S or b == n):
