@@ -207,9 +207,10 @@ def write_plots(run: RunLog, directory: Path) -> list[Path]:
     directory.mkdir(parents=True, exist_ok=True)
     makers = {"configuration": _plot_configuration, "controls": _plot_controls,
               "impulse": _plot_impulse, "gait": _plot_gait, "solve_time": _plot_solve_time}
+    found = _flights(run)
     written = []
     for name in plot_names(run):
-        fig = makers[name](plt, run)
+        fig = makers[name](plt, run, found)
         out = directory / f"{name}.png"
         with open(out, "xb") as f:
             fig.savefig(f, format="png", dpi=110)
@@ -218,12 +219,17 @@ def write_plots(run: RunLog, directory: Path) -> list[Path]:
     return written
 
 
-def _shade_flight(ax, run: RunLog) -> None:
-    """Grey bands over the flights the summary counts (so the plot and the hop count agree)."""
+def _flights(run: RunLog) -> list[dict]:
+    """The flights the summary counts (summary.flights), shaded in the plots over time."""
     if run.trace.n_contacts == 0 or run.trace.n_plant == 0:
-        return
+        return []
     from controller.summary import flights
-    for flight in flights(run.trace, run.robot_spec):
+    return flights(run.trace, run.robot_spec)
+
+
+def _shade_flight(ax, flights: list[dict]) -> None:
+    """Grey bands over the flights the summary counts (so the plot and the hop count agree)."""
+    for flight in flights:
         ax.axvspan(flight["start_s"], flight["start_s"] + flight["duration_s"], color="0.9", lw=0,
                    zorder=0)
 
@@ -236,20 +242,20 @@ def _titled(fig, bottom_axis, run: RunLog, what: str):
     return fig
 
 
-def _plot_configuration(plt, run: RunLog):
+def _plot_configuration(plt, run: RunLog, flights: list[dict]):
     trace, names = run.trace, run.header["state_names"]
     nq, K = len(names) // 2, trace.n_contacts
     fig, axes = plt.subplots(nq + (K > 0), 1, sharex=True, figsize=(8, 1.8 * (nq + 1)), squeeze=False)
     axes = axes[:, 0]
     for k in range(nq):
         ax = axes[k]
-        _shade_flight(ax, run)
+        _shade_flight(ax, flights)
         ax.plot(trace.t, trace.x[:, k], label=names[k])
         ax.plot(trace.t, trace.x_ref[:, k], "--", color="0.4", label="reference")
         ax.set_ylabel(names[k])
     if K:
         ax = axes[nq]
-        _shade_flight(ax, run)
+        _shade_flight(ax, flights)
         for k, name in enumerate(run.header["contact_names"]):
             ax.plot(trace.t, trace.contact_height[:, k], label=f"{name} height")
         ax.axhline(0.0, color="0.3", lw=0.8)
@@ -259,7 +265,7 @@ def _plot_configuration(plt, run: RunLog):
     return _titled(fig, axes[-1], run, "configuration (flight phases shaded)")
 
 
-def _plot_gait(plt, run: RunLog):
+def _plot_gait(plt, run: RunLog, flights: list[dict]):
     """Stance per contact over time (a bar where the contact is on the ground), as gait papers draw it."""
     from controller.summary import FLIGHT_CLEARANCE_M, true_runs
     trace, names = run.trace, run.header["contact_names"]
@@ -274,23 +280,23 @@ def _plot_gait(plt, run: RunLog):
     return _titled(fig, ax, run, "gait (stance per contact)")
 
 
-def _plot_controls(plt, run: RunLog):
+def _plot_controls(plt, run: RunLog, flights: list[dict]):
     trace, names = run.trace, run.header["control_names"]
     fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(8, 2.2 * len(names)),
                              squeeze=False)
     for k, ax in enumerate(axes[:, 0]):
-        _shade_flight(ax, run)
+        _shade_flight(ax, flights)
         ax.plot(trace.t, trace.u[:, k], lw=0.8)
         ax.set_ylabel(names[k])
     return _titled(fig, axes[-1, 0], run, "applied controls")
 
 
-def _plot_impulse(plt, run: RunLog):
+def _plot_impulse(plt, run: RunLog, flights: list[dict]):
     trace, names = run.trace, run.header["contact_names"]
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
     for j, label in enumerate(("normal", "tangential")):
         ax = axes[j]
-        _shade_flight(ax, run)
+        _shade_flight(ax, flights)
         # The plant's ground impulse over one plant step, and the planner's first
         # predicted impulse (over one planner step) at each MPC update.
         for k, name in enumerate(names):
@@ -303,7 +309,7 @@ def _plot_impulse(plt, run: RunLog):
     return _titled(fig, axes[-1], run, "ground impulse")
 
 
-def _plot_solve_time(plt, run: RunLog):
+def _plot_solve_time(plt, run: RunLog, flights: list[dict]):
     trace = run.trace
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 4.5))
     axes[0].plot(trace.mpc_t, trace.solve_ms, lw=0.8)

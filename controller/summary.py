@@ -49,16 +49,17 @@ def base_height(trace: Trace, robot: Robot) -> np.ndarray:
     return robot.points_along(trace.x[:, :robot.nq])[robot.base_point][:, 1]
 
 
-def flights(trace: Trace, robot: Robot) -> list[dict]:
+def flights(trace: Trace, robot: Robot, height: np.ndarray | None = None) -> list[dict]:
     """Each flight: a maximal run of plant steps with every contact above 1 cm, lasting >= 0.02 s.
 
     start_s: when the last contact is first seen above 1 cm; apex_m: the highest
-    base height among the states bracketing the flight's steps.
+    base height among the states bracketing the flight's steps. `height`: the
+    base height [T] (m) if the caller has it already (default: base_height).
     """
     if trace.n_contacts == 0 or trace.n_plant == 0:
         return []
     dt, n = trace.plant_dt, trace.n_plant
-    height = base_height(trace, robot)
+    height = base_height(trace, robot) if height is None else height
     airborne = np.all(trace.contact_height > FLIGHT_CLEARANCE_M, axis=1)
     return [{"start_s": float(trace.t[a] + dt), "duration_s": float((b - a) * dt),
              "apex_m": float(np.max(height[a:min(b + 1, n)]))} for a, b in _long_runs(airborne, dt)]
@@ -150,7 +151,7 @@ def _mean_x_velocity(t: np.ndarray, x: np.ndarray, window_s: float) -> float | N
 
 def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray,
                  pitch: np.ndarray | None) -> dict:
-    found = flights(trace, robot)
+    found = flights(trace, robot, height)
     flight_time = float(sum(f["duration_s"] for f in found))
     penetration = float(max(0.0, -np.min(trace.contact_height))) if trace.n_plant else None
     fell = None
