@@ -20,14 +20,20 @@ from controller.trace import Trace
 
 HEADLESS_BACKENDS = ("egl", "osmesa")
 
-_PROBE = """
-import mujoco
-m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom type="sphere" size=".1"/></worldbody></mujoco>')
-r = mujoco.Renderer(m, 16, 16)
-r.update_scene(mujoco.MjData(m))
-r.render()
-r.close()
-"""
+
+def _probe_scene() -> None:
+    """Render one 16x16 frame of a sphere offscreen; raises if the GL backend does not work."""
+    import mujoco
+    model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom type="sphere" size=".1"/></worldbody></mujoco>')
+    renderer = mujoco.Renderer(model, 16, 16)
+    renderer.update_scene(mujoco.MjData(model))
+    renderer.render()
+    renderer.close()
+
+
+# _probe_scene in a fresh interpreter, from the same copy of this package.
+_PROBE = (f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent.parent)!r}); "
+          f"from controller.render import _probe_scene; _probe_scene()")
 
 _gl_status: tuple[bool, str] | None = None
 
@@ -87,13 +93,7 @@ def gl_available() -> tuple[bool, str]:
         backend = "unknown"
         try:
             backend = _choose_backend()
-            import mujoco
-            model = mujoco.MjModel.from_xml_string(
-                '<mujoco><worldbody><geom type="sphere" size=".1"/></worldbody></mujoco>')
-            renderer = mujoco.Renderer(model, 16, 16)
-            renderer.update_scene(mujoco.MjData(model))
-            renderer.render()
-            renderer.close()
+            _probe_scene()
             _gl_status = (True, backend)
         except Exception as err:  # any GL failure means "no video here", with its reason
             _gl_status = (False, f"no offscreen OpenGL (MUJOCO_GL={backend}): "
@@ -146,10 +146,11 @@ def render_frames(trace: Trace, robot, fps: float = 30, width: int = 480, height
     camera = _side_camera(mujoco, robot)
     renderer = mujoco.Renderer(model, height, width)
     try:
-        base_x = robot.points_along(trace.x[:, :robot.nq])[robot.base_point][:, 0]
-        for i in frame_indices(trace.t, fps):
+        rows = frame_indices(trace.t, fps)
+        base_x = robot.points_along(trace.x[rows, :robot.nq])[robot.base_point][:, 0]
+        for i, x in zip(rows, base_x):
             plant.set_state(trace.x[i])
-            camera.lookat[0] = base_x[i]  # follow the base along x only: heights stay readable
+            camera.lookat[0] = x  # follow the base along x only: heights stay readable
             renderer.update_scene(plant.data, camera=camera)
             # Shadows triple the cost of a frame under software GL (llvmpipe) and add little
             # to a side view of a planar robot.
