@@ -18,8 +18,9 @@ from controller.scenario import load_scenario, scenario_from_dict, scenario_to_d
 from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
 REPO = Path(__file__).resolve().parent.parent
-SCENARIOS = {"hopper": "hop_in_place", "cartpole": "cartpole_swingup"}
-SHAPES = {"hopper": (8, 2, 50, 0.001, 0.005, 1), "cartpole": (4, 1, 100, 0.001, 0.01, 0)}
+SCENARIOS = {"hopper": "hop_in_place", "cartpole": "cartpole_swingup", "quadruped": "quadruped_stand"}
+SHAPES = {"hopper": (8, 2, 50, 0.001, 0.005, 1), "cartpole": (4, 1, 100, 0.001, 0.01, 0),
+          "quadruped": (14, 4, 40, 0.001, 0.01, 2)}
 
 
 def fill(trace: Trace, n_plant: int, seed: int = 0, hard_values: bool = True) -> Trace:
@@ -176,18 +177,16 @@ sys.path.insert(0, {tests!r})
 from test_log import fill, new_trace
 from controller.log import RunLogger
 from controller.scenario import load_scenario
+from controller.trace import MPC_FIELDS, PLANT_FIELDS
 full = fill(new_trace("hopper"), 2500, seed=7)
 live = new_trace("hopper")
 logger = RunLogger({path!r})
 logger.start(live, load_scenario("hop_in_place"))
 for i in range(full.n_plant):
     if i % 5 == 0:
-        live.append_mpc(*(getattr(full, f)[i // 5] for f in
-                          ("mpc_t", "cost", "iterations", "alpha", "regularization", "solve_ms",
-                           "failed", "wall_s", "X_plan", "U_plan", "impulse_plan")))
+        live.append_mpc(*(getattr(full, f)[i // 5] for f in MPC_FIELDS))
         logger.update(live, float(full.t[i]))
-    live.append_plant(*(getattr(full, f)[i] for f in
-                        ("t", "x", "u", "force", "contact_height", "x_ref")))
+    live.append_plant(*(getattr(full, f)[i] for f in PLANT_FIELDS))
 # Flushes at t = 1.0 and 2.0 s (FLUSH_EVERY_S): the second waited until the first was on disk, then
 # started writing without waiting; rows after it were never sent. Die without any cleanup.
 os.kill(os.getpid(), signal.SIGKILL)
@@ -422,11 +421,13 @@ def test_sends_per_flush_do_not_grow_with_the_robot(tmp_path, monkeypatch):
         sent.append(entity)
         return real(self, entity, *args, **kwargs)
     monkeypatch.setattr(rr.RecordingStream, "send_columns", counting)
-    trace = fill(new_trace("hopper"), 2000, hard_values=False)
-    log_run(tmp_path / "run.rrd", trace, load_scenario("hop_in_place"))
-    flushes = round(2.0 / FLUSH_EVERY_S) + 1   # the updates' flushes and close()
-    per_entity = collections.Counter(sent)
-    assert len(per_entity) <= 25 and max(per_entity.values()) <= flushes, per_entity
+    flushes = round(2.0 / FLUSH_EVERY_S)   # 2 s of steps: an update's flush every FLUSH_EVERY_S before the end, close()
+    for robot in ("hopper", "quadruped"):      # 4 joints and 1 contact; 7 joints and 2 contacts
+        sent.clear()
+        trace = fill(new_trace(robot), 2000, hard_values=False)
+        log_run(tmp_path / f"{robot}.rrd", trace, load_scenario(SCENARIOS[robot]))
+        per_entity = collections.Counter(sent)
+        assert len(per_entity) <= 25 and set(per_entity.values()) == {flushes}, (robot, per_entity)
 
 
 @pytest.mark.parametrize("header, words", [
