@@ -162,11 +162,13 @@ def test_update_sends_only_every_flush_interval_of_simulated_time(tmp_path):
         live.append_plant(*(getattr(trace, f)[i] for f in PLANT_FIELDS))
     assert sent_at == pytest.approx([FLUSH_EVERY_S, 2 * FLUSH_EVERY_S])
     # Not closed: the file holds what the first send sent for sure (the second waited for it to be on
-    # disk), what the second sent most likely, nothing after it.
+    # disk), what the second sent most likely, nothing after it. The second send's raw/plant and
+    # raw/mpc are separate chunks, still being written: either may be on disk without the other.
     run = read_run(path)
     per_send = int(round(FLUSH_EVERY_S / 0.001))
     assert run.trace.n_plant in (per_send, 2 * per_send)
-    assert_same_trace(trace, run.trace, n_plant=run.trace.n_plant, n_mpc=run.trace.n_plant // 5 + 1)
+    assert run.trace.n_mpc in (per_send // 5 + 1, 2 * per_send // 5 + 1)
+    assert_same_trace(trace, run.trace, n_plant=run.trace.n_plant, n_mpc=run.trace.n_mpc)
     assert not run.complete and run.interrupted
 
 
