@@ -27,15 +27,15 @@ import warnings
 from datetime import datetime, timezone
 from pathlib import Path
 
-from controller.outputs import OutputError, claim, claim_next_free, finite_or_none, release, safe_stem, write_json
+from controller.outputs import OutputError, claim, claim_next_free, release, safe_stem, strict_json, write_json
 from controller.progress import ProgressPrinter
-from controller.scenario import ScenarioError, list_scenarios, load_scenario
+from controller.scenario import ScenarioError, display_path, list_scenarios, load_scenario
 from controller.summary import format_summary, summarize
 
 EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130          # the shell's convention for SIGINT
 DEFAULT_LOG_DIR = Path("runs") / "out"   # relative: under the directory ciddp runs in
-DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's default (controller.log has the same)
+DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's own default
 
 # Modules that define exceptions meaning "the user's input is bad". They are
 # looked up only if already imported: a module never imported raised nothing.
@@ -78,14 +78,6 @@ def default_log_path(name: str, directory: Path = DEFAULT_LOG_DIR, stamp: str | 
 def _require_suffix(path: str, flag: str, suffixes: tuple[str, ...]) -> None:
     if Path(path).suffix.lower() not in suffixes:
         raise CliError(f"{flag} {path}: expected a {' or '.join(suffixes)} file")
-
-
-def _refuse_existing(path: str, flag: str) -> Path:
-    """The path of a file to create later; CliError if it exists (nothing is ever overwritten)."""
-    p = Path(path)
-    if p.exists() or p.is_symlink():
-        raise CliError(f"{flag} {path}: already exists; choose another name (nothing is overwritten)")
-    return p
 
 
 # ----------------------------------------------------------------------------- commands
@@ -180,22 +172,14 @@ def _serve_until_interrupted(url: str) -> None:
 
 
 def cmd_replay(args) -> int:
-    if Path(args.file).is_dir():
-        raise CliError(f"{args.file}: is a directory, not a log file")
-    if not Path(args.file).is_file():
-        raise CliError(f"{args.file}: no such file")
-    if args.json:
-        _refuse_existing(args.json, "--json")
-    if args.video:
-        _require_suffix(args.video, "--video", (".gif", ".mp4"))
-        _refuse_existing(args.video, "--video")
+    # replay_main checks the log and every output before any work.
     from controller.replay import replay_main
     return replay_main(args.file, args.json, args.plots, args.video, args.verify)
 
 
 def cmd_bench(args) -> int:
     from controller import bench
-    print(json.dumps(finite_or_none(bench.run(quick=args.quick)), indent=2))
+    print(strict_json(bench.run(quick=args.quick)), end="")
     return 0
 
 
@@ -214,14 +198,9 @@ def cmd_robots(args) -> int:
     for r in rows:
         contacts = ", ".join(r["contacts"]) or "none"
         print(f"{r['name']:<10} nq {r['nq']}  nu {r['nu']}  contacts: {contacts}")
-        print(f"{'':<10} file {_shown(r['file'])}   mjcf {_shown(r['mjcf'])}")
+        print(f"{'':<10} file {display_path(Path(r['file']))}   mjcf {display_path(Path(r['mjcf']))}")
         print(f"{'':<10} scenarios: {', '.join(r['scenarios']) or 'none'}")
     return 0
-
-
-def _shown(path: str) -> str:
-    from controller.scenario import _display
-    return _display(Path(path))
 
 
 def cmd_check_robot(args) -> int:
@@ -233,7 +212,7 @@ def cmd_check_robot(args) -> int:
         raise CliError(f"--samples {args.samples}: must be >= 1")
     items = check_robot(robot, mjcf=mjcf, samples=args.samples)
     if args.json:
-        print(json.dumps(finite_or_none(report_dict(robot, items, mjcf, args.samples)), indent=2))
+        print(strict_json(report_dict(robot, items, mjcf, args.samples)), end="")
     else:
         print(format_report(robot, items, mjcf, args.samples))
     return 0 if all(item.ok for item in items) else 1

@@ -76,7 +76,6 @@ FLUSH_EVERY_S = 1.0     # simulated seconds between sends (a few dozen send_colu
 SCENE_EVERY_S = 0.01    # simulated seconds between 3D scene frames
 PLAN_EVERY_S = 0.1      # simulated seconds between drawn plans (raw/mpc keeps every plan)
 FORCE_ARROW_M_PER_N = 0.005  # contact-force arrow length in the 3D scene
-DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's own default
 
 SOLVER_SERIES = ("iterations", "alpha", "regularization", "failed_total", "wall_s")  # planner/solver
 _TEXT = "TextDocument:text"
@@ -130,7 +129,7 @@ class LiveViewer:
     """
 
     mode: str
-    url: str = DEFAULT_VIEWER_URL
+    url: str
 
     MODES = ("connect", "spawn", "serve")
 
@@ -418,21 +417,30 @@ def _package_versions() -> tuple[tuple[str, str | None], ...]:
     return tuple(found)
 
 
+SOURCE_TREE = Path(__file__).resolve().parent.parent  # the folder holding the controller package
+
+
 class GitDescribe:
-    """`git describe --dirty` of the source tree (the commit, + "-dirty"), run in the background.
+    """`git describe --dirty` of ciddp's source tree (the commit, + "-dirty"), run in the background.
 
     Started when a RunLogger is made, so that it runs while the experiment
-    is built; result() waits for it. None when ciddp is not in a git checkout."""
+    is built; result() waits for it. None when `tree` (default: the folder
+    holding this package) is not the top of a git checkout: an installed
+    ciddp inside a user's own git project must not record that project's
+    commit as ciddp's."""
 
-    def __init__(self):
+    def __init__(self, tree: Path = SOURCE_TREE):
+        self._process = None
+        self._result: str | None = None
+        if not (tree / ".git").exists():  # a folder in a checkout, or a file in a git worktree
+            return
         try:
             self._process = subprocess.Popen(
                 ["git", "describe", "--always", "--dirty", "--abbrev=40"],
-                cwd=Path(__file__).resolve().parent, stdin=subprocess.DEVNULL,
+                cwd=tree, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         except OSError:
-            self._process = None
-        self._result: str | None = None
+            pass
 
     def result(self) -> str | None:
         if self._process is not None:
@@ -554,7 +562,6 @@ class Drawing:
         self.contact_names = robot.contact_names
         spec = robot.drawing
         index = {name: k for k, name in enumerate(robot.point_names)}
-        self.links = spec.links
         self._link_points = np.array([index[name] for link in spec.links for name in link], dtype=np.int64)
         self._link_lengths = [len(link) for link in spec.links]
         self.boxes = spec.boxes
@@ -667,18 +674,18 @@ def read_run(path: str | os.PathLike) -> RunLog:
     batches, note = _read_batches(path)
     header = _read_header(path, batches)
     trace = _rebuild_trace(path, header, batches)
-    status = _last_json(path, batches, "/meta/status", dict)
+    status = _last_json(path, batches, "/meta/status")
     if status is not None and not isinstance(status.get("interrupted"), bool):
         raise LogError(f"{path}: corrupt meta/status (no interrupted flag)")
     interrupted = True if status is None else status["interrupted"]
     trace.interrupted = interrupted
-    scenario_dict = _last_json(path, batches, "/meta/scenario", dict)
+    scenario_dict = _last_json(path, batches, "/meta/scenario")
     if scenario_dict is None:
         raise LogError(f"{path}: corrupt ciddp log (no meta/scenario)")
     return RunLog(trace=trace,
                   scenario_dict=scenario_dict,
-                  versions=_last_json(path, batches, "/meta/versions", dict) or {},
-                  summary=_last_json(path, batches, "/meta/summary", dict),
+                  versions=_last_json(path, batches, "/meta/versions") or {},
+                  summary=_last_json(path, batches, "/meta/summary"),
                   header=header, complete=status is not None, interrupted=interrupted, note=note)
 
 
@@ -687,8 +694,6 @@ def _read_batches(path: Path) -> tuple[dict[str, list[pa.RecordBatch]], str | No
     and a note if only a prefix of the file could be read."""
     try:
         return _read_chunks(path, path), None
-    except LogError:
-        raise
     except (RuntimeError, ValueError, OSError) as err:
         reason = str(err).splitlines()[0] if str(err) else type(err).__name__
         complete = _complete_prefix(path)
@@ -697,8 +702,8 @@ def _read_batches(path: Path) -> tuple[dict[str, list[pa.RecordBatch]], str | No
     size = path.stat().st_size
     with tempfile.TemporaryDirectory() as directory:
         prefix = Path(directory) / path.name
-        with open(path, "rb") as src, open(prefix, "wb") as dst:
-            shutil.copyfileobj(_Limited(src, complete), dst)
+        shutil.copyfile(path, prefix)
+        os.truncate(prefix, min(complete, prefix.stat().st_size))  # never padded: a file cut since stays cut
         try:
             batches = _read_chunks(prefix, path)
         except (RuntimeError, ValueError, OSError):
@@ -749,21 +754,11 @@ def _complete_prefix(path: Path) -> int | None:
     return end if _RRD_HEADER < end <= size else None  # end == size: the cut message was written since
 
 
-class _Limited:
-    """A binary file read up to `n` bytes."""
+def _last_json(path: Path, batches, entity: str, label: str | None = None) -> dict | None:
+    """The last static TextDocument logged at `entity`, parsed as a JSON object; None if there is none.
 
-    def __init__(self, f, n: int):
-        self.f, self.left = f, n
-
-    def read(self, size: int = -1) -> bytes:
-        size = self.left if size < 0 else min(size, self.left)
-        data = self.f.read(size)
-        self.left -= len(data)
-        return data
-
-
-def _last_json(path: Path, batches, entity: str, kind: type = dict):
-    """The last static TextDocument logged at `entity`, parsed as JSON; None if there is none."""
+    `label`: what an error message calls it (default: the entity path)."""
+    label = label or entity.lstrip("/")
     texts = [b.column(_TEXT)[b.num_rows - 1][0].as_py()
              for b in batches.get(entity, []) if _TEXT in b.schema.names and b.num_rows]
     if not texts:
@@ -771,10 +766,9 @@ def _last_json(path: Path, batches, entity: str, kind: type = dict):
     try:
         value = json.loads(texts[-1])
     except (json.JSONDecodeError, TypeError):
-        raise LogError(f"{path}: corrupt {entity.lstrip('/')} (not JSON)") from None
-    if not isinstance(value, kind):
-        raise LogError(f"{path}: corrupt {entity.lstrip('/')} (a JSON {type(value).__name__}, "
-                       f"expected an object)")
+        raise LogError(f"{path}: corrupt {label} (not JSON)") from None
+    if not isinstance(value, dict):
+        raise LogError(f"{path}: corrupt {label} (a JSON {type(value).__name__}, expected an object)")
     return value
 
 
@@ -785,15 +779,8 @@ _HEADER_FIELDS = {"robot": str, "nx": _COUNT, "nu": _COUNT, "horizon": _COUNT, "
 
 
 def _read_header(path: Path, batches) -> dict:
-    try:
-        header = _last_json(path, batches, "/meta/ciddp", object)
-    except LogError:
-        raise LogError(f"{path}: corrupt meta/ciddp header (not JSON)") from None
-    if not isinstance(header, dict):
-        if header is None:
-            raise LogError(f"{path}: not a ciddp log (no meta/ciddp header)")
-        raise LogError(f"{path}: corrupt meta/ciddp header (a JSON {type(header).__name__}, expected an object)")
-    if header.get("format") != FORMAT:
+    header = _last_json(path, batches, "/meta/ciddp", "meta/ciddp header")
+    if header is None or header.get("format") != FORMAT:
         raise LogError(f"{path}: not a ciddp log (no meta/ciddp header)")
     if header.get("format_version") != FORMAT_VERSION:
         raise LogError(f"{path}: ciddp log format {header.get('format_version')}, "
@@ -838,13 +825,9 @@ def _flat(lists: list[pa.Array], dtype) -> np.ndarray:
 
 
 def _rebuild_trace(path: Path, header: dict, batches) -> Trace:
-    nx, nu, N, K = header["nx"], header["nu"], header["horizon"], header["n_contacts"]
-    plant_shapes = {"t": (), "x": (nx,), "u": (nu,), "force": (K, 2), "contact_height": (K,),
-                    "x_ref": (nx,)}
-    mpc_shapes = {"mpc_t": (), "cost": (), "iterations": (), "alpha": (), "regularization": (),
-                  "solve_ms": (), "failed": (), "wall_s": (), "X_plan": (N + 1, nx),
-                  "U_plan": (N, nu), "impulse_plan": (N, K, 2)}
-    dtypes = {"iterations": np.int64, "failed": np.bool_}
+    # The Trace's own layout (each field's per-row shape and dtype), from an empty Trace of the header's sizes.
+    layout = Trace(header["nx"], header["nu"], header["horizon"], header["plant_dt"], header["mpc_dt"],
+                   n_contacts=header["n_contacts"], capacity_plant=0, capacity_mpc=0)
     plant = batches.get("/raw/plant", [])
     mpc = batches.get("/raw/mpc", [])
     try:
@@ -855,12 +838,13 @@ def _rebuild_trace(path: Path, header: dict, batches) -> Trace:
     plant_order = _row_order(path, "raw/plant", plant_rows)
     mpc_order = _row_order(path, "raw/mpc", mpc_rows)
     arrays = {}
-    for fields, shapes, blist, rows, order in ((PLANT_FIELDS, plant_shapes, plant, plant_rows, plant_order),
-                                               (MPC_FIELDS, mpc_shapes, mpc, mpc_rows, mpc_order)):
+    for fields, blist, rows, order in ((PLANT_FIELDS, plant, plant_rows, plant_order),
+                                       (MPC_FIELDS, mpc, mpc_rows, mpc_order)):
         for f in fields:
+            empty = getattr(layout, f)   # [0, ...] of the field's dtype
             try:  # the row count is explicit: a field may have no values per row (no contacts)
-                values = _flat(_column_values(blist, f), dtypes.get(f, np.float64))
-                arrays[f] = values.reshape((len(rows),) + shapes[f])[order]
+                values = _flat(_column_values(blist, f), empty.dtype)
+                arrays[f] = values.reshape((len(rows),) + empty.shape[1:])[order]
             except LogError:
                 raise LogError(f"{path}: corrupt log (raw field {f!r} missing)") from None
             except (ValueError, IndexError):

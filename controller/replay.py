@@ -28,7 +28,9 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
     """`ciddp replay`: 0 on success, 1 if --verify found a difference, 2 on a user error."""
     from controller.render import RenderError
     from controller.scenario import ScenarioError
+    from controller.summary import format_summary
     try:
+        _check_video_name(video_path)
         run = read_run(path)
         if run.note:
             print(f"note: {run.note}", file=sys.stderr)
@@ -36,7 +38,7 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
         _refuse_existing(outputs)
         scenario = _scenario(run, path)
         summary = _summary(run, scenario)
-        print(_format_summary(summary))
+        print(format_summary(summary))
         if json_path is not None:
             write_json(Path(json_path), summary, "--json")
         if plots_dir is not None:
@@ -57,6 +59,15 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
         return 2
 
 
+VIDEO_SUFFIXES = (".gif", ".mp4")
+
+
+def _check_video_name(video_path) -> None:
+    # Before the log is read: a bad name is refused before any work.
+    if video_path is not None and Path(video_path).suffix.lower() not in VIDEO_SUFFIXES:
+        raise ReplayError(f"--video {video_path}: expected a {' or '.join(VIDEO_SUFFIXES)} file")
+
+
 def _planned_outputs(run: RunLog, json_path, plots_dir, video_path) -> list[Path]:
     outputs = [Path(p) for p in (json_path, video_path) if p is not None]
     if plots_dir is not None:
@@ -67,7 +78,7 @@ def _planned_outputs(run: RunLog, json_path, plots_dir, video_path) -> list[Path
 def _refuse_existing(outputs: list[Path]) -> None:
     # Checked before any work, so a refused replay writes nothing at all.
     for out in outputs:
-        if out.exists():
+        if out.exists() or out.is_symlink():  # a dangling link too: the writers would refuse it after the work
             raise ReplayError(f"{out}: already exists; not overwriting it")
 
 
@@ -88,11 +99,6 @@ def _summary(run: RunLog, scenario) -> dict:
 
 def _canonical(summary: dict) -> str:
     return json.dumps(summary, sort_keys=True, default=str)
-
-
-def _format_summary(summary: dict) -> str:
-    from controller.summary import format_summary
-    return format_summary(summary)
 
 
 # ---------------------------------------------------------------------------
@@ -201,9 +207,10 @@ def write_plots(run: RunLog, directory: Path) -> list[Path]:
     directory.mkdir(parents=True, exist_ok=True)
     makers = {"configuration": _plot_configuration, "controls": _plot_controls,
               "impulse": _plot_impulse, "gait": _plot_gait, "solve_time": _plot_solve_time}
+    found = _flights(run)
     written = []
     for name in plot_names(run):
-        fig = makers[name](plt, run)
+        fig = makers[name](plt, run, found)
         out = directory / f"{name}.png"
         with open(out, "xb") as f:
             fig.savefig(f, format="png", dpi=110)
@@ -212,12 +219,17 @@ def write_plots(run: RunLog, directory: Path) -> list[Path]:
     return written
 
 
-def _shade_flight(ax, run: RunLog) -> None:
-    """Grey bands over the flights the summary counts (so the plot and the hop count agree)."""
+def _flights(run: RunLog) -> list[dict]:
+    """The flights the summary counts (summary.flights), shaded in the plots over time."""
     if run.trace.n_contacts == 0 or run.trace.n_plant == 0:
-        return
+        return []
     from controller.summary import flights
-    for flight in flights(run.trace, run.robot_spec):
+    return flights(run.trace, run.robot_spec)
+
+
+def _shade_flight(ax, flights: list[dict]) -> None:
+    """Grey bands over the flights the summary counts (so the plot and the hop count agree)."""
+    for flight in flights:
         ax.axvspan(flight["start_s"], flight["start_s"] + flight["duration_s"], color="0.9", lw=0,
                    zorder=0)
 
@@ -230,20 +242,20 @@ def _titled(fig, bottom_axis, run: RunLog, what: str):
     return fig
 
 
-def _plot_configuration(plt, run: RunLog):
+def _plot_configuration(plt, run: RunLog, flights: list[dict]):
     trace, names = run.trace, run.header["state_names"]
     nq, K = len(names) // 2, trace.n_contacts
     fig, axes = plt.subplots(nq + (K > 0), 1, sharex=True, figsize=(8, 1.8 * (nq + 1)), squeeze=False)
     axes = axes[:, 0]
     for k in range(nq):
         ax = axes[k]
-        _shade_flight(ax, run)
+        _shade_flight(ax, flights)
         ax.plot(trace.t, trace.x[:, k], label=names[k])
         ax.plot(trace.t, trace.x_ref[:, k], "--", color="0.4", label="reference")
         ax.set_ylabel(names[k])
     if K:
         ax = axes[nq]
-        _shade_flight(ax, run)
+        _shade_flight(ax, flights)
         for k, name in enumerate(run.header["contact_names"]):
             ax.plot(trace.t, trace.contact_height[:, k], label=f"{name} height")
         ax.axhline(0.0, color="0.3", lw=0.8)
@@ -253,14 +265,14 @@ def _plot_configuration(plt, run: RunLog):
     return _titled(fig, axes[-1], run, "configuration (flight phases shaded)")
 
 
-def _plot_gait(plt, run: RunLog):
+def _plot_gait(plt, run: RunLog, flights: list[dict]):
     """Stance per contact over time (a bar where the contact is on the ground), as gait papers draw it."""
-    from controller.summary import FLIGHT_CLEARANCE_M, _runs
+    from controller.summary import FLIGHT_CLEARANCE_M, true_runs
     trace, names = run.trace, run.header["contact_names"]
     fig, ax = plt.subplots(figsize=(8, 1.4 + 0.4 * len(names)))
     for k, name in enumerate(names):
         stance = trace.contact_height[:, k] <= FLIGHT_CLEARANCE_M
-        bars = [(trace.t[a], (b - a) * trace.plant_dt) for a, b in _runs(stance)]
+        bars = [(trace.t[a], (b - a) * trace.plant_dt) for a, b in true_runs(stance)]
         ax.broken_barh(bars, (k - 0.35, 0.7), color="0.2")
     ax.set_yticks(range(len(names)), names)
     ax.set_ylim(-0.6, len(names) - 0.4)
@@ -268,23 +280,23 @@ def _plot_gait(plt, run: RunLog):
     return _titled(fig, ax, run, "gait (stance per contact)")
 
 
-def _plot_controls(plt, run: RunLog):
+def _plot_controls(plt, run: RunLog, flights: list[dict]):
     trace, names = run.trace, run.header["control_names"]
     fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(8, 2.2 * len(names)),
                              squeeze=False)
     for k, ax in enumerate(axes[:, 0]):
-        _shade_flight(ax, run)
+        _shade_flight(ax, flights)
         ax.plot(trace.t, trace.u[:, k], lw=0.8)
         ax.set_ylabel(names[k])
     return _titled(fig, axes[-1, 0], run, "applied controls")
 
 
-def _plot_impulse(plt, run: RunLog):
+def _plot_impulse(plt, run: RunLog, flights: list[dict]):
     trace, names = run.trace, run.header["contact_names"]
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
     for j, label in enumerate(("normal", "tangential")):
         ax = axes[j]
-        _shade_flight(ax, run)
+        _shade_flight(ax, flights)
         # The plant's ground impulse over one plant step, and the planner's first
         # predicted impulse (over one planner step) at each MPC update.
         for k, name in enumerate(names):
@@ -297,7 +309,7 @@ def _plot_impulse(plt, run: RunLog):
     return _titled(fig, axes[-1], run, "ground impulse")
 
 
-def _plot_solve_time(plt, run: RunLog):
+def _plot_solve_time(plt, run: RunLog, flights: list[dict]):
     trace = run.trace
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 4.5))
     axes[0].plot(trace.mpc_t, trace.solve_ms, lw=0.8)

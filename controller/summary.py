@@ -30,7 +30,7 @@ LAST_WINDOW_S = 2.0           # the mean x velocity is taken over the run's last
 _EPS_S = 1e-9                 # k * dt compared with a threshold in seconds
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Maximal runs of True as half-open index ranges [start, stop)."""
     padded = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
     edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
@@ -39,7 +39,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def _long_runs(mask: np.ndarray, dt: float) -> list[tuple[int, int]]:
     """The runs of True that last at least MIN_FLIGHT_S."""
-    return [(a, b) for a, b in _runs(mask) if (b - a) * dt >= MIN_FLIGHT_S - _EPS_S]
+    return [(a, b) for a, b in true_runs(mask) if (b - a) * dt >= MIN_FLIGHT_S - _EPS_S]
 
 
 def base_height(trace: Trace, robot: Robot) -> np.ndarray:
@@ -47,16 +47,17 @@ def base_height(trace: Trace, robot: Robot) -> np.ndarray:
     return robot.points_along(trace.x[:, :robot.nq])[robot.base_point][:, 1]
 
 
-def flights(trace: Trace, robot: Robot) -> list[dict]:
+def flights(trace: Trace, robot: Robot, height: np.ndarray | None = None) -> list[dict]:
     """Each flight: a maximal run of plant steps with every contact above 1 cm, lasting >= 0.02 s.
 
     start_s: when the last contact is first seen above 1 cm; apex_m: the highest
-    base height among the states bracketing the flight's steps.
+    base height among the states bracketing the flight's steps. `height`: the
+    base height [T] (m) if the caller has it already (default: base_height).
     """
     if trace.n_contacts == 0 or trace.n_plant == 0:
         return []
     dt, n = trace.plant_dt, trace.n_plant
-    height = base_height(trace, robot)
+    height = base_height(trace, robot) if height is None else height
     airborne = np.all(trace.contact_height > FLIGHT_CLEARANCE_M, axis=1)
     return [{"start_s": float(trace.t[a] + dt), "duration_s": float((b - a) * dt),
              "apex_m": float(np.max(height[a:min(b + 1, n)]))} for a, b in _long_runs(airborne, dt)]
@@ -96,7 +97,7 @@ def goal_reached(trace: Trace, robot: Robot, goal: Goal) -> tuple[float | None, 
         error = _wrapped(error) if robot.joints[k].angle else np.abs(error)
         inside &= error < tolerance
     at, held = None, 0.0
-    for a, b in _runs(inside):
+    for a, b in true_runs(inside):
         duration = (b - a) * dt
         held = max(held, duration)
         if at is None and (duration >= goal.hold_s - _EPS_S or b == n):
@@ -148,7 +149,7 @@ def _mean_x_velocity(t: np.ndarray, x: np.ndarray, window_s: float) -> float | N
 
 def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray,
                  pitch: np.ndarray | None) -> dict:
-    found = flights(trace, robot)
+    found = flights(trace, robot, height)
     flight_time = float(sum(f["duration_s"] for f in found))
     penetration = float(max(0.0, -np.min(trace.contact_height))) if trace.n_plant else None
     fell = None

@@ -18,8 +18,9 @@ from controller.scenario import load_scenario, scenario_from_dict, scenario_to_d
 from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
 REPO = Path(__file__).resolve().parent.parent
-SCENARIOS = {"hopper": "hop_in_place", "cartpole": "cartpole_swingup"}
-SHAPES = {"hopper": (8, 2, 50, 0.001, 0.005, 1), "cartpole": (4, 1, 100, 0.001, 0.01, 0)}
+SCENARIOS = {"hopper": "hop_in_place", "cartpole": "cartpole_swingup", "quadruped": "quadruped_stand"}
+SHAPES = {"hopper": (8, 2, 50, 0.001, 0.005, 1), "cartpole": (4, 1, 100, 0.001, 0.01, 0),
+          "quadruped": (14, 4, 40, 0.001, 0.01, 2)}
 
 
 def fill(trace: Trace, n_plant: int, seed: int = 0, hard_values: bool = True) -> Trace:
@@ -104,6 +105,18 @@ def test_round_trip_is_bit_exact(tmp_path, robot):
     assert run.complete and not run.interrupted and run.summary is None
 
 
+def test_git_commit_only_from_the_top_of_a_checkout(tmp_path):
+    """An installed ciddp inside a user's own git project records no commit, not the project's."""
+    project = tmp_path / "project"
+    (project / "site-packages").mkdir(parents=True)
+    git = ["git", "-C", str(project), "-c", "user.name=u", "-c", "user.email=u@example.org"]
+    subprocess.run(git + ["init", "-q"], check=True)
+    subprocess.run(git + ["commit", "-q", "--allow-empty", "-m", "the user's commit"], check=True)
+    commit = subprocess.run(git + ["rev-parse", "HEAD"], check=True, capture_output=True, text=True).stdout.strip()
+    assert log.GitDescribe(project).result() == commit          # the top of the checkout: its commit
+    assert log.GitDescribe(project / "site-packages").result() is None  # a folder inside it: none
+
+
 def test_summary_and_interrupted_flag_are_kept(tmp_path):
     trace = fill(new_trace("hopper"), 200)
     trace.interrupted = True  # what the run does on Ctrl-C, before close()
@@ -149,11 +162,13 @@ def test_update_sends_only_every_flush_interval_of_simulated_time(tmp_path):
         live.append_plant(*(getattr(trace, f)[i] for f in PLANT_FIELDS))
     assert sent_at == pytest.approx([FLUSH_EVERY_S, 2 * FLUSH_EVERY_S])
     # Not closed: the file holds what the first send sent for sure (the second waited for it to be on
-    # disk), what the second sent most likely, nothing after it.
+    # disk), what the second sent most likely, nothing after it. The second send's raw/plant and
+    # raw/mpc are separate chunks, still being written: either may be on disk without the other.
     run = read_run(path)
     per_send = int(round(FLUSH_EVERY_S / 0.001))
     assert run.trace.n_plant in (per_send, 2 * per_send)
-    assert_same_trace(trace, run.trace, n_plant=run.trace.n_plant, n_mpc=run.trace.n_plant // 5 + 1)
+    assert run.trace.n_mpc in (per_send // 5 + 1, 2 * per_send // 5 + 1)
+    assert_same_trace(trace, run.trace, n_plant=run.trace.n_plant, n_mpc=run.trace.n_mpc)
     assert not run.complete and run.interrupted
 
 
@@ -164,18 +179,16 @@ sys.path.insert(0, {tests!r})
 from test_log import fill, new_trace
 from controller.log import RunLogger
 from controller.scenario import load_scenario
+from controller.trace import MPC_FIELDS, PLANT_FIELDS
 full = fill(new_trace("hopper"), 2500, seed=7)
 live = new_trace("hopper")
 logger = RunLogger({path!r})
 logger.start(live, load_scenario("hop_in_place"))
 for i in range(full.n_plant):
     if i % 5 == 0:
-        live.append_mpc(*(getattr(full, f)[i // 5] for f in
-                          ("mpc_t", "cost", "iterations", "alpha", "regularization", "solve_ms",
-                           "failed", "wall_s", "X_plan", "U_plan", "impulse_plan")))
+        live.append_mpc(*(getattr(full, f)[i // 5] for f in MPC_FIELDS))
         logger.update(live, float(full.t[i]))
-    live.append_plant(*(getattr(full, f)[i] for f in
-                        ("t", "x", "u", "force", "contact_height", "x_ref")))
+    live.append_plant(*(getattr(full, f)[i] for f in PLANT_FIELDS))
 # Flushes at t = 1.0 and 2.0 s (FLUSH_EVERY_S): the second waited until the first was on disk, then
 # started writing without waiting; rows after it were never sent. Die without any cleanup.
 os.kill(os.getpid(), signal.SIGKILL)
@@ -410,11 +423,13 @@ def test_sends_per_flush_do_not_grow_with_the_robot(tmp_path, monkeypatch):
         sent.append(entity)
         return real(self, entity, *args, **kwargs)
     monkeypatch.setattr(rr.RecordingStream, "send_columns", counting)
-    trace = fill(new_trace("hopper"), 2000, hard_values=False)
-    log_run(tmp_path / "run.rrd", trace, load_scenario("hop_in_place"))
-    flushes = round(2.0 / FLUSH_EVERY_S) + 1   # the updates' flushes and close()
-    per_entity = collections.Counter(sent)
-    assert len(per_entity) <= 25 and max(per_entity.values()) <= flushes, per_entity
+    flushes = round(2.0 / FLUSH_EVERY_S)   # 2 s of steps: an update's flush every FLUSH_EVERY_S before the end, close()
+    for robot in ("hopper", "quadruped"):      # 4 joints and 1 contact; 7 joints and 2 contacts
+        sent.clear()
+        trace = fill(new_trace(robot), 2000, hard_values=False)
+        log_run(tmp_path / f"{robot}.rrd", trace, load_scenario(SCENARIOS[robot]))
+        per_entity = collections.Counter(sent)
+        assert len(per_entity) <= 25 and set(per_entity.values()) == {flushes}, (robot, per_entity)
 
 
 @pytest.mark.parametrize("header, words", [
