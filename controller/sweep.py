@@ -71,6 +71,7 @@ import numpy as np
 
 from controller.conditions import Condition, ConditionError, judge
 from controller.scenario import REPO_ROOT, RUNS_DIR, ScenarioError, load_scenario, scenario_to_dict
+from planner.compiled import cpu_identity
 
 KEEP_LOGS = ("none", "failures", "all")
 RANDOM_KINDS = ("uniform", "log_uniform", "integers", "choice")
@@ -1185,18 +1186,6 @@ def available_cores() -> int:
     return os.cpu_count() or 1
 
 
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-    return platform.processor() or platform.machine()
-
-
 def _cpu_seconds() -> float:
     """CPU time of this process and of its finished, waited-for children (the pool's workers)."""
     import resource
@@ -1233,7 +1222,8 @@ def bench_throughput(runs: int = 100, workers: int = 2, single: int = 5, scenari
         rows = RunTable(result.directory / TABLE_NAME).rows()
     one, one_cpu = statistics.median(alone_wall), statistics.median(alone_cpu)
     ideal = runs * one / workers
-    return {"cpu": _cpu_name(), "cores": os.cpu_count(), "scenario": scenario, "runs": runs, "workers": workers,
+    return {"cpu": cpu_identity().split(" | ")[0], "cores": os.cpu_count(), "scenario": scenario, "runs": runs,
+            "workers": workers,
             "one_run_alone_s": {"median": one, "min": min(alone_wall), "max": max(alone_wall), "n": single},
             "sweep_wall_s": result.wall_s, "ideal_s": ideal, "ratio": result.wall_s / ideal, "bar": 1.3,
             "one_run_alone_cpu_s": one_cpu, "sweep_cpu_s": sweep_cpu, "cpu_ratio": sweep_cpu / (runs * one_cpu),
