@@ -220,8 +220,8 @@ def cmd_robots(args) -> int:
 
 
 def _shown(path: str) -> str:
-    from controller.scenario import _display
-    return _display(Path(path))
+    from controller.scenario import display_path
+    return display_path(Path(path))
 
 
 def cmd_check_robot(args) -> int:

@@ -119,7 +119,8 @@ def _schema_key(key: str) -> str:
     return re.sub(r"\[\d+\]", "", key)
 
 
-def _toml_type(value: Any) -> str:
+def toml_type(value: Any) -> str:
+    """A value's type as an error message says it: "an integer", "a string 'abc'", "a table"."""
     if value is None:  # only from a dict (JSON null); TOML has no null
         return "null"
     if isinstance(value, bool):
@@ -160,10 +161,10 @@ def _check_rule(value, key: str, field_: dataclasses.Field | None) -> None:
 
 def _to_number(value, key: str, kind: type, field_) -> float | int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise _Invalid(key, f"expected {'an integer' if kind is int else 'a number'}, got {_toml_type(value)}")
+        raise _Invalid(key, f"expected {'an integer' if kind is int else 'a number'}, got {toml_type(value)}")
     if kind is int:
         if not isinstance(value, int):
-            raise _Invalid(key, f"expected an integer, got {_toml_type(value)} {value!r}")
+            raise _Invalid(key, f"expected an integer, got {toml_type(value)} {value!r}")
         number = int(value)
     else:
         number = float(value)
@@ -175,7 +176,7 @@ def _to_number(value, key: str, kind: type, field_) -> float | int:
 
 def _to_string(value, key: str, field_) -> str:
     if not isinstance(value, str):
-        raise _Invalid(key, f"expected a string, got {_toml_type(value)}")
+        raise _Invalid(key, f"expected a string, got {toml_type(value)}")
     _check_rule(value, key, field_)
     return value
 
@@ -187,7 +188,7 @@ def _to_tuple(value, key: str, args: tuple, ctx: _Context, field_) -> tuple:
         element, n = args[0], len(args)
     noun = "numbers" if element in (int, float) else "entries"
     if not isinstance(value, (list, tuple)):
-        raise _Invalid(key, f"expected an array of {n or 'any number of'} {noun}, got {_toml_type(value)}")
+        raise _Invalid(key, f"expected an array of {n or 'any number of'} {noun}, got {toml_type(value)}")
     if n is not None and len(value) != n:
         raise _Invalid(key, f"expected {n} {noun}, got {len(value)}")
     # An element's rule is its list's rule ("cost.state[2]" uses the field cost.state).
@@ -212,7 +213,7 @@ def _convert(value, hint, key: str, ctx: _Context, field_=None):
         return _to_string(value, key, field_)
     if hint is bool:
         if not isinstance(value, bool):
-            raise _Invalid(key, f"expected true or false, got {_toml_type(value)}")
+            raise _Invalid(key, f"expected true or false, got {toml_type(value)}")
         return value
     raise TypeError(f"scenario schema: no conversion for {hint!r} at {key}")  # a program bug
 
@@ -220,7 +221,7 @@ def _convert(value, hint, key: str, ctx: _Context, field_=None):
 def _build(cls, raw, key: str, ctx: _Context):
     """An instance of the settings dataclass `cls` from the table `raw` at `key`."""
     if not isinstance(raw, dict):
-        raise _Invalid(key, f"expected a table, got {_toml_type(raw)}")
+        raise _Invalid(key, f"expected a table, got {toml_type(raw)}")
     prefix = f"{key}." if key else ""
     hints = typing.get_type_hints(cls)
     fields = [f for f in dataclasses.fields(cls) if f.init and f.name not in NOT_KEYS]
@@ -375,7 +376,7 @@ def _scenario_from_raw(raw: dict, source: str, overridden: dict[str, str] | None
 def scenario_from_dict(d: dict, source: str = "<log>") -> Scenario:
     """The scenario a :func:`scenario_to_dict` dict (e.g. from a log) describes, with the same checks."""
     if not isinstance(d, dict):
-        raise ScenarioError(f"{source}: expected a table of scenario keys, got {_toml_type(d)}")
+        raise ScenarioError(f"{source}: expected a table of scenario keys, got {toml_type(d)}")
     return _scenario_from_raw(d, source)
 
 
@@ -397,7 +398,7 @@ def scenario_to_dict(s: Scenario) -> dict:
 
 
 # ----------------------------------------------------------------------------- files and overrides
-def _display(path: Path) -> str:
+def display_path(path: Path) -> str:
     """A path as the user will recognise it: relative to the cwd when inside it."""
     try:
         rel = os.path.relpath(path)
@@ -406,13 +407,14 @@ def _display(path: Path) -> str:
     return str(path) if rel.startswith("..") else rel
 
 
-def _looks_like_path(name_or_path: str) -> bool:
+def looks_like_path(name_or_path: str) -> bool:
+    """A file path rather than the name of a scenario in runs/."""
     return name_or_path.endswith(".toml") or "/" in name_or_path or os.sep in name_or_path
 
 
 def scenario_path(name_or_path: str) -> Path:
     """runs/<name>.toml for a bare name; the path itself otherwise."""
-    if _looks_like_path(name_or_path):
+    if looks_like_path(name_or_path):
         return Path(name_or_path)
     return RUNS_DIR / f"{name_or_path}.toml"
 
@@ -423,13 +425,13 @@ def _read_toml(name_or_path: str, relative_to: Path | None = None) -> tuple[dict
     Paths inside it (``robot`` as a file, ``plant.mjcf``) are made absolute,
     relative to the file, so that a scenario that extends it keeps them right."""
     path = scenario_path(name_or_path)
-    if relative_to is not None and _looks_like_path(name_or_path) and not path.is_absolute():
+    if relative_to is not None and looks_like_path(name_or_path) and not path.is_absolute():
         path = relative_to / path
-    source = name_or_path if _looks_like_path(name_or_path) else _display(path)
+    source = name_or_path if looks_like_path(name_or_path) else display_path(path)
     if path.is_dir():
         raise ScenarioError(f"{source}: is a directory, not a scenario file")
     if not path.is_file():
-        if _looks_like_path(name_or_path):
+        if looks_like_path(name_or_path):
             raise ScenarioError(f"{source}: no such file")
         known = ", ".join(name for name, _ in list_scenarios()) or "none"
         raise ScenarioError(f"no scenario named {name_or_path!r} ({source} not found; known: {known})")
@@ -480,7 +482,7 @@ def _read_extended(name_or_path: str, relative_to: Path | None = None,
     if parent is None:
         return raw, source
     if not isinstance(parent, str) or not parent:
-        raise ScenarioError(f"{source}: extends: expected a scenario name or path, got {_toml_type(parent)}")
+        raise ScenarioError(f"{source}: extends: expected a scenario name or path, got {toml_type(parent)}")
     try:
         base, _ = _read_extended(parent, path.parent, chain + (path,))
     except ScenarioError as e:
@@ -517,7 +519,7 @@ def apply_override(raw: dict, key: str, value: Any, source: str) -> None:
     for part in parts[:-1]:
         table = table.setdefault(part, {})
         if not isinstance(table, dict):
-            raise ScenarioError(f"{source}: {part}: expected a table, got {_toml_type(table)} (from --set)")
+            raise ScenarioError(f"{source}: {part}: expected a table, got {toml_type(table)} (from --set)")
     table[parts[-1]] = value
 
 

@@ -70,7 +70,8 @@ from typing import Any, Callable, Iterable, Iterator, TextIO
 import numpy as np
 
 from controller.conditions import Condition, ConditionError, judge
-from controller.scenario import REPO_ROOT, RUNS_DIR, ScenarioError, load_scenario, scenario_to_dict
+from controller.scenario import (REPO_ROOT, RUNS_DIR, ScenarioError, display_path, load_scenario, looks_like_path,
+                                 scenario_to_dict, toml_type)
 from planner.compiled import cpu_identity
 
 KEEP_LOGS = ("none", "failures", "all")
@@ -165,11 +166,6 @@ class Sweep:
     time_limit_s: float
 
 
-def _toml_type(value) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a float", str: "a string", list: "an array",
-            dict: "a table"}.get(type(value), type(value).__name__)
-
-
 class _Reader:
     """Checks of one sweep file's values; every problem names the file and the key."""
 
@@ -181,7 +177,7 @@ class _Reader:
 
     def table(self, value, key: str, known: tuple[str, ...]) -> dict:
         if not isinstance(value, dict):
-            raise self.error(key, f"expected a table, got {_toml_type(value)}")
+            raise self.error(key, f"expected a table, got {toml_type(value)}")
         for name in value:
             if name not in known:
                 prefix = f"{key}." if key else ""
@@ -190,21 +186,23 @@ class _Reader:
 
     def string(self, value, key: str, choices: tuple[str, ...] = ()) -> str:
         if not isinstance(value, str):
-            raise self.error(key, f"expected a string, got {_toml_type(value)}")
+            raise self.error(key, f"expected a string, got {toml_type(value)}")
         if choices and value not in choices:
             raise self.error(key, f"expected one of {', '.join(map(repr, choices))}, got {value!r}")
         return value
 
     def integer(self, value, key: str, minimum: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(key, f"expected an integer, got {_toml_type(value)}")
+            raise self.error(key, f"expected an integer, got {toml_type(value)}")
         if value < minimum:
             raise self.error(key, f"must be >= {minimum}, got {value}")
         return value
 
     def number(self, value, key: str) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.error(key, f"expected a finite number, got {_toml_type(value)} {value!r}")
+            # toml_type shows a string's text; other values are shown after their type
+            shown = toml_type(value) if isinstance(value, str) else f"{toml_type(value)} {value!r}"
+            raise self.error(key, f"expected a finite number, got {shown}")
         return float(value)
 
     def scenario_key(self, value, key: str) -> str:
@@ -274,10 +272,9 @@ class _Reader:
 def _base_reference(value: str, sweep_path: Path, reader: _Reader) -> str:
     """The base scenario as `ciddp run` takes it from the current directory: a name, or a path."""
     text = reader.string(value, "scenario")
-    if not (text.endswith(".toml") or "/" in text or os.sep in text):
+    if not looks_like_path(text):
         return text
-    path = Path(text) if Path(text).is_absolute() else sweep_path.parent / text
-    return os.path.relpath(path) if not os.path.relpath(path).startswith("..") else str(path.resolve())
+    return display_path((sweep_path.parent / text).resolve())
 
 
 def read_sweep(path: str | os.PathLike, *, seeds: int | None = None) -> Sweep:
@@ -323,7 +320,7 @@ def read_sweep(path: str | os.PathLike, *, seeds: int | None = None) -> Sweep:
             raise reader.error(f"success[{i}]", f"{c!r}: {e}") from None
     fixed = raw.get("set", {})
     if not isinstance(fixed, dict):
-        raise reader.error("set", f"expected a table of scenario keys, got {_toml_type(fixed)}")
+        raise reader.error("set", f"expected a table of scenario keys, got {toml_type(fixed)}")
     if "seed" in fixed:
         raise reader.error("set.seed", "the seed is not set here: use seeds = N or a list")
     return Sweep(
