@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import csv
 import dataclasses
 import hashlib
 import itertools
@@ -932,18 +933,12 @@ class RunTable:
         self.columns: list[str] = []
         if path.exists():
             with open(path, newline="") as f:
-                import csv
                 self.columns = next(csv.reader(f), [])
 
     def rows(self) -> list[dict]:
-        import csv
-        if not self.path.exists():
-            return []
-        with open(self.path, newline="") as f:
-            return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        return [{k: parse_cell(v) for k, v in row.items()} for row in self._raw_rows()]
 
     def append(self, row: dict) -> None:
-        import csv
         cells = {k: format_cell(v) for k, v in row.items()}
         new = [k for k in cells if k not in self.columns]
         if new:
@@ -959,7 +954,7 @@ class RunTable:
             csv.DictWriter(f, self.columns).writerow(cells)
 
     def _raw_rows(self) -> list[dict]:
-        import csv
+        """The rows as the file has them: every cell a string."""
         if not self.path.exists():
             return []
         with open(self.path, newline="") as f:
