@@ -799,15 +799,15 @@ def _warm_ray_nodes(ray, plan: Plan, runs: list[Run], stream: TextIO) -> None:
 
 
 # ============================================================================= no compile storm
-def _compile_seconds(experiment) -> float | None:
+def _compile_seconds(experiment) -> float:
     """Seconds this build spent compiling C (0 when the library came from the cache)."""
-    info = getattr(getattr(experiment, "ddp", None), "compile_info", None)
-    return None if info is None else float(info.get("seconds", 0.0))
+    return float(experiment.ddp.compile_info["seconds"])
 
 
 def _library(experiment) -> str | None:
-    info = getattr(getattr(experiment, "ddp", None), "compile_info", None) or {}
-    return info.get("path") if info.get("compiled") else None
+    """The compiled planner's library, None when the planner runs interpreted."""
+    info = experiment.ddp.compile_info
+    return info["path"] if info["compiled"] else None
 
 
 def warm_compiled_cache(plan: Plan, runs: list[Run]) -> dict:
