@@ -25,8 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from controller.sweep import (META_NAME, TABLE_NAME, SweepError, format_cell, read_meta, rerun_command,
-                              RunTable)
+from controller.sweep import TABLE_NAME, RunTable, SweepError, format_cell, read_meta, rerun_command
 
 Z_95 = 1.959963984540054          # the standard normal's 97.5 % quantile
 BINS = 5
@@ -308,7 +307,7 @@ def write_plots(report: dict, directory: Path) -> list[Path]:
         written.append(out)
 
     for axis in report["axes"]:
-        g = [x for x in axis["groups"]]
+        g = axis["groups"]
         fig, ax = plt.subplots(figsize=(max(5, 0.6 * len(g) + 2), 3.5))
         x = np.arange(len(g))
         rate = np.array([np.nan if v["rate"] is None else v["rate"] for v in g])
@@ -344,11 +343,9 @@ def write_plots(report: dict, directory: Path) -> list[Path]:
 def report_main(directory: Path, *, plots: str | None = None, as_json: bool = False, heatmap: str | None = None,
                 extra: dict | None = None) -> int:
     """Print the report of the sweep in `directory` (Markdown, or JSON), and write its plots."""
-    if not (directory / META_NAME).exists():
-        raise SweepError(f"{directory}: not a sweep directory (no {META_NAME})")
-    if plots is not None:
-        check_plots_directory(Path(plots))
     report = build_report(directory, heatmap)
+    if plots is not None:   # before anything is printed
+        check_plots_directory(Path(plots))
     if extra:
         report.update(extra)
     if as_json:
