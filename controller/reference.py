@@ -53,8 +53,8 @@ class Reference:
         # Row 0 is the reference before the first waypoint; row i + 1 from waypoint i on.
         self.waypoint_targets = np.vstack([self.target] + [np.asarray(w.target, float) for w in settings.waypoints])
 
-    def at(self, t: float, static: bool = False) -> np.ndarray:
-        """x_ref at time t. static: the desired velocity taken as zero (start-up step 1)."""
+    def at(self, t: float) -> np.ndarray:
+        """x_ref at time t, shape (nx,)."""
         s = self.settings
         if s.kind == "step" and self.initial is not None and t < s.step_time:
             return self.initial.copy()
@@ -63,8 +63,7 @@ class Reference:
         if s.kind == "velocity":
             x = self.target.copy()
             x[:self.nq] += self.velocity * t
-            if not static:
-                x[self.nq:] = self.velocity
+            x[self.nq:] = self.velocity
             return x
         return self.target.copy()
 
