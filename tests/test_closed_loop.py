@@ -11,6 +11,7 @@ import pytest
 from controller.experiment import run_experiment
 from controller.scenario import load_scenario
 from controller.summary import summarize
+from controller.sweep import reproducible
 
 pytestmark = pytest.mark.slow
 
@@ -96,8 +97,7 @@ def test_same_seed_same_run_bit_for_bit(hop_in_place):
 def test_same_seed_same_summary():
     a = run("hop_in_place", duration=0.6)[2]
     b = run("hop_in_place", duration=0.6)[2]
-    wall_clock = {"solve_ms", "real_time_factor"}
-    assert {k: v for k, v in a.items() if k not in wall_clock} == {k: v for k, v in b.items() if k not in wall_clock}
+    assert reproducible(a) == reproducible(b)
 
 
 @pytest.mark.parametrize("perturbation", [

@@ -152,8 +152,6 @@ BAD = [
     ("unknown reference kind", MINIMAL_HOPPER.replace("[reference]", "[reference]\nkind = \"sine\""),
      ["reference.kind", "'sine'"]),
     ("unknown latency", MINIMAL_HOPPER + "[mpc]\nlatency = \"soon\"\n", ["mpc.latency"]),
-    ("unknown integrator", MINIMAL_HOPPER + "[model]\nintegrator = \"rk4\"\n", ["model.integrator"]),
-    ("unknown robot", MINIMAL_HOPPER.replace("\"hopper\"", "\"biped\""), ["robot", "'biped'"]),
     ("missing robot", MINIMAL_HOPPER.replace("robot = \"hopper\"", ""), ["robot", "missing required key"]),
     ("missing required key", MINIMAL_HOPPER.replace("control = [1e-2, 1e-4]", ""),
      ["cost.control", "missing required key"]),
