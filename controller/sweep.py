@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import csv
 import dataclasses
 import hashlib
 import itertools
@@ -70,7 +71,9 @@ from typing import Any, Callable, Iterable, Iterator, TextIO
 import numpy as np
 
 from controller.conditions import Condition, ConditionError, judge
-from controller.scenario import REPO_ROOT, RUNS_DIR, ScenarioError, load_scenario, scenario_to_dict
+from controller.scenario import (REPO_ROOT, RUNS_DIR, ScenarioError, display_path, load_scenario, looks_like_path,
+                                 scenario_to_dict, toml_type)
+from planner.compiled import cpu_identity
 
 KEEP_LOGS = ("none", "failures", "all")
 RANDOM_KINDS = ("uniform", "log_uniform", "integers", "choice")
@@ -164,11 +167,6 @@ class Sweep:
     time_limit_s: float
 
 
-def _toml_type(value) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a float", str: "a string", list: "an array",
-            dict: "a table"}.get(type(value), type(value).__name__)
-
-
 class _Reader:
     """Checks of one sweep file's values; every problem names the file and the key."""
 
@@ -180,7 +178,7 @@ class _Reader:
 
     def table(self, value, key: str, known: tuple[str, ...]) -> dict:
         if not isinstance(value, dict):
-            raise self.error(key, f"expected a table, got {_toml_type(value)}")
+            raise self.error(key, f"expected a table, got {toml_type(value)}")
         for name in value:
             if name not in known:
                 prefix = f"{key}." if key else ""
@@ -189,21 +187,23 @@ class _Reader:
 
     def string(self, value, key: str, choices: tuple[str, ...] = ()) -> str:
         if not isinstance(value, str):
-            raise self.error(key, f"expected a string, got {_toml_type(value)}")
+            raise self.error(key, f"expected a string, got {toml_type(value)}")
         if choices and value not in choices:
             raise self.error(key, f"expected one of {', '.join(map(repr, choices))}, got {value!r}")
         return value
 
     def integer(self, value, key: str, minimum: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(key, f"expected an integer, got {_toml_type(value)}")
+            raise self.error(key, f"expected an integer, got {toml_type(value)}")
         if value < minimum:
             raise self.error(key, f"must be >= {minimum}, got {value}")
         return value
 
     def number(self, value, key: str) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.error(key, f"expected a finite number, got {_toml_type(value)} {value!r}")
+            # toml_type shows a string's text; other values are shown after their type
+            shown = toml_type(value) if isinstance(value, str) else f"{toml_type(value)} {value!r}"
+            raise self.error(key, f"expected a finite number, got {shown}")
         return float(value)
 
     def scenario_key(self, value, key: str) -> str:
@@ -273,10 +273,9 @@ class _Reader:
 def _base_reference(value: str, sweep_path: Path, reader: _Reader) -> str:
     """The base scenario as `ciddp run` takes it from the current directory: a name, or a path."""
     text = reader.string(value, "scenario")
-    if not (text.endswith(".toml") or "/" in text or os.sep in text):
+    if not looks_like_path(text):
         return text
-    path = Path(text) if Path(text).is_absolute() else sweep_path.parent / text
-    return os.path.relpath(path) if not os.path.relpath(path).startswith("..") else str(path.resolve())
+    return display_path((sweep_path.parent / text).resolve())
 
 
 def read_sweep(path: str | os.PathLike, *, seeds: int | None = None) -> Sweep:
@@ -322,7 +321,7 @@ def read_sweep(path: str | os.PathLike, *, seeds: int | None = None) -> Sweep:
             raise reader.error(f"success[{i}]", f"{c!r}: {e}") from None
     fixed = raw.get("set", {})
     if not isinstance(fixed, dict):
-        raise reader.error("set", f"expected a table of scenario keys, got {_toml_type(fixed)}")
+        raise reader.error("set", f"expected a table of scenario keys, got {toml_type(fixed)}")
     if "seed" in fixed:
         raise reader.error("set.seed", "the seed is not set here: use seeds = N or a list")
     return Sweep(
@@ -800,15 +799,15 @@ def _warm_ray_nodes(ray, plan: Plan, runs: list[Run], stream: TextIO) -> None:
 
 
 # ============================================================================= no compile storm
-def _compile_seconds(experiment) -> float | None:
+def _compile_seconds(experiment) -> float:
     """Seconds this build spent compiling C (0 when the library came from the cache)."""
-    info = getattr(getattr(experiment, "ddp", None), "compile_info", None)
-    return None if info is None else float(info.get("seconds", 0.0))
+    return float(experiment.ddp.compile_info["seconds"])
 
 
 def _library(experiment) -> str | None:
-    info = getattr(getattr(experiment, "ddp", None), "compile_info", None) or {}
-    return info.get("path") if info.get("compiled") else None
+    """The compiled planner's library, None when the planner runs interpreted."""
+    info = experiment.ddp.compile_info
+    return info["path"] if info["compiled"] else None
 
 
 def warm_compiled_cache(plan: Plan, runs: list[Run]) -> dict:
@@ -934,18 +933,12 @@ class RunTable:
         self.columns: list[str] = []
         if path.exists():
             with open(path, newline="") as f:
-                import csv
                 self.columns = next(csv.reader(f), [])
 
     def rows(self) -> list[dict]:
-        import csv
-        if not self.path.exists():
-            return []
-        with open(self.path, newline="") as f:
-            return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        return [{k: parse_cell(v) for k, v in row.items()} for row in self._raw_rows()]
 
     def append(self, row: dict) -> None:
-        import csv
         cells = {k: format_cell(v) for k, v in row.items()}
         new = [k for k in cells if k not in self.columns]
         if new:
@@ -961,7 +954,7 @@ class RunTable:
             csv.DictWriter(f, self.columns).writerow(cells)
 
     def _raw_rows(self) -> list[dict]:
-        import csv
+        """The rows as the file has them: every cell a string."""
         if not self.path.exists():
             return []
         with open(self.path, newline="") as f:
@@ -1185,18 +1178,6 @@ def available_cores() -> int:
     return os.cpu_count() or 1
 
 
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-    return platform.processor() or platform.machine()
-
-
 def _cpu_seconds() -> float:
     """CPU time of this process and of its finished, waited-for children (the pool's workers)."""
     import resource
@@ -1233,7 +1214,8 @@ def bench_throughput(runs: int = 100, workers: int = 2, single: int = 5, scenari
         rows = RunTable(result.directory / TABLE_NAME).rows()
     one, one_cpu = statistics.median(alone_wall), statistics.median(alone_cpu)
     ideal = runs * one / workers
-    return {"cpu": _cpu_name(), "cores": os.cpu_count(), "scenario": scenario, "runs": runs, "workers": workers,
+    return {"cpu": cpu_identity().split(" | ")[0], "cores": os.cpu_count(), "scenario": scenario, "runs": runs,
+            "workers": workers,
             "one_run_alone_s": {"median": one, "min": min(alone_wall), "max": max(alone_wall), "n": single},
             "sweep_wall_s": result.wall_s, "ideal_s": ideal, "ratio": result.wall_s / ideal, "bar": 1.3,
             "one_run_alone_cpu_s": one_cpu, "sweep_cpu_s": sweep_cpu, "cpu_ratio": sweep_cpu / (runs * one_cpu),
