@@ -360,6 +360,20 @@ PERTURBED = dict(actuator_noise=(2.0, 10.0), latency_steps=2, mass_scale=1.15, f
                  pushes=(Push(0.05, (0.8, 0.0)), Push(0.3, (-0.5, 0.3))))
 
 
+def run_both(c_step, python_step, x0, controller, steps):
+    """Both plants from x0 under fresh controllers; asserts bit-identical runs and returns the C step's
+    contact readings."""
+    runs = []
+    for plant in (c_step, python_step):
+        plant.reset(x0)
+        runs.append(run(plant, controller(), steps))
+    (X1, U1, C1), (X2, U2, C2) = runs
+    assert np.array_equal(X1, X2) and np.array_equal(U1, U2)
+    assert np.array_equal([c.force for c in C1], [c.force for c in C2])
+    assert np.array_equal([c.height for c in C1], [c.height for c in C2])
+    return C1
+
+
 @pytest.mark.parametrize("case", ["plain", "perturbed", "flipped axes"])
 def test_the_step_in_c_is_the_python_step_bit_for_bit(case, tmp_path):
     settings = {"plain": {}, "perturbed": PERTURBED, "flipped axes": {"mjcf": str(flipped_hopper_mjcf(tmp_path))}}[case]
@@ -377,14 +391,7 @@ def test_the_step_in_c_is_the_python_step_bit_for_bit(case, tmp_path):
             return leg_controller(x, r0=0.3 + 0.08 * math.sin(j / 40.0)) + kicks[j]
         return control
 
-    runs = []
-    for plant in (c_step, python_step):
-        plant.reset(np.array([0.02, 0.45, 0.1, 0.3, 0.0, 0.0, 0.0, 0.0]))
-        runs.append(run(plant, hopping(), len(kicks)))
-    (X1, U1, C1), (X2, U2, C2) = runs
-    assert np.array_equal(X1, X2) and np.array_equal(U1, U2)
-    assert np.array_equal([c.force for c in C1], [c.force for c in C2])
-    assert np.array_equal([c.height for c in C1], [c.height for c in C2])
+    C1 = run_both(c_step, python_step, np.array([0.02, 0.45, 0.1, 0.3, 0.0, 0.0, 0.0, 0.0]), hopping, len(kicks))
     assert c_step.saturated_steps == python_step.saturated_steps > 20
     in_contact = np.array([c.force[0, 0] > 0 for c in C1])
     assert 50 < in_contact.sum() < 790  # both flight and stance were stepped
@@ -437,14 +444,7 @@ def test_the_step_in_c_is_the_python_step_for_two_contacts_too():
             return nominal + 60.0 * (standing[3:7] - x[3:7]) - 2.0 * x[10:14] + kicks[next(steps)]
         return control
 
-    runs = []
-    for plant in (c_step, python_step):
-        plant.reset(standing + np.r_[0.0, 0.08, np.zeros(12)])
-        runs.append(run(plant, posture(), len(kicks)))
-    (X1, U1, C1), (X2, U2, C2) = runs
-    assert np.array_equal(X1, X2) and np.array_equal(U1, U2)
-    assert np.array_equal([c.force for c in C1], [c.force for c in C2])
-    assert np.array_equal([c.height for c in C1], [c.height for c in C2])
+    C1 = run_both(c_step, python_step, standing + np.r_[0.0, 0.08, np.zeros(12)], posture, len(kicks))
     assert c_step.saturated_steps == python_step.saturated_steps > 0
     touching = np.array([c.force[:, 0] > 0 for c in C1])  # [steps, foot]
     assert np.all((touching.sum(axis=0) > 50) & (touching.sum(axis=0) < 590))  # each foot in flight and down
