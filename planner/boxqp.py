@@ -7,13 +7,18 @@ pushes outwards; a Newton step on the free coordinates (Cholesky of H_ff);
 a projected line search with Armijo's test. The symbolic version
 unrolls a fixed number of iterations (a converged iterate stays put) so the
 whole QP becomes straight-line C in the compiled backward pass. Unrolled,
-the line search must be short, so it tries three candidates (see solve_sx):
+the line search must be short, so it tries three candidates (see
+projected_newton_sx):
 a Newton step that holds on their bound the coordinates Newton's direction
 would leave, and two safeguards (the step to the first bound along the
 Newton ray, the exact projected steepest-descent step) that make every
 iteration descend. With them 3 iterations solve 30000 random 2-D problems
 (condition numbers up to 1e8) exactly; tests/test_boxqp.py holds 3 (the
 DDP default) and 4 against solve_by_enumeration.
+
+Boxes of at most ENUMERATED_MAX_SIZE coordinates (one or two controls) are
+solved exactly instead, by enumerating every active set: straight-line code
+about a third as long as the unrolled iterations (see enumerated_sx).
 
 solve_sx returns (x, free, pd, L): the solution, the free mask of the final
 iterate (1 = free, 0 = clamped), whether H restricted to the free set is
@@ -23,12 +28,18 @@ Cholesky factor of the masked Hessian.
 
 from __future__ import annotations
 
+import itertools
+
 import casadi as ca
 import numpy as np
 
 ARMIJO = 0.1            # sufficient-decrease fraction of the QP line search
 PD_FLOOR = 1e-12        # a pivot below this is "not positive definite"
 BOUND_TOLERANCE = 1e-10
+# Up to this size the QP is solved by enumerating its 3^n active sets: for
+# n = 2 (9 sets) about a third of the instructions of three unrolled
+# iterations; at n = 4 the 81 sets cost twice as many as the iterations.
+ENUMERATED_MAX_SIZE = 2
 
 
 def _free_mask(x, grad, lo, hi):
@@ -92,12 +103,66 @@ def _cauchy_step(H, grad, x, free, lo, hi):
     return x + ca.fmin(exact, _step_to_first_bound(x, direction, lo, hi)) * direction
 
 
-def solve_sx(H, g, lo, hi, x0, iterations: int):
-    """Symbolic box QP: (x, free, pd, L) as SX, with `iterations` unrolled Newton steps.
+def _solution_outputs(H, g, lo, hi, x):
+    """(x, free, pd, L) at the solution x: the free mask, and the masked Hessian's Cholesky factor."""
+    free = _free_mask(x, g + ca.mtimes(H, x), lo, hi)
+    L, pd = cholesky(masked_hessian(H, free))
+    return x, free, pd, L
 
-    L is the Cholesky factor of the masked free Hessian at the solution, which
-    the backward pass reuses for the feedback gains.
+
+def enumerated_sx(H, g, lo, hi):
+    """The global minimiser over the box, for small n: the best of the 3^n active sets.
+
+    Each set holds some coordinates on a bound and solves for the others
+    (H_ff x_f = -g_f - H_fc x_c by Cholesky); it is a candidate when H_ff is
+    positive definite and x_f lies inside the box. The global minimum of a
+    quadratic over a box is a candidate (it minimises over its face, where H
+    must then be positive semidefinite: the definite case is the generic
+    one), so the best candidate is exact, for an indefinite H too. The
+    vertices (nothing free) are always candidates.
     """
+    n = g.numel()
+    best_x, best_value, found = ca.SX.zeros(n), ca.SX.inf(), ca.SX(0)
+    for sides in itertools.product((0, -1, 1), repeat=n):  # free, on lo, on hi
+        free = [i for i in range(n) if sides[i] == 0]
+        x = [lo[i] if sides[i] < 0 else hi[i] if sides[i] > 0 else None for i in range(n)]
+        candidate = ca.SX(1)
+        if free:
+            fixed = [i for i in range(n) if sides[i] != 0]
+            H_ff = H[free, free]
+            rhs = -g[free] - (ca.mtimes(H[free, fixed], ca.vertcat(*[x[i] for i in fixed])) if fixed else 0)
+            L, candidate = cholesky(H_ff)
+            x_f = cholesky_solve(L, rhs)
+            for k, i in enumerate(free):
+                x[i] = x_f[k]
+                candidate = ca.logic_and(candidate, ca.logic_and(x_f[k] >= lo[i], x_f[k] <= hi[i]))
+        x = ca.vertcat(*x)
+        value = 0.5 * ca.dot(x, ca.mtimes(H, x)) + ca.dot(g, x)
+        better = ca.logic_and(candidate, ca.logic_or(1 - found, value < best_value))
+        best_x = ca.if_else(better, x, best_x)
+        best_value = ca.if_else(better, value, best_value)
+        found = ca.logic_or(found, candidate)
+    return best_x
+
+
+def solve_sx(H, g, lo, hi, x0, iterations: int, *, enumerated_max_size: int = ENUMERATED_MAX_SIZE):
+    """Symbolic box QP: (x, free, pd, L) as SX.
+
+    H (n x n, symmetric), g, lo, hi, x0 (n): x0 is the warm start of
+    `iterations` unrolled projected-Newton steps; for n <= enumerated_max_size
+    the exact enumeration is used instead (x0 and iterations then do not
+    matter). L is the Cholesky factor of the masked free Hessian at the
+    solution, which the backward pass reuses for the feedback gains.
+    """
+    if g.numel() <= enumerated_max_size:
+        x = enumerated_sx(H, g, lo, hi)
+    else:
+        x = projected_newton_sx(H, g, lo, hi, x0, iterations)
+    return _solution_outputs(H, g, lo, hi, x)
+
+
+def projected_newton_sx(H, g, lo, hi, x0, iterations: int):
+    """The solution x (n,) after `iterations` unrolled projected-Newton steps from x0."""
     def value(z):
         return 0.5 * ca.dot(z, ca.mtimes(H, z)) + ca.dot(g, z)
 
@@ -148,16 +213,11 @@ def solve_sx(H, g, lo, hi, x0, iterations: int):
             chosen = ca.if_else(ok, trial, chosen)
             found = ca.logic_or(found, ok)
         x = chosen
-    grad = g + ca.mtimes(H, x)
-    free = _free_mask(x, grad, lo, hi)
-    L, pd = cholesky(masked_hessian(H, free))
-    return x, free, pd, L
+    return x
 
 
 def solve_by_enumeration(H, g, lo, hi):
     """Exact reference: the best KKT point over all 3^n active sets (small n only)."""
-    import itertools
-
     H, g, lo, hi = (np.asarray(a, float) for a in (H, g, lo, hi))
     n, best = len(g), None
     for sides in itertools.product((0, -1, 1), repeat=n):  # free, at lo, at hi

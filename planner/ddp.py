@@ -9,7 +9,7 @@ arguments are bound by name, see compiled.FastCall):
    diag l_xx, diag l_uu;
 2. ``backward``, N steps unrolled: the Q terms of Kim et al.'s eqs. (20)-(24)
    (Gauss-Newton, no dynamics Hessians; (23) corrected to Q_ux = l_ux + Fu^T V_xx' Fx),
-   Tassa's regularisation V_xx' + mu I, the projected-Newton box QP on the
+   Tassa's regularisation V_xx' + mu I, the box QP on the
    regularised Q_uu with the clamped rows of K zeroed, the value function
    (see ``value_gradient`` in DDPSettings) and the predicted-reduction terms;
 3. ``line_search``: rollouts of the policy u = ubar + alpha d + K (x - xbar)
@@ -99,8 +99,9 @@ class DDPSettings:
     reg_min: float = setting(1e-6, ">= 0")          # Tassa's schedule: mu below this is set to 0
     reg_max: float = setting(1e10, "> 0")           # give up above this
     reg_factor: float = setting(1.6, "> 1")         # Tassa's dmu step
-    boxqp_iterations: int = setting(3, "in [1, 20]")  # projected-Newton iterations of the box QP (unrolled;
-                                                    # 3 solve random 2-D QPs exactly, see tests/test_boxqp.py)
+    boxqp_iterations: int = setting(3, "in [1, 20]")  # projected-Newton iterations of the box QP for more
+                                                    # than two controls (unrolled; fewer are solved exactly
+                                                    # by enumeration, see planner/boxqp.py)
     # The value gradient V_x the backward pass hands to the previous step:
     # "model": Q_x + K^T Q_uu d + K^T Q_u + Q_ux^T d (Tassa et al.), the
     #   gradient of the quadratic model's value under the new policy: the

@@ -1,4 +1,5 @@
-"""The unrolled projected-Newton box QP against the enumeration reference."""
+"""Both symbolic box QPs (the unrolled projected Newton, the enumeration of active sets)
+against the numpy enumeration reference."""
 
 from __future__ import annotations
 
@@ -12,18 +13,37 @@ from planner.ddp import DDPSettings
 ITERATIONS = DDPSettings().boxqp_iterations
 
 
-def qp_function(n: int, iterations: int = ITERATIONS) -> ca.Function:
+METHODS = ("projected", "enumerated")
+
+
+def qp_function(n: int, method: str, iterations: int = ITERATIONS) -> ca.Function:
     H, g = ca.SX.sym("H", n, n), ca.SX.sym("g", n)
     lo, hi, x0 = ca.SX.sym("lo", n), ca.SX.sym("hi", n), ca.SX.sym("x0", n)
-    x, free, pd, L = boxqp.solve_sx(H, g, lo, hi, x0, iterations)
+    largest_enumerated = n if method == "enumerated" else 0
+    x, free, pd, L = boxqp.solve_sx(H, g, lo, hi, x0, iterations, enumerated_max_size=largest_enumerated)
     B = ca.SX.sym("B", n, 3)
     K = -boxqp.cholesky_solve(L, ca.diag(free) @ B)  # the DDP's feedback gains
     return ca.Function("qp", [H, g, lo, hi, x0, B], [x, free, pd, K])
 
 
+@pytest.fixture(scope="module", params=METHODS)
+def qp2(request):
+    return qp_function(2, request.param)
+
+
 @pytest.fixture(scope="module")
-def qp2():
-    return qp_function(2)
+def projected2():
+    return qp_function(2, "projected")
+
+
+def test_the_solver_uses_the_enumeration_for_small_boxes():
+    """solve_sx's default: enumeration up to ENUMERATED_MAX_SIZE (the warm start is then
+    unused), projected Newton above it (the warm start is an input of the expression)."""
+    for n in (1, 2, 3, 4):
+        H, g = ca.SX.sym("H", n, n), ca.SX.sym("g", n)
+        lo, hi, x0 = ca.SX.sym("lo", n), ca.SX.sym("hi", n), ca.SX.sym("x0", n)
+        x = boxqp.solve_sx(H, g, lo, hi, x0, ITERATIONS)[0]
+        assert ca.depends_on(x, x0) == (n > boxqp.ENUMERATED_MAX_SIZE)
 
 
 def objective(H, g, x):
@@ -65,12 +85,14 @@ def solve_many(f, problems):
     return x.T, free.T, pd.ravel()
 
 
-@pytest.mark.parametrize("iterations", [ITERATIONS, ITERATIONS + 1])
-def test_2d_matches_enumeration_on_thousands_of_problems(qp2, iterations):
-    """The DDP's default number of unrolled iterations (3), and one more: extra iterations stay put."""
+@pytest.mark.parametrize("method, iterations", [("projected", ITERATIONS), ("projected", ITERATIONS + 1),
+                                               ("enumerated", None)])
+def test_2d_matches_enumeration_on_thousands_of_problems(method, iterations):
+    """Projected Newton with the DDP's default number of unrolled iterations (3), and one more
+    (extra iterations stay put); the symbolic enumeration."""
     rng = np.random.default_rng(2014)
     problems = random_problems(rng, 3000, 2)
-    X, FREE, PD = solve_many(qp2 if iterations == ITERATIONS else qp_function(2, iterations), problems)
+    X, FREE, PD = solve_many(qp_function(2, method, iterations or ITERATIONS), problems)
     worst, active = 0.0, {0: 0, 1: 0, 2: 0}
     for (H, g, lo, hi, _), x, free, pd in zip(problems, X, FREE, PD):
         assert np.all(x >= lo) and np.all(x <= hi)  # always feasible, exactly
@@ -81,7 +103,7 @@ def test_2d_matches_enumeration_on_thousands_of_problems(qp2, iterations):
         assert gap < 1e-9, (H, g, lo, hi, x, x_ref)
         assert pd == 1
         active[int(2 - free.sum())] += 1
-    print(f"{iterations} iterations, 3000 2-D QPs: worst relative objective gap {worst:.1e}; solutions with 0/1/2 clamped: {active}")
+    print(f"{method}{f' ({iterations} iterations)' if iterations else ''}, 3000 2-D QPs: worst relative objective gap {worst:.1e}; solutions with 0/1/2 clamped: {active}")
     assert min(active.values()) > 100  # every kind of active set is exercised
 
 
@@ -116,20 +138,22 @@ def test_feedback_gains_zero_clamped_rows(qp2):
     assert min(counts.values()) > 10
 
 
-def test_warm_start_does_not_change_the_answer(qp2):
+def test_warm_start_does_not_change_the_answer(projected2):
     rng = np.random.default_rng(8)
     for H, g, lo, hi, _ in random_problems(rng, 200, 2):
-        answers = [np.asarray(qp2(H, g, lo, hi, lo + t * (hi - lo), np.zeros((2, 3)))[0]).ravel()
+        answers = [np.asarray(projected2(H, g, lo, hi, lo + t * (hi - lo), np.zeros((2, 3)))[0]).ravel()
                    for t in (0.0, 0.3, 1.0)]
         values = [objective(H, g, a) for a in answers]
         assert max(values) - min(values) <= 1e-9 * max(1, abs(min(values)))
     # an infeasible warm start is projected first
     H, g = np.eye(2), np.array([1.0, -1.0])
-    x = np.asarray(qp2(H, g, -np.ones(2) * 0.5, np.ones(2) * 0.5, np.array([5.0, -5.0]), np.zeros((2, 3)))[0]).ravel()
+    x = np.asarray(projected2(H, g, -np.ones(2) * 0.5, np.ones(2) * 0.5, np.array([5.0, -5.0]),
+                              np.zeros((2, 3)))[0]).ravel()
     np.testing.assert_allclose(x, [-0.5, 0.5])
 
 
-def test_indefinite_hessian_reports_not_positive_definite(qp2):
+def test_indefinite_hessian_reports_not_positive_definite(projected2):
+    qp2 = projected2
     rng = np.random.default_rng(4)
     big = np.full(2, 1e3)
     # a stationary start of an indefinite (and of a negative definite) H
@@ -154,8 +178,9 @@ def test_indefinite_hessian_reports_not_positive_definite(qp2):
     assert seen[1] > 0
 
 
-def test_1d_problems():
-    f = qp_function(1)
+@pytest.mark.parametrize("method", METHODS)
+def test_1d_problems(method):
+    f = qp_function(1, method)
     rng = np.random.default_rng(1)
     for _ in range(2000):
         h = 10.0 ** rng.uniform(-4, 4)
@@ -172,9 +197,39 @@ def test_1d_problems():
         assert free == (0.0 if at_bound else 1.0)
         assert K == (0.0 if at_bound else pytest.approx(-1 / h))
         assert pd == 1.0
-    # a non-convex 1-D problem: pd = 0 when the coordinate stays free
-    x, free, pd, _ = (float(np.asarray(a).ravel()[0]) for a in f(-1.0, 0.0, -1.0, 1.0, 0.0, np.ones((1, 3))))
-    assert pd == 0.0 and free == 1.0
+    # a non-convex 1-D problem from its stationary point: projected Newton stays there (free,
+    # pd = 0: DDP raises its regularisation); the enumeration finds the minimum on a bound
+    x, free, pd, _ = (float(np.asarray(a).ravel()[0]) for a in f(-1.0, 0.1, -1.0, 1.0, 0.1, np.ones((1, 3))))
+    if method == "projected":
+        assert (x, free, pd) == (0.1, 1.0, 0.0)
+    else:
+        assert (x, free, pd) == (-1.0, 0.0, 1.0)
+
+
+def test_enumeration_finds_the_global_minimum_of_an_indefinite_hessian():
+    """Indefinite and negative definite H: the enumeration's answer is the global minimum
+    (the reference's best KKT point), and pd says whether H on its free set is positive
+    definite, as for projected Newton."""
+    f = qp_function(2, "enumerated")
+    rng = np.random.default_rng(40)
+    seen = {0: 0, 1: 0}
+    for i in range(600):
+        Q, _ = np.linalg.qr(rng.normal(size=(2, 2)))
+        second = rng.uniform(0.1, 10) * (-1 if i % 3 == 0 else 1)
+        H = Q @ np.diag([-rng.uniform(0.1, 10), second]) @ Q.T
+        if i % 5 == 0:
+            H = np.diag([rng.uniform(0.1, 10), -rng.uniform(0.1, 10)])  # free on one face
+        g, lo, hi = rng.normal(size=2), -rng.uniform(0.1, 2, 2), rng.uniform(0.1, 2, 2)
+        x, free, pd, _ = (np.asarray(a) for a in f(H, g, lo, hi, np.zeros(2), np.zeros((2, 3))))
+        x, f_mask = x.ravel(), free.ravel() == 1
+        assert np.all(x >= lo) and np.all(x <= hi)
+        x_ref = boxqp.solve_by_enumeration(H, g, lo, hi)
+        assert objective(H, g, x) - objective(H, g, x_ref) <= 1e-12 * max(1, abs(objective(H, g, x_ref)))
+        sub_pd = (not f_mask.any()) or np.linalg.eigvalsh(H[np.ix_(f_mask, f_mask)]).min() > boxqp.PD_FLOOR
+        assert pd.item() == float(sub_pd)
+        seen[int(f_mask.sum())] += 1
+    print(f"indefinite H, enumeration: free coordinates 0/1 in {seen} of 600")
+    assert seen[1] > 50 and seen[0] > 50
 
 
 def test_enumeration_reference_itself():
