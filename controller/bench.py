@@ -10,14 +10,16 @@ the MPC period, real-time factor); the baselines are in controller/baselines.py.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 from controller.experiment import startup_problem
 from controller.scenario import load_scenario
-from planner.bench import machine, problem_entry, time_from_states, time_startup
+from planner.bench import machine, problem_entry, time_startup, time_variants_from_states
+from planner.ddp import DDP
 
 BENCH_SCENARIOS = ("hop_in_place", "cartpole_swingup", "quadruped_stand")
-LINE_SEARCH_SCENARIO = "hop_in_place"   # the line-search variants are compared on this one
+VARIANTS_SCENARIO = "hop_in_place"   # the line-search and box-QP variants are compared on this one
 CLOSED_LOOP_SCENARIOS = ("hop_in_place", "quadruped_stand")  # the first one's figures head the output
 
 
@@ -26,19 +28,23 @@ def planner_figures(quick: bool) -> dict:
     out = {}
     for name in BENCH_SCENARIOS:
         p = startup_problem(name)
-        entry = problem_entry(p, repetitions, compare_line_searches=(name == LINE_SEARCH_SCENARIO))
+        entry = problem_entry(p, repetitions, compare_line_searches=(name == VARIANTS_SCENARIO))
         startup = time_startup(f"from controller.experiment import startup_problem; "
                                f"ddp = startup_problem({name!r}).solver()")
         out[p.model.name] = {"scenario": name, **entry, **startup}
         if name in CLOSED_LOOP_SCENARIOS:
-            out[p.model.name]["in_mpc"] = in_mpc_figures(name, quick)
+            out[p.model.name]["in_mpc"] = in_mpc_figures(name, quick, compare_boxqp=(name == VARIANTS_SCENARIO))
     return out
 
 
-def in_mpc_figures(name: str, quick: bool) -> dict:
+def in_mpc_figures(name: str, quick: bool, compare_boxqp: bool = False) -> dict:
     """The solver's figures on the problems the MPC loop gives it: every update's problem
     (measured state, shifted warm start, reference, regularisation) recorded from a closed loop
-    of the scenario on its plant, then each timed from its state (planner.bench.time_from_states)."""
+    of the scenario on its plant, then each timed from its state (planner.bench.time_from_states).
+
+    compare_boxqp: also time, interleaved with it on the same states, the solver with its box
+    QP solved by projected Newton where the default enumerates the active sets (key
+    ``boxqp_variants``, with the enumeration's speed-ups)."""
     from controller.experiment import build, run_experiment
 
     scenario = load_scenario(name, duration=0.5 if quick else 2.0)
@@ -54,7 +60,20 @@ def in_mpc_figures(name: str, quick: bool) -> dict:
     ddp.load = recording_load
     run_experiment(scenario, experiment=experiment)
     updates = states[2:]  # the first two: the start-up solves
-    return {"duration_s": scenario.duration, **time_from_states(ddp, updates, 3 if quick else 5)}
+    ddps = {"default": ddp}
+    compare_boxqp = compare_boxqp and ddp.nu <= ddp.settings.boxqp_enumeration_max
+    if compare_boxqp:
+        settings = dataclasses.replace(ddp.settings, boxqp_enumeration_max=0)
+        ddps["projected_newton"] = DDP(ddp.model, ddp.N, settings, ranged_states=ddp.ranged_states)
+    figures = time_variants_from_states(ddps, updates, 3 if quick else 5)
+    entry = {"duration_s": scenario.duration, **figures["default"]}
+    if compare_boxqp:
+        enumerated, projected = figures["default"], figures["projected_newton"]
+        entry["boxqp_variants"] = {
+            "projected_newton": {key: projected[key] for key in ("iteration_ms", "backward_ms")},
+            "backward_speedup": projected["backward_ms"] / enumerated["backward_ms"],
+            "iteration_speedup": projected["iteration_ms"]["median"] / enumerated["iteration_ms"]["median"]}
+    return entry
 
 
 def run(quick: bool = False) -> dict:

@@ -165,12 +165,20 @@ def time_from_states(ddp: DDP, states: list, repetitions: int) -> dict:
 
     Medians over all samples; ``alpha_one_fraction``: of the iterations that searched, those
     accepting the full step (one rollout when first_batch = 1)."""
-    samples = _new_samples()
+    return time_variants_from_states({"ddp": ddp}, states, repetitions)["ddp"]
+
+
+def time_variants_from_states(ddps: dict[str, DDP], states: list, repetitions: int) -> dict[str, dict]:
+    """time_from_states for several solvers of the same problem size, interleaved state by state
+    (so a change in the machine's speed hits them alike); keyed as ``ddps``."""
+    samples = {name: _new_samples() for name in ddps}
     for _ in range(repetitions):
         for state in states:
-            _time_iteration(ddp, state, samples)
-            _time_steps(ddp, state, samples)
-    return {**_step_figures(samples), "states": len(states), "repetitions": repetitions}
+            for name, ddp in ddps.items():
+                _time_iteration(ddp, state, samples[name])
+                _time_steps(ddp, state, samples[name])
+    return {name: {**_step_figures(samples[name]), "states": len(states), "repetitions": repetitions}
+            for name in ddps}
 
 
 def problem_entry(problem: Problem, repetitions: int, compare_line_searches: bool = False) -> dict:

@@ -80,11 +80,18 @@ def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
     from controller.bench import in_mpc_figures
     from planner.bench import time_from_states
 
-    figures = in_mpc_figures("hop_in_place", quick=True)
+    figures = in_mpc_figures("hop_in_place", quick=True, compare_boxqp=True)
     # 0.5 s at 200 Hz: 100 updates, the first of them the start-up (two solves, not counted)
     assert figures["states"] == 99 and figures["repetitions"] == 3
     assert 0.5 < figures["alpha_one_fraction"] <= 1.0   # warm starts: the full step mostly passes
     assert 0 < figures["linearize_ms"] and 0 < figures["backward_ms"] and 0 < figures["iteration_ms"]["median"]
+    # the projected-Newton variant, timed on the same states, and the ratios of the two
+    variant = figures["boxqp_variants"]
+    projected = variant["projected_newton"]
+    assert variant["backward_speedup"] == projected["backward_ms"] / figures["backward_ms"]
+    assert variant["iteration_speedup"] == projected["iteration_ms"]["median"] / figures["iteration_ms"]["median"]
+    # the quadruped's four controls: projected Newton in both, so no variant to compare
+    assert "boxqp_variants" not in in_mpc_figures("quadruped_stand", quick=True, compare_boxqp=True)
 
     # The fraction counts what the iterations did: one state whose full step fails, one where it passes.
     p = startup_problem("hop_in_place")

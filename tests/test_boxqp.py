@@ -42,8 +42,8 @@ def test_the_solver_uses_the_enumeration_for_small_boxes():
     for n in (1, 2, 3, 4):
         H, g = ca.SX.sym("H", n, n), ca.SX.sym("g", n)
         lo, hi, x0 = ca.SX.sym("lo", n), ca.SX.sym("hi", n), ca.SX.sym("x0", n)
-        x = boxqp.solve_sx(H, g, lo, hi, x0, ITERATIONS)[0]
-        assert ca.depends_on(x, x0) == (n > boxqp.ENUMERATED_MAX_SIZE)
+        f = ca.Function("x", [H, g, lo, hi, x0], [boxqp.solve_sx(H, g, lo, hi, x0, ITERATIONS)[0]])
+        assert (f.jac_sparsity(0, 4).nnz() > 0) == (n > boxqp.ENUMERATED_MAX_SIZE)
 
 
 def objective(H, g, x):

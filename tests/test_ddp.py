@@ -439,15 +439,20 @@ def random_step_inputs(rng, model):
     return inputs
 
 
+@pytest.mark.parametrize("boxqp", ["enumerated", "projected"])
 @pytest.mark.parametrize("value_gradient", ["model", "first_order"])
 @pytest.mark.parametrize("integrator", ["semi_implicit", "explicit"])
-def test_the_compiled_backward_step_is_the_papers_equations(integrator, value_gradient, tmp_path_factory):
+def test_the_compiled_backward_step_is_the_papers_equations(integrator, value_gradient, boxqp, tmp_path_factory):
     from planner.compiled import compile_functions
     from planner.ddp import backward_step
 
     model = HOPPER.model(ModelSettings(integrator=integrator))
-    settings = DDPSettings(value_gradient=value_gradient)
-    built, info = compile_functions([backward_step(model, settings)], f"test_back_step_{integrator}")
+    settings = DDPSettings(value_gradient=value_gradient, boxqp_enumeration_max=2 if boxqp == "enumerated" else 0)
+    step_function = backward_step(model, settings)
+    # projected Newton starts from the warm start; the enumeration needs none
+    warm_start_used = step_function.jac_sparsity(step_function.index_out("d"), step_function.index_in("d_warm")).nnz()
+    assert (warm_start_used > 0) == (boxqp == "projected")
+    built, info = compile_functions([step_function], f"test_back_step_{integrator}_{boxqp}")
     step = built["back_step"]
     assert info["compiled"]
     rng = np.random.default_rng(11)
