@@ -53,7 +53,9 @@ gives the gradient DDP uses, ``dlam/dxi = -(dF/dlam)^-1 dF/dxi`` at
 ``rho = rho_sep = 0`` gives the exact hard-contact gradient.
 
 - K = 1: ``v'_n`` is affine in ``lam_n`` in every mode, so the root is a
-  quadratic's, in closed form; its algorithmic derivative is the implicit one.
+  quadratic's, in closed form. Its algorithmic derivative equals the
+  implicit formula (tests/test_contact.py), which is the shorter expression:
+  the gradient uses the implicit formula for every K.
 - K >= 2: the tangential equations are linear and eliminate ``lam_t``; the K
   normal equations ``lam_n,i (A~ lam_n + b~)_i = rho_i`` are solved from the
   frozen modes' hard impulse, by one sweep of per-contact closed-form roots
@@ -197,8 +199,9 @@ def relaxed_impulse(A, b, mu, modes, signs, rho, rho_sep):
     """The relaxed root lam_rho SX (2K,) with the modes (and slip signs) frozen.
 
     ``modes`` and ``signs`` come from :func:`hard_impulse` at the same point.
-    For K = 1 the algorithmic derivative of this expression is the relaxed
-    gradient; for any K, take the gradient from :func:`relaxed_jacobian`.
+    Take its gradient from :func:`relaxed_jacobian` (for K = 1 the algorithmic
+    derivative of this expression is the same, a longer expression; for K >= 2
+    it differentiates through the centring steps).
     """
     K = _contact_count(A, b)
     mu = _friction(mu, K)
@@ -211,19 +214,14 @@ def relaxed_jacobian(A, b, mu, modes, signs, rho, rho_sep, wrt):
     """d lam_rho / d wrt, SX (2K, n): the gradient DDP uses, through A(wrt) and b(wrt).
 
     ``wrt`` is one SX symbol vector (n,) or a list of them (then a list of
-    Jacobians). The modes and signs are constants (frozen). K = 1: the
-    algorithmic derivative of :func:`relaxed_impulse`. K >= 2: the implicit
-    formula ``-(dF/dlam)^-1 dF/dwrt`` at the relaxed root.
+    Jacobians). The modes and signs are constants (frozen). The implicit
+    formula ``-(dF/dlam)^-1 dF/dwrt`` at the relaxed root, for every K.
     """
     many = isinstance(wrt, (list, tuple))
     wrts = list(wrt) if many else [wrt]
     K = _contact_count(A, b)
     mu = _friction(mu, K)
-    if K == 1:
-        lam = _relaxed_impulse_single(A, b, mu[0], modes, signs, rho, rho_sep)
-        jacobians = [ca.jacobian(lam, w) for w in wrts]
-    else:
-        jacobians = _implicit_jacobians(A, b, mu, modes, signs, rho, rho_sep, wrts)
+    jacobians = _implicit_jacobians(A, b, mu, modes, signs, rho, rho_sep, wrts)
     return jacobians if many else jacobians[0]
 
 
@@ -235,8 +233,8 @@ def relaxed_sensitivity(A, b, mu, modes, signs, rho, rho_sep):
     is cheapest (a model has v' = J qd' + phi/dt, so dv'/dxi = J dqd'/dxi +
     d(J w)/dxi at w = qd' + d(phi/dt)/dxi, sharing the work of its own
     d qd'/dxi).
-    The same gradient as :func:`relaxed_jacobian` (for K = 1 up to rounding:
-    that one differentiates the closed form).
+    The same gradient as :func:`relaxed_jacobian`, which is S times dv'/dxi
+    formed from A(xi) and b(xi).
     """
     K = _contact_count(A, b)
     mu = _friction(mu, K)
@@ -455,7 +453,7 @@ def _relaxed_normal_impulse(At, bt, closed, relaxation):
 
 
 def _implicit_jacobians(A, b, mu, modes, signs, rho, rho_sep, wrts):
-    """S d(A lam + b)/dwrt at fixed lam = lam_rho, for each wrt (K >= 2): the implicit formula."""
+    """S d(A lam + b)/dwrt at fixed lam = lam_rho, for each wrt: the implicit formula."""
     lam_rho, S = relaxed_sensitivity(A, b, mu, modes, signs, rho, rho_sep)
     lam_fixed = ca.SX.sym("lam_fixed", 2 * len(mu))
     velocity = ca.mtimes(A, lam_fixed) + b

@@ -239,6 +239,33 @@ def test_relaxed_gradient_is_kims_formula(relaxed, samples, mode):
     assert worst < 1e-9
 
 
+@pytest.mark.parametrize("mode", ["open", "stick", "slip"])
+def test_one_contacts_implicit_gradient_is_the_closed_forms_derivative(relaxed, samples, mode):
+    """For one contact, relaxed_jacobian (the implicit formula at the relaxed root, as for K >= 2)
+    equals the algorithmic derivative of relaxed_impulse's closed-form root."""
+    from planner import contact
+
+    s = relaxed.system
+    x, u = ca.vertcat(s.q, s.qd), ca.SX.sym("u", relaxed.nu)
+    rho, rho_sep = ca.SX.sym("rho"), ca.SX.sym("rho_sep")
+    J, Minv = s.contact.jacobian, ca.inv(s.mass_matrix)
+    A = J @ Minv @ J.T
+    b = J @ (s.qd + DT * Minv @ (s.actuation @ u - s.bias)) + ca.vertcat(s.contact.phi / DT, 0)
+    lam_hard, modes, signs = contact.hard_impulse(A, b, s.contact.mu)
+    closed_form = contact.relaxed_impulse(A, b, s.contact.mu, modes, signs, rho, rho_sep)
+    both = ca.Function("both", [x, u, rho, rho_sep],
+                       [ca.jacobian(closed_form, ca.vertcat(x, u)),
+                        ca.horzcat(*contact.relaxed_jacobian(A, b, s.contact.mu, modes, signs, rho, rho_sep, [x, u]))])
+    X, U, _ = samples[mode]
+    worst = 0.0
+    for x_, u_ in list(zip(X, U))[:100]:
+        for r in ((0.1, 0.01), (1e-4, 1e-4), (0.0, 0.0)):
+            derivative, implicit = (np.asarray(v) for v in both(x_, u_, *r))
+            worst = max(worst, np.abs(implicit - derivative).max() / max(np.abs(derivative).max(), 1e-300))
+    print(f"{mode}: implicit vs closed-form derivative, worst relative difference {worst:.1e}")
+    assert worst < 1e-10
+
+
 # ----------------------------------------------------------------- complementarity
 def contact_problem(model, geometry, x, u):
     """(A, b, J) in numpy from the model's mass matrix, bias and the foot geometry."""
