@@ -106,6 +106,38 @@ def test_quadruped_robustness_varies_the_stand_and_judges_its_criteria():
     assert not judge(sweep.success, tipped)["success"]
 
 
+@pytest.mark.parametrize("gait", ["pronk", "bound"])
+def test_the_gait_seed_sweeps_judge_as_the_quadruped_tests_check(gait):
+    """runs/sweeps/quadruped_<gait>_seeds.toml states the same criteria as test_quadruped's
+    check_<gait>: a summary that meets them passes both, and each one broken fails both."""
+    from test_quadruped import check_bound, check_pronk
+
+    sweep = sw.read_sweep(REPO_ROOT / f"runs/sweeps/quadruped_{gait}_seeds.toml")
+    runs = sw.Plan(sweep).runs()
+    assert len(runs) == 30 and {r.scenario.name for r in runs} == {f"quadruped_{gait}"}
+    flights = [{"start_s": 0.3 * i, "duration_s": 0.1, "apex_m": 0.4} for i in range(1, 10)]
+    good = {"seed": 0, "flights": flights, "pitch_rad": {"min": -0.2, "max": 0.01}, "fell": False,
+            "x_drift_m": -0.03, "failed_updates": 0, "x_velocity_last_2s_mps": 0.4,
+            "base_height_m": {"min": 0.26, "max": 0.33}, "contacts": {}}
+    broken = {"pronk": [{"flights": flights[:4]}, {"flights": flights[:8]},
+                        {"flights": flights[:-1] + [dict(flights[-1], duration_s=0.01)]},
+                        {"pitch_rad": {"min": -0.31, "max": 0.0}}, {"fell": True}, {"x_drift_m": 0.06}],
+              "bound": [{"x_velocity_last_2s_mps": 0.3497}, {"base_height_m": {"min": 0.09, "max": 0.33}},
+                        {"pitch_rad": {"min": -0.81, "max": 0.0}}]}[gait]
+    check = {"pronk": check_pronk, "bound": check_bound}[gait]
+
+    def checked(summary) -> bool:
+        try:
+            check(summary)
+        except AssertionError:
+            return False
+        return True
+
+    for summary in [good] + [{**good, **change} for change in broken]:
+        assert judge(sweep.success, summary)["success"] == checked(summary)
+    assert checked(good) and not any(checked({**good, **change}) for change in broken)
+
+
 def test_a_varied_list_element_is_merged_into_its_list_and_the_override_rebuilds_the_run():
     plan = sw.Plan(sw.read_sweep(ROBUSTNESS))
     run = plan.resolve(3, 0, plan.points()[3])
