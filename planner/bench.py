@@ -43,7 +43,7 @@ import numpy as np
 
 from planner import compiled, cost
 from planner.cost import CostWeights
-from planner.ddp import DDP, DDPSettings
+from planner.ddp import DDP, DDPSettings, line_search_batches
 from planner.model import Model
 
 LINE_SEARCH_VARIANTS = (None, 1, 2)  # first_batch values compared (None: n_alphas, one batch)
@@ -197,16 +197,20 @@ def problem_entry(problem: Problem, repetitions: int, compare_line_searches: boo
              "first_batch": ddp.settings.first_batch}
     if len(variants) > 1:
         entry["line_search_variants"] = {
-            _variant_name(fb, ddp.settings.n_alphas): {key: summaries[fb][key] for key in
-                                                       ("iteration_ms", "line_search_ms", "solve_2iter_ms")}
+            _variant_name(timed[fb].ddp.settings): {key: summaries[fb][key] for key in
+                                                    ("iteration_ms", "line_search_ms", "solve_2iter_ms")}
             for fb in variants}
     return entry
 
 
-def _variant_name(first_batch: int, n_alphas: int) -> str:
-    if first_batch >= n_alphas:
-        return f"one_batch_of_{n_alphas}"
-    return f"first_{first_batch}_then_{n_alphas - first_batch}"
+def _variant_name(settings: DDPSettings) -> str:
+    """The line search's batches in words: one_batch_of_8, first_1_then_7, first_1_then_1_at_a_time."""
+    first, *later = line_search_batches(settings)
+    if not later:
+        return f"one_batch_of_{first}"
+    if len(later) == 1:
+        return f"first_{first}_then_{later[0]}"
+    return f"first_{first}_then_{settings.later_batch}_at_a_time"
 
 
 def _start_in_subprocess(build_code: str, cache: str) -> dict:

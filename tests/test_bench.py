@@ -36,8 +36,10 @@ def test_the_swingup_baseline_reports_consistent_ratios(swingup):
 
 
 def test_the_variant_names_say_what_runs():
-    assert bench._variant_name(8, 8) == "one_batch_of_8"
-    assert bench._variant_name(1, 8) == "first_1_then_7"
+    assert bench._variant_name(DDPSettings(first_batch=8)) == "one_batch_of_8"
+    assert bench._variant_name(DDPSettings(first_batch=1)) == "first_1_then_7"
+    assert bench._variant_name(DDPSettings(first_batch=1, later_batch=1)) == "first_1_then_1_at_a_time"
+    assert bench._variant_name(DDPSettings(first_batch=2, later_batch=3)) == "first_2_then_3_at_a_time"
     assert DDPSettings().first_batch in bench.LINE_SEARCH_VARIANTS
 
 
