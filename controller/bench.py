@@ -40,7 +40,7 @@ def planner_figures(quick: bool) -> dict:
 def in_mpc_figures(name: str, quick: bool, compare_boxqp: bool = False) -> dict:
     """The solver's figures on the problems the MPC loop gives it: every update's problem
     (measured state, shifted warm start, reference, regularisation) recorded from a closed loop
-    of the scenario on its plant, then each timed from its state (planner.bench.time_from_states).
+    of the scenario on its plant, then each timed from its state (planner.bench.time_variants_from_states).
 
     compare_boxqp: also time, interleaved with it on the same states, the solver with its box
     QP solved by projected Newton where the default enumerates the active sets (key
@@ -61,7 +61,7 @@ def in_mpc_figures(name: str, quick: bool, compare_boxqp: bool = False) -> dict:
     run_experiment(scenario, experiment=experiment)
     updates = states[2:]  # the first two: the start-up solves
     ddps = {"default": ddp}
-    compare_boxqp = compare_boxqp and ddp.nu <= ddp.settings.boxqp_enumeration_max
+    compare_boxqp = compare_boxqp and ddp.nu <= ddp.settings.boxqp_enumeration_max  # else the same solver
     if compare_boxqp:
         settings = dataclasses.replace(ddp.settings, boxqp_enumeration_max=0)
         ddps["projected_newton"] = DDP(ddp.model, ddp.N, settings, ranged_states=ddp.ranged_states)

@@ -10,7 +10,8 @@ files: controller/bench.py); for each, :func:`problem_entry` measures:
 - ``solve_2iter_ms``: an MPC-style ``solve(max_iter=2)`` from a warm start,
   including the initial rollout and the input checks (median);
 - :func:`time_from_states`: the same figures from recorded solver states
-  (``ciddp bench`` records those of a closed loop: ``in_mpc``);
+  (``ciddp bench`` records those of a closed loop: ``in_mpc``), and
+  :func:`time_variants_from_states` for several solvers on the same states;
 - ``line_search_variants`` (when asked): the three figures above for the line
   search in one batch of ``n_alphas`` rollouts against alpha = 1 (or the
   two largest) first and the rest only if it fails, interleaved in one run;

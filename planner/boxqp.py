@@ -16,7 +16,7 @@ iteration descend. With them 3 iterations solve 30000 random 2-D problems
 (condition numbers up to 1e8) exactly; tests/test_boxqp.py holds 3 (the
 DDP default) and 4 against solve_by_enumeration.
 
-Boxes of at most ENUMERATED_MAX_SIZE coordinates (one or two controls) are
+Boxes of at most ENUMERATION_MAX coordinates (one or two controls) are
 solved exactly instead, by enumerating every active set: straight-line code
 about a third as long as the unrolled iterations (see enumerated_sx).
 
@@ -39,7 +39,7 @@ BOUND_TOLERANCE = 1e-10
 # Up to this size the QP is solved by enumerating its 3^n active sets: for
 # n = 2 (9 sets) about a third of the instructions of three unrolled
 # iterations; at n = 4 the 81 sets cost twice as many as the iterations.
-ENUMERATED_MAX_SIZE = 2
+ENUMERATION_MAX = 2
 
 
 def _free_mask(x, grad, lo, hi):
@@ -145,16 +145,16 @@ def enumerated_sx(H, g, lo, hi):
     return best_x
 
 
-def solve_sx(H, g, lo, hi, x0, iterations: int, *, enumerated_max_size: int = ENUMERATED_MAX_SIZE):
+def solve_sx(H, g, lo, hi, x0, iterations: int, *, enumeration_max: int = ENUMERATION_MAX):
     """Symbolic box QP: (x, free, pd, L) as SX.
 
     H (n x n, symmetric), g, lo, hi, x0 (n): x0 is the warm start of
-    `iterations` unrolled projected-Newton steps; for n <= enumerated_max_size
+    `iterations` unrolled projected-Newton steps; for n <= enumeration_max
     the exact enumeration is used instead (x0 and iterations then do not
     matter). L is the Cholesky factor of the masked free Hessian at the
     solution, which the backward pass reuses for the feedback gains.
     """
-    if g.numel() <= enumerated_max_size:
+    if g.numel() <= enumeration_max:
         x = enumerated_sx(H, g, lo, hi)
     else:
         x = projected_newton_sx(H, g, lo, hi, x0, iterations)

@@ -99,7 +99,7 @@ class DDPSettings:
     reg_min: float = setting(1e-6, ">= 0")          # Tassa's schedule: mu below this is set to 0
     reg_max: float = setting(1e10, "> 0")           # give up above this
     reg_factor: float = setting(1.6, "> 1")         # Tassa's dmu step
-    boxqp_enumeration_max: int = setting(boxqp.ENUMERATED_MAX_SIZE, "in [0, 3]")  # box QPs of at most this
+    boxqp_enumeration_max: int = setting(boxqp.ENUMERATION_MAX, "in [0, 3]")  # box QPs of at most this
                                                     # many controls are solved exactly by enumerating their
                                                     # 3^nu active sets (0: never); larger ones by projected Newton
     boxqp_iterations: int = setting(3, "in [1, 20]")  # projected-Newton iterations (unrolled; 3 solve random
@@ -242,7 +242,7 @@ def backward_step(model: Model, settings: DDPSettings) -> ca.Function:
     Qux_reg = Qux + mu * ca.mtimes(Gu.T, TtE + ca.mtimes(TtT, Gx))
     # (25) as a box QP: min_d 1/2 d^T Q~_uu d + Q_u^T d within the limits; K = -Q~_uu,free^-1 Q~_ux
     d, free, pd, L = boxqp.solve_sx(Quu_reg, Qu, model.u_min - u, model.u_max - u, d_warm,
-                                    settings.boxqp_iterations, enumerated_max_size=settings.boxqp_enumeration_max)
+                                    settings.boxqp_iterations, enumeration_max=settings.boxqp_enumeration_max)
     K = -boxqp.cholesky_solve(L, ca.diag(free) @ Qux_reg)  # clamped rows: zero
     # (26') the expected reduction's terms: -(alpha dV1 + alpha^2 dV2) at step size alpha
     dV1 = ca.dot(d, Qu)

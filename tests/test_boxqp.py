@@ -20,7 +20,7 @@ def qp_function(n: int, method: str, iterations: int = ITERATIONS) -> ca.Functio
     H, g = ca.SX.sym("H", n, n), ca.SX.sym("g", n)
     lo, hi, x0 = ca.SX.sym("lo", n), ca.SX.sym("hi", n), ca.SX.sym("x0", n)
     largest_enumerated = n if method == "enumerated" else 0
-    x, free, pd, L = boxqp.solve_sx(H, g, lo, hi, x0, iterations, enumerated_max_size=largest_enumerated)
+    x, free, pd, L = boxqp.solve_sx(H, g, lo, hi, x0, iterations, enumeration_max=largest_enumerated)
     B = ca.SX.sym("B", n, 3)
     K = -boxqp.cholesky_solve(L, ca.diag(free) @ B)  # the DDP's feedback gains
     return ca.Function("qp", [H, g, lo, hi, x0, B], [x, free, pd, K])
@@ -37,13 +37,13 @@ def projected2():
 
 
 def test_the_solver_uses_the_enumeration_for_small_boxes():
-    """solve_sx's default: enumeration up to ENUMERATED_MAX_SIZE (the warm start is then
+    """solve_sx's default: enumeration up to ENUMERATION_MAX (the warm start is then
     unused), projected Newton above it (the warm start is an input of the expression)."""
     for n in (1, 2, 3, 4):
         H, g = ca.SX.sym("H", n, n), ca.SX.sym("g", n)
         lo, hi, x0 = ca.SX.sym("lo", n), ca.SX.sym("hi", n), ca.SX.sym("x0", n)
         f = ca.Function("x", [H, g, lo, hi, x0], [boxqp.solve_sx(H, g, lo, hi, x0, ITERATIONS)[0]])
-        assert (f.jac_sparsity(0, 4).nnz() > 0) == (n > boxqp.ENUMERATED_MAX_SIZE)
+        assert (f.jac_sparsity(0, 4).nnz() > 0) == (n > boxqp.ENUMERATION_MAX)
 
 
 def objective(H, g, x):

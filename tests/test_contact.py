@@ -193,14 +193,20 @@ def test_relaxed_gradient_tends_to_the_exact_one(exact, mode):
 
 def contact_problem_derivatives(model):
     """(x, u) -> (A, b, d vec(A)/d(x, u), db/d(x, u)), built from the model's equations of motion."""
+    x, u, A, b = contact_problem_sx(model)
+    xi = ca.vertcat(x, u)
+    return ca.Function("problem", [x, u], [A, b, ca.jacobian(ca.vec(A), xi), ca.jacobian(b, xi)])
+
+
+def contact_problem_sx(model):
+    """(x, u, A, b) as SX: the contact problem v' = A lam + b of the model's equations of motion."""
     s = model.system
     x, u = ca.vertcat(s.q, s.qd), ca.SX.sym("u", model.nu)
     J = s.contact.jacobian
     Minv = ca.inv(s.mass_matrix)
     A = J @ Minv @ J.T
     b = J @ (s.qd + DT * Minv @ (s.actuation @ u - s.bias)) + ca.vertcat(s.contact.phi / DT, 0)
-    xi = ca.vertcat(x, u)
-    return ca.Function("problem", [x, u], [A, b, ca.jacobian(ca.vec(A), xi), ca.jacobian(b, xi)])
+    return x, u, A, b
 
 
 def kims_formula(A, dA, db, lam, mode, slip_sign, rho, rho_sep):
@@ -245,17 +251,14 @@ def test_one_contacts_implicit_gradient_is_the_closed_forms_derivative(relaxed, 
     equals the algorithmic derivative of relaxed_impulse's closed-form root."""
     from planner import contact
 
-    s = relaxed.system
-    x, u = ca.vertcat(s.q, s.qd), ca.SX.sym("u", relaxed.nu)
+    mu = relaxed.system.contact.mu
+    x, u, A, b = contact_problem_sx(relaxed)
     rho, rho_sep = ca.SX.sym("rho"), ca.SX.sym("rho_sep")
-    J, Minv = s.contact.jacobian, ca.inv(s.mass_matrix)
-    A = J @ Minv @ J.T
-    b = J @ (s.qd + DT * Minv @ (s.actuation @ u - s.bias)) + ca.vertcat(s.contact.phi / DT, 0)
-    lam_hard, modes, signs = contact.hard_impulse(A, b, s.contact.mu)
-    closed_form = contact.relaxed_impulse(A, b, s.contact.mu, modes, signs, rho, rho_sep)
+    _, modes, signs = contact.hard_impulse(A, b, mu)
+    closed_form = contact.relaxed_impulse(A, b, mu, modes, signs, rho, rho_sep)
     both = ca.Function("both", [x, u, rho, rho_sep],
                        [ca.jacobian(closed_form, ca.vertcat(x, u)),
-                        ca.horzcat(*contact.relaxed_jacobian(A, b, s.contact.mu, modes, signs, rho, rho_sep, [x, u]))])
+                        ca.horzcat(*contact.relaxed_jacobian(A, b, mu, modes, signs, rho, rho_sep, [x, u]))])
     X, U, _ = samples[mode]
     worst = 0.0
     for x_, u_ in list(zip(X, U))[:100]:
