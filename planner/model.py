@@ -187,15 +187,24 @@ class Model:
             drift = ca.vertcat(*[ca.vertcat(s.contact.phi[i] / dt, 0) for i in range(self.n_contacts)])
             b = ca.mtimes(J, qd_free) + drift
             lam_hard, mode, slip_sign = contact.hard_impulse(A, b, s.contact.mu)
-            lam_relaxed = contact.relaxed_impulse(A, b, s.contact.mu, mode, slip_sign, rho, rho_sep)
-            # d lam_rho / d(x, u): eq. (17) at the relaxed root (design.md, C3).
-            dlam_dx, dlam_du = contact.relaxed_jacobian(A, b, s.contact.mu, mode, slip_sign, rho, rho_sep, [x, u])
+            lam_relaxed, S = contact.relaxed_sensitivity(A, b, s.contact.mu, mode, slip_sign, rho, rho_sep)
             qd_next = qd_free + ca.mtimes(Minv_JT, lam)
+            # d lam_rho / d(x, u) = S dv'/d(x, u), eq. (17) at the relaxed root (design.md, C3),
+            # with dv'/d(x, u) of v' = J(q) qd' + phi/dt at fixed lam, evaluated at lam_rho:
+            # it reuses d qd'/d(x, u), which the gradient needs anyway.
+            w = ca.SX.sym("w", self.nq)
+            dqd_dx, dqd_du = ca.jacobian(qd_next, x), ca.jacobian(qd_next, u)
+            dv_dx = (ca.mtimes(J, dqd_dx) + ca.substitute(ca.jacobian(ca.mtimes(J, w), x), w, qd_next)
+                     + ca.jacobian(drift, x))
+            dv_du = ca.mtimes(J, dqd_du)
+            dv_dx, dv_du = (ca.substitute(dv, lam, lam_relaxed) for dv in (dv_dx, dv_du))
+            Gx = dqd_dx + ca.mtimes([Minv_JT, S, dv_dx])
+            Gu = dqd_du + ca.mtimes([Minv_JT, S, dv_du])
         else:
             lam_hard, mode = ca.SX.zeros(0), ca.SX.zeros(0)
             lam_relaxed = ca.SX.zeros(0)
-            dlam_dx, dlam_du = ca.SX.zeros(0, self.nx), ca.SX.zeros(0, self.nu)
             qd_next = qd_free
+            Gx, Gu = ca.jacobian(qd_next, x), ca.jacobian(qd_next, u)
         q_next = q + dt * (qd_next if self.integrator == "semi_implicit" else qd)
         x_next_of_lam = ca.vertcat(q_next, qd_next)
 
@@ -208,8 +217,6 @@ class Model:
         # velocity rows are computed: the position rows follow from the integrator,
         # Fx = E + T Gx and Fu = T Gu (see integrator_structure), which the
         # backward pass exploits.
-        Gx = ca.jacobian(qd_next, x) + ca.mtimes(ca.jacobian(qd_next, lam), dlam_dx)
-        Gu = ca.jacobian(qd_next, u) + ca.mtimes(ca.jacobian(qd_next, lam), dlam_du)
         Gx, Gu = (ca.densify(ca.substitute(G, lam, lam_hard)) for G in (Gx, Gu))
         self.velocity_jacobian_function = ca.Function(
             "velocity_jacobian", [x, u, rho, rho_sep], [Gx, Gu], ["x", "u", "rho", "rho_sep"], ["Gx", "Gu"], CSE)

@@ -269,6 +269,31 @@ def test_one_contacts_implicit_gradient_is_the_closed_forms_derivative(relaxed, 
     assert worst < 1e-10
 
 
+@pytest.mark.parametrize("mode", ["open", "stick", "slip"])
+def test_models_relaxed_linearisation_is_the_chain_rule_through_the_relaxed_impulse(relaxed, samples, mode):
+    """The model's (Fx, Fu) at rho > 0 (design.md, G1-G3) against the chain rule written out from
+    the equations of motion: dx'/d(x, u) at the hard impulse + dx'/dlam d lam_rho/d(x, u), with
+    d lam_rho/d(x, u) the derivative of the model's relaxed impulse (eq. (17), the test above)."""
+    s = relaxed.system
+    x, u, A, b = contact_problem_sx(relaxed)
+    lam = ca.SX.sym("lam", 2)
+    Minv = ca.inv(s.mass_matrix)
+    qd_next = s.qd + DT * Minv @ (s.actuation @ u - s.bias) + Minv @ s.contact.jacobian.T @ lam
+    x_next = ca.vertcat(s.q + DT * qd_next, qd_next)           # semi-implicit Euler
+    xi = ca.vertcat(x, u)
+    lam_rho = relaxed.relaxed_impulse_function(x, u, 0.1, 0.01)
+    chain = ca.jacobian(x_next, xi) + ca.jacobian(x_next, lam) @ ca.jacobian(lam_rho, xi)
+    reference = ca.Function("reference", [x, u, lam], [chain])
+    X, U, LAM = samples[mode]
+    worst = 0.0
+    for x_, u_, lam_hard in list(zip(X, U, LAM))[:100]:
+        Fx, Fu = (np.asarray(F) for F in relaxed.jacobian_function(x_, u_, 0.1, 0.01))
+        expected = np.asarray(reference(x_, u_, lam_hard))
+        worst = max(worst, np.abs(np.hstack([Fx, Fu]) - expected).max() / np.abs(expected).max())
+    print(f"{mode}: the model's relaxed linearisation vs the chain rule, worst relative error {worst:.1e}")
+    assert worst < 1e-9
+
+
 # ----------------------------------------------------------------- complementarity
 def contact_problem(model, geometry, x, u):
     """(A, b, J) in numpy from the model's mass matrix, bias and the foot geometry."""

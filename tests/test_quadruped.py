@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import io
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -11,6 +14,7 @@ from controller.plant import MujocoPlant, PlantSettings
 from planner.robots import load
 from planner.robots.quadruped import QuadrupedParams, make_robot
 
+REPO_ROOT = Path(__file__).resolve().parents[1]
 QP = QuadrupedParams()
 ROBOT = load("quadruped")
 NQ = ROBOT.nq
@@ -171,17 +175,6 @@ def check_pronk(s):
     assert abs(s["x_drift_m"]) < 0.05
 
 
-@pytest.mark.slow
-def test_pronk_makes_five_flights_in_three_seconds_with_small_pitch_and_drift(pronk):
-    check_pronk(pronk)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("seed", [1, 2, 3, 4])
-def test_pronk_on_seeds_1_to_4(seed):
-    check_pronk(run_scenario("quadruped_pronk", seed=seed))
-
-
 EXACT_GRADIENT = {"model.rho": 0.0, "model.rho_sep": 0.0}
 
 
@@ -215,15 +208,31 @@ def check_bound(s):
     assert s["base_height_m"]["min"] > 0.15 and longest_pitch(s) < 0.8
 
 
-@pytest.mark.slow
-def test_bound_moves_forward_at_0_35_m_per_s_without_falling():
-    check_bound(run_scenario("quadruped_bound"))
+# The gaits are chaotic closed loops: the last bits of any number move a run
+# as a new seed does, so their claim is a rate. runs/sweeps/quadruped_<gait>_seeds.toml
+# states check_<gait>'s criteria as its success conditions (test_sweep holds
+# the two together) and gives the rate over 30 seeds in the README; here the
+# first 10 seeds. At 75 % per seed, 6 of 10 fails by chance 8 % of the times
+# the arithmetic moves; a controller that meets the criteria on 30 % of the
+# seeds passes 6 of 10 5 % of the time.
+GAIT_SEEDS = 10
+GAIT_PASSES_AT_LEAST = 6
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [1, 2, 3, 4])
-def test_bound_on_seeds_1_to_4(seed):
-    check_bound(run_scenario("quadruped_bound", seed=seed))
+@pytest.mark.parametrize("gait", ["pronk", "bound"])
+def test_the_gait_meets_its_criteria_on_at_least_6_of_seeds_0_to_9(gait, tmp_path):
+    from controller import sweep as sw
+
+    path = REPO_ROOT / f"runs/sweeps/quadruped_{gait}_seeds.toml"
+    result = sw.run_sweep(str(path), out=str(tmp_path / "sweep"), workers=2, seeds=GAIT_SEEDS,
+                          stream=io.StringIO())
+    rows = sw.RunTable(result.directory / sw.TABLE_NAME).rows()
+    met = sorted(r["seed"] for r in rows if r["success"] is True)
+    print(f"{gait}: criteria met on seeds {met} of 0-{GAIT_SEEDS - 1}")
+    assert sorted(r["seed"] for r in rows) == list(range(GAIT_SEEDS))
+    assert not any(r["error"] for r in rows)
+    assert len(met) >= GAIT_PASSES_AT_LEAST
 
 
 def longest_stretch_above(heights: np.ndarray, clearance: float, dt: float) -> float:
