@@ -12,10 +12,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import statistics
+import time
 
 from controller.experiment import startup_problem
+from controller.mpc import Plan
 from controller.scenario import load_scenario
-from planner.bench import machine, problem_entry, time_startup, time_variants_from_states
+from planner.bench import machine, problem_entry, time_solves_from_states, time_startup, time_variants_from_states
 from planner.ddp import DDP
 
 BENCH_SCENARIOS = ("hop_in_place", "cartpole_swingup", "quadruped_stand")
@@ -59,14 +62,17 @@ def in_mpc_figures(name: str, quick: bool, compare_boxqp: bool = False) -> dict:
 
     ddp.load = recording_load
     run_experiment(scenario, experiment=experiment)
+    del ddp.load  # the method again
     updates = states[2:]  # the first two: the start-up solves
     ddps = {"default": ddp}
     compare_boxqp = compare_boxqp and ddp.nu <= ddp.settings.boxqp_enumeration_max  # else the same solver
     if compare_boxqp:
         settings = dataclasses.replace(ddp.settings, boxqp_enumeration_max=0)
         ddps["projected_newton"] = DDP(ddp.model, ddp.N, settings, ranged_states=ddp.ranged_states)
-    figures = time_variants_from_states(ddps, updates, 3 if quick else 5)
-    entry = {"duration_s": scenario.duration, **figures["default"]}
+    repetitions = 3 if quick else 5
+    figures = time_variants_from_states(ddps, updates, repetitions)
+    entry = {"duration_s": scenario.duration, **figures["default"],
+             "update": update_figures(experiment, updates, repetitions)}
     if compare_boxqp:
         enumerated, projected = figures["default"], figures["projected_newton"]
         entry["boxqp_variants"] = {
@@ -74,6 +80,22 @@ def in_mpc_figures(name: str, quick: bool, compare_boxqp: bool = False) -> dict:
             "backward_speedup": projected["backward_ms"] / enumerated["backward_ms"],
             "iteration_speedup": projected["iteration_ms"]["median"] / enumerated["iteration_ms"]["median"]}
     return entry
+
+
+def update_figures(experiment, updates: list, repetitions: int) -> dict:
+    """Where an MPC update's time goes, from its recorded problems replayed back to back: the
+    solve and its parts (planner.bench.time_solves_from_states), then the plan's policy terms
+    (Plan's offset and slope), medians in ms. The closed loop's own update median is larger by
+    what replaying hides: the caches the plant steps in between evict, the warm-start shift."""
+    ddp = experiment.ddp
+    figures = time_solves_from_states(ddp, updates, experiment.mpc.settings.max_iter_per_update, repetitions)
+    clock, plan_ns = time.perf_counter_ns, []
+    for _ in range(repetitions):
+        for state in updates:
+            t0 = clock()
+            Plan(0.0, state.X, state.U, ddp.K, ddp.impulses)
+            plan_ns.append(clock() - t0)
+    return {**figures, "plan_ms": statistics.median(plan_ns) / 1e6}
 
 
 def run(quick: bool = False) -> dict:

@@ -182,6 +182,35 @@ def time_variants_from_states(ddps: dict[str, DDP], states: list, repetitions: i
             for name in ddps}
 
 
+def time_solves_from_states(ddp: DDP, states: list, max_iter: int, repetitions: int) -> dict:
+    """An MPC update's solve replayed from each solver state (DDP.snapshot() just after a load):
+    ``solve(max_iter)`` whole, and apart, its load (the rollout and the input checks) and its
+    iterations; ``rest_ms``, the difference of the medians, is the result's assembly (the
+    planned impulses, the copies). Medians in ms, every state `repetitions` times."""
+    clock, samples = time.perf_counter_ns, {"solve": [], "load": [], "iterations": []}
+    multiple = ddp.settings.shooting == "multiple"
+    for _ in range(repetitions):
+        for state in states:
+            problem = (state.x0, state.U, state.X_ref, state.weights)
+            X0 = state.X if multiple else None
+            ddp.restore(state)  # the regularisation the update's solve started from
+            t0 = clock()
+            ddp.solve(*problem, max_iter=max_iter, X0=X0)
+            samples["solve"].append(clock() - t0)
+            ddp.restore(state)
+            t0 = clock()
+            ddp.load(*problem, X0=X0)
+            t1 = clock()
+            for _ in range(max_iter):
+                if ddp.iterate().stop is not None:
+                    break
+            samples["iterations"].append(clock() - t1)
+            samples["load"].append(t1 - t0)
+    medians = {f"{name}_ms": _ms(v) for name, v in samples.items()}
+    rest = medians["solve_ms"] - medians["load_ms"] - medians["iterations_ms"]
+    return {"max_iter": max_iter, **medians, "rest_ms": rest}
+
+
 def problem_entry(problem: Problem, repetitions: int, compare_line_searches: bool = False) -> dict:
     """The figures of one problem; with the line-search variants beside them when asked."""
     default = problem.settings

@@ -87,6 +87,11 @@ def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
     assert figures["states"] == 99 and figures["repetitions"] == 3
     assert 0.5 < figures["alpha_one_fraction"] <= 1.0   # warm starts: the full step mostly passes
     assert 0 < figures["linearize_ms"] and 0 < figures["backward_ms"] and 0 < figures["iteration_ms"]["median"]
+    # the update replayed: hop in place's two iterations per update, the solve and its parts
+    update = figures["update"]
+    assert update["max_iter"] == 2
+    assert all(update[key] > 0 for key in ("solve_ms", "load_ms", "iterations_ms", "plan_ms"))
+    assert update["rest_ms"] == update["solve_ms"] - update["load_ms"] - update["iterations_ms"]
     # the projected-Newton variant, timed on the same states, and the ratios of the two
     variant = figures["boxqp_variants"]
     projected = variant["projected_newton"]
