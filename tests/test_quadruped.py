@@ -153,17 +153,6 @@ def test_stand_holds_against_the_two_pushes():
     assert not s["fell"] and s["failed_updates"] <= 1
 
 
-# Criteria not met are strict expected failures: each says what the run does
-# instead (numbers from seed 0, see also the scenario files' comments).
-def not_yet(reason):
-    return pytest.mark.xfail(strict=True, reason=reason)
-
-
-@pytest.fixture(scope="module")
-def pronk():
-    return run_scenario("quadruped_pronk")
-
-
 def check_pronk(s):
     """The pronk's criteria: 5 flights (each >= 20 ms, both feet above 1 cm), one starting after
     2.5 s, |pitch| < 0.3 rad throughout, |x drift| < 5 cm, no fall."""
@@ -175,29 +164,57 @@ def check_pronk(s):
     assert abs(s["x_drift_m"]) < 0.05
 
 
-EXACT_GRADIENT = {"model.rho": 0.0, "model.rho_sep": 0.0}
+# The gaits are chaotic closed loops: the last bits of any number move a run
+# as a new seed does, so their claims are rates, each checked here through
+# the sweep file the README quotes, on seeds 0-9. At 75 % per seed, 6 of 10
+# fails by chance 8 % of the times the arithmetic moves; a controller that
+# meets the criteria on 30 % of the seeds passes 6 of 10 5 % of the time.
+SEEDS = 10
+
+
+def sweep_rows(name: str, tmp_path: Path) -> list[dict]:
+    """The rows of runs/sweeps/<name>.toml on seeds 0-9 (two local workers), none of them an error."""
+    from controller import sweep as sw
+
+    path = REPO_ROOT / f"runs/sweeps/{name}.toml"
+    result = sw.run_sweep(str(path), out=str(tmp_path / name), workers=2, seeds=SEEDS, stream=io.StringIO())
+    rows = sw.RunTable(result.directory / sw.TABLE_NAME).rows()
+    assert not any(r["error"] for r in rows)
+    return rows
+
+
+def seeds_where(rows: list[dict], holds) -> list[int]:
+    return sorted(r["seed"] for r in rows if holds(r))
+
+
+def exact(row: dict) -> bool:
+    return row["model.rho"] == 0.0 and row["model.rho_sep"] == 0.0
 
 
 @pytest.mark.slow
-def test_on_straight_legs_only_the_relaxed_gradient_leaves_the_ground():
-    """Kim's claim on the quadruped (seed 0): from a straight-legged stance the exact contact gradient
-    (rho = rho_sep = 0) extends the legs and stays on the ground; the relaxed one leaves it."""
-    relaxed = run_scenario("quadruped_pronk_straight_legs")
-    exact = run_scenario("quadruped_pronk_straight_legs", **EXACT_GRADIENT)
-    print(f"straight legs: relaxed {len(relaxed['flights'])} flights, exact {len(exact['flights'])}, "
-          f"exact trunk up to {exact['base_height_m']['max']:.3f} m")
-    assert len(relaxed["flights"]) >= 5
-    assert exact["flights"] == [] and all(c["touchdowns"] == 0 for c in exact["contacts"].values())
-    assert exact["base_height_m"]["max"] > 0.41   # it did rise onto straight legs: not a stall
+def test_on_straight_legs_only_the_relaxed_gradient_leaves_the_ground(tmp_path):
+    """Kim's claim on the quadruped: from a straight-legged stance the exact contact gradient
+    (rho = rho_sep = 0) extends the legs and stays on the ground; the relaxed one leaves it
+    (runs/sweeps/quadruped_pronk_straight_legs_gradient.toml: 5 flights is its success)."""
+    rows = sweep_rows("quadruped_pronk_straight_legs_gradient", tmp_path)
+    relaxed_flies = seeds_where(rows, lambda r: not exact(r) and r["success"] is True)
+    # Standing: no flight, no touchdown, and the trunk risen onto straight legs (not a stall).
+    exact_stands = seeds_where(rows, lambda r: exact(r) and r["flights.n"] == 0 and r["base_height_m.max"] > 0.41
+                               and r["contacts.front.touchdowns"] == 0 and r["contacts.hind.touchdowns"] == 0)
+    print(f"straight legs: the relaxed gradient flies on seeds {relaxed_flies}, the exact one stands on {exact_stands}")
+    assert len(relaxed_flies) >= 6 and len(exact_stands) >= 7
 
 
 @pytest.mark.slow
-def test_with_bent_knees_the_exact_gradient_pronks_too(pronk):
+def test_with_bent_knees_the_exact_gradient_pronks_too(tmp_path):
     """What the README reports: with the pronk's bent-knee posture extending the legs is a descent
-    direction for either gradient, so the exact one leaves the ground as well (seed 0)."""
-    exact = run_scenario("quadruped_pronk", **EXACT_GRADIENT)
-    print(f"pronk, exact gradient: {len(exact['flights'])} flights, drift {exact['x_drift_m']:+.3f} m")
-    assert len(pronk["flights"]) >= 5 and len(exact["flights"]) >= 5
+    direction for either gradient, so the exact one leaves the ground as well
+    (runs/sweeps/quadruped_pronk_gradient.toml: 5 flights is its success)."""
+    rows = sweep_rows("quadruped_pronk_gradient", tmp_path)
+    relaxed_flies = seeds_where(rows, lambda r: not exact(r) and r["success"] is True)
+    exact_flies = seeds_where(rows, lambda r: exact(r) and r["success"] is True)
+    print(f"bent knees: 5 flights on seeds {relaxed_flies} (relaxed), {exact_flies} (exact)")
+    assert len(relaxed_flies) >= 7 and len(exact_flies) >= 7
 
 
 def check_bound(s):
@@ -208,31 +225,14 @@ def check_bound(s):
     assert s["base_height_m"]["min"] > 0.15 and longest_pitch(s) < 0.8
 
 
-# The gaits are chaotic closed loops: the last bits of any number move a run
-# as a new seed does, so their claim is a rate. runs/sweeps/quadruped_<gait>_seeds.toml
-# states check_<gait>'s criteria as its success conditions (test_sweep holds
-# the two together) and gives the rate over 30 seeds in the README; here the
-# first 10 seeds. At 75 % per seed, 6 of 10 fails by chance 8 % of the times
-# the arithmetic moves; a controller that meets the criteria on 30 % of the
-# seeds passes 6 of 10 5 % of the time.
-GAIT_SEEDS = 10
-GAIT_PASSES_AT_LEAST = 6
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("gait", ["pronk", "bound"])
 def test_the_gait_meets_its_criteria_on_at_least_6_of_seeds_0_to_9(gait, tmp_path):
-    from controller import sweep as sw
-
-    path = REPO_ROOT / f"runs/sweeps/quadruped_{gait}_seeds.toml"
-    result = sw.run_sweep(str(path), out=str(tmp_path / "sweep"), workers=2, seeds=GAIT_SEEDS,
-                          stream=io.StringIO())
-    rows = sw.RunTable(result.directory / sw.TABLE_NAME).rows()
-    met = sorted(r["seed"] for r in rows if r["success"] is True)
-    print(f"{gait}: criteria met on seeds {met} of 0-{GAIT_SEEDS - 1}")
-    assert sorted(r["seed"] for r in rows) == list(range(GAIT_SEEDS))
-    assert not any(r["error"] for r in rows)
-    assert len(met) >= GAIT_PASSES_AT_LEAST
+    """runs/sweeps/quadruped_<gait>_seeds.toml states check_<gait>'s criteria as its success
+    conditions (test_sweep holds the two together); the README gives its rate over 30 seeds."""
+    met = seeds_where(sweep_rows(f"quadruped_{gait}_seeds", tmp_path), lambda r: r["success"] is True)
+    print(f"{gait}: criteria met on seeds {met} of 0-{SEEDS - 1}")
+    assert len(met) >= 6
 
 
 def longest_stretch_above(heights: np.ndarray, clearance: float, dt: float) -> float:
