@@ -98,6 +98,46 @@ def update_figures(experiment, updates: list, repetitions: int) -> dict:
     return {**figures, "plan_ms": statistics.median(plan_ns) / 1e6}
 
 
+# The calls of the closed loop's body (controller.experiment.run_experiment) timed by
+# plant_step_figures: (object, method, key), the object an attribute of the experiment.
+LOOP_CALLS = (("plant", "state", "state"), ("mpc", "control", "policy"), ("plant", "step", "plant_step"),
+              ("plant", "contact", "contact"), ("reference", "at", "reference"), ("mpc", "update", "update"))
+
+
+def plant_step_figures(name: str, quick: bool) -> dict:
+    """Where a closed loop's time between MPC updates goes: one more run of the scenario (no log),
+    every call of the loop's body timed, in us per plant step (means, so that they add up: the
+    first steps after an update run on cold caches): the plant's state and contact readings, the
+    policy, the plant's step, the reference. ``rest_us``: the loop's wall time per plant step
+    less the updates (the start-up solve included) and those: the loop itself, the trace's rows
+    and the timers."""
+    from controller.experiment import build, run_experiment
+
+    scenario = load_scenario(name, duration=1.0 if quick else 3.0)
+    experiment = build(scenario)
+    owners = {"plant": experiment.plant, "mpc": experiment.mpc, "reference": experiment.mpc.reference}
+    samples = {key: [] for _, _, key in LOOP_CALLS}
+    for owner, method, key in LOOP_CALLS:
+        setattr(owners[owner], method, _timed(getattr(owners[owner], method), samples[key]))
+    began = time.perf_counter_ns()
+    trace = run_experiment(scenario, experiment=experiment)
+    wall_ns = time.perf_counter_ns() - began
+    steps = trace.n_plant
+    per_step = {key: sum(v) / steps / 1e3 for key, v in samples.items() if key != "update"}
+    between_updates_ns = wall_ns - sum(samples["update"]) - trace.solve_ms[0] * 1e6
+    rest = between_updates_ns / steps / 1e3 - sum(per_step.values())
+    return {f"{key}_us": value for key, value in per_step.items()} | {"rest_us": rest}
+
+
+def _timed(method, samples: list):
+    def call(*args):
+        t0 = time.perf_counter_ns()
+        result = method(*args)
+        samples.append(time.perf_counter_ns() - t0)
+        return result
+    return call
+
+
 def run(quick: bool = False) -> dict:
     """The whole benchmark as one dict (``ciddp bench`` prints it as JSON)."""
     from controller import baselines
@@ -105,7 +145,8 @@ def run(quick: bool = False) -> dict:
 
     load_before = os.getloadavg()  # the machine may be shared: what else ran shows here
     result = planner_figures(quick)
-    loops = {name: bench_closed_loop(quick=quick, scenario_name=name) for name in CLOSED_LOOP_SCENARIOS}
+    loops = {name: bench_closed_loop(quick=quick, scenario_name=name) | {"per_plant_step": plant_step_figures(name, quick)}
+             for name in CLOSED_LOOP_SCENARIOS}
     closed_loop = loops[CLOSED_LOOP_SCENARIOS[0]]
     # The first closed loop's headline numbers at the top level, beside the planner's.
     result.update({key: closed_loop[key] for key in ("mpc_update_ms", "closed_loop_rtf")})

@@ -78,6 +78,22 @@ def test_the_closed_loop_figures_name_the_mpc_period_they_must_beat():
     assert loop["c_plant_step_speedup"] == loop["closed_loop_rtf"] / python_rtf
 
 
+def test_the_per_plant_step_figures_time_each_call_of_the_loop_and_leave_the_run_unchanged(monkeypatch):
+    from controller import bench as controller_bench
+    from controller import experiment
+    from controller.scenario import load_scenario
+
+    traces = []
+    run = experiment.run_experiment
+    monkeypatch.setattr(experiment, "run_experiment", lambda *a, **k: traces.append(run(*a, **k)) or traces[-1])
+    figures = controller_bench.plant_step_figures("hop_in_place", quick=True)
+    assert set(figures) == {"state_us", "policy_us", "plant_step_us", "contact_us", "reference_us", "rest_us"}
+    assert all(v > 0 for v in figures.values())
+    # the timers only time: the same run as without them, row for row
+    untimed = run(load_scenario("hop_in_place", duration=1.0))
+    assert np.array_equal(traces[0].x, untimed.x) and np.array_equal(traces[0].u, untimed.u)
+
+
 def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
     from controller.bench import in_mpc_figures
     from planner.bench import time_from_states
