@@ -61,7 +61,7 @@ def in_mpc_figures(name: str, quick: bool, compare_boxqp: bool = False) -> dict:
         return cost
 
     ddp.load = recording_load
-    run_experiment(scenario, experiment=experiment)
+    trace = run_experiment(scenario, experiment=experiment)
     del ddp.load  # the method again
     updates = states[2:]  # the first two: the start-up solves
     ddps = {"default": ddp}
@@ -72,7 +72,7 @@ def in_mpc_figures(name: str, quick: bool, compare_boxqp: bool = False) -> dict:
     repetitions = 3 if quick else 5
     figures = time_variants_from_states(ddps, updates, repetitions)
     entry = {"duration_s": scenario.duration, **figures["default"],
-             "update": update_figures(experiment, updates, repetitions)}
+             "update": update_figures(experiment, updates, repetitions, trace.solve_ms[1:])}
     if compare_boxqp:
         enumerated, projected = figures["default"], figures["projected_newton"]
         entry["boxqp_variants"] = {
@@ -82,11 +82,13 @@ def in_mpc_figures(name: str, quick: bool, compare_boxqp: bool = False) -> dict:
     return entry
 
 
-def update_figures(experiment, updates: list, repetitions: int) -> dict:
+def update_figures(experiment, updates: list, repetitions: int, loop_update_ms) -> dict:
     """Where an MPC update's time goes, from its recorded problems replayed back to back: the
     solve and its parts (planner.bench.time_solves_from_states), then the plan's policy terms
-    (Plan's offset and slope), medians in ms. The closed loop's own update median is larger by
-    what replaying hides: the caches the plant steps in between evict, the warm-start shift."""
+    (Plan's offset and slope), medians in ms. Beside them the same updates' median in the
+    recording closed loop just before (``loop_update_ms``, from loop_update_ms[M]) and its ratio
+    to the replay: what replaying hides, the warm-start shift, the reference and the caches the
+    plant steps in between evict."""
     ddp = experiment.ddp
     figures = time_solves_from_states(ddp, updates, experiment.mpc.settings.max_iter_per_update, repetitions)
     clock, plan_ns = time.perf_counter_ns, []
@@ -95,7 +97,10 @@ def update_figures(experiment, updates: list, repetitions: int) -> dict:
             t0 = clock()
             Plan(0.0, state.X, state.U, ddp.K, ddp.impulses)
             plan_ns.append(clock() - t0)
-    return {**figures, "plan_ms": statistics.median(plan_ns) / 1e6}
+    plan_ms = statistics.median(plan_ns) / 1e6
+    loop_ms = float(statistics.median(loop_update_ms))
+    return {**figures, "plan_ms": plan_ms, "loop_update_ms": loop_ms,
+            "loop_over_replay": loop_ms / (figures["solve_ms"] + plan_ms)}
 
 
 # The calls of the closed loop's body (controller.experiment.run_experiment) timed by

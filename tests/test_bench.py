@@ -108,6 +108,7 @@ def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
     assert update["max_iter"] == 2
     assert all(update[key] > 0 for key in ("solve_ms", "load_ms", "iterations_ms", "plan_ms"))
     assert update["rest_ms"] == update["solve_ms"] - update["load_ms"] - update["iterations_ms"]
+    assert update["loop_over_replay"] == update["loop_update_ms"] / (update["solve_ms"] + update["plan_ms"])
     # the projected-Newton variant, timed on the same states, and the ratios of the two
     variant = figures["boxqp_variants"]
     projected = variant["projected_newton"]
