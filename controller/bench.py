@@ -85,10 +85,10 @@ def in_mpc_figures(name: str, quick: bool, compare_boxqp: bool = False) -> dict:
 def update_figures(experiment, updates: list, repetitions: int, loop_update_ms) -> dict:
     """Where an MPC update's time goes, from its recorded problems replayed back to back: the
     solve and its parts (planner.bench.time_solves_from_states), then the plan's policy terms
-    (Plan's offset and slope), medians in ms. Beside them the same updates' median in the
-    recording closed loop just before (``loop_update_ms``, from loop_update_ms[M]) and its ratio
-    to the replay: what replaying hides, the warm-start shift, the reference and the caches the
-    plant steps in between evict."""
+    (Plan's offset and slope), medians in ms. Beside them ``loop_update_ms``, the median of
+    loop_update_ms[M] (the same updates as the closed loop that recorded them just before timed
+    them), and its ratio to the replay: what replaying hides, the warm-start shift, the
+    reference and the caches the plant steps in between evict."""
     ddp = experiment.ddp
     figures = time_solves_from_states(ddp, updates, experiment.mpc.settings.max_iter_per_update, repetitions)
     clock, plan_ns = time.perf_counter_ns, []

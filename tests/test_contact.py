@@ -275,7 +275,7 @@ def test_models_relaxed_linearisation_is_the_chain_rule_through_the_relaxed_impu
     the equations of motion: dx'/d(x, u) at the hard impulse + dx'/dlam d lam_rho/d(x, u), with
     d lam_rho/d(x, u) the derivative of the model's relaxed impulse (eq. (17), the test above)."""
     s = relaxed.system
-    x, u, A, b = contact_problem_sx(relaxed)
+    x, u, _, _ = contact_problem_sx(relaxed)   # the symbols; A and b enter through the model's impulse
     lam = ca.SX.sym("lam", 2)
     Minv = ca.inv(s.mass_matrix)
     qd_next = s.qd + DT * Minv @ (s.actuation @ u - s.bias) + Minv @ s.contact.jacobian.T @ lam

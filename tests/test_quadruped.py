@@ -127,13 +127,13 @@ def test_touchdown_penetrates_under_a_centimetre():
 
 
 # ---------------------------------------------------------------------- closed loop: the scenarios' criteria
-def run_scenario(name: str, **overrides):
-    """The summary of one scenario run closed loop (no log); overrides are --set style 'key=value'."""
+def run_scenario(name: str):
+    """The summary of one scenario file run closed loop, as it is (no log)."""
     from controller.experiment import run_experiment
     from controller.scenario import load_scenario
     from controller.summary import summarize
 
-    scenario = load_scenario(name, overrides=[f"{k}={v}" for k, v in overrides.items()])
+    scenario = load_scenario(name)
     return summarize(run_experiment(scenario), scenario)
 
 
