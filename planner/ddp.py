@@ -172,6 +172,7 @@ class SolverState:
     mu: float
     dmu: float
     gaps: np.ndarray        # multiple shooting's defects [N+1, nx] (zeros for a rollout)
+    impulses: np.ndarray    # [N, K, 2] the hard impulses along (X, U)
 
 
 # ---------------------------------------------------------------- symbolic pieces
@@ -182,8 +183,10 @@ def _stage_functions(model: Model, ranged):
     l, lx, lu, lxx, luu = cost.stage(x, u, xr, w, nx, nu, ranged)
     lN, lNx, lNxx = cost.terminal(x, xr, w, nx, nu, ranged)
     x_next = model.step_function(x, u)
-    roll_step = ca.Function("roll_step", [x, u, xr, w], [x_next, l],
-                            ["x", "u", "x_ref", "w"], ["x_next", "l"], CSE)
+    # The hard impulse is an intermediate of the step: with CSE, outputting it costs a store.
+    lam = model.impulse_function(x, u)[0]
+    roll_step = ca.Function("roll_step", [x, u, xr, w], [x_next, l, lam],
+                            ["x", "u", "x_ref", "w"], ["x_next", "l", "lam"], CSE)
     terminal = ca.Function("terminal", [x, xr, w], [lN, ca.densify(lNx), ca.densify(lNxx)],
                            ["x", "x_ref", "w"], ["l", "lx", "lxx"], CSE)
     rho = ca.SX.sym("rho", 2)
@@ -265,7 +268,8 @@ def backward_step(model: Model, settings: DDPSettings) -> ca.Function:
 
 
 def _policy_step(model: Model, ranged, gapped: bool = False):
-    """x_next, u, l of the policy u = ubar + alpha d + K (x - xbar), clipped.
+    """x_next, u, l and the hard impulse lam (2K) at (x, u) of the policy u = ubar + alpha d + K (x - xbar),
+    clipped.
 
     gapped (multiple shooting): two more arguments, the defect gap_next =
     fbar_k+1 and Sf = V_xx,k fbar_k, and one more output c = (x - xbar)^T Sf;
@@ -278,13 +282,14 @@ def _policy_step(model: Model, ranged, gapped: bool = False):
     u = ubar + alpha * d + ca.mtimes(KT.T, x - xbar)
     u = ca.fmin(ca.fmax(u, model.u_min), model.u_max)
     l = cost.stage(x, u, xr, w, nx, nu, ranged)[0]
+    lam = model.impulse_function(x, u)[0]
     if not gapped:
         return ca.Function("policy_step", [x, xbar, ubar, KT, d, xr, alpha, w],
-                           [model.step_function(x, u), u, l], CSE)
+                           [model.step_function(x, u), u, l, lam], CSE)
     gap_next, Sf = ca.SX.sym("gap_next", nx), ca.SX.sym("Sf", nx)
     x_next = model.step_function(x, u) - (1 - alpha) * gap_next  # (M4)
     return ca.Function("policy_step_gapped", [x, xbar, ubar, KT, d, xr, alpha, w, gap_next, Sf],
-                       [x_next, u, l, ca.dot(x - xbar, Sf)], CSE)
+                       [x_next, u, l, lam, ca.dot(x - xbar, Sf)], CSE)
 
 
 def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False):
@@ -297,7 +302,7 @@ def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False)
     inputs = [Xs, xbar, ubar, KT, d, xr, alphas, w]
     extra = [ca.SX.sym("gap_next", nx), ca.SX.sym("Sf", nx)] if gapped else []
     steps = [single(Xs[:, a], xbar, ubar, KT, d, xr, alphas[a], w, *extra) for a in range(n_alpha)]
-    n_out = 4 if gapped else 3
+    n_out = 5 if gapped else 4
     return ca.Function("policy_batch", inputs + extra,
                        [ca.horzcat(*[s[i] for s in steps]) for i in range(n_out)], CSE)
 
@@ -324,12 +329,12 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
         gaps, Sf = sym("gaps", nx, N + 1), sym("Sf", nx, N + 1)
         # (M4) at k = 0: x^_0 = x0 - (1 - alpha) fbar_0 (exactly x0 at alpha = 1)
         X0s = ca.repmat(x0, 1, n_alpha) - ca.mtimes(gaps[:, 0], (1 - alphas).T)
-        X_ls, U_ls, l_ls, c_ls = policy(X0s, X[:, :N], U, KT, D, Xref[:, :N], ca.repmat(alphas, 1, N),
+        X_ls, U_ls, l_ls, lam_ls, c_ls = policy(X0s, X[:, :N], U, KT, D, Xref[:, :N], ca.repmat(alphas, 1, N),
                                         ca.repmat(w, 1, N), gaps[:, 1:], Sf[:, :N])
     else:
         X0s = ca.repmat(x0, 1, n_alpha)
-        X_ls, U_ls, l_ls = policy(X0s, X[:, :N], U, KT, D, Xref[:, :N], ca.repmat(alphas, 1, N),
-                                  ca.repmat(w, 1, N))
+        X_ls, U_ls, l_ls, lam_ls = policy(X0s, X[:, :N], U, KT, D, Xref[:, :N], ca.repmat(alphas, 1, N),
+                                          ca.repmat(w, 1, N))
     X_ls = ca.horzcat(X0s, X_ls)  # (nx, n_alpha (N+1)): numpy [N+1, n_alpha, nx]
     X_last = X_ls[:, N * n_alpha:]
     J_terminal = ca.vertcat(*[terminal(X_last[:, a], Xref[:, N], w)[0] for a in range(n_alpha)])
@@ -345,6 +350,7 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
     armijo = sym("armijo", 4)  # (J, dV1, dV2, gamma)
     J, dV1, dV2, gamma = armijo[0], armijo[1], armijo[2], armijo[3]
     X_new, U_new, step = X, U, ca.vertcat(J, 0, 0)
+    lam_new = ca.MX.zeros(lam_ls.shape[0], N)
     for a in reversed(range(n_alpha)):  # the largest alpha is tested last, so it wins
         expected = -(alphas[a] * dV1 + alphas[a] ** 2 * dV2)
         if gapped:
@@ -356,12 +362,21 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
             passes = J_ls[a] < J - gamma * expected
         X_new = ca.if_else(passes, X_ls[:, a::n_alpha], X_new)
         U_new = ca.if_else(passes, U_ls[:, a::n_alpha], U_new)
+        lam_new = ca.if_else(passes, lam_ls[:, a::n_alpha], lam_new)
         step = ca.if_else(passes, ca.vertcat(J_ls[a], alphas[a], expected), step)
     inputs = [x0, X, U, KT, D, Xref, alphas, w, armijo]
     names = ["x0", "X", "U", "K", "d", "X_ref", "alphas", "w", "armijo"]
     if gapped:
         inputs, names = inputs + [gaps, Sf], names + ["gaps", "Sf"]
-    return ca.Function(name, inputs, [X_new, U_new, step, J_ls], names, ["X_new", "U_new", "step", "J_alphas"])
+    impulses_new = _impulse_rows(lam_new)
+    return ca.Function(name, inputs, [X_new, U_new, step, J_ls, impulses_new], names,
+                       ["X_new", "U_new", "step", "J_alphas", "impulses_new"])
+
+
+def _impulse_rows(lam):
+    """(2K, N) impulses, column k = (n_0, t_0, n_1, ...) at step k, as the (2, K N) whose memory is numpy
+    [N, K, 2]."""
+    return ca.reshape(lam, 2, lam.shape[0] // 2 * lam.shape[1])
 
 
 def line_search_batches(settings: DDPSettings) -> list[int]:
@@ -378,15 +393,16 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
 
     ranged: the state indices with a soft range penalty (None: all states).
 
-    rollout(x0, U, X_ref, w) -> (X, J)
+    rollout(x0, U0, X_ref, w) -> (X, U, J, impulses)
+        U = U0 clipped to the limits; impulses: the hard impulses along (X, U), numpy [N, K, 2]
     linearize(X, U, X_ref, w, rho) -> (Gx, Gu, lx, lu, lxx, luu)
         G = d qd'/d(x, u), the velocity rows of (Fx, Fu): numpy [N, nq, nx], [N, nq, nu];
         lx, lxx [N+1, nx] (the last row: terminal), lu, luu [N, nu]
     backward(Gx, Gu, lx, lu, lxx, luu, U, d_warm, mu) -> (K, d, dV, ok)
     line_search_n for each batch size n of line_search_batches (one function per size, called
-        with each batch's step sizes): (x0, X, U, K, d, X_ref, alphas, w, armijo) -> (X_new, U_new, step, J_alphas),
-        step = (J', alpha, expected reduction); alpha = 0 and X_new = X when no alpha passes
-    impulses(X, U) -> impulses
+        with each batch's step sizes): (x0, X, U, K, d, X_ref, alphas, w, armijo)
+        -> (X_new, U_new, step, J_alphas, impulses_new), step = (J', alpha, expected reduction);
+        alpha = 0 and X_new = X when no alpha passes; impulses_new along (X_new, U_new) (zeros when none passes)
     with shooting = "multiple" also defects (_defects_function), gapped_backward (_backward_function) and
         gapped_line_search_n: as line_search_n with the arguments gaps and Sf.
     CasADi matrices are column-major, so an (nx, N+1) argument has the memory
@@ -400,11 +416,14 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
     x0, U, Xref, w = sym("x0", nx), sym("U", nu, N), sym("X_ref", nx, N + 1), sym("w", n_w)
     X = sym("X", nx, N + 1)
 
+    U0 = sym("U0", nu, N)
     roll = roll_step.mapaccum("roll", N)
-    X_next, l = roll(x0, U, Xref[:, :N], ca.repmat(w, 1, N))
+    U_clipped = _clipped(model, U0)
+    X_next, l, lam = roll(x0, U_clipped, Xref[:, :N], ca.repmat(w, 1, N))
     X_roll = ca.horzcat(x0, X_next)
     J_roll = ca.sum2(l) + terminal(X_roll[:, N], Xref[:, N], w)[0]
-    rollout = ca.Function("rollout", [x0, U, Xref, w], [X_roll, J_roll], ["x0", "U", "X_ref", "w"], ["X", "J"])
+    rollout = ca.Function("rollout", [x0, U0, Xref, w], [X_roll, U_clipped, J_roll, _impulse_rows(lam)],
+                          ["x0", "U0", "X_ref", "w"], ["X", "U", "J", "impulses"])
 
     rho = sym("rho", 2)
     lin_map = lin_step.map("lin_map", "serial", N, [3, 4], [])
@@ -426,10 +445,13 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
         gapped += [_defects_function(model, N, roll_step, terminal),
                    _backward_function(model, N, back_step, gapped=True)]
 
-    lam = model.impulse_function.map(N, "serial")(X[:, :N], U)[0]  # (2K, N): (n_0, t_0, n_1, ...) per step
-    K = model.n_contacts
-    impulses = ca.Function("impulses", [X, U], [ca.reshape(lam, 2, K * N)], ["X", "U"], ["impulses"])
-    return [rollout, linearize, backward, *searches, impulses, *gapped]
+    return [rollout, linearize, backward, *searches, *gapped]
+
+
+def _clipped(model: Model, U0):
+    """U0 (nu, N) clipped to the control limits: min with u_max, then max with u_min."""
+    N = U0.shape[1]
+    return ca.fmax(ca.fmin(U0, ca.repmat(ca.DM(model.u_max), 1, N)), ca.repmat(ca.DM(model.u_min), 1, N))
 
 
 def _backward_function(model: Model, N: int, back_step, gapped: bool = False) -> ca.Function:
@@ -486,16 +508,19 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False) ->
 
 
 def _defects_function(model: Model, N: int, roll_step, terminal) -> ca.Function:
-    """defects(x0, X, U, X_ref, w) -> (J, gaps): J(X, U) without a rollout and the defects (M1),
-    numpy [N+1, nx]: gaps[0] = x0 - X_0, gaps[k+1] = f(X_k, U_k) - X_k+1."""
+    """defects(x0, X, U0, X_ref, w) -> (J, gaps, U, impulses): U0 clipped to the limits (U), J(X, U)
+    without a rollout, the defects (M1), numpy [N+1, nx]: gaps[0] = x0 - X_0, gaps[k+1] = f(X_k, U_k) - X_k+1,
+    and the hard impulses along (X, U)."""
     nx, nu = model.nx, model.nu
     sym = ca.MX.sym
-    x0, X, U, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U", nu, N), sym("X_ref", nx, N + 1)
+    x0, X, U0, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U0", nu, N), sym("X_ref", nx, N + 1)
     w = sym("w", cost.parameter_count(nx, nu))
-    X_next, l = roll_step.map("defect_map", "serial", N, [3], [])(X[:, :N], U, Xref[:, :N], w)
+    U = _clipped(model, U0)
+    X_next, l, lam = roll_step.map("defect_map", "serial", N, [3], [])(X[:, :N], U, Xref[:, :N], w)
     gaps = ca.horzcat(x0 - X[:, 0], X_next - X[:, 1:])  # (M1)
     J = ca.sum2(l) + terminal(X[:, N], Xref[:, N], w)[0]
-    return ca.Function("defects", [x0, X, U, Xref, w], [J, gaps], ["x0", "X", "U", "X_ref", "w"], ["J", "gaps"])
+    return ca.Function("defects", [x0, X, U0, Xref, w], [J, gaps, U, _impulse_rows(lam)],
+                       ["x0", "X", "U0", "X_ref", "w"], ["J", "gaps", "U", "impulses"])
 
 
 def _bounded(X: np.ndarray) -> bool:
@@ -538,7 +563,13 @@ class DDP:
 
         z = np.zeros
         # Shared work arrays: outputs of one call are the inputs of the next.
-        self.x0, self.U, self.X, self.X_ref = z(nx), z((N, nu)), z((N + 1, nx)), z((N + 1, nx))
+        # The problem's inputs (x0, the controls as given U0, X_ref) are views of one
+        # array, so that load() tests all of them for NaN and Inf with one sum.
+        self._problem_inputs = z(nx + N * nu + (N + 1) * nx)
+        self.x0 = self._problem_inputs[:nx]
+        self.U0 = self._problem_inputs[nx:nx + N * nu].reshape(N, nu)
+        self.X_ref = self._problem_inputs[nx + N * nu:].reshape(N + 1, nx)
+        self.U, self.X = z((N, nu)), z((N + 1, nx))
         self.w, self.rho = z(cost.parameter_count(nx, nu)), np.array([model.rho, model.rho_sep])
         self.J = z(1)
         self.Gx, self.Gu = z((N, nq, nx)), z((N, nq, nu))
@@ -548,20 +579,21 @@ class DDP:
         self.alphas = np.geomspace(1.0, settings.min_alpha, n_a)
         self.X_new, self.U_new, self.step, self.J_alphas = z((N + 1, nx)), z((N, nu)), z(3), z(n_a)
         self.armijo = np.array([0.0, 0.0, 0.0, settings.armijo_gamma])
-        self.impulses = z(impulse_shape(model, N))
+        # The hard impulses along (X, U): the rollout or the accepted line search gives them.
+        self.impulses, self.impulses_new = z(impulse_shape(model, N)), z(impulse_shape(model, N))
         self.gaps, self.Sf = z((N + 1, nx)), z((N + 1, nx))  # multiple shooting: (M1), V_xx,k fbar_k
         self._gapped = False  # (X, U) has a nonzero defect: the iteration takes the gapped functions
 
-        problem = {"x0": self.x0, "U": self.U, "X_ref": self.X_ref, "w": self.w}
+        problem = {"x0": self.x0, "U0": self.U0, "X_ref": self.X_ref, "w": self.w}
         derivatives = {name: getattr(self, name) for name in DERIVATIVES}
-        self._rollout = FastCall(f["rollout"], problem, {"X": self.X, "J": self.J})
+        self._rollout = FastCall(f["rollout"], problem,
+                                 {"X": self.X, "U": self.U, "J": self.J, "impulses": self.impulses})
         self._linearize = FastCall(f["linearize"], {"X": self.X, "U": self.U, "X_ref": self.X_ref, "w": self.w,
                                                     "rho": self.rho}, derivatives)
         self._backward = FastCall(f["backward"], {**derivatives, "U": self.U, "d_warm": self.d_warm,
                                                   "mu": self.mu_in},
                                   {"K": self.K, "d": self.d, "dV": self.dV, "ok": self.backward_ok})
         self._line_searches = self._bind_line_searches(f, "line_search_")
-        self._impulses = FastCall(f["impulses"], {"X": self.X, "U": self.U}, {"impulses": self.impulses})
         if settings.shooting == "multiple":
             self._bind_gapped(f, problem, derivatives)
         self._cost = math.nan
@@ -570,7 +602,8 @@ class DDP:
         self._weights_seen, self._weights_vector = None, None
 
     def _bind_gapped(self, f, problem, derivatives) -> None:
-        self._defects = FastCall(f["defects"], {**problem, "X": self.X}, {"J": self.J, "gaps": self.gaps})
+        self._defects = FastCall(f["defects"], {**problem, "X": self.X},
+                                 {"J": self.J, "gaps": self.gaps, "U": self.U, "impulses": self.impulses})
         self._gapped_backward = FastCall(
             f["gapped_backward"], {**derivatives, "U": self.U, "d_warm": self.d_warm, "mu": self.mu_in,
                                    "gaps": self.gaps},
@@ -587,7 +620,7 @@ class DDP:
                 {"x0": self.x0, "X": self.X, "U": self.U, "K": self.K, "d": self.d, "X_ref": self.X_ref,
                  "alphas": self.alphas[start:start + n], "w": self.w, "armijo": self.armijo, **(extra_inputs or {})},
                 {"X_new": self.X_new, "U_new": self.U_new, "step": self.step,
-                 "J_alphas": self.J_alphas[start:start + n]}))
+                 "J_alphas": self.J_alphas[start:start + n], "impulses_new": self.impulses_new}))
             start += n
         return calls
 
@@ -614,7 +647,8 @@ class DDP:
     def snapshot(self) -> SolverState:
         """A copy of the solver's state: the loaded problem, the trajectory, the regularisation."""
         return SolverState(self.x0.copy(), self.X_ref.copy(), self.w.copy(), self.X.copy(), self.U.copy(),
-                           self.d_warm.copy(), self._cost, self._mu, self._dmu, self.gaps.copy())
+                           self.d_warm.copy(), self._cost, self._mu, self._dmu, self.gaps.copy(),
+                           self.impulses.copy())
 
     def restore(self, state: SolverState) -> None:
         """Put a snapshot back: the next iterate() repeats what it did after snapshot()."""
@@ -622,6 +656,7 @@ class DDP:
         self.X[:], self.U[:], self.d_warm[:] = state.X, state.U, state.d_warm
         self._cost, self._mu, self._dmu = state.cost, state.mu, state.dmu
         self.gaps[:] = state.gaps
+        self.impulses[:] = state.impulses
         self._gapped = bool(self.gaps.any())
         self._linearized = False
 
@@ -657,13 +692,10 @@ class DDP:
             raise ValueError(f"shapes: x0 {np.shape(x0)}, U0 {np.shape(U0)}, X_ref {np.shape(X_ref)}; "
                              f"expected {expected[0]}, {expected[1]}, {expected[2]}")
         self.x0[:] = x0
-        self.U[:] = U0
+        self.U0[:] = U0
         self.X_ref[:] = X_ref
-        for name, a in (("x0", self.x0), ("U0", self.U), ("X_ref", self.X_ref)):
-            if not math.isfinite(a.sum()):  # a NaN or an Inf anywhere makes the sum non-finite
-                raise ValueError(f"{name} is not finite")
-        np.minimum(self.U, self.model.u_max, out=self.U)
-        np.maximum(self.U, self.model.u_min, out=self.U)
+        if not math.isfinite(self._problem_inputs.sum()):  # a NaN or an Inf anywhere makes it non-finite
+            self._check_finite_inputs()
         self.w[:] = self._weights(weights)
         self.d_warm[:] = 0.0
         self._gapped = False
@@ -677,6 +709,12 @@ class DDP:
         self._cost = J if math.isfinite(J) else math.inf
         self._linearized = False
         return self._cost
+
+    def _check_finite_inputs(self) -> None:
+        # A sum of finite entries can overflow: only a NaN or an Inf is an error.
+        for name, a in (("x0", self.x0), ("U0", self.U0), ("X_ref", self.X_ref)):
+            if not np.isfinite(a).all():
+                raise ValueError(f"{name} is not finite")
 
     def _load_states(self, X0) -> None:
         if self.settings.shooting != "multiple":
@@ -735,6 +773,7 @@ class DDP:
             if alpha > 0.0:
                 self.X[:] = self.X_new
                 self.U[:] = self.U_new
+                self.impulses[:] = self.impulses_new
                 self.d_warm[:] = self.d
                 self._cost = float(J_new)
                 self._linearized = False
@@ -825,7 +864,6 @@ class DDP:
             # A backward pass that gave up (regularisation at its maximum) leaves
             # non-finite gains behind: the plan keeps its controls, without feedback.
             self.K[:] = 0.0
-        self._impulses()
         if not ok:  # never hand back NaN: a flat trajectory at x0 with the given controls
             self.X[:] = self.x0
             self.gaps[:] = 0.0

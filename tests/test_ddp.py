@@ -542,7 +542,7 @@ def test_armijo_rejects_a_step_that_gains_less_than_predicted(line_search_8):
     model, f = line_search_8
     w = LIN_WEIGHTS.vector(4, 2)
     x0, U, X_ref = np.array([1.0, -0.5, 0.3, 0.8]), np.zeros((N_LIN, 2)), np.zeros((N_LIN + 1, 4))
-    out = f["rollout"](x0=x0, U=U.T, X_ref=X_ref.T, w=w)
+    out = f["rollout"](x0=x0, U0=U.T, X_ref=X_ref.T, w=w)
     X, J = np.asarray(out["X"]), float(out["J"])
     alphas = np.geomspace(1, 1e-3, 8)
     gamma = 0.01
@@ -659,6 +659,41 @@ def test_the_impulses_belong_to_the_returned_plan(hopper_ddp, plans):
     kept = result.impulses.copy()
     ddp.solve(x0, U0, X_ref, weights, max_iter=1)  # another solve does not change them
     np.testing.assert_array_equal(result.impulses, kept)
+
+
+def impulses_along(ddp):
+    """The model's hard impulses along the solver's current (X, U), [N, K, 2]."""
+    return np.array([ddp.model.impulse(ddp.X[k], ddp.U[k])[0] for k in range(ddp.N)]).reshape(ddp.impulses.shape)
+
+
+def test_the_impulses_follow_every_change_of_the_trajectory(hopper_ddp):
+    """The solver's impulses come with the trajectory that produced them: the load's rollout (of U0
+    clipped to the limits), an accepted short step, a rejected one, a restored snapshot."""
+    ddp, weights, x0, U0, X_ref = hopper_ddp
+    ddp.reset_regularization()
+    U_wide = U0.copy()
+    U_wide[-1], U_wide[-2] = ddp.model.u_max + 100.0, ddp.model.u_min - 100.0  # beyond both limits
+    ddp.load(x0, U_wide, X_ref, weights)
+    np.testing.assert_array_equal(ddp.U, np.clip(U_wide, ddp.model.u_min, ddp.model.u_max))
+    assert (ddp.U == ddp.model.u_max).any() and (ddp.U == ddp.model.u_min).any()
+    np.testing.assert_allclose(ddp.impulses, impulses_along(ddp), rtol=1e-12, atol=1e-12)
+    assert ddp.impulses[:, 0, 0].max() > 0.1
+    loaded = ddp.snapshot()
+    ddp.linearize()
+    assert ddp.backward_pass()
+    # A step 50 times too long: alpha = 1 fails Armijo's test and a shorter one passes.
+    ddp.d *= 50.0
+    ddp.dV *= (50.0, 2500.0)
+    J, alpha, _ = ddp.line_search()
+    assert 0.0 < alpha < 1.0 and J < loaded.cost
+    assert np.abs(ddp.impulses - loaded.impulses).max() > 1e-3
+    np.testing.assert_allclose(ddp.impulses, impulses_along(ddp), rtol=1e-12, atol=1e-12)
+    moved = ddp.impulses.copy()
+    ddp.dV[:] = (-1e12, 0.0)  # a predicted reduction no step size gets: every one rejected, nothing changes
+    assert ddp.line_search() is None
+    np.testing.assert_array_equal(ddp.impulses, moved)
+    ddp.restore(loaded)
+    np.testing.assert_array_equal(ddp.impulses, loaded.impulses)
 
 
 def test_line_search_batches_cover_the_step_sizes_once_in_order():
@@ -810,6 +845,24 @@ def test_without_gaps_the_gapped_functions_are_single_shooting(hopper_ddp, hoppe
         np.testing.assert_allclose(multi.X, single.X, rtol=0, atol=1e-10)
         np.testing.assert_allclose(multi.U, single.U, rtol=0, atol=1e-9 * np.abs(single.U).max())
         np.testing.assert_allclose(multi.K, single.K, rtol=1e-8, atol=1e-8 * np.abs(single.K).max())
+
+
+def test_the_impulses_of_a_gapped_guess_and_its_steps(hopper_multiple):
+    """Multiple shooting: the impulses along a state guess that breaks the dynamics (the defects
+    function's), then along each accepted gapped step (the gapped line search's)."""
+    ddp, weights, x0, U0, X_ref = hopper_multiple
+    ddp.reset_regularization()
+    X_guess = np.tile(x0, (ddp.N + 1, 1))
+    X_guess[:, 1] -= np.linspace(0.0, 0.01, ddp.N + 1)  # pressed into the ground: in contact, with defects
+    ddp.load(x0, U0, X_ref, weights, X0=X_guess)
+    assert ddp.gap > 1e-4
+    np.testing.assert_allclose(ddp.impulses, impulses_along(ddp), rtol=1e-12, atol=1e-12)
+    assert ddp.impulses[:, 0, 0].max() > 0.1
+    for _ in range(2):
+        gapped = ddp.gap > 0
+        step = ddp.iterate()
+        assert step.alpha and gapped
+        np.testing.assert_allclose(ddp.impulses, impulses_along(ddp), rtol=1e-12, atol=1e-12)
 
 
 def test_multiple_shooting_from_a_rollout_is_single_shooting(hopper_ddp, hopper_multiple):
