@@ -1,5 +1,14 @@
 """Test data shared by more than one test file (not a test module itself)."""
 
+import signal
+
+
+def default_sigint() -> None:
+    """A child's preexec_fn for the tests that interrupt it: SIGINT back to its default. A test
+    runner started in the background by a shell (``pytest ... &``) inherits SIGINT ignored and
+    passes that on, and a Python started with SIGINT ignored never raises KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 # The smallest valid hopper scenario: only the required keys.
 MINIMAL_HOPPER = """
 robot = "hopper"

@@ -21,7 +21,7 @@ from controller.progress import ProgressPrinter
 from controller.scenario import REPO_ROOT, load_scenario
 from controller.summary import summarize
 from controller.trace import Trace
-from samples import MINIMAL_HOPPER
+from samples import MINIMAL_HOPPER, default_sigint
 
 DEFAULT = cli.default_log_path  # before any test monkeypatches it
 
@@ -519,7 +519,8 @@ def test_ctrl_c_during_a_real_run_keeps_the_log_and_exits_130(tmp_path):
     log, ran, replayed = tmp_path / "run.rrd", tmp_path / "run.json", tmp_path / "replay.json"
     proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "run", "hop_in_place", "--duration", "60",
                              "--out", str(log), "--json", str(ran)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT,
+                            preexec_fn=default_sigint)
     deadline = time.monotonic() + 120
     while not (log.exists() and log.stat().st_size > 200_000):  # a few flushes are on disk
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from planner import compiled
+from samples import default_sigint
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -283,7 +284,7 @@ def start_slow_build(cache: Path, tmp_path: Path) -> subprocess.Popen:
     hang.chmod(0o755)
     env = {**os.environ, "CIDDP_CACHE_DIR": str(cache), "CC": str(hang), "PYTHONPATH": str(REPO)}
     child = subprocess.Popen([sys.executable, "-c", BUILD_IN_CHILD], env=env, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+                             stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
     deadline = time.monotonic() + 60
     while not list(cache.glob(compiled.BUILD_PREFIX + "*/*.c")):
         assert child.poll() is None and time.monotonic() < deadline, "the build never started"

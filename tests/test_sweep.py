@@ -22,6 +22,7 @@ from controller import cli
 from controller import sweep as sw
 from controller.conditions import judge
 from controller.scenario import REPO_ROOT, load_scenario
+from samples import default_sigint
 
 SHORT_SWEEP = """
 description = "a short test sweep"
@@ -483,7 +484,7 @@ def pool_sweep_with_rows(tmp_path, lines: int, output) -> tuple:
     out = tmp_path / "out"
     process = subprocess.Popen([sys.executable, "-m", "controller.cli", "sweep", str(path), "--workers", "2",
                                 "--out", str(out)], cwd=REPO_ROOT, stdout=output, stderr=output,
-                               text=True)
+                               text=True, preexec_fn=default_sigint)
     table = out / sw.TABLE_NAME
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and (not table.exists() or len(table.read_text().splitlines()) < lines):
