@@ -186,7 +186,10 @@ def time_solves_from_states(ddp: DDP, states: list, max_iter: int, repetitions: 
     """An MPC update's solve replayed from each solver state (DDP.snapshot() just after a load):
     ``solve(max_iter)`` whole, and apart, its load (the rollout and the input checks) and its
     iterations; ``rest_ms``, the difference of the medians, is the result's assembly (the
-    planned impulses, the copies). Medians in ms, every state `repetitions` times."""
+    checks and the copies). Then once more with every compiled call timed: ``compiled_ms``,
+    the compiled calls of one solve summed, and ``around_compiled_ms``, the rest of the same
+    solve (the Python, with the timers' own cost). Medians in ms, every state `repetitions`
+    times."""
     clock, samples = time.perf_counter_ns, {"solve": [], "load": [], "iterations": []}
     multiple = ddp.settings.shooting == "multiple"
     for _ in range(repetitions):
@@ -206,9 +209,46 @@ def time_solves_from_states(ddp: DDP, states: list, max_iter: int, repetitions: 
                     break
             samples["iterations"].append(clock() - t1)
             samples["load"].append(t1 - t0)
+    samples.update(_split_at_compiled_calls(ddp, states, max_iter, repetitions))
     medians = {f"{name}_ms": _ms(v) for name, v in samples.items()}
     rest = medians["solve_ms"] - medians["load_ms"] - medians["iterations_ms"]
     return {"max_iter": max_iter, **medians, "rest_ms": rest}
+
+
+def _split_at_compiled_calls(ddp: DDP, states: list, max_iter: int, repetitions: int) -> dict:
+    """{"compiled": [ns], "around_compiled": [ns]}: per replayed solve, the time inside its compiled
+    calls (every FastCall of the solver timed) and the rest. The timers are removed afterwards."""
+    clock, inside = time.perf_counter_ns, [0]
+
+    def timed(evaluate):
+        def call():
+            t0 = clock()
+            evaluate()
+            inside[0] += clock() - t0
+        return call
+
+    calls = [c for value in vars(ddp).values() for c in (value if isinstance(value, list) else [value])
+             if isinstance(c, compiled.FastCall)]
+    plain = [c._evaluate for c in calls]
+    samples = {"compiled": [], "around_compiled": []}
+    multiple = ddp.settings.shooting == "multiple"
+    try:
+        for c in calls:
+            c._evaluate = timed(c._evaluate)
+        for _ in range(repetitions):
+            for state in states:
+                ddp.restore(state)
+                inside[0] = 0
+                t0 = clock()
+                ddp.solve(state.x0, state.U, state.X_ref, state.weights, max_iter=max_iter,
+                          X0=state.X if multiple else None)
+                total = clock() - t0
+                samples["compiled"].append(inside[0])
+                samples["around_compiled"].append(total - inside[0])
+    finally:
+        for c, evaluate in zip(calls, plain):
+            c._evaluate = evaluate
+    return samples
 
 
 def problem_entry(problem: Problem, repetitions: int, compare_line_searches: bool = False) -> dict:

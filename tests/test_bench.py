@@ -7,6 +7,7 @@ from controller import baselines
 from controller.bench import BENCH_SCENARIOS
 from controller.experiment import startup_problem
 from planner import bench
+from planner.compiled import FastCall
 from planner.ddp import DDPSettings, StopReason
 
 
@@ -132,3 +133,11 @@ def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
     expected = sum(a == 1.0 for a in alphas if a is not None) / sum(a is not None for a in alphas)
     assert alphas[0] == alpha
     assert time_from_states(ddp, states, 2)["alpha_one_fraction"] == expected
+
+    # The replay's split at the compiled calls: both parts timed, the timers gone afterwards.
+    from planner.bench import time_solves_from_states
+
+    evaluations = {name: call._evaluate for name, call in vars(ddp).items() if isinstance(call, FastCall)}
+    split = time_solves_from_states(ddp, states, 2, 3)
+    assert split["compiled_ms"] > split["around_compiled_ms"] > 0  # the hot path is the compiled C
+    assert {name: call._evaluate for name, call in vars(ddp).items() if isinstance(call, FastCall)} == evaluations
