@@ -329,8 +329,9 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
         gaps, Sf = sym("gaps", nx, N + 1), sym("Sf", nx, N + 1)
         # (M4) at k = 0: x^_0 = x0 - (1 - alpha) fbar_0 (exactly x0 at alpha = 1)
         X0s = ca.repmat(x0, 1, n_alpha) - ca.mtimes(gaps[:, 0], (1 - alphas).T)
-        X_ls, U_ls, l_ls, lam_ls, c_ls = policy(X0s, X[:, :N], U, KT, D, Xref[:, :N], ca.repmat(alphas, 1, N),
-                                        ca.repmat(w, 1, N), gaps[:, 1:], Sf[:, :N])
+        X_ls, U_ls, l_ls, lam_ls, c_ls = policy(X0s, X[:, :N], U, KT, D, Xref[:, :N],
+                                                ca.repmat(alphas, 1, N), ca.repmat(w, 1, N),
+                                                gaps[:, 1:], Sf[:, :N])
     else:
         X0s = ca.repmat(x0, 1, n_alpha)
         X_ls, U_ls, l_ls, lam_ls = policy(X0s, X[:, :N], U, KT, D, Xref[:, :N], ca.repmat(alphas, 1, N),
