@@ -22,6 +22,7 @@ import os
 import statistics
 import tempfile
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,7 +33,7 @@ from controller.plant import Plant, make_plant
 from controller.reference import Reference
 from controller.scenario import Scenario, load_scenario
 from controller.trace import Trace
-from planner import cost
+from planner import compiled, cost
 from planner.bench import Problem
 from planner.ddp import DDP
 
@@ -65,13 +66,36 @@ def initial_state(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
     return np.asarray(scenario.initial_state, dtype=float) + noise * rng.uniform(-1.0, 1.0, noise.size)
 
 
+# The planners built in this process, by what decides their compiled code (the robot, the
+# model settings, the horizon, the solver settings, the ranged states, the build environment):
+# a sweep's worker or a test session builds the same planner again and again, and building one
+# (the symbolic model, the hot-path functions, their C source) takes 0.5-2 s, a fresh solver on
+# its compiled functions a millisecond. The robot is kept with its entry, so its id stays its own.
+PLANNERS_KEPT = 4
+_planners: OrderedDict = OrderedDict()
+
+
+def planner(scenario: Scenario) -> DDP:
+    """A new solver for the scenario (DDP.fresh() of one built before in this process, if any)."""
+    robot = scenario.robot_spec
+    ranged = cost.bounded_states(scenario.cost, robot.nx)
+    key = (id(robot), scenario.model, scenario.mpc.horizon, scenario.ddp, ranged, compiled.build_environment())
+    if key in _planners:
+        _planners.move_to_end(key)
+        return _planners[key][1].fresh()
+    ddp = DDP(robot.model(scenario.model), scenario.mpc.horizon, scenario.ddp, ranged_states=ranged)
+    _planners[key] = (robot, ddp)  # fresh() reads only what no run changes: model, settings, functions
+    while len(_planners) > PLANNERS_KEPT:
+        _planners.popitem(last=False)
+    return ddp
+
+
 def build(scenario: Scenario, clock=time.perf_counter, *, native_plant: bool = True) -> Experiment:
     """The experiment of a scenario; native_plant: a MuJoCo plant's step in C (False: in Python,
     the same numbers, slower)."""
     robot = scenario.robot_spec
-    model = robot.model(scenario.model)
-    ddp = DDP(model, scenario.mpc.horizon, scenario.ddp,
-              ranged_states=cost.bounded_states(scenario.cost, model.nx))
+    ddp = planner(scenario)
+    model = ddp.model
     reference = Reference(scenario.reference, model.nx)
     mpc = MPC(ddp, scenario.cost, scenario.mpc, reference, clock=clock)
     start_rng, plant_seed = seeds(scenario)

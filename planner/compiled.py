@@ -132,6 +132,12 @@ def _warn_once(kind: str, message: str) -> None:
         warnings.warn(message, RuntimeWarning, stacklevel=3)
 
 
+def build_environment() -> tuple:
+    """What besides the functions decides what compile_functions returns: the cache directory,
+    $CC and $CIDDP_INTERPRETED (a cache of compiled functions keeps them apart by it)."""
+    return str(cache_dir()), os.environ.get("CC"), os.environ.get("CIDDP_INTERPRETED")
+
+
 def _new_info() -> dict:
     """What compile_library reports before it has done anything (see compile_functions)."""
     return {"compiled": False, "cached": False, "seconds": 0.0, "path": None, "persistent": True}

@@ -554,14 +554,31 @@ class DDP:
             raise ValueError(f"horizon must be >= 1, got {N}")
         check_settings(settings, "ddp")  # each field's rule, as the scenario loader applies them
         self.model, self.N, self.settings = model, N, settings
-        nx, nu, nq, n_a = model.nx, model.nu, model.nq, settings.n_alphas
-        self.nx, self.nu = nx, nu
-        self.ranged_states = tuple(range(nx)) if ranged_states is None else tuple(ranged_states)
+        self.nx, self.nu = model.nx, model.nu
+        self.ranged_states = tuple(range(model.nx)) if ranged_states is None else tuple(ranged_states)
         functions = build_functions(model, N, settings, self.ranged_states)
         t0 = time.perf_counter()
         f, self.compile_info = compile_functions(functions, f"ciddp_{model.name}_N{N}")
         self.compile_info["load_s"] = time.perf_counter() - t0
+        self._bind(f)
 
+    def fresh(self) -> "DDP":
+        """A new solver on this one's compiled functions, in the state a new DDP of the same model,
+        horizon, settings and ranged states starts in (nothing is built, generated or loaded)."""
+        other = object.__new__(DDP)
+        other.model, other.N, other.settings = self.model, self.N, self.settings
+        other.nx, other.nu, other.ranged_states = self.nx, self.nu, self.ranged_states
+        # The same library, nothing compiled or loaded for it ("reused": in this process).
+        other.compile_info = {**self.compile_info, "cached": self.compile_info["compiled"], "seconds": 0.0,
+                              "load_s": 0.0, "reused": True}
+        other._bind(self._functions)
+        return other
+
+    def _bind(self, f: dict) -> None:
+        """The work arrays, the compiled functions f (by name) bound to them, the initial state."""
+        model, N, settings = self.model, self.N, self.settings
+        nx, nu, nq, n_a = model.nx, model.nu, model.nq, settings.n_alphas
+        self._functions = f
         z = np.zeros
         # Shared work arrays: outputs of one call are the inputs of the next.
         # The problem's inputs (x0, the controls as given U0, X_ref) are views of one

@@ -94,6 +94,28 @@ def test_same_seed_same_run_bit_for_bit(hop_in_place):
     assert not np.array_equal(other.x, again.x)
 
 
+def test_a_planner_built_again_in_a_process_is_reused_and_runs_the_same(monkeypatch, tmp_path):
+    from controller import experiment
+
+    short = load_scenario("hop_in_place", duration=0.3)
+    first, again = experiment.build(short), experiment.build(short)
+    assert again.ddp is not first.ddp and again.ddp.compile_info["reused"]
+    a, b = run_experiment(short, experiment=first), run_experiment(short, experiment=again)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.X_plan, b.X_plan)
+    assert experiment.build(short).ddp.mu == short.ddp.reg_init  # after those runs, a new solver's state
+    # what changes the compiled code builds anew: the horizon, another compile cache
+    tiny = load_scenario("hop_in_place", duration=0.3, overrides=["mpc.horizon=6"])
+    assert "reused" not in experiment.build(tiny).ddp.compile_info
+    monkeypatch.setenv("CIDDP_CACHE_DIR", str(tmp_path))
+    built = experiment.build(tiny)
+    assert "reused" not in built.ddp.compile_info and built.ddp.compile_info["seconds"] > 0
+    assert experiment.build(tiny).ddp.compile_info["reused"]
+    # only the last PLANNERS_KEPT are kept
+    monkeypatch.setattr(experiment, "PLANNERS_KEPT", 1)
+    experiment.build(load_scenario("hop_in_place", duration=0.3, overrides=["mpc.horizon=7"]))
+    assert "reused" not in experiment.build(tiny).ddp.compile_info
+
+
 def test_same_seed_same_summary():
     a = run("hop_in_place", duration=0.6)[2]
     b = run("hop_in_place", duration=0.6)[2]

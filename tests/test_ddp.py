@@ -8,6 +8,7 @@ Each compiled DDP is built once per module (compiled libraries are cached in
 from __future__ import annotations
 
 import json
+import math
 
 import casadi as ca
 import numpy as np
@@ -694,6 +695,25 @@ def test_the_impulses_follow_every_change_of_the_trajectory(hopper_ddp):
     np.testing.assert_array_equal(ddp.impulses, moved)
     ddp.restore(loaded)
     np.testing.assert_array_equal(ddp.impulses, loaded.impulses)
+
+
+def test_a_fresh_solver_is_a_new_one_on_the_same_compiled_code(hopper_ddp):
+    ddp, weights, x0, U0, X_ref = hopper_ddp
+    ddp.solve(x0, U0, X_ref, weights, max_iter=3)  # a used solver: its arrays and mu have moved
+    fresh = ddp.fresh()
+    new = DDP(ddp.model, ddp.N, ddp.settings, ranged_states=ddp.ranged_states)
+    assert fresh.mu == new.mu == ddp.settings.reg_init and math.isnan(fresh.cost)
+    assert fresh.compile_info["reused"] and fresh.compile_info["seconds"] == 0.0
+    assert fresh.compile_info["path"] == ddp.compile_info["path"]
+    a, b = fresh.solve(x0, U0, X_ref, weights, max_iter=30), new.solve(x0, U0, X_ref, weights, max_iter=30)
+    assert a.costs == b.costs and a.alphas == b.alphas
+    for name in ("X", "U", "K", "impulses"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    # its arrays are its own: a solve with the fresh one leaves the other's where they were
+    before = ddp.snapshot()
+    fresh.solve(x0 + 0.01, U0, X_ref, weights, max_iter=2)
+    for name in ("X", "U", "x0"):
+        np.testing.assert_array_equal(getattr(ddp.snapshot(), name), getattr(before, name))
 
 
 def test_line_search_batches_cover_the_step_sizes_once_in_order():

@@ -405,17 +405,17 @@ def test_the_compiled_planners_are_built_once_before_the_pool(tmp_path, monkeypa
 
 
 def test_runs_that_raise_or_time_out_are_rows_and_the_sweep_goes_on(tmp_path):
-    # The limit leaves a loaded machine room for the short run's build; the long run needs
-    # 12 s of wall time unloaded, so it always hits the limit.
+    # The limit leaves a loaded machine room for the short run's build; the long run would need
+    # 30 s of wall time even at 20x real time, so it always hits the limit.
     path = write(tmp_path / "e.toml", 'scenario = "hop_in_place"\nseeds = 1\ntime_limit_s = 8\n'
                                       '[[axis]]\nkey = "plant.mjcf"\nvalues = ["mjcf/hopper.xml", "no/such.xml"]\n'
-                                      '[[axis]]\nkey = "duration"\nvalues = [0.2, 120.0]\n')
+                                      '[[axis]]\nkey = "duration"\nvalues = [0.2, 600.0]\n')
     rows = {(r["plant.mjcf"], r["duration"]): r
             for r in rows_of(sw.run_sweep(str(path), out=str(tmp_path / "out"), workers=2).directory)}
     assert len(rows) == 4
     assert rows[("mjcf/hopper.xml", 0.2)]["error"] is None and rows[("mjcf/hopper.xml", 0.2)]["success"]
-    assert rows[("mjcf/hopper.xml", 120.0)]["error"].startswith("time limit: still running after 8 s")
-    for duration in (0.2, 120.0):
+    assert rows[("mjcf/hopper.xml", 600.0)]["error"].startswith("time limit: still running after 8 s")
+    for duration in (0.2, 600.0):
         row = rows[("no/such.xml", duration)]
         assert row["success"] is False and "no/such.xml" in row["error"], row["error"]
 
