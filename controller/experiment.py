@@ -71,7 +71,7 @@ def initial_state(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
 # a sweep's worker or a test session builds the same planner again and again, and building one
 # (the symbolic model, the hot-path functions, their C source) takes 0.5-2 s, a fresh solver on
 # its compiled functions a millisecond. The robot is kept with its entry, so its id stays its own.
-PLANNERS_KEPT = 4
+PLANNERS_KEPT = 16   # about 6-9 MB each
 _planners: OrderedDict = OrderedDict()
 
 
