@@ -70,7 +70,7 @@ def initial_state(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
 # model settings, the horizon, the solver settings, the ranged states, the build environment):
 # a sweep's worker or a test session builds the same planner again and again, and building one
 # (the symbolic model, the hot-path functions, their C source) takes 0.5-2 s, a fresh solver on
-# its compiled functions a millisecond. The robot is kept with its entry, so its id stays its own.
+# its compiled functions a few milliseconds. The robot is kept with its entry, so its id stays its own.
 PLANNERS_KEPT = 16   # about 6-9 MB each
 _planners: OrderedDict = OrderedDict()
 
