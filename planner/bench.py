@@ -191,18 +191,14 @@ def time_solves_from_states(ddp: DDP, states: list, max_iter: int, repetitions: 
     solve (the Python, with the timers' own cost). Medians in ms, every state `repetitions`
     times."""
     clock, samples = time.perf_counter_ns, {"solve": [], "load": [], "iterations": []}
-    multiple = ddp.settings.shooting == "multiple"
     for _ in range(repetitions):
         for state in states:
-            problem = (state.x0, state.U, state.X_ref, state.weights)
-            X0 = state.X if multiple else None
-            ddp.restore(state)  # the regularisation the update's solve started from
             t0 = clock()
-            ddp.solve(*problem, max_iter=max_iter, X0=X0)
+            _solve_from(ddp, state, max_iter)
             samples["solve"].append(clock() - t0)
             ddp.restore(state)
             t0 = clock()
-            ddp.load(*problem, X0=X0)
+            ddp.load(*_problem_of(ddp, state))
             t1 = clock()
             for _ in range(max_iter):
                 if ddp.iterate().stop is not None:
@@ -213,6 +209,19 @@ def time_solves_from_states(ddp: DDP, states: list, max_iter: int, repetitions: 
     medians = {f"{name}_ms": _ms(v) for name, v in samples.items()}
     rest = medians["solve_ms"] - medians["load_ms"] - medians["iterations_ms"]
     return {"max_iter": max_iter, **medians, "rest_ms": rest}
+
+
+def _problem_of(ddp: DDP, state) -> tuple:
+    """load()'s arguments for a recorded state: (x0, U0, X_ref, weights, X0), X0 only with multiple shooting."""
+    X0 = state.X if ddp.settings.shooting == "multiple" else None
+    return state.x0, state.U, state.X_ref, state.weights, X0
+
+
+def _solve_from(ddp: DDP, state, max_iter: int) -> None:
+    """The update's solve again: restored to the state (the regularisation it started from), then solved."""
+    ddp.restore(state)
+    x0, U0, X_ref, weights, X0 = _problem_of(ddp, state)
+    ddp.solve(x0, U0, X_ref, weights, max_iter=max_iter, X0=X0)
 
 
 def _split_at_compiled_calls(ddp: DDP, states: list, max_iter: int, repetitions: int) -> dict:
@@ -227,21 +236,17 @@ def _split_at_compiled_calls(ddp: DDP, states: list, max_iter: int, repetitions:
             inside[0] += clock() - t0
         return call
 
-    calls = [c for value in vars(ddp).values() for c in (value if isinstance(value, list) else [value])
-             if isinstance(c, compiled.FastCall)]
+    calls = ddp.compiled_calls()
     plain = [c._evaluate for c in calls]
     samples = {"compiled": [], "around_compiled": []}
-    multiple = ddp.settings.shooting == "multiple"
     try:
         for c in calls:
             c._evaluate = timed(c._evaluate)
         for _ in range(repetitions):
             for state in states:
-                ddp.restore(state)
                 inside[0] = 0
                 t0 = clock()
-                ddp.solve(state.x0, state.U, state.X_ref, state.weights, max_iter=max_iter,
-                          X0=state.X if multiple else None)
+                _solve_from(ddp, state, max_iter)
                 total = clock() - t0
                 samples["compiled"].append(inside[0])
                 samples["around_compiled"].append(total - inside[0])

@@ -553,9 +553,7 @@ class DDP:
         if N < 1:
             raise ValueError(f"horizon must be >= 1, got {N}")
         check_settings(settings, "ddp")  # each field's rule, as the scenario loader applies them
-        self.model, self.N, self.settings = model, N, settings
-        self.nx, self.nu = model.nx, model.nu
-        self.ranged_states = tuple(range(model.nx)) if ranged_states is None else tuple(ranged_states)
+        self._configure(model, N, settings, tuple(range(model.nx)) if ranged_states is None else ranged_states)
         functions = build_functions(model, N, settings, self.ranged_states)
         t0 = time.perf_counter()
         f, self.compile_info = compile_functions(functions, f"ciddp_{model.name}_N{N}")
@@ -566,13 +564,22 @@ class DDP:
         """A new solver on this one's compiled functions, in the state a new DDP of the same model,
         horizon, settings and ranged states starts in (nothing is built, generated or loaded)."""
         other = object.__new__(DDP)
-        other.model, other.N, other.settings = self.model, self.N, self.settings
-        other.nx, other.nu, other.ranged_states = self.nx, self.nu, self.ranged_states
+        other._configure(self.model, self.N, self.settings, self.ranged_states)
         # The same library, nothing compiled or loaded for it ("reused": in this process).
         other.compile_info = {**self.compile_info, "cached": self.compile_info["compiled"], "seconds": 0.0,
                               "load_s": 0.0, "reused": True}
         other._bind(self._functions)
         return other
+
+    def _configure(self, model: Model, N: int, settings: DDPSettings, ranged_states) -> None:
+        self.model, self.N, self.settings = model, N, settings
+        self.nx, self.nu = model.nx, model.nu
+        self.ranged_states = tuple(ranged_states)
+
+    def compiled_calls(self) -> list[FastCall]:
+        """Every compiled call this solver has bound (for a profiler to time, see planner.bench)."""
+        return [c for value in vars(self).values() for c in (value if isinstance(value, list) else [value])
+                if isinstance(c, FastCall)]
 
     def _bind(self, f: dict) -> None:
         """The work arrays, the compiled functions f (by name) bound to them, the initial state."""

@@ -212,10 +212,9 @@ class Model:
         x_next = ca.substitute(x_next_of_lam, lam, lam_hard)
         self.step_function = ca.Function("step", [x, u], [x_next], ["x", "u"], ["x_next"], CSE)
 
-        # Gradient (design.md, eqs. G1-G3): d qd'/d(x,u) at the hard impulse, plus the
-        # path through the relaxed impulse, d qd'/d lam * d lam_rho/d(x,u). Only the
-        # velocity rows are computed: the position rows follow from the integrator,
-        # Fx = E + T Gx and Fu = T Gu (see integrator_structure), which the
+        # Gradient (design.md, eqs. G1-G3, assembled as (G1') above), evaluated at the hard
+        # impulse. Only the velocity rows are computed: the position rows follow from the
+        # integrator, Fx = E + T Gx and Fu = T Gu (see integrator_structure), which the
         # backward pass exploits.
         Gx, Gu = (ca.densify(ca.substitute(G, lam, lam_hard)) for G in (Gx, Gu))
         self.velocity_jacobian_function = ca.Function(

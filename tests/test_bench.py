@@ -7,7 +7,6 @@ from controller import baselines
 from controller.bench import BENCH_SCENARIOS
 from controller.experiment import startup_problem
 from planner import bench
-from planner.compiled import FastCall
 from planner.ddp import DDPSettings, StopReason
 
 
@@ -137,7 +136,8 @@ def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
     # The replay's split at the compiled calls: both parts timed, the timers gone afterwards.
     from planner.bench import time_solves_from_states
 
-    evaluations = {name: call._evaluate for name, call in vars(ddp).items() if isinstance(call, FastCall)}
+    evaluations = [call._evaluate for call in ddp.compiled_calls()]
+    assert len(evaluations) >= 4  # rollout, linearize, backward, the line search's batches
     split = time_solves_from_states(ddp, states, 2, 3)
     assert split["compiled_ms"] > split["around_compiled_ms"] > 0  # the hot path is the compiled C
-    assert {name: call._evaluate for name, call in vars(ddp).items() if isinstance(call, FastCall)} == evaluations
+    assert [call._evaluate for call in ddp.compiled_calls()] == evaluations

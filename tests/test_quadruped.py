@@ -11,10 +11,10 @@ import pytest
 
 from controller.check_robot import check_robot
 from controller.plant import MujocoPlant, PlantSettings
+from controller.scenario import REPO_ROOT
 from planner.robots import load
 from planner.robots.quadruped import QuadrupedParams, make_robot
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
 QP = QuadrupedParams()
 ROBOT = load("quadruped")
 NQ = ROBOT.nq
