@@ -54,7 +54,8 @@ class ProgressPrinter:
 
     def line(self, t: float, now: float) -> str:
         wall = now - self.started
-        rtf = f"{t / wall:.1f}x" if wall > 0 else "-"
+        # At t = 0 (the start-up solve just done) there is no rate yet, only a wait.
+        rtf = f"{t / wall:.1f}x" if wall > 0 and t > 0 else "-"
         return f"t = {t:.2f} / {self.duration:.2f} s   real-time factor {rtf}"
 
     def _show(self, t: float, now: float) -> None:

@@ -497,6 +497,16 @@ def test_progress_on_a_terminal_rewrites_one_line():
     assert text.count("\n") == 1
 
 
+def test_progress_before_any_simulated_time_shows_no_rate():
+    stream, clock = io.StringIO(), FakeClock()
+    printer = ProgressPrinter(stream, clock=clock)
+    trace = Trace(8, 2, 4, 0.001, 0.005, n_contacts=1)
+    printer.start(trace, Scenarioish())
+    clock.now = 0.5    # the start-up solve took wall time, no simulated time has passed
+    printer.update(trace, 0.0)
+    assert stream.getvalue() == "t = 0.00 / 3.00 s   real-time factor -\n"
+
+
 # ----------------------------------------------------------------------------- end to end
 @pytest.mark.slow
 def test_run_then_replay_report_the_same_summary(tmp_path):
