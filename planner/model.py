@@ -82,11 +82,12 @@ def planar_bodies(q, qd, bodies, gravity: float):
     """M(q) and c(q, qd) of planar rigid bodies whose COM positions are given.
 
     bodies: (mass, COM position (x, z) as SX of q, rotational inertia about
-    the COM, d(angle)/dq as a 1 x nq row or None for a body that does not
-    rotate). For point masses plus rotation
-    about a fixed axis, Lagrange's equations give
-    M = sum m Jp^T Jp + I Jw^T Jw  and  c = sum m Jp^T (dJp/dt qd) + dV/dq,
-    with dJp/dt qd = d(Jp qd)/dq qd (the angle rows have no velocity-product term).
+    the COM, Ja = d(angle)/dq as a 1 x nq row or None for a body that does not
+    rotate); q, qd: nq SX. For point masses plus rotation about a fixed axis,
+    Lagrange's equations give
+    M = sum m Jp^T Jp + I Ja^T Ja  and  c = sum m Jp^T (dJp/dt qd) + I Ja^T (dJa/dt qd) + dV/dq,
+    with dJ/dt qd = d(J qd)/dq qd. (Since Ja is a gradient, the other terms of
+    d/dt dT/dqd - dT/dq cancel.) An angle linear in q has dJa/dt = 0.
     """
     nq = q.numel()
     M = ca.SX.zeros(nq, nq)
@@ -95,10 +96,13 @@ def planar_bodies(q, qd, bodies, gravity: float):
         Jp = ca.jacobian(com, q)
         velocity_product = ca.mtimes(ca.jacobian(ca.mtimes(Jp, qd), q), qd)
         body_M = mass * ca.mtimes(Jp.T, Jp)
+        body_c = mass * ca.mtimes(Jp.T, velocity_product) + mass * gravity * ca.jacobian(com[1], q).T
         if angle_jacobian is not None:
-            body_M = body_M + inertia * ca.mtimes(angle_jacobian.T, angle_jacobian)
+            Ja = angle_jacobian
+            body_M = body_M + inertia * ca.mtimes(Ja.T, Ja)
+            body_c = body_c + inertia * Ja.T * ca.mtimes(ca.jacobian(ca.mtimes(Ja, qd), q), qd)
         M += body_M
-        c += mass * ca.mtimes(Jp.T, velocity_product) + mass * gravity * ca.jacobian(com[1], q).T
+        c += body_c
     return M, c
 
 
@@ -212,7 +216,7 @@ class Model:
         x_next = ca.substitute(x_next_of_lam, lam, lam_hard)
         self.step_function = ca.Function("step", [x, u], [x_next], ["x", "u"], ["x_next"], CSE)
 
-        # Gradient (design.md, eqs. G1-G3, assembled as (G1') above), evaluated at the hard
+        # Gradient (design.md, eqs. G1-G2, assembled as (G1') above), evaluated at the hard
         # impulse. Only the velocity rows are computed: the position rows follow from the
         # integrator, Fx = E + T Gx and Fu = T Gu (see integrator_structure), which the
         # backward pass exploits.
@@ -243,7 +247,7 @@ class Model:
 
     # ------------------------------------------------------------------ numpy API
     def step(self, x, u) -> np.ndarray:
-        """One step with the hard impulse: x_next (nx,)."""
+        """One step with the hard impulse from x (nx,) under u (nu,): x_next (nx,)."""
         if self._fast_step is None:
             from planner.compiled import FastCall
             self._fast_step = FastCall(self.step_function, [self.nx, self.nu], [self.nx])
@@ -253,7 +257,8 @@ class Model:
         return f()[0].copy()
 
     def _horizon_functions(self, N: int):
-        """(rollout, linearize) over N steps, compiled once per horizon (and cached on disk)."""
+        """(rollout, linearize) over N steps, made once per horizon: the rollout a CasADi
+        mapaccum of the step (interpreted), the linearisation compiled C (cached on disk)."""
         if N not in self._per_horizon:
             from planner.compiled import FastCall, compile_functions
             x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
@@ -289,7 +294,8 @@ class Model:
         return Fx.copy(), Fu.copy()
 
     def impulse(self, x, u) -> tuple[np.ndarray, tuple[str, ...]]:
-        """The hard impulse [K, 2] (normal, tangential per contact, N s) over one step, and the mode names."""
+        """The hard impulse [K, 2] (normal, tangential per contact, N s) over one step from x (nx,)
+        under u (nu,), and the mode names."""
         lam, mode = self.impulse_function(np.asarray(x, dtype=float), np.asarray(u, dtype=float))
         modes = np.asarray(mode).ravel()
         return (np.asarray(lam).reshape(self.n_contacts, 2),
@@ -306,13 +312,13 @@ class Model:
                      contact_names=self.contact_names)
 
     def mass_matrix(self, q) -> np.ndarray:
-        """M(q), nq x nq."""
+        """M(q) [nq, nq] at q (nq,)."""
         if self._mass_matrix_function is None:
             self._mass_matrix_function = ca.Function("mass_matrix", [self.system.q], [self.system.mass_matrix])
         return np.asarray(self._mass_matrix_function(np.asarray(q, float)))
 
     def bias(self, q, qd) -> np.ndarray:
-        """c(q, qd): Coriolis, centrifugal and gravity generalised forces, (nq,)."""
+        """c(q, qd) (nq,) at q, qd (nq,): Coriolis, centrifugal and gravity generalised forces."""
         if self._bias_function is None:
             s = self.system
             self._bias_function = ca.Function("bias", [s.q, s.qd], [s.bias])
