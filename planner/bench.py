@@ -1,7 +1,9 @@
 """Planner benchmark: the timings of one solver on one problem, as plain dicts.
 
 The problems come from the caller (``ciddp bench`` builds them from scenario
-files: controller/bench.py); for each, :func:`problem_entry` measures:
+files: controller/bench.py). :func:`problem_entry` measures a problem's
+``iteration_ms``, the three steps, ``solve_2iter_ms`` and
+``line_search_variants``; the functions named below measure the rest:
 
 - ``iteration_ms``: one ``DDP.iterate()`` (linearize + backward pass + line
   search + the Python around them) on a realistic trajectory (a few solver
@@ -68,6 +70,7 @@ class Problem:
         return DDP(self.model, self.N, settings, ranged_states=cost.bounded_states(self.weights, self.model.nx))
 
     def inputs(self) -> tuple:
+        """(weights, x0, U0, X_ref): the order of _Timed's arguments, not of DDP.solve's."""
         return self.weights, self.x0, self.U0, self.X_ref
 
 

@@ -12,9 +12,11 @@ projected_newton_sx):
 a Newton step that holds on their bound the coordinates Newton's direction
 would leave, and two safeguards (the step to the first bound along the
 Newton ray, the exact projected steepest-descent step) that make every
-iteration descend. With them 3 iterations solve 30000 random 2-D problems
-(condition numbers up to 1e8) exactly; tests/test_boxqp.py holds 3 (the
-DDP default) and 4 against solve_by_enumeration.
+iteration descend. With them 3 iterations solve 3000 random 2-D problems
+(condition numbers up to 1e8) exactly, and 92 % of 1000 such 4-D ones (99 %
+with 6 iterations; the rest feasible and no worse than the warm start):
+tests/test_boxqp.py holds these against solve_by_enumeration. Boxes of
+one or two controls never reach this solver by default (below).
 
 Boxes of at most ENUMERATION_MAX coordinates (one or two controls) are
 solved exactly instead, by enumerating every active set: straight-line code

@@ -5,7 +5,8 @@ ordered per contact, normal then tangential: ``(n_0, t_0, n_1, t_1, ...)``.
 The contact velocity after the step is ``v' = A lam + b`` with
 ``A = J M^-1 J^T`` (2K x 2K) and
 ``b = J (qd + dt M^-1 (B u - c)) + (phi_0/dt, 0, phi_1/dt, 0, ...)`` (drift
-compensation: ``v'_n >= -phi/dt`` keeps a contact point out of the ground).
+compensation: ``v'_n >= 0`` is ``J qd' >= -phi/dt``, which keeps a contact
+point out of the ground after the step).
 ``lam`` is the impulse over one step, in N s.
 
 The hard impulse (used in every rollout) solves, for every contact i,
@@ -230,8 +231,8 @@ def relaxed_sensitivity(A, b, mu, modes, signs, rho, rho_sep):
 
     ``dv'/dxi`` is the derivative of the contact velocity ``v' = A lam + b``
     at fixed lam, evaluated at lam = lam_rho: the caller may form it however
-    is cheapest (a model has v' = J qd' + phi/dt, so dv'/dxi = J dqd'/dxi +
-    d(J w)/dxi at w = qd' + d(phi/dt)/dxi, sharing the work of its own
+    is cheapest (a model has v' = J qd' + phi/dt, so dv'/dxi = J dqd'/dxi
+    + [d(J w)/dxi at w = qd'] + d(phi/dt)/dxi, sharing the work of its own
     d qd'/dxi).
     The same gradient as :func:`relaxed_jacobian`, which is S times dv'/dxi
     formed from A(xi) and b(xi).

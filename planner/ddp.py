@@ -1,7 +1,8 @@
 """Control-limited iLQR (Gauss-Newton DDP) with a compiled hot path.
 
-One iteration, each step ONE call into CasADi-generated C (functions and
-arguments are bound by name, see compiled.FastCall):
+One iteration, each step one call into CasADi-generated C (the line search
+one call per batch of step sizes; functions and arguments are bound by name,
+see compiled.FastCall):
 
 1. ``linearize``: the velocity rows G = d qd'/d(x, u) of (Fx, Fu) along
    (X, U) with the model's relaxed contact gradient (the position rows follow
@@ -95,15 +96,15 @@ class DDPSettings:
                                                     # largest); the others only if none passes
     later_batch: int = setting(0, ">= 0")           # step sizes per later call, largest first, until one
                                                     # passes (0: all the others in one call)
-    reg_init: float = setting(1e-6, ">= 0")         # Levenberg-Marquardt mu at the first solve
+    reg_init: float = setting(1e-6, ">= 0")         # Levenberg-Marquardt mu at the first solve and after a give-up
     reg_min: float = setting(1e-6, ">= 0")          # Tassa's schedule: mu below this is set to 0
     reg_max: float = setting(1e10, "> 0")           # give up above this
     reg_factor: float = setting(1.6, "> 1")         # Tassa's dmu step
     boxqp_enumeration_max: int = setting(boxqp.ENUMERATION_MAX, "in [0, 3]")  # box QPs of at most this
                                                     # many controls are solved exactly by enumerating their
                                                     # 3^nu active sets (0: never); larger ones by projected Newton
-    boxqp_iterations: int = setting(3, "in [1, 20]")  # projected-Newton iterations (unrolled; 3 solve random
-                                                    # 2-D QPs exactly, see tests/test_boxqp.py)
+    boxqp_iterations: int = setting(3, "in [1, 20]")  # projected-Newton iterations (unrolled; 3 solve 92 % of
+                                                    # random 4-D QPs exactly, the rest approximately: boxqp.py)
     # The value gradient V_x the backward pass hands to the previous step:
     # "model": Q_x + K^T Q_uu d + K^T Q_u + Q_ux^T d (Tassa et al.), the
     #   gradient of the quadratic model's value under the new policy: the
@@ -711,7 +712,7 @@ class DDP:
         X0: [N+1, nx], only with shooting = "multiple": the states of the
         initial guess, kept as they are (no rollout), with their defects (M1).
         """
-        # Lean on purpose: this runs at every MPC update (200 Hz).
+        # Lean on purpose: this runs at every MPC update (100-200 Hz).
         expected = ((self.nx,), (self.N, self.nu), (self.N + 1, self.nx))
         if (np.shape(x0), np.shape(U0), np.shape(X_ref)) != expected:
             raise ValueError(f"shapes: x0 {np.shape(x0)}, U0 {np.shape(U0)}, X_ref {np.shape(X_ref)}; "
@@ -908,7 +909,8 @@ class DDP:
         return result
 
     def cost_of(self, x0, U, X_ref, weights) -> tuple[np.ndarray, float]:
-        """(X, J) of a rollout of U from x0 (clipped to the limits), without optimising.
+        """(X [N+1, nx], J) of a rollout of U [N, nu] from x0 (nx,) (U clipped to the limits),
+        against X_ref [N+1, nx], without optimising.
 
         This loads the problem: the next iterate() continues from it."""
         J = self.load(x0, U, X_ref, weights)

@@ -107,6 +107,26 @@ def test_2d_matches_enumeration_on_thousands_of_problems(method, iterations):
     assert min(active.values()) > 100  # every kind of active set is exercised
 
 
+@pytest.mark.parametrize("iterations, exact_share", [(ITERATIONS, 0.90), (6, 0.98)])
+def test_4d_projected_newton_is_feasible_descends_and_is_mostly_exact(iterations, exact_share):
+    """Four controls (the quadruped) are above ENUMERATION_MAX: projected Newton's unrolled
+    iterations do not solve every box QP exactly (measured: 92 % of these random, partly
+    ill-conditioned problems at 3 iterations, 99 % at 6), but every answer is feasible
+    and no worse than the warm start, so the DDP step it gives still descends."""
+    rng = np.random.default_rng(2014)
+    problems = random_problems(rng, 1000, 4)
+    X, _, PD = solve_many(qp_function(4, "projected", iterations), problems)
+    exact = 0
+    for (H, g, lo, hi, x0), x in zip(problems, X):
+        assert np.all(x >= lo) and np.all(x <= hi)
+        assert objective(H, g, x) <= objective(H, g, x0) + 1e-12 * max(1.0, abs(objective(H, g, x0)))
+        f_ref = objective(H, g, boxqp.solve_by_enumeration(H, g, lo, hi))
+        exact += (objective(H, g, x) - f_ref) / max(1.0, abs(f_ref)) < 1e-9
+    assert np.all(PD == 1)
+    print(f"projected Newton, {iterations} iterations, 1000 4-D QPs: {exact / len(problems):.1%} exact")
+    assert exact / len(problems) >= exact_share
+
+
 def test_free_mask_semantics(qp2):
     """free[i] = 0 exactly when x_i sits on a bound and the gradient pushes outwards."""
     rng = np.random.default_rng(5)

@@ -57,7 +57,7 @@ class QuadrupedParams:
     gravity: float = 9.81             # m/s^2
     hip_torque_max: float = 20.0      # N m
     knee_torque_max: float = 30.0     # N m
-    # kg m^2 on each hip and knee (not in the issue's table, see the module docstring):
+    # kg m^2 on each hip and knee, the motors' reflected inertia (see the module docstring):
     # a rotor of ~1e-4 kg m^2 (a 60-80 mm brushless motor sized for a few N m) behind a
     # ~7:1 gear reflects 1e-4 * 7^2 = 0.005 kg m^2; a lumped leg is a left/right pair,
     # two motors per joint: 0.01.
@@ -164,7 +164,7 @@ def make_robot(p: QuadrupedParams = QuadrupedParams()) -> Robot:
         mjcf="../../mjcf/quadruped.xml",
         base_body="trunk", base_point="base",
         standing=standing_q + (0.0,) * 7,
-        nominal_control=(0.0,) * 4,  # replaced below, once the robot can be linearised
+        nominal_control=(0.0,) * 4,  # replaced below, once M, c and J can be derived from the robot
         drawing=Drawing(links=(("hind_hip", "front_hip"),
                                ("front_hip", "front_knee", "front_foot"),
                                ("hind_hip", "hind_knee", "hind_foot")),
