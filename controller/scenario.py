@@ -286,14 +286,24 @@ def _check_reference(s: Scenario) -> None:
 
 
 def _check_initial_state(s: Scenario) -> None:
-    # A robot started outside its joint range or with a contact point in the
-    # ground makes the plant explode on its first step: say so here instead.
+    # A robot started outside its joint range, beyond the plant's divergence
+    # bound or with a contact point in the ground makes the plant explode on its
+    # first step: say so here instead, for every start the noise can draw.
+    from controller.plant import MAX_VALUE
     robot = s.robot_spec
+    for i, (value, noise) in enumerate(zip(s.initial_state, s.start_noise)):
+        if not abs(value) + noise < MAX_VALUE:
+            key = f"initial_state[{i}]" if abs(value) >= MAX_VALUE else f"start_noise[{i}]"
+            raise _Invalid(key, f"initial_state[{i}] +- start_noise[{i}] reaches {abs(value) + noise:g}, "
+                                f"beyond the plant's bound {MAX_VALUE:g}")
     for i, joint in enumerate(robot.joints):
-        value = s.initial_state[i]
+        value, noise = s.initial_state[i], s.start_noise[i]
         if not joint.lower - 1e-12 <= value <= joint.upper + 1e-12:
             raise _Invalid(f"initial_state[{i}]", f"{joint.name} must be in [{joint.lower:g}, {joint.upper:g}], "
                                                   f"got {value!r}")
+        if not joint.lower - 1e-12 <= value - noise <= value + noise <= joint.upper + 1e-12:
+            raise _Invalid(f"start_noise[{i}]", f"{joint.name} starts at {value:g} +- {noise:g}, outside its range "
+                                                f"[{joint.lower:g}, {joint.upper:g}]")
     if robot.contacts:
         from controller.plant import Kinematics
         heights = Kinematics(robot).contact_heights(s.initial_state[:robot.nq])
@@ -315,13 +325,29 @@ def _check_ddp(s: Scenario) -> None:
         raise _Invalid("ddp.reg_init", f"must be <= ddp.reg_max, got {s.ddp.reg_init!r} > {s.ddp.reg_max!r}")
 
 
+def _check_plant_latency(s: Scenario) -> None:
+    # A delay as long as the run would only ever apply the queue's zeros (and its
+    # queue would take memory in proportion: a typo of a few digits could fill it).
+    plant_steps = int(round(s.duration / s.plant.dt))
+    if s.plant.latency_steps >= plant_steps:
+        raise _Invalid("plant.latency_steps", f"must be less than the run's {plant_steps} plant steps "
+                                              f"(duration / plant.dt), got {s.plant.latency_steps}")
+
+
+def _check_plant_mjcf(s: Scenario) -> None:
+    # Checked here so that the message names the key; the plant only knows the path.
+    if s.plant.mjcf is not None and not Path(s.plant.mjcf).is_file():
+        problem = "is a directory" if Path(s.plant.mjcf).is_dir() else "no such file"
+        raise _Invalid("plant.mjcf", f"{s.plant.mjcf}: {problem}")
+
+
 def _check_mpc_latency(s: Scenario) -> None:
     if s.mpc.latency != "fixed" and s.mpc.latency_s != 0:
         raise _Invalid("mpc.latency_s", f'only used with latency = "fixed", not {s.mpc.latency!r}')
 
 
 CROSS_CHECKS = (_check_duration, _check_mpc_period, _check_cost, _check_reference, _check_ddp,
-                _check_mpc_latency, _check_initial_state)
+                _check_plant_latency, _check_plant_mjcf, _check_mpc_latency, _check_initial_state)
 
 
 # ----------------------------------------------------------------------------- building
@@ -512,36 +538,38 @@ def parse_override(text: str, source: str = "--set") -> tuple[str, Any]:
     return key, value
 
 
-def apply_override(raw: dict, key: str, value: Any, source: str) -> None:
-    """Set the dotted `key` of the raw scenario table `raw` to `value` (in place)."""
+def apply_override(raw: dict, key: str, value: Any, source: str, origin: str = "--set") -> None:
+    """Set the dotted `key` of the raw scenario table `raw` to `value` (in place); `origin`
+    (e.g. "--set") is named in the error."""
     parts = key.split(".")
     table = raw
     for part in parts[:-1]:
         table = table.setdefault(part, {})
         if not isinstance(table, dict):
-            raise ScenarioError(f"{source}: {part}: expected a table, got {toml_type(table)} (from --set)")
+            raise ScenarioError(f"{source}: {part}: expected a table, got {toml_type(table)} (from {origin})")
     table[parts[-1]] = value
 
 
 def load_scenario(name_or_path: str, *, overrides: list[str] | tuple[str, ...] = (),
                   plant: str | None = None, duration: float | None = None,
-                  seed: int | None = None) -> Scenario:
+                  seed: int | None = None, overrides_origin: str = "--set") -> Scenario:
     """Read, override and validate a scenario; raise ScenarioError (a one-line message) on any problem.
 
     `name_or_path`: a bare name (runs/<name>.toml beside the packages: `ciddp list`) or a .toml path.
     `overrides`: 'key=value' strings with dotted keys and TOML values (e.g. 'cost.range_weight=100',
     'mpc.horizon=40'), applied in order; then `plant` ("mujoco" | "model"), `duration` (simulated s)
-    and `seed`, as the CLI's --plant, --duration and --seed.
+    and `seed`, as the CLI's --plant, --duration and --seed. An error in a value names where it
+    came from: `overrides_origin` for the overrides (default "--set"), the flag for the others.
     Returns a frozen, fully resolved Scenario (every default filled in); `scenario.robot_spec` is its
     Robot, `scenario_to_dict(scenario)` its keys.
     """
     raw, source = _read_extended(name_or_path)
     raw.setdefault("name", scenario_path(name_or_path).stem)
-    changes = [(*parse_override(text), "--set") for text in overrides]
+    changes = [(*parse_override(text, overrides_origin), overrides_origin) for text in overrides]
     changes += [(k, v, flag) for k, v, flag in (("plant.kind", plant, "--plant"), ("duration", duration, "--duration"),
                                                 ("seed", seed, "--seed")) if v is not None]
-    for key, value, _ in changes:
-        apply_override(raw, key, value, source)
+    for key, value, origin in changes:
+        apply_override(raw, key, value, source, origin)
     return _scenario_from_raw(raw, source, {key: flag for key, _, flag in changes})
 
 

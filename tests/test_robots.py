@@ -74,6 +74,10 @@ def test_a_broken_robot_file_is_one_line_naming_file_and_line(tmp_path):
     with pytest.raises(robots.RobotError) as info:
         robots.load(str(bad))
     assert str(bad) in str(info.value) and "(line 3)" in str(info.value) and "\n" not in str(info.value)
+    exits = tmp_path / "exits.py"
+    exits.write_text("import sys\nsys.exit(3)\n")
+    with pytest.raises(robots.RobotError, match=r"exits.py \(line 2\): cannot load robot file: SystemExit: 3"):
+        robots.load(str(exits))
     empty = tmp_path / "empty.py"
     empty.write_text("x = 1\n")
     with pytest.raises(robots.RobotError, match="must define ROBOT"):

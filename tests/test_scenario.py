@@ -369,6 +369,42 @@ def test_initial_state_defaults_to_standing_and_is_checked_against_the_joints(tm
         write(tmp_path, MINIMAL_HOPPER.replace("0.0, 0.3, 0.0, 0.3, 0.0", "0.0, 0.2, 0.0, 0.3, 0.0", 1), "z.toml"))
 
 
+@pytest.mark.parametrize("change, message", [
+    (("0.0, 0.3, 0.0, 0.3, 0.0", "1e300, 0.3, 0.0, 0.3, 0.0"), "initial_state[0]: initial_state[0] +- start_noise[0] "
+                                                               "reaches 1e+300, beyond the plant's bound 1e+10"),
+    (("initial_state = [0.0, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]\n", "initial_state = [0.0, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]\nstart_noise = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2e10, 0.0]\n"),
+     "start_noise[6]: initial_state[6] +- start_noise[6] reaches 2e+10"),
+    (("initial_state = [0.0, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]\n", "initial_state = [0.0, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]\nstart_noise = [0.0, 0.0, 0.0, 0.2, 0.0, 0.0, 0.0, 0.0]\n"),
+     "start_noise[3]: r starts at 0.3 +- 0.2, outside its range [0.15, 0.45]"),
+], ids=["huge-start", "huge-noise", "noise-past-a-joint-limit"])
+def test_every_start_the_noise_can_draw_is_checked(tmp_path, change, message):
+    assert message in error_of(write(tmp_path, MINIMAL_HOPPER.replace(*change, 1)))
+
+
+def test_a_latency_as_long_as_the_run_is_refused(tmp_path):
+    path = write(tmp_path, MINIMAL_HOPPER)
+    assert load_scenario(str(path), duration=0.05, overrides=["plant.latency_steps=49"]).plant.latency_steps == 49
+    with pytest.raises(ScenarioError, match=r"plant.latency_steps: must be less than the run's 50 plant steps "
+                                            r"\(duration / plant.dt\), got 1000000000 \(from --set\)"):
+        load_scenario(str(path), duration=0.05, overrides=["plant.latency_steps=1000000000"])
+
+
+def test_a_plant_mjcf_that_is_not_a_file_names_the_key(tmp_path):
+    (tmp_path / "models").mkdir()
+    for value, problem in (("models", "is a directory"), ("missing.xml", "no such file")):
+        text = MINIMAL_HOPPER + f"[plant]\nmjcf = \"{value}\"\n"
+        assert f"plant.mjcf: {tmp_path / value}: {problem}" in error_of(write(tmp_path, text))
+
+
+def test_an_override_error_names_where_the_override_came_from(tmp_path):
+    path = str(write(tmp_path, MINIMAL_HOPPER))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, overrides=["plant.nothing=1"], overrides_origin="the sweep")
+    assert str(info.value).endswith("(from the sweep)")
+    with pytest.raises(ScenarioError, match=r"duration: expected a table, got an integer \(from --set\)"):
+        load_scenario(path, overrides=["duration=1", "duration.x=1"])
+
+
 def test_deeply_nested_toml_is_one_line(tmp_path):
     path = tmp_path / "deep.toml"
     path.write_text("x = " + "[" * 100000 + "]" * 100000 + "\n")

@@ -71,7 +71,7 @@ def _import_file(path: Path):
     sys.modules[name] = module
     try:
         spec.loader.exec_module(module)
-    except Exception as exc:  # a user's file: any error in it is theirs to fix, in one line
+    except (Exception, SystemExit) as exc:  # a user's file: any error (or exit) in it is theirs to fix, in one line
         del sys.modules[name]
         where = ""
         tb = exc.__traceback__
