@@ -6,7 +6,8 @@ asked for. This compares them item by item, bodies first so that a wrong
 number is named where it is:
 
 - each body's mass, rotational inertia about y (bodies that rotate) and centre of mass;
-- each joint's range and armature, each actuator's limit against ``ctrlrange``, the total mass;
+- each joint's range and armature, each actuator's limit against ``ctrlrange``, each
+  contact's friction against its geom's, the total mass;
 - at ``samples`` random configurations inside the joint ranges: the mass
   matrix M(q), the bias c(q, qd) (gravity, Coriolis, centrifugal), every named
   point that has a same-named site, and each contact's Jacobian (normal and

@@ -11,7 +11,8 @@ Every perturbation (noise, pushes, base mass, friction, latency) comes from
 :class:`PlantSettings` and is seeded: the same seed gives a bit-identical
 trajectory, and ``reset`` restarts the random stream.
 
-This module is the only place in the project that steps MuJoCo.
+This module is the only place in the project that steps MuJoCo in a closed loop
+(controller/baselines.py steps it too, for its finite-difference linearisation).
 """
 
 from __future__ import annotations
@@ -79,11 +80,13 @@ class Plant(Protocol):
     dt: float
     nx: int
     nu: int
+    n_contacts: int          # K: the rows of contact()'s force and height
     u_min: np.ndarray
     u_max: np.ndarray
     time: float              # s, steps * dt
     steps: int               # plant steps since reset
-    saturated_steps: int     # steps in which a commanded control was clipped
+    saturated_steps: int     # steps in which a commanded control was clipped (the summary's saturation
+                             # counts applied controls at a limit instead: it is read from the trace)
 
     def reset(self, x0) -> None: ...
 
