@@ -172,13 +172,13 @@ def render_video(trace: Trace, robot, path: str | os.PathLike, fps: float = 30,
     if path.exists():
         raise RenderError(f"{path}: already exists; not overwriting it")
     if suffix == ".mp4":
-        writer = _mp4_writer(path, fps, width, height)  # fails early if imageio-ffmpeg is missing
+        make_writer = _mp4_writer(path, fps, width, height)  # fails early if imageio-ffmpeg is missing
     if trace.n_plant == 0:
         raise RenderError("the log holds no plant steps to render")
     frames = render_frames(trace, robot, fps, width, height, plant)
     if suffix == ".gif":
         return _write_gif(path, frames, fps)
-    return _write_mp4(path, writer, frames)
+    return _write_mp4(path, make_writer, frames)
 
 
 def _write_gif(path: Path, frames, fps: float) -> int:
