@@ -9,9 +9,14 @@ The summary is what ``ciddp run --json`` writes; all of a sweep's conditions mus
                                       a comparison with a list compares each element
     not interrupted and failed_updates < 10
 
-A missing value (null in the summary) makes its condition fail. The
-expression is parsed with Python's ``ast`` and only the nodes above are
-allowed: nothing in a condition is executed.
+A missing value (null in the summary) makes its condition fail. So does an
+arithmetic result that does not exist, such as ``hops / failed_updates`` when
+no update failed: it is missing too, as a null would be, so the run counts as
+not meeting the condition instead of stopping the sweep.
+
+The expression is parsed with Python's ``ast`` and only the nodes above are
+allowed: nothing in a condition is executed. A function called with the wrong
+number of arguments is refused when the condition is parsed.
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ _COMPARE = {ast.Lt: ("<", lambda a, b: a < b), ast.LtE: ("<=", lambda a, b: a <=
             ast.Eq: ("==", lambda a, b: a == b), ast.NotEq: ("!=", lambda a, b: a != b)}
 _ARITHMETIC = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
                ast.Mult: lambda a, b: a * b, ast.Div: lambda a, b: a / b}
+# Every function takes at least one argument; at most this many (None: any number).
+_MOST_ARGUMENTS = {"count": 1, "len": 1, "abs": 1, "min": None, "max": None}
 
 
 class ConditionError(Exception):
@@ -33,6 +40,14 @@ class ConditionError(Exception):
 
 def _numbers(values) -> list:
     return [v for v in values if v is not None]
+
+
+def _describe(value) -> str:
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, list):
+        return "a list"
+    return repr(value)
 
 
 def _count(values):
@@ -47,16 +62,19 @@ def _length(values):
     return len(values)
 
 
-def _extreme(pick):
+def _extreme(name: str, pick):
     def f(*args):
         values = args[0] if len(args) == 1 and isinstance(args[0], list) else list(args)
+        for v in values:
+            if isinstance(v, (list, dict, str)):
+                raise ConditionError(f"{name}() takes numbers or one list of numbers, got {_describe(v)}")
         values = _numbers(values)
         return pick(values) if values else None
     return f
 
 
-_FUNCTIONS: dict[str, Callable] = {"count": _count, "len": _length, "min": _extreme(min), "max": _extreme(max),
-                                   "abs": lambda v: _elementwise(abs, v)}
+_FUNCTIONS: dict[str, Callable] = {"count": _count, "len": _length, "min": _extreme("min", min),
+                                   "max": _extreme("max", max), "abs": lambda v: _elementwise(abs, v)}
 
 
 def _elementwise(f, *operands):
@@ -71,8 +89,19 @@ def _elementwise(f, *operands):
         return None
     for o in operands:
         if isinstance(o, (dict, str)):
-            raise ConditionError(f"expected a number, got {'a table' if isinstance(o, dict) else repr(o)}")
+            raise ConditionError(f"expected a number, got {_describe(o)}")
     return f(*operands)
+
+
+def _defined_or_missing(operate):
+    """The arithmetic operation, with a result that does not exist (x / 0, an overflow) as
+    missing: the condition then fails as it does on a null in the summary."""
+    def f(a, b):
+        try:
+            return operate(a, b)
+        except ArithmeticError:
+            return None
+    return f
 
 
 @dataclass(frozen=True)
@@ -107,6 +136,10 @@ class Condition:
             name = getattr(node.func, "id", None)
             if name not in _FUNCTIONS or node.keywords or not isinstance(node.func, ast.Name):
                 raise ConditionError(f"unknown function (known: {', '.join(_FUNCTIONS)})")
+            most = _MOST_ARGUMENTS[name]
+            if not node.args or (most is not None and len(node.args) > most):
+                wanted = "one argument" if most == 1 else "at least one argument"
+                raise ConditionError(f"{name}() takes {wanted}, got {len(node.args)}")
 
     def __reduce__(self):  # pickled as its text: workers parse it again
         return Condition, (self.text,)
@@ -143,8 +176,8 @@ class Condition:
                 return _elementwise(lambda x: not x, v)
             return _elementwise((lambda x: -x) if isinstance(node.op, ast.USub) else (lambda x: +x), v)
         if isinstance(node, ast.BinOp):
-            return _elementwise(_ARITHMETIC[type(node.op)], self._value(node.left, summary),
-                                self._value(node.right, summary))
+            operate = _defined_or_missing(_ARITHMETIC[type(node.op)])
+            return _elementwise(operate, self._value(node.left, summary), self._value(node.right, summary))
         if isinstance(node, ast.BoolOp):
             values = [self._value(v, summary) for v in node.values]
             if any(isinstance(v, list) for v in values):

@@ -71,7 +71,7 @@ from typing import Any, Callable, Iterable, Iterator, TextIO
 import numpy as np
 
 from controller.conditions import Condition, ConditionError, judge
-from controller.scenario import (REPO_ROOT, RUNS_DIR, ScenarioError, display_path, load_scenario, looks_like_path,
+from controller.scenario import (REPO_ROOT, ScenarioError, display_path, load_scenario, looks_like_path,
                                  scenario_to_dict, toml_type)
 from planner.compiled import cpu_identity
 
@@ -88,7 +88,7 @@ MAX_PROBES_PER_AXIS = 8
 WALL_CLOCK_KEYS = ("real_time_factor", "solve_ms", "wall_s", "compile_s")
 TABLE_NAME = "runs.csv"
 META_NAME = "sweep.json"
-DEFAULT_OUT_DIR = RUNS_DIR / "out" / "sweeps"
+DEFAULT_OUT_DIR = Path("runs") / "out" / "sweeps"   # relative: under the directory ciddp runs in, as logs are
 LOCAL_RAY = "local"             # --ray without an address: a Ray instance started for the command
 
 
@@ -401,7 +401,7 @@ class Plan:
 
     def _load(self, overrides, seed, what: str):
         try:
-            return load_scenario(self.sweep.scenario, overrides=overrides, seed=seed)
+            return load_scenario(self.sweep.scenario, overrides=overrides, seed=seed, overrides_origin="the sweep")
         except ScenarioError as e:
             raise SweepError(f"{self.sweep.source}: {what}: {e}") from None
 
@@ -730,10 +730,19 @@ def _ray_module():
     return ray
 
 
+def ray_source_checkout() -> Path:
+    """The checkout whose code Ray ships to its workers. An installed package has none: its
+    directory is site-packages, which Ray would try to upload whole."""
+    if not (REPO_ROOT / "pyproject.toml").is_file():
+        raise SweepError(f"--ray needs a source checkout installed with pip install -e '.[cluster]'; "
+                         f"this ciddp is installed in {REPO_ROOT}, which is not one")
+    return REPO_ROOT
+
+
 def _ray_runtime_env(local: bool) -> dict:
     # The workers run this checkout's code (and its mjcf/), shipped by Ray, so the driver and
     # the cluster never run two versions. A local instance also shares this machine's cache.
-    env = {"working_dir": str(REPO_ROOT),
+    env = {"working_dir": str(ray_source_checkout()),
            "excludes": [".venv", "runs/out", "docs", "*.rrd", "__pycache__", ".pytest_cache",
                         "build", "*.egg-info"]}
     if local:
@@ -1129,6 +1138,8 @@ def run_sweep(path: str, *, out: str | None = None, workers: int | None = None, 
     workers: local processes (default: all cores; 1 runs in this process); ray: an address or
     LOCAL_RAY to run as Ray tasks instead."""
     began = time.perf_counter()
+    if ray is not None:
+        ray_source_checkout()
     sweep = read_sweep(path, seeds=seeds)
     plan = Plan(sweep)
     runs = plan.runs()
@@ -1188,7 +1199,7 @@ def _cpu_seconds() -> float:
 def bench_throughput(runs: int = 100, workers: int = 2, single: int = 5, scenario: str = "hop_in_place",
                      stream: TextIO = sys.stderr) -> dict:
     """The sweep's overhead: `runs` runs of `scenario` on `workers` processes against
-    runs x (one run's wall time, alone in this process) / workers. The issue's bar: ratio <= 1.3.
+    runs x (one run's wall time, alone in this process) / workers. The target: ratio <= 1.3.
 
     The same in CPU time (the sweep's: this process and its workers; one run's alone) is
     reported beside it: on a machine shared with other work, the wall-clock ratio also measures

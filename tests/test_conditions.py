@@ -67,3 +67,50 @@ def test_a_condition_that_cannot_be_evaluated_says_why(text, words):
 def test_anything_but_the_small_language_is_refused_when_parsed(text, words):
     with pytest.raises(ConditionError, match=words):
         Condition(text)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("len(flights, 2) > 1", "len\\(\\) takes one argument, got 2"),
+    ("count() > 1", "count\\(\\) takes one argument, got 0"),
+    ("abs(x_drift_m, 1) < 1", "abs\\(\\) takes one argument, got 2"),
+    ("min() < 1", "min\\(\\) takes at least one argument, got 0"),
+])
+def test_a_function_with_the_wrong_number_of_arguments_is_refused_when_parsed(text, words):
+    with pytest.raises(ConditionError, match=words):
+        Condition(text)
+
+
+@pytest.mark.parametrize("text", ["hops / failed_updates > 1", "hops / 0.0 > 1", "not (hops / failed_updates > 1)",
+                                  f"hops * 1{'0' * 400} * 1.0 > 1"])   # an int too large for a float
+def test_an_arithmetic_result_that_does_not_exist_is_missing_and_fails_its_condition(text):
+    summary = {**SUMMARY, "failed_updates": 0}
+    assert Condition(text).evaluate(summary).passed is False
+    result = judge([Condition("hops / failed_updates > 1")], summary)
+    assert result["success"] is False and result["failed"] == "hops / failed_updates > 1 [missing > 1]"
+
+
+@pytest.mark.parametrize("text, words", [
+    ("min(flights) < 1", "min\\(\\) takes numbers or one list of numbers, got a table"),
+    ("max(solve_ms, 1) > 0", "max\\(\\) takes numbers or one list of numbers, got a table"),
+    ("max(flights.apex_m, hops) > 0", "max\\(\\) takes numbers or one list of numbers, got a list"),
+])
+def test_min_and_max_take_numbers(text, words):
+    with pytest.raises(ConditionError, match=words):
+        Condition(text).evaluate(SUMMARY)
+
+
+VALUES = {"number": 2.0, "zero": 0, "flag": True, "null": None, "text": "hop", "table": {"a": 1.0},
+          "numbers": [1.0, None], "tables": [{"a": 1.0}], "lists": [[1.0, None], [2.0]], "empty": []}
+TEMPLATES = ["min(V) < 1", "max(V, 1) > 0", "max(1, V, zero) > 0", "abs(V) < 1", "len(V) > 0",
+             "count(V) > 0", "V / zero > 1", "zero / V > 1", "-V < 1", "not V", "V + 1 > 0", "V < 1",
+             "V and true", "count(V > 1) >= 0"]
+
+
+@pytest.mark.parametrize("template", TEMPLATES)
+def test_a_condition_gives_a_verdict_or_a_condition_error_on_any_value(template):
+    for name in VALUES:
+        condition = Condition(template.replace("V", name))
+        try:
+            condition.evaluate(VALUES)
+        except ConditionError:
+            pass

@@ -167,6 +167,8 @@ def test_seeds_flag_replaces_the_count_and_the_draws_are_deterministic():
     ('scenario = "hop_in_place"\nsuccess = ["hops >="]\n', ["success[0]", "not an expression"]),
     ('scenario = "hop_in_place"\nsuccess = ["sqrt(hops) > 1"]\n', ["success[0]", "unknown function"]),
     ('scenario = "hop_in_place"\nsuccess = ["hops in [1, 2]"]\n', ["success[0]"]),
+    ('scenario = "hop_in_place"\nsuccess = ["len(flights, 2) > 1"]\n',
+     ["success[0]", "'len(flights, 2) > 1'", "len() takes one argument, got 2"]),
     ('scenario = "hop_in_place"\n[[axis]]\nkey = "model.rho"\nvalues = [0.0]\nuniform = [0, 1]\n',
      ["axis[0]", "exactly one of"]),
     ('scenario = "hop_in_place"\nsamples = 3\n[[axis]]\nkey = "plant.mass_scale"\nlog_uniform = [0.0, 2.0]\n',
@@ -179,6 +181,8 @@ def test_seeds_flag_replaces_the_count_and_the_draws_are_deterministic():
     ('scenario = "hop_in_place"\n[[axis]]\nkey = "plant.friction"\nvalues = [0.5, -1.0]\n',
      ["run 1", "plant.friction", "must be >= 0"]),
     ('scenario = "hop_in_place"\n[[axis]]\nkey = "model.rhoo"\nvalues = [0.1]\n', ["model.rhoo", "unknown key"]),
+    ('scenario = "hop_in_place"\n[[axis]]\nkey = "plant.mjcf"\nvalues = ["no/such.xml"]\n',
+     ["run 0", "plant.mjcf: no/such.xml: no such file (from the sweep)"]),
     ('scenario = "hop_in_place"\n[[axis]]\nkey = "plant.pushes[0].time"\nvalues = [1.0]\n',
      ["plant.pushes[0].time", "no such element"]),
     ('scenario = "hop_in_place"\n[set]\nduration = -1.0\n', ["set", "duration"]),
@@ -196,6 +200,35 @@ def test_a_condition_on_an_unknown_summary_key_stops_before_any_run(tmp_path, ca
     code = cli.main(["sweep", str(path), "--out", str(tmp_path / "out")])
     assert_one_line_error(code, capsys.readouterr().err, "success[0]", "hopz", "unknown summary key")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_condition_dividing_by_zero_on_the_probe_run_is_checked_without_an_error(tmp_path, monkeypatch):
+    import io
+    path = write(tmp_path / "s.toml", SHORT_SWEEP.replace("count(flights.start_s > 0.5) >= 1",
+                                                          "hops / failed_updates > 1"))
+    sweep = sw.read_sweep(path)
+    monkeypatch.setattr(sw, "probe_summary", lambda run: {"hops": 3, "failed_updates": 0})
+    stream = io.StringIO()
+    sw.check_conditions(sweep, sw.Plan(sweep).runs()[0], stream)   # the run fails the condition: no error
+    assert stream.getvalue() == ""
+
+
+def test_ray_from_an_installation_without_a_checkout_stops_before_anything_starts(tmp_path, monkeypatch, capsys):
+    assert sw.ray_source_checkout() == REPO_ROOT
+    monkeypatch.setattr(sw, "REPO_ROOT", tmp_path / "site-packages")
+    path = write(tmp_path / "s.toml", SHORT_SWEEP)
+    code = cli.main(["sweep", str(path), "--ray", "--out", str(tmp_path / "out")])
+    assert_one_line_error(code, capsys.readouterr().err, "--ray needs a source checkout", "site-packages")
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_default_out_directory_is_under_the_current_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert sw.DEFAULT_OUT_DIR == cli.DEFAULT_LOG_DIR / "sweeps"
+    sweep = sw.read_sweep(write(tmp_path / "s.toml", SHORT_SWEEP))
+    directory, _ = sw.prepare_directory(sweep, None, resume=False)
+    assert directory.resolve().parent == (tmp_path / "runs" / "out" / "sweeps").resolve()
+    assert (directory / sw.META_NAME).is_file()
 
 
 def test_bad_flags_are_one_line(tmp_path, capsys):
@@ -407,8 +440,11 @@ def test_the_compiled_planners_are_built_once_before_the_pool(tmp_path, monkeypa
 def test_runs_that_raise_or_time_out_are_rows_and_the_sweep_goes_on(tmp_path):
     # The limit leaves a loaded machine room for the short run's build; the long run would need
     # 30 s of wall time even at 20x real time, so it always hits the limit.
+    # A malformed MJCF passes the scenario's checks (it is a file) and fails in the run.
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<mujoco><worldbody><body></mujoco>")
     path = write(tmp_path / "e.toml", 'scenario = "hop_in_place"\nseeds = 1\ntime_limit_s = 8\n'
-                                      '[[axis]]\nkey = "plant.mjcf"\nvalues = ["mjcf/hopper.xml", "no/such.xml"]\n'
+                                      f'[[axis]]\nkey = "plant.mjcf"\nvalues = ["mjcf/hopper.xml", "{broken}"]\n'
                                       '[[axis]]\nkey = "duration"\nvalues = [0.2, 600.0]\n')
     rows = {(r["plant.mjcf"], r["duration"]): r
             for r in rows_of(sw.run_sweep(str(path), out=str(tmp_path / "out"), workers=2).directory)}
@@ -416,8 +452,8 @@ def test_runs_that_raise_or_time_out_are_rows_and_the_sweep_goes_on(tmp_path):
     assert rows[("mjcf/hopper.xml", 0.2)]["error"] is None and rows[("mjcf/hopper.xml", 0.2)]["success"]
     assert rows[("mjcf/hopper.xml", 600.0)]["error"].startswith("time limit: still running after 8 s")
     for duration in (0.2, 600.0):
-        row = rows[("no/such.xml", duration)]
-        assert row["success"] is False and "no/such.xml" in row["error"], row["error"]
+        row = rows[(str(broken), duration)]
+        assert row["success"] is False and "cannot load MJCF" in row["error"], row["error"]
 
 
 def _sleep_ignoring_the_alarm(task):
