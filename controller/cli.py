@@ -5,10 +5,12 @@ file, a bad log) print one line ``ciddp: error: ...`` to stderr and exit 2;
 errors of the program stay loud (a traceback). An interrupted run prints the
 summary of what ran and exits 130.
 
-Every output a command writes (the log, --json) is claimed before any work:
-created empty and exclusively, so a name that exists or a place that cannot
-be written is one line before the run, and two runs started in the same
-second both get a log (the default name takes the next free -1, -2, ...).
+Every output a command writes (the log, --json; replay's --plots and --video)
+is claimed before any work: created empty and exclusively, with any missing
+directories, so a name that exists, two outputs naming the same file or a
+place that cannot be written is one line before the run, and two runs started
+in the same second both get a log (the default name takes the next free -1,
+-2, ...).
 
 The heavy parts (the experiment loop, rerun, the replay, the benchmarks) are
 imported only by the command that needs them, so ``ciddp list`` is quick and
@@ -27,7 +29,8 @@ import warnings
 from datetime import datetime, timezone
 from pathlib import Path
 
-from controller.outputs import OutputError, claim, claim_next_free, release, safe_stem, strict_json, write_json
+from controller.outputs import (OutputError, check_distinct, claim, claim_next_free, release, safe_stem, strict_json,
+                               write_json)
 from controller.progress import ProgressPrinter
 from controller.scenario import ScenarioError, display_path, list_scenarios, load_scenario
 from controller.summary import format_summary, summarize
@@ -130,6 +133,7 @@ def cmd_run(args) -> int:
     check_fits(scenario)
     live = _live_viewer(args)
     # Every output claimed before the run: a long run never ends in "file exists".
+    check_distinct([(flag, path) for flag, path in (("--out", args.out), ("--json", args.json)) if path])
     json_path = log_path = None
     try:
         if args.json:

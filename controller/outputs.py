@@ -58,6 +58,35 @@ def claim_next_free(directory: str | os.PathLike, stem: str, suffix: str, what: 
     raise OutputError(f"{what} {first}: {attempts} names like it are taken in {directory}")
 
 
+def claim_directory(path: str | os.PathLike, what: str) -> Path:
+    """Make `path` a directory (with its missing parents) to claim new files in; return it.
+
+    An existing directory is fine: the files claimed in it are what must be new."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OutputError(f"{what} {path}: exists and is not a directory") from None
+    except OSError as e:
+        raise OutputError(f"{what} {path}: cannot create: {_reason(e, path)}") from None
+    return path
+
+
+def check_distinct(outputs: list[tuple[str, str | os.PathLike]]) -> None:
+    """Refuse two outputs, (what, path) each, that name the same file once links, "." and ".." are resolved.
+
+    Checked before any claim: otherwise the second claim would find the first
+    one's empty file and call it "already exists"."""
+    seen: dict[str, tuple[str, str | os.PathLike]] = {}
+    for what, path in outputs:
+        key = os.path.realpath(path)
+        if key in seen:
+            first_what, first_path = seen[key]
+            raise OutputError(f"{first_what} {first_path} and {what} {path}: the same file; "
+                              f"give each output its own name")
+        seen[key] = (what, path)
+
+
 def _make_parent(path: Path, what: str) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -161,15 +161,16 @@ def render_frames(trace: Trace, robot, fps: float = 30, width: int = 480, height
 
 
 def render_video(trace: Trace, robot, path: str | os.PathLike, fps: float = 30,
-                 width: int = 480, height: int = 360, plant=None) -> int:
+                 width: int = 480, height: int = 360, plant=None, *, claimed: bool = False) -> int:
     """Render the logged motion to a GIF or MP4 file (chosen by suffix); return the frame count.
 
-    Never overwrites `path`. Raises RenderError (one line) when it cannot."""
+    Never overwrites `path`: it must be new, or (claimed=True) the empty file the
+    caller claimed for it (controller.outputs.claim). Raises RenderError (one line) when it cannot."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".gif", ".mp4"):
         raise RenderError(f"{path}: video must end in .gif or .mp4")
-    if path.exists():
+    if path.exists() and not (claimed and path.is_file() and path.stat().st_size == 0):
         raise RenderError(f"{path}: already exists; not overwriting it")
     if suffix == ".mp4":
         make_writer = _mp4_writer(path, fps, width, height)  # fails early if imageio-ffmpeg is missing
@@ -177,17 +178,17 @@ def render_video(trace: Trace, robot, path: str | os.PathLike, fps: float = 30,
         raise RenderError("the log holds no plant steps to render")
     frames = render_frames(trace, robot, fps, width, height, plant)
     if suffix == ".gif":
-        return _write_gif(path, frames, fps)
+        return _write_gif(path, frames, fps, mode="wb" if claimed else "xb")
     return _write_mp4(path, make_writer, frames)
 
 
-def _write_gif(path: Path, frames, fps: float) -> int:
+def _write_gif(path: Path, frames, fps: float, mode: str) -> int:
     from PIL import Image
     # Palette images: a third of the memory of RGB while the GIF is assembled.
     images = [Image.fromarray(frame).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
               for frame in frames]
     duration_ms = max(20, int(round(1000 / fps)))  # GIF delays are in 10 ms units; browsers floor at 20
-    with open(path, "xb") as f:
+    with open(path, mode) as f:
         images[0].save(f, format="GIF", save_all=True, append_images=images[1:],
                        duration=duration_ms, loop=0)
     return len(images)

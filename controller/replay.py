@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.log import LogError, RunLog, read_run
-from controller.outputs import OutputError, write_json
+from controller.outputs import OutputError, check_distinct, claim, claim_directory, release, write_json
 from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
 PLOT_NAMES = ("configuration", "controls", "impulse", "gait", "solve_time")
@@ -29,24 +29,25 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
     from controller.render import RenderError
     from controller.scenario import ScenarioError
     from controller.summary import format_summary
+    claimed: list[Path] = []
     try:
         _check_video_name(video_path)
         run = read_run(path)
         if run.note:
             print(f"note: {run.note}", file=sys.stderr)
-        outputs = _planned_outputs(run, json_path, plots_dir, video_path)
-        _refuse_existing(outputs)
         scenario = _scenario(run, path)
+        # Every output claimed before any work: a replay never ends in "file exists".
+        _claim_outputs(claimed, run, json_path, plots_dir, video_path)
         summary = _summary(run, scenario)
         print(format_summary(summary))
         if json_path is not None:
-            write_json(Path(json_path), summary, "--json")
+            write_json(Path(json_path), summary, "--json", claimed=True)
         if plots_dir is not None:
-            for written in write_plots(run, Path(plots_dir)):
+            for written in write_plots(run, Path(plots_dir), claimed=True):
                 print(f"wrote {written}")
         if video_path is not None:
             from controller.render import render_video
-            frames = render_video(run.trace, run.robot_spec, video_path)
+            frames = render_video(run.trace, run.robot_spec, video_path, claimed=True)
             print(f"wrote {video_path} ({frames} frames)")
         if verify:
             return verify_run(run, scenario)
@@ -54,9 +55,12 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
     except (LogError, ReplayError, RenderError, ScenarioError, OutputError) as err:
         print(f"ciddp: error: {err}", file=sys.stderr)
         return 2
-    except OSError as err:  # an output the user named cannot be written (no dir, no permission)
+    except OSError as err:  # an output the user named cannot be written (e.g. the disk is full)
         print(f"ciddp: error: {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
         return 2
+    finally:
+        for out in claimed:
+            release(out)  # what the replay never wrote is not left behind
 
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
@@ -68,18 +72,20 @@ def _check_video_name(video_path) -> None:
         raise ReplayError(f"--video {video_path}: expected a {' or '.join(VIDEO_SUFFIXES)} file")
 
 
-def _planned_outputs(run: RunLog, json_path, plots_dir, video_path) -> list[Path]:
-    outputs = [Path(p) for p in (json_path, video_path) if p is not None]
+def _claim_outputs(claimed: list[Path], run: RunLog, json_path, plots_dir, video_path) -> None:
+    """Claim every output (missing directories are made, existing files refused), appending each to `claimed`."""
+    plot_files = [Path(plots_dir) / f"{name}.png" for name in plot_names(run)] if plots_dir is not None else []
+    check_distinct([(what, p) for what, p in (("--json", json_path), ("--video", video_path),
+                                              ("--plots", plots_dir)) if p is not None]
+                   + [("--plots", p) for p in plot_files])
+    for what, p in (("--json", json_path), ("--video", video_path)):
+        if p is not None:
+            claimed.append(claim(p, what))
+    # The plots last: a refused --json or --video leaves no new plots directory behind.
     if plots_dir is not None:
-        outputs += [Path(plots_dir) / f"{name}.png" for name in plot_names(run)]
-    return outputs
-
-
-def _refuse_existing(outputs: list[Path]) -> None:
-    # Checked before any work, so a refused replay writes nothing at all.
-    for out in outputs:
-        if out.exists() or out.is_symlink():  # a dangling link too: the writers would refuse it after the work
-            raise ReplayError(f"{out}: already exists; not overwriting it")
+        claim_directory(plots_dir, "--plots")
+        for p in plot_files:
+            claimed.append(claim(p, "--plots"))
 
 
 def _scenario(run: RunLog, path):
@@ -198,8 +204,10 @@ def plot_names(run: RunLog) -> tuple[str, ...]:
     return tuple(n for n in PLOT_NAMES if n not in CONTACT_PLOTS)
 
 
-def write_plots(run: RunLog, directory: Path) -> list[Path]:
-    """One PNG per group (the paper's Fig. 2-5 in spirit); returns the files written."""
+def write_plots(run: RunLog, directory: Path, *, claimed: bool = False) -> list[Path]:
+    """One PNG per group (the paper's Fig. 2-5 in spirit); returns the files written.
+
+    Each file is new, or (claimed=True) the empty file this command claimed."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -212,7 +220,7 @@ def write_plots(run: RunLog, directory: Path) -> list[Path]:
     for name in plot_names(run):
         fig = makers[name](plt, run, found)
         out = directory / f"{name}.png"
-        with open(out, "xb") as f:
+        with open(out, "wb" if claimed else "xb") as f:
             fig.savefig(f, format="png", dpi=110)
         plt.close(fig)
         written.append(out)

@@ -332,6 +332,16 @@ def test_file_checks_happen_before_the_run(fake_experiment, tmp_path, capsys):
     assert "already exists" in capsys.readouterr().err
 
 
+def test_out_and_json_naming_the_same_file_are_one_line_before_the_run(fake_experiment, monkeypatch, tmp_path,
+                                                                       capsys):
+    monkeypatch.chdir(tmp_path)
+    same = tmp_path / "same.rrd"
+    assert cli.main(["run", "hop_in_place", "--out", "same.rrd", "--json", str(same)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"ciddp: error: --out same.rrd and --json {same}: the same file; give each output its own name\n"
+    assert fake_experiment["calls"] == 0 and not same.exists()
+
+
 def test_a_run_that_fails_leaves_no_empty_outputs_behind(fake_experiment, monkeypatch, tmp_path, capsys):
     import controller.plant
 

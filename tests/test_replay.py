@@ -3,6 +3,7 @@
 import json
 import sys
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,9 +119,66 @@ def test_replay_of_a_truncated_log_reports_what_it_salvaged(tmp_path, capsys, ho
     assert salvaged.n_plant + salvaged.n_mpc < 1200 + 240
 
 
-def test_replay_into_a_missing_directory_is_one_line(hopper_log, tmp_path, capsys):
-    code = replay_main(hopper_log, json_path=tmp_path / "no" / "such" / "dir" / "s.json")
-    check_one_line_error(capsys, code, containing="No such file or directory")
+@pytest.fixture
+def fake_render(monkeypatch):
+    """controller.render.render_video writing a stand-in GIF; records each call."""
+    import controller.render
+    calls = []
+
+    def render_video(trace, robot, path, *, claimed=False):
+        calls.append(path)
+        assert not claimed or Path(path).stat().st_size == 0  # as the real one: never onto a written file
+        with open(path, "wb" if claimed else "xb") as f:
+            f.write(b"GIF89a")
+        return 1
+    monkeypatch.setattr(controller.render, "render_video", render_video)
+    return calls
+
+
+def test_replay_makes_missing_output_directories_as_run_does(hopper_log, tmp_path, capsys, fake_render):
+    json_path = tmp_path / "no" / "such" / "dir" / "s.json"
+    plots, video = tmp_path / "new" / "plots", tmp_path / "videos" / "hop.gif"
+    assert replay_main(hopper_log, json_path=json_path, plots_dir=plots, video_path=video) == 0
+    assert json.loads(json_path.read_text())["hops"] >= 2
+    assert len(list(plots.glob("*.png"))) == 5 and video.read_bytes() == b"GIF89a"
+
+
+@pytest.mark.parametrize("flag", ["--json", "--plots", "--video"])
+def test_an_output_that_cannot_be_made_is_one_line_before_any_work(hopper_log, tmp_path, capsys, fake_render,
+                                                                      flag):
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("mine")
+    target = {"--json": a_file / "s.json", "--plots": a_file / "plots", "--video": a_file / "v.gif"}[flag]
+    others = {"json_path": tmp_path / "s.json", "plots_dir": tmp_path / "plots", "video_path": tmp_path / "v.gif"}
+    others[{"--json": "json_path", "--plots": "plots_dir", "--video": "video_path"}[flag]] = target
+    code = replay_main(hopper_log, **others)
+    out = capsys.readouterr()
+    assert code == 2 and out.err.count("\n") == 1, out.err
+    assert out.err.startswith(f"ciddp: error: {flag} {target}: ") and "is a file, not a directory" in out.err
+    assert out.out == "" and fake_render == []  # no summary, no frame before the refusal
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hop.rrd", "notes.txt"]  # the others released
+    assert a_file.read_text() == "mine"
+
+
+def test_plots_onto_an_existing_file_names_the_option(hopper_log, tmp_path, capsys):
+    a_file = tmp_path / "afile"
+    a_file.write_text("mine")
+    code = replay_main(hopper_log, plots_dir=a_file)
+    check_one_line_error(capsys, code, containing=f"--plots {a_file}: exists and is not a directory")
+    assert a_file.read_text() == "mine"
+
+
+@pytest.mark.parametrize("outputs, flags", [
+    ({"json_path": "x", "plots_dir": "x"}, ("--json x", "--plots x")),
+    ({"json_path": "p/gait.png", "plots_dir": "p"}, ("--json p/gait.png", "--plots p/gait.png")),
+    ({"json_path": "v.gif", "video_path": "sub/../v.gif"}, ("--json v.gif", "--video sub/../v.gif")),
+])
+def test_two_outputs_naming_the_same_file_are_one_line(hopper_log, tmp_path, capsys, monkeypatch, fake_render,
+                                                       outputs, flags):
+    monkeypatch.chdir(tmp_path)
+    code = replay_main(hopper_log, **outputs)
+    check_one_line_error(capsys, code, containing=f"{flags[0]} and {flags[1]}: the same file")
+    assert [p.name for p in tmp_path.iterdir()] == ["hop.rrd"]
 
 
 # ----------------------------------------------------------------------------- --plots
@@ -320,6 +378,12 @@ def test_render_writes_an_animated_gif(tmp_path):
     assert not np.array_equal(first, middle), "the robot does not move in the video"
     with pytest.raises(Exception, match="already exists"):
         render_video(hopping_trace(seconds=0.1), HOPPER.robot_spec, path, plant=StandInPlant())
+    with pytest.raises(Exception, match="already exists"):  # claimed, but written: still never overwritten
+        render_video(hopping_trace(seconds=0.1), HOPPER.robot_spec, path, plant=StandInPlant(), claimed=True)
+    claimed = tmp_path / "claimed.gif"
+    claimed.touch()  # as controller.outputs.claim leaves it
+    assert render_video(hopping_trace(seconds=0.1), HOPPER.robot_spec, claimed, fps=20, width=160, height=120,
+                        plant=StandInPlant(), claimed=True) == 2
 
 
 def test_gl_works_even_when_mujoco_was_imported_first(tmp_path):
