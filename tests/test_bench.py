@@ -117,7 +117,14 @@ def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
     # the quadruped's four controls: projected Newton in both, so no variant to compare
     assert "boxqp_variants" not in in_mpc_figures("quadruped_stand", quick=True, compare_boxqp=True)
 
-    # The fraction counts what the iterations did: one state whose full step fails, one where it passes.
+    # The fraction's count: a rejected line search (alpha 0.0) is a search, an iteration without one
+    # (None: converged, or the backward pass gave up) is not.
+    from planner.bench import _step_figures
+    samples = {"iteration": [1, 1, 1, 1], "linearize": [1], "backward": [1], "line_search": [1],
+               "alpha": [1.0, 0.0, None, 0.25]}
+    assert _step_figures(samples)["alpha_one_fraction"] == 1 / 3
+
+    # The fraction counts what the iterations did, on two states of the start-up problem.
     p = startup_problem("hop_in_place")
     ddp = p.solver()
     ddp.load(p.x0, p.U0, p.X_ref, p.weights)

@@ -50,10 +50,10 @@ def test_exact_gradient_stops_hopping(hop_in_place, hop_in_place_exact_gradient)
     _, _, relaxed = hop_in_place
     _, trace, exact = hop_in_place_exact_gradient
     assert exact["hops"] < relaxed["hops"]
-    assert exact["hops"] <= 2
-    assert all(f["start_s"] < 1.0 for f in exact["flights"])
-    late = trace.t > 1.5
-    assert np.max(trace.contact_height[late, 0]) < 0.01, "after 1.5 s the foot stays on the ground"
+    assert exact["hops"] == 1 and exact["flights"][0]["start_s"] < 0.5
+    late = trace.t > 1.0
+    assert np.max(trace.contact_height[late, 0]) < 0.01, "after 1 s the foot stays on the ground"
+    assert np.abs(trace.x[late, 4:]).max() < 1e-3, "and the robot stands still (every joint velocity)"
 
 
 def test_sideways_hop_reaches_target():

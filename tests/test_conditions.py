@@ -46,6 +46,7 @@ def test_judge_names_the_first_failed_condition_with_its_values_and_margin():
 @pytest.mark.parametrize("text, words", [
     ("hopz > 1", ["unknown summary key 'hopz'"]),
     ("flights.start_s > 1.0", ["true or false"]),
+    ("hops", ["true or false"]),                          # a number is not a verdict
     ("solve_ms.p99 < 1", ["no key 'p99'"]),
     ("hops + flights > 1", ["expected a number"]),
     ("hops.__class__ > 1", [".__class__: not a table"]),   # attributes are summary keys, never Python's
@@ -108,9 +109,11 @@ TEMPLATES = ["min(V) < 1", "max(V, 1) > 0", "max(1, V, zero) > 0", "abs(V) < 1",
 
 @pytest.mark.parametrize("template", TEMPLATES)
 def test_a_condition_gives_a_verdict_or_a_condition_error_on_any_value(template):
+    # Whatever the value, a verdict (True or False) or one ConditionError: never another exception.
     for name in VALUES:
         condition = Condition(template.replace("V", name))
         try:
-            condition.evaluate(VALUES)
+            verdict = condition.evaluate(VALUES)
         except ConditionError:
-            pass
+            continue
+        assert verdict.passed is True or verdict.passed is False, (template, name)

@@ -328,6 +328,8 @@ def samples(exact):
     by_mode = {}
     for code, name in ((0, "open"), (1, "stick"), (2, "slip")):
         idx = np.flatnonzero(mode == code)[:300]
+        # Here, not in one test: every test over these samples must see all 300 of each mode.
+        assert len(idx) == 300, f"only {len(idx)} {name} samples"
         by_mode[name] = (X[idx], U[idx], lam[idx])
     return by_mode
 
@@ -335,7 +337,6 @@ def samples(exact):
 @pytest.mark.parametrize("mode", ["open", "stick", "slip"])
 def test_hard_impulse_complementarity_and_cone(exact, samples, mode):
     X, U, LAM = samples[mode]
-    assert len(X) == 300, f"only {len(X)} {mode} samples"
     tol = 1e-9
     worst = dict(vn=np.inf, product=0.0, cone=0.0, vt=0.0)
     geometry = foot_geometry(exact)

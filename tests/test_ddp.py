@@ -195,17 +195,23 @@ def test_settings_break_their_rules_through_the_python_api_too():
 def test_nan_input_raises(linear_limited):
     ddp = linear_limited
     good = (np.zeros(4), np.zeros((N_LIN, 2)), np.zeros((N_LIN + 1, 4)))
-    for which in range(3):
+    for which, name in enumerate(("x0", "U0", "X_ref")):
         args = [a.copy() for a in good]
         args[which].flat[0] = np.nan
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=f"^{name} is not finite$"):
             ddp.solve(*args, LIN_WEIGHTS)
     args = [a.copy() for a in good]
     args[1][3, 1] = np.inf
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="^U0 is not finite$"):
         ddp.solve(*args, LIN_WEIGHTS)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="shapes: x0 \\(3,\\)"):
         ddp.solve(np.zeros(3), *good[1:], LIN_WEIGHTS)
+    # Finite entries whose sum overflows are no error (only a NaN or an Inf is): the problem loads,
+    # and its cost, which overflows too, is inf.
+    args = [a.copy() for a in good]
+    args[2][:2] = 1e308
+    with np.errstate(over="ignore"):
+        assert ddp.load(*args, LIN_WEIGHTS) == math.inf
 
 
 def test_diverging_start_gives_a_finite_result(cartpole_ddp):

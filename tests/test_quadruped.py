@@ -259,6 +259,10 @@ def test_rear_lifts_the_front_foot_above_2_cm_for_half_a_second():
           f"height {s['base_height_m']}, failed updates {s['failed_updates']}")
     assert up >= 0.5 and s["pitch_rad"]["max"] >= 0.3
     assert not s["fell"]
+    # It rears on the hind foot (seeds 0-9: on the ground 95-100 % of the run) and comes back
+    # down on both feet (all ten).
+    assert s["contacts"]["hind"]["stance_fraction"] >= 0.9
+    assert np.all(trace.contact_height[-1] < 0.01), trace.contact_height[-1]
 
 
 @pytest.mark.slow
