@@ -14,6 +14,10 @@ number is named where it is:
   tangential rows) against ``mj_jacSite`` at the contact's site.
 
 Every item reports its worst absolute error; an item fails above ``tolerance``.
+A NaN error is a mismatch, never a pass: a first item names the first NaN among
+the MJCF's compiled numbers of bodies, joints, actuators, geom frictions and
+sites (MuJoCo accepts ``nan`` in an attribute with only a warning), and every
+item that a NaN reaches reports nan.
 """
 
 from __future__ import annotations
@@ -101,9 +105,57 @@ class _Comparison:
 
 
 def _worst(errors: dict[str, float]) -> tuple[float, str]:
-    """(largest error, its key)."""
-    key = max(errors, key=errors.get) if errors else "-"
+    """(largest error, its key); a NaN is worse than any number (max() alone would pass over it)."""
+    key = max(errors, key=lambda k: (math.isnan(errors[k]), errors[k])) if errors else "-"
     return (errors.get(key, 0.0), key)
+
+
+def _worse(a: float, b: float) -> float:
+    """The larger of two errors, NaN if either is."""
+    return math.nan if math.isnan(a) or math.isnan(b) else max(a, b)
+
+
+def _mjcf_numbers(mj, model):
+    """(what, values) for the compiled numbers the comparison reads or simulates, named as in the MJCF."""
+    def name(kind, i: int) -> str:
+        return repr(mj.mj_id2name(model, kind, i) or f"#{i}")
+
+    obj = mj.mjtObj
+    yield "option gravity", model.opt.gravity
+    for b in range(model.nbody):
+        body = f"body {name(obj.mjOBJ_BODY, b)}"
+        yield f"{body} pos", model.body_pos[b]
+        yield f"{body} quat", model.body_quat[b]
+        yield f"{body} inertial pos", model.body_ipos[b]
+        yield f"{body} inertial orientation", model.body_iquat[b]
+        yield f"{body} mass", model.body_mass[b]
+        yield f"{body} inertia", model.body_inertia[b]
+    for j in range(model.njnt):
+        joint = f"joint {name(obj.mjOBJ_JOINT, j)}"
+        yield f"{joint} pos", model.jnt_pos[j]
+        yield f"{joint} axis", model.jnt_axis[j]
+        yield f"{joint} range", model.jnt_range[j]
+        yield f"{joint} armature", model.dof_armature[model.jnt_dofadr[j]]
+    for a in range(model.nu):
+        actuator = f"actuator {name(obj.mjOBJ_ACTUATOR, a)}"
+        yield f"{actuator} gear", model.actuator_gear[a]
+        yield f"{actuator} gain", model.actuator_gainprm[a, 0]
+        yield f"{actuator} ctrlrange", model.actuator_ctrlrange[a]
+    for g in range(model.ngeom):
+        yield f"geom {name(obj.mjOBJ_GEOM, g)} friction", model.geom_friction[g]
+    for s in range(model.nsite):
+        site = f"site {name(obj.mjOBJ_SITE, s)}"
+        yield f"{site} pos", model.site_pos[s]
+        yield f"{site} quat", model.site_quat[s]
+
+
+def _nan_in_mjcf(mj, model) -> dict[str, float]:
+    """{the first of the MJCF's numbers that is NaN, with its values: nan}, or {} if there is none."""
+    for what, values in _mjcf_numbers(mj, model):
+        values = np.atleast_1d(values)
+        if np.isnan(values).any():
+            return {f"{what} {values.tolist()}": math.nan}
+    return {}
 
 
 def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, seed: int = 0) -> list[Item]:
@@ -117,6 +169,8 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
         worst, where = _worst(errors)
         items.append(Item(name, float(worst), where, bool(worst <= TOLERANCE)))
 
+    # First, so that a NaN is named where it is written rather than only by the items it spoils.
+    add("MJCF numbers (no NaN)", _nan_in_mjcf(cmp.mj, cmp.model))
     for body in robot.bodies:
         b = cmp.body_id(body.name)
         add(f"body {body.name!r} mass", {f"body {body.name!r}": abs(cmp.model.body_mass[b] - body.mass)})
@@ -181,18 +235,15 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
 
 
 def _limit_error(a: tuple[float, float], b: tuple[float, float]) -> float:
-    """Largest difference of two (lower, upper) pairs; infinite ends must match exactly."""
+    """Largest difference of two (lower, upper) pairs; infinite ends must match exactly, a NaN end is NaN."""
     worst = 0.0
     for x, y in zip(a, b):
-        if math.isinf(x) or math.isinf(y):
-            worst = max(worst, 0.0 if x == y else math.inf)
-        else:
-            worst = max(worst, abs(x - y))
+        worst = _worse(worst, 0.0 if x == y else abs(x - y))  # x == y: inf - inf would be NaN
     return worst
 
 
 def _keep_worst(errors: dict[str, float], where: str, value: float) -> None:
-    errors[where] = max(errors.get(where, 0.0), float(value))
+    errors[where] = _worse(errors.get(where, 0.0), float(value))
 
 
 def format_report(robot: Robot, items: list[Item], mjcf: Path, samples: int) -> str:

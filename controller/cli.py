@@ -188,23 +188,33 @@ def cmd_bench(args) -> int:
 
 
 def cmd_robots(args) -> int:
+    """List the registered robots; a robot file that does not load is one error line each on stderr.
+
+    The robots that load are listed all the same (stdout, or --json's list), so one broken file hides
+    none of the others; any broken one makes the exit 2, as any bad input does."""
     from controller.scenario import scenarios_by_robot
     from planner import robots
     users = scenarios_by_robot()
-    rows = []
+    rows, broken = [], []
     for name in robots.names():
-        robot = robots.load(name)
+        try:
+            robot = robots.load(name)
+        except robots.RobotError as e:
+            broken.append(_one_line(e))
+            continue
         rows.append({"name": robot.name, "nq": robot.nq, "nu": robot.nu, "contacts": list(robot.contact_names),
                      "file": str(robot.file), "mjcf": str(robot.mjcf_path), "scenarios": users.get(name, [])})
     if args.json:
         print(json.dumps(rows, indent=2))
-        return 0
-    for r in rows:
-        contacts = ", ".join(r["contacts"]) or "none"
-        print(f"{r['name']:<10} nq {r['nq']}  nu {r['nu']}  contacts: {contacts}")
-        print(f"{'':<10} file {display_path(Path(r['file']))}   mjcf {display_path(Path(r['mjcf']))}")
-        print(f"{'':<10} scenarios: {', '.join(r['scenarios']) or 'none'}")
-    return 0
+    else:
+        for r in rows:
+            contacts = ", ".join(r["contacts"]) or "none"
+            print(f"{r['name']:<10} nq {r['nq']}  nu {r['nu']}  contacts: {contacts}")
+            print(f"{'':<10} file {display_path(Path(r['file']))}   mjcf {display_path(Path(r['mjcf']))}")
+            print(f"{'':<10} scenarios: {', '.join(r['scenarios']) or 'none'}")
+    for message in broken:
+        print(f"ciddp: error: {message}", file=sys.stderr)
+    return EXIT_USER_ERROR if broken else 0
 
 
 def cmd_check_robot(args) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
 import subprocess
 import sys
@@ -244,3 +245,91 @@ def test_generic_code_never_names_a_robot(path):
     text = path.read_text()
     for name in robots.names():
         assert not re.search(rf"[\"']{name}[\"']", text), f"{path.name} names the robot {name!r}"
+
+
+# A NaN planted in a copy of the hopper's MJCF: (the attribute, with its NaN, the item it spoils, the number named)
+NAN_IN_MJCF = [
+    ('<inertial pos="0 0 -0.10" mass="0.3"', '<inertial pos="0 0 nan" mass="0.3"', "mass matrix M(q)",
+     "body 'thigh' inertial pos [0.0, 0.0, nan]"),
+    ('<motor name="f" joint="r" ctrlrange="-80 80"', '<motor name="f" joint="r" ctrlrange="nan 80"',
+     "actuator 'f' limit", "actuator 'f' ctrlrange [nan, 80.0]"),
+]
+
+
+@pytest.mark.parametrize("old, new, spoiled, named", NAN_IN_MJCF, ids=["inertial pos", "ctrlrange"])
+def test_a_nan_in_the_mjcf_is_a_mismatch_naming_the_number(old, new, spoiled, named, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning about the NaN into MUJOCO_LOG.TXT here
+    items = check_with_edited_mjcf(robots.load("hopper"), tmp_path, old, new)
+    first = next(iter(items.values()))
+    assert first.name == "MJCF numbers (no NaN)" and not first.ok and first.where == named
+    assert math.isnan(items[spoiled].worst) and not items[spoiled].ok
+
+
+def test_check_robot_given_an_mjcf_with_a_nan_exits_1_naming_it(tmp_path):
+    old, new, _, named = NAN_IN_MJCF[0]
+    mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
+    (tmp_path / "hopper.xml").write_text(mjcf.replace(old, new))
+    result = ciddp("check-robot", "hopper", "--mjcf", "hopper.xml", "--samples", "3", cwd=tmp_path)
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert re.search(r"mass matrix M\(q\) +worst +nan +MISMATCH", result.stdout), result.stdout
+    assert result.stdout.strip().splitlines()[-1] == f"first mismatch: MJCF numbers (no NaN) at {named} (error nan)"
+
+
+# Robot files in a registry of their own: (file text, the error line's end)
+HOPPER_FILE = (REPO / "planner" / "robots" / "hopper.py").read_text()
+BROKEN_ROBOT_FILES = [
+    ("import math\n\nROBOT = (\n", "(line 3): cannot load robot file: SyntaxError: '(' was never closed"),
+    (HOPPER_FILE.replace("base_mass: float = 3.0", "base_mass: float = -1.0"),
+     f"(line {HOPPER_FILE.splitlines().index('    return Robot(') + 1}): cannot load robot file: ValueError: "
+     "robot 'hopper': body 'base': mass must be > 0 and inertia >= 0, got -1.0, 0.0"),
+]
+
+
+@pytest.fixture(params=BROKEN_ROBOT_FILES, ids=["syntax error", "negative mass"])
+def registry(request, tmp_path, monkeypatch):
+    """(registry folder, the broken file's error line): a copy of the hopper as `good_bot` and a `broken_bot`."""
+    folder = tmp_path / "robots"
+    folder.mkdir()
+    mjcf = 'mjcf="../../mjcf/hopper.xml"'
+    good = HOPPER_FILE.replace('name="hopper"', 'name="good_bot"').replace(mjcf, f'mjcf="{REPO / "mjcf" / "hopper.xml"}"')
+    assert good.count("good_bot") == 1 and mjcf not in good
+    (folder / "good_bot.py").write_text(good)
+    text, message = request.param
+    (folder / "broken_bot.py").write_text(text.replace(mjcf, f'mjcf="{REPO / "mjcf" / "hopper.xml"}"'))
+    monkeypatch.setattr(robots, "PACKAGE_DIR", folder)
+    monkeypatch.setattr(robots, "_loaded", {})
+    yield folder, f"{folder / 'broken_bot.py'} {message}"
+    sys.modules.pop("planner.robots.good_bot", None)  # registered files are modules of the package
+    vars(robots).pop("good_bot", None)
+
+
+def test_a_broken_registered_robot_file_is_one_line_naming_file_and_line(registry):
+    folder, message = registry
+    assert robots.names() == ("broken_bot", "good_bot")
+    for name_or_path in ("broken_bot", str(folder / "broken_bot.py")):
+        with pytest.raises(robots.RobotError) as info:
+            robots.load(name_or_path)
+        assert str(info.value) == message
+    assert robots.load("good_bot").name == "good_bot"
+    assert sys.modules["planner.robots.good_bot"].__file__ == str(folder / "good_bot.py")
+
+
+def test_robots_lists_the_good_robots_and_names_each_broken_one(registry, capsys):
+    from controller.cli import main
+    _, message = registry
+    assert main(["robots"]) == 2
+    out, err = capsys.readouterr()
+    assert out.startswith("good_bot ") and "broken_bot" not in out
+    assert err == f"ciddp: error: {message}\n"
+    assert main(["robots", "--json"]) == 2
+    out, err = capsys.readouterr()
+    assert [row["name"] for row in json.loads(out)] == ["good_bot"] and err == f"ciddp: error: {message}\n"
+
+
+def test_check_robot_of_a_broken_registered_robot_is_one_line_and_exit_2(registry, capsys):
+    from controller.cli import main
+    folder, message = registry
+    for name_or_path in ("broken_bot", str(folder / "broken_bot.py")):
+        assert main(["check-robot", name_or_path]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and err == f"ciddp: error: {message}\n"

@@ -8,7 +8,6 @@ CLI's choices, ``ciddp robots`` and the scenario loader all read
 
 from __future__ import annotations
 
-import importlib
 import importlib.util
 import pkgutil
 import sys
@@ -52,11 +51,7 @@ def _load_file(path: Path) -> Robot:
         return _loaded[key]
     if not path.is_file():
         raise RobotError(f"{path}: robot file not found")
-    if path.parent == PACKAGE_DIR:
-        module = importlib.import_module(f"planner.robots.{path.stem}")
-    else:
-        module = _import_file(path)
-    robot = getattr(module, "ROBOT", None)
+    robot = getattr(_import_file(path), "ROBOT", None)
     if not isinstance(robot, Robot):
         raise RobotError(f"{path}: a robot file must define ROBOT = planner.robot.Robot(...)")
     robot = robot.located(path)
@@ -65,20 +60,37 @@ def _load_file(path: Path) -> Robot:
 
 
 def _import_file(path: Path):
-    name = f"ciddp_user_robot_{abs(hash(str(path)))}"
+    """The module of a robot file; any error (or exit) in it is the file's to fix: one RobotError line.
+
+    A registered file is the module ``planner.robots.NAME``, the one that ``import`` gives, so that it
+    runs once however it is reached (a user's file may build on it); a user's file gets a name of its own."""
+    registered = path.parent == PACKAGE_DIR
+    name = f"{__name__}.{path.stem}" if registered else f"ciddp_user_robot_{abs(hash(str(path)))}"
+    module = sys.modules.get(name)
+    if registered and module is not None and Path(getattr(module, "__file__", "")).resolve() == path:
+        return module
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     try:
         spec.loader.exec_module(module)
-    except (Exception, SystemExit) as exc:  # a user's file: any error (or exit) in it is theirs to fix, in one line
+    except (Exception, SystemExit) as exc:  # a robot file's error (or exit) is the file's to fix, in one line
         del sys.modules[name]
-        where = ""
-        tb = exc.__traceback__
-        while tb is not None:
-            if tb.tb_frame.f_code.co_filename == str(path):
-                where = f" (line {tb.tb_lineno})"
-            tb = tb.tb_next
-        message = " ".join(str(exc).split())
-        raise RobotError(f"{path}{where}: cannot load robot file: {type(exc).__name__}: {message}") from None
+        raise RobotError(_load_error(path, exc)) from None
+    if registered:  # as the import system does, so that `planner.robots.NAME` is an attribute too
+        setattr(sys.modules[__name__], path.stem, module)
     return module
+
+
+def _load_error(path: Path, exc: BaseException) -> str:
+    """One line: the file, the line in it where the error was raised (the deepest), what went wrong."""
+    line, message = None, str(exc)
+    if isinstance(exc, SyntaxError) and exc.filename == str(path):  # raised before any line of it ran
+        line, message = exc.lineno, exc.msg
+    tb = exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename == str(path):
+            line = tb.tb_lineno
+        tb = tb.tb_next
+    where = f" (line {line})" if line is not None else ""
+    return f"{path}{where}: cannot load robot file: {type(exc).__name__}: {' '.join(message.split())}"
