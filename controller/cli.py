@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import importlib.metadata
 import json
+import os
 import socket
 import sys
 import time
@@ -123,6 +124,14 @@ def _live_viewer(args):
         except OSError as e:
             raise CliError(f"--connect: no viewer listening at {live.url} ({e.strerror or e}); "
                            f"start one with `rerun`, or use --spawn") from None
+    if live.mode == "serve":  # rerun only logs a failed listen and the run would serve nothing
+        host, port = live.address()
+        try:
+            with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
+                probe.bind((host, port))
+        except OSError as e:
+            raise CliError(f"--serve: cannot listen at {live.url} ({e.strerror or e}); "
+                           f"choose another address or port with --url") from None
     return live
 
 
@@ -332,5 +341,18 @@ def main(argv: list[str] | None = None) -> int:
         raise
 
 
+def entry() -> None:
+    """The `ciddp` command: main(), then the process's exit."""
+    code = main()
+    log = sys.modules.get("controller.log")  # imported only by the commands that log
+    if log is not None and log.abandoned_live_streams():
+        # rerun would wait at exit, without end, for a live viewer that stopped reading;
+        # the log file is closed and complete, so leave without that wait.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()

@@ -73,6 +73,7 @@ APPLICATION_ID = "ciddp"
 FORMAT = "ciddp-log"
 FORMAT_VERSION = 2
 FLUSH_EVERY_S = 1.0     # simulated seconds between sends (a few dozen send_columns each) and file flushes
+LIVE_FLUSH_TIMEOUT_S = 5.0  # wall s a flush waits for a live viewer before the run goes on without it
 SCENE_EVERY_S = 0.01    # simulated seconds between 3D scene frames
 PLAN_EVERY_S = 0.1      # simulated seconds between drawn plans (raw/mpc keeps every plan)
 FORCE_ARROW_M_PER_N = 0.005  # contact-force arrow length in the 3D scene
@@ -191,7 +192,7 @@ class RunLogger:
         self.path = Path(path)
         self.claimed = claimed
         self.live = live
-        self._rec: rr.RecordingStream | None = None
+        self._rec: _Recordings | None = None
         self._drawing: Drawing | None = None
         self._sent_plant = 0
         self._sent_mpc = 0
@@ -199,7 +200,6 @@ class RunLogger:
         self._scene_slots = _Slots(SCENE_EVERY_S)
         self._plan_slots = _Slots(PLAN_EVERY_S)
         self._failed_total = 0
-        self._live_failed = False
         self._git = GitDescribe()
 
     # -- the sink interface ------------------------------------------------
@@ -274,18 +274,10 @@ class RunLogger:
         self._flush_sinks(wait)
 
     def _flush_sinks(self, wait: bool = True) -> None:
-        if self._live_failed or not wait:
-            # Started, not waited for (after a viewer went away: the file still gets everything).
-            self._rec.flush(timeout_sec=0.0)
-            return
-        try:
-            self._rec.flush()
-        except RuntimeError as err:  # only a network sink fails this way: the viewer went away
-            if self.live is None:
-                raise
-            self._live_failed = True
-            warnings.warn(f"the live viewer at {self.live.url} does not answer "
-                          f"({str(err).splitlines()[0]}); the log file is still written")
+        given_up = self._rec.flush(wait)
+        if given_up is not None:
+            warnings.warn(f"the live viewer at {self.live.url} does not answer ({given_up}); "
+                          f"the log file is still written")
 
     def _send_plant(self, trace: Trace, i0: int, i1: int) -> None:
         rec, drawing = self._rec, self._drawing
@@ -360,7 +352,61 @@ class _Slots:
         return first[keep]
 
 
-def _open_recording(path: Path, claimed: bool, live: LiveViewer | None) -> rr.RecordingStream:
+# Live streams given up on (their viewer stopped reading), kept referenced: rerun closes a
+# stream by flushing it, and waits without end for a gRPC viewer that does not read.
+_ABANDONED: list[rr.RecordingStream] = []
+
+
+def abandoned_live_streams() -> bool:
+    """True when a live viewer stopped reading in this process: closing its stream (at exit
+    too) would wait for it forever, so the caller should end the process with os._exit once
+    its own output is flushed (the log files are closed and complete)."""
+    return bool(_ABANDONED)
+
+
+class _Recordings:
+    """The run's file recording and, when it is watched, a second recording of the same calls
+    for the viewer. Two streams, not two sinks of one: a viewer that stops reading holds its
+    stream's pipeline, and must not hold the file's."""
+
+    def __init__(self, file: rr.RecordingStream, live: rr.RecordingStream | None):
+        self.file, self.live = file, live
+
+    def _each(self):
+        return (self.file,) if self.live is None else (self.file, self.live)
+
+    def log(self, *args, **kwargs) -> None:
+        for rec in self._each():
+            rec.log(*args, **kwargs)
+
+    def send_columns(self, *args, **kwargs) -> None:
+        for rec in self._each():
+            rec.send_columns(*args, **kwargs)
+
+    def send_blueprint(self, *args, **kwargs) -> None:
+        for rec in self._each():
+            rec.send_blueprint(*args, **kwargs)
+
+    def flush(self, wait: bool = True) -> str | None:
+        """Flush both (wait: until on disk / received); a viewer that does not take its data
+        within LIVE_FLUSH_TIMEOUT_S is given up. Returns why, when it is."""
+        self.file.flush(timeout_sec=1e38 if wait else 0.0)
+        if self.live is None:
+            return None
+        try:
+            self.live.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S if wait else 0.0)
+        except RuntimeError as err:  # only the viewer's network sink fails this way
+            _ABANDONED.append(self.live)
+            self.live = None
+            return str(err).splitlines()[0]
+        return None
+
+    def disconnect(self) -> None:
+        for rec in self._each():
+            rec.disconnect()
+
+
+def _open_recording(path: Path, claimed: bool, live: LiveViewer | None) -> _Recordings:
     if claimed:
         if not path.is_file() or path.stat().st_size:
             raise RuntimeError(f"{path}: not an empty file claimed for this run")
@@ -370,12 +416,14 @@ def _open_recording(path: Path, claimed: bool, live: LiveViewer | None) -> rr.Re
             claim(path, "log")
         except OutputError as e:
             raise LogError(str(e)) from None
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-    sinks = [rr.FileSink(path)]
-    if live is not None:
-        sinks.append(live.sink(rec))
-    rec.set_sinks(*sinks)
-    return rec
+    recording_id = uuid.uuid4()
+    file = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    file.set_sinks(rr.FileSink(path))
+    if live is None:
+        return _Recordings(file, None)
+    watched = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    watched.set_sinks(live.sink(watched))
+    return _Recordings(file, watched)
 
 
 def _scenario_dict(scenario) -> dict:
@@ -515,7 +563,7 @@ _STRIPS = _archetype_field("LineStrips3D", "strips", "LineStrip3D")
 _VEC3 = pa.list_(pa.field("item", pa.float32(), nullable=False), 3)
 
 
-def _send_scalars(rec: rr.RecordingStream, entity: str, times, values: np.ndarray) -> None:
+def _send_scalars(rec: "_Recordings", entity: str, times, values: np.ndarray) -> None:
     """values[T] or values[T, S]: S series of one entity, one send."""
     values = np.asarray(values, dtype=np.float64)
     rec.send_columns(entity, indexes=times, columns=[_list_column(_SCALARS, values)])
@@ -527,13 +575,13 @@ def _vec3(points: np.ndarray) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(pa.array(flat), type=_VEC3)
 
 
-def _send_vec3(rec: rr.RecordingStream, entity: str, times, **columns: tuple[rr.ComponentDescriptor, np.ndarray]):
+def _send_vec3(rec: "_Recordings", entity: str, times, **columns: tuple[rr.ComponentDescriptor, np.ndarray]):
     """Each column points[T, n, 3]: n points per row."""
     rec.send_columns(entity, indexes=times,
                      columns=[_Column(d, _rows(_vec3(p), len(p))) for d, p in columns.values()])
 
 
-def _send_strips(rec: rr.RecordingStream, entity: str, times, points: np.ndarray, lengths) -> None:
+def _send_strips(rec: "_Recordings", entity: str, times, points: np.ndarray, lengths) -> None:
     """points[T, S, 3]: per row, strips of `lengths` consecutive points (sum(lengths) = S)."""
     T, S = points.shape[:2]
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
@@ -600,7 +648,7 @@ class Drawing:
         panels.append(("solve time (ms)", ("/planner/solve_ms",)))
         return tuple(panels)
 
-    def log_static(self, rec: rr.RecordingStream) -> None:
+    def log_static(self, rec: "_Recordings") -> None:
         rec.log("world/ground", rr.Boxes3D(centers=[[0.0, 0.0, -0.005]], half_sizes=[[5.0, 0.3, 0.005]],
                                            colors=[[120, 120, 120]], fill_mode="solid"), static=True)
         rec.log("world/reference", rr.Points3D.from_fields(colors=[[40, 200, 40]], radii=[0.015]), static=True)

@@ -5,11 +5,13 @@ Headless: the "viewer" is rerun's own gRPC server started by the test on
 reads back to the same run as the log ciddp wrote.
 """
 
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -177,3 +179,48 @@ def test_a_viewer_that_goes_away_does_not_stop_the_run(tmp_path):
     assert proc.returncode == 0, err
     run = read_run(log)
     assert run.complete and run.trace.n_plant == 3000
+
+
+def test_a_listener_that_never_reads_is_given_up_and_the_log_is_whole(tmp_path):
+    """A --connect target that accepts and then reads nothing (a hung viewer, or not a viewer at
+    all): the run goes on without it, the command ends, and the log holds the whole run."""
+
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen()
+    accepted = []
+
+    def accept_and_never_read():
+        while True:
+            try:
+                accepted.append(listener.accept()[0])
+            except OSError:  # closed at the end of the test
+                return
+    threading.Thread(target=accept_and_never_read, daemon=True).start()
+    log, summary = tmp_path / "run.rrd", tmp_path / "run.json"
+    try:
+        began = time.monotonic()
+        # 2 s of the model plant: rows enough to fill the socket's buffers, so the flushes wait.
+        result = ciddp("run", "hop_in_place", "--plant", "model", "--duration", "2", "--connect",
+                       "--url", url(listener.getsockname()[1]), "--out", str(log), "--json", str(summary))
+        took = time.monotonic() - began
+    finally:
+        listener.close()
+        for connection in accepted:
+            connection.close()
+    assert result.returncode == 0, result.stderr
+    assert "does not answer" in result.stderr and took < 90, (took, result.stderr)
+    run = read_run(log)
+    assert run.complete and run.trace.n_plant == 2000
+    assert run.summary["hops"] == json.loads(summary.read_text())["hops"]
+
+
+def test_serve_on_an_address_in_use_is_one_line_before_the_run(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        result = ciddp(*RUN, "--serve", "--url", url(port), "--out", str(tmp_path / "run.rrd"))
+    assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
+    assert result.stderr.startswith(f"ciddp: error: --serve: cannot listen at {url(port)} (")
+    assert not (tmp_path / "run.rrd").exists()
