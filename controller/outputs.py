@@ -73,7 +73,7 @@ def claim_directory(path: str | os.PathLike, what: str) -> Path:
 
 
 def check_distinct(outputs: list[tuple[str, str | os.PathLike]]) -> None:
-    """Refuse two outputs, (what, path) each, that name the same file once links, "." and ".." are resolved.
+    """Refuse two outputs, (what, path) each, that name the same path once links, "." and ".." are resolved.
 
     Checked before any claim: otherwise the second claim would find the first
     one's empty file and call it "already exists"."""
@@ -82,7 +82,7 @@ def check_distinct(outputs: list[tuple[str, str | os.PathLike]]) -> None:
         key = os.path.realpath(path)
         if key in seen:
             first_what, first_path = seen[key]
-            raise OutputError(f"{first_what} {first_path} and {what} {path}: the same file; "
+            raise OutputError(f"{first_what} {first_path} and {what} {path}: the same path; "
                               f"give each output its own name")
         seen[key] = (what, path)
 

@@ -37,7 +37,8 @@ Execution: the compiled planners are built once here before any worker starts
 (or Ray tasks) runs one run each at a time. A run that raises, or that exceeds
 its time limit, becomes a row with its error; the sweep goes on. Each finished
 run is appended at once to DIR/runs.csv, so a killed sweep loses only the runs
-in flight and ``--resume`` finishes it.
+in flight and ``--resume`` finishes it (a row cut short by the kill is left
+out, and its run done again).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ import copy
 import csv
 import dataclasses
 import hashlib
+import io
 import itertools
 import json
 import math
@@ -904,6 +906,12 @@ def check_conditions(sweep: Sweep, run: Run, stream: TextIO = sys.stderr) -> Non
 
 
 # ============================================================================= the results table
+RECORD_COLUMNS = ("run", "scenario_hash", "seed", "success")     # every row of a sweep has them
+TEXT_COLUMNS = ("scenario_hash", "failed", "error", "log", "overrides")   # read back as text, never as numbers
+_HASH = re.compile(r"sha256:[0-9a-f]{16}")
+_CONDITION_COLUMN = re.compile(r"condition_\d+")
+
+
 def format_cell(value) -> str:
     """A CSV cell that pandas and polars read back as the value (floats exactly)."""
     if value is None:
@@ -931,43 +939,169 @@ def parse_cell(text: str):
         return text
 
 
+def _is_count(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _is_override_list(text) -> bool:
+    try:
+        value = json.loads(text)
+    except (TypeError, ValueError):
+        return False
+    return isinstance(value, list) and all(isinstance(v, str) for v in value)
+
+
+def _optional(check: Callable[[Any], bool]) -> Callable[[Any], bool]:
+    return lambda value: value is None or check(value)
+
+
+# What the cells the sweep and its report read back must hold: (check, what it expects).
+_CELL_CHECKS = {
+    "run": (_is_count, "an integer >= 0"),
+    "seed": (_is_count, "an integer >= 0"),
+    "scenario_hash": (lambda v: isinstance(v, str) and _HASH.fullmatch(v) is not None,
+                      "a hash like sha256:0123456789abcdef"),
+    "success": (lambda v: isinstance(v, bool), "True or False"),
+    "conditions_failed": (_optional(_is_count), "an integer >= 0 or empty"),
+    "margin": (_optional(lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)), "a number or empty"),
+    "overrides": (_is_override_list, 'a JSON list of "key=value" strings'),
+}
+_CONDITION_CHECK = (_optional(lambda v: isinstance(v, bool)), "True, False or empty")
+
+
+def _parse_row(path: Path, line: int, columns: list[str], cells: list[str]) -> dict:
+    row = {}
+    for column, text in zip(columns, cells):
+        value = (text or None) if column in TEXT_COLUMNS else parse_cell(text)
+        check = _CELL_CHECKS.get(column) or (_CONDITION_CHECK if _CONDITION_COLUMN.fullmatch(column) else None)
+        if check is not None and not check[0](value):
+            raise SweepError(f"{path}: line {line}: column {column!r}: expected {check[1]}, got {text!r}")
+        row[column] = value
+    return row
+
+
+@dataclass(frozen=True)
+class _TableText:
+    """runs.csv as read: its header, its complete rows and the row a stopped sweep left incomplete."""
+
+    columns: list[str]
+    rows: list[tuple[int, list[str]]]     # (line number, cells), every row as long as the header
+    incomplete_line: int | None           # the last row, cut short while it was written
+    complete_bytes: int                   # the file's length without that row
+
+
+def _csv_records(path: Path, lines: list[str]) -> list[tuple[int, list[str]]]:
+    """(line number, cells) of every non-blank record; a record's line is where it starts."""
+    reader = csv.reader(lines)
+    records = []
+    while True:
+        line = reader.line_num + 1
+        try:
+            cells = next(reader)
+        except StopIteration:
+            return records
+        except csv.Error as e:
+            raise SweepError(f"{path}: line {line}: not CSV: {e}") from None
+        if cells:
+            records.append((line, cells))
+
+
+def _cut_short(last_cells: list[str], columns: list[str], text: str) -> bool:
+    """Each row is appended whole and ends with a line break: a last row without one, or with fewer
+    cells than the header, is one the sweep was writing when it was stopped."""
+    if len(last_cells) > len(columns):
+        return False
+    return not text.endswith("\n") or len(last_cells) < len(columns)
+
+
+def _read_table(path: Path) -> _TableText:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return _TableText([], [], None, 0)
+    except OSError as e:
+        raise SweepError(f"{path}: cannot read: {e.strerror or e}") from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise SweepError(f"{path}: line {line}: not UTF-8 text (byte {e.start}): not a table ciddp wrote, "
+                         f"or damaged since") from None
+    lines = list(io.StringIO(text, newline=""))
+    records = _csv_records(path, lines)
+    if not records:
+        return _TableText([], [], None, len(data))
+    (_, columns), rows = records[0], records[1:]
+    repeated = next((c for c in columns if columns.count(c) > 1), None)
+    if repeated is not None:
+        raise SweepError(f"{path}: line 1: the column {repeated!r} appears twice")
+    incomplete_line, complete_bytes = None, len(data)
+    if rows and _cut_short(rows[-1][1], columns, text):
+        incomplete_line = rows.pop()[0]
+        start = sum(len(text_line) for text_line in lines[:incomplete_line - 1])
+        complete_bytes = len(data) - len(text[start:].encode())
+    for line, cells in rows:
+        if len(cells) != len(columns):
+            raise SweepError(f"{path}: line {line}: {len(cells)} cells, but the header has {len(columns)} columns")
+    return _TableText(columns, rows, incomplete_line, complete_bytes)
+
+
 class RunTable:
     """DIR/runs.csv: one row per finished run, appended and flushed as it finishes.
 
     Columns are fixed by the first row and widened when a later row brings new ones (the
-    file is then rewritten whole, atomically)."""
+    file is then rewritten whole, atomically). A last row cut short (the sweep was stopped
+    while writing it) is not read, and the next append replaces it."""
 
     def __init__(self, path: Path):
         self.path = path
-        self.columns: list[str] = []
-        if path.exists():
-            with open(path, newline="") as f:
-                self.columns = next(csv.reader(f), [])
+        self._read()
+
+    def _read(self) -> _TableText:
+        text = _read_table(self.path)
+        self.columns: list[str] = text.columns
+        self.incomplete_line = text.incomplete_line
+        self._complete_bytes = text.complete_bytes
+        return text
+
+    def numbered_rows(self) -> list[tuple[int, dict]]:
+        """(line number, row) of every complete row; SweepError naming the file, the line and the
+        column of a cell that is not what the sweep wrote there."""
+        text = self._read()
+        missing = [c for c in RECORD_COLUMNS if c not in text.columns]
+        if text.columns and missing:
+            raise SweepError(f"{self.path}: line 1: no column {missing[0]!r}: not a table of ciddp sweep")
+        return [(line, _parse_row(self.path, line, text.columns, cells)) for line, cells in text.rows]
 
     def rows(self) -> list[dict]:
-        return [{k: parse_cell(v) for k, v in row.items()} for row in self._raw_rows()]
+        return [row for _, row in self.numbered_rows()]
 
     def append(self, row: dict) -> None:
+        self._drop_incomplete_row()
         cells = {k: format_cell(v) for k, v in row.items()}
         new = [k for k in cells if k not in self.columns]
         if new:
             old_rows = self._raw_rows()
             self.columns += new
             tmp = self.path.with_suffix(".csv.tmp")
-            with open(tmp, "w", newline="") as f:
+            with open(tmp, "w", newline="", encoding="utf-8") as f:
                 writer = csv.DictWriter(f, self.columns)
                 writer.writeheader()
                 writer.writerows(old_rows)
             os.replace(tmp, self.path)
-        with open(self.path, "a", newline="") as f:
+        with open(self.path, "a", newline="", encoding="utf-8") as f:
             csv.DictWriter(f, self.columns).writerow(cells)
 
+    def _drop_incomplete_row(self) -> None:
+        # Appended after it, the next row would continue its line: one garbled row for two runs.
+        if self.incomplete_line is not None:
+            os.truncate(self.path, self._complete_bytes)
+            self.incomplete_line = None
+
     def _raw_rows(self) -> list[dict]:
-        """The rows as the file has them: every cell a string."""
-        if not self.path.exists():
-            return []
-        with open(self.path, newline="") as f:
-            return list(csv.DictReader(f))
+        """The complete rows as the file has them: every cell a string."""
+        text = _read_table(self.path)
+        return [dict(zip(text.columns, cells)) for _, cells in text.rows]
 
 
 def _utc_now() -> str:
@@ -983,7 +1117,21 @@ def _sweep_meta(sweep: Sweep) -> dict:
             "wall_clock_keys": list(WALL_CLOCK_KEYS), "sessions": []}
 
 
+META_VERSION = 1
+_META_KEYS = (("name", str), ("description", str), ("scenario", str), ("sweep_sha256", str), ("success", list),
+              ("axes", list), ("sessions", list))
+_EXPECTED = {str: "a string", list: "a list", dict: "an object"}
+
+
+def _json_type(value) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    names = {dict: "an object", list: "a list", str: "a string", int: "a number", float: "a number"}
+    return names.get(type(value), "null" if value is None else type(value).__name__)
+
+
 def read_meta(directory: Path) -> dict:
+    """DIR/sweep.json, checked: SweepError naming the file and the key of a record this ciddp cannot read."""
     path = directory / META_NAME
     try:
         meta = json.loads(path.read_text())
@@ -993,13 +1141,60 @@ def read_meta(directory: Path) -> dict:
         raise SweepError(f"{path}: cannot read: {_one_line(e)}") from None
     if not isinstance(meta, dict) or meta.get("format") != "ciddp-sweep":
         raise SweepError(f"{path}: not a ciddp sweep record")
+    _check_meta(path, meta)
     return meta
+
+
+def _check_meta(path: Path, meta: dict) -> None:
+    if meta.get("version") != META_VERSION:
+        shown = "missing" if "version" not in meta else f"{meta['version']!r}"
+        raise SweepError(f"{path}: version: {shown}: this ciddp reads version {META_VERSION}")
+    for key, kind in _META_KEYS:
+        if key not in meta:
+            raise SweepError(f"{path}: {key}: missing")
+        if not isinstance(meta[key], kind):
+            raise SweepError(f"{path}: {key}: expected {_EXPECTED[kind]}, got {_json_type(meta[key])}")
+    for key, kind in (("success", str), ("sessions", dict)):
+        for i, item in enumerate(meta[key]):
+            if not isinstance(item, kind):
+                raise SweepError(f"{path}: {key}[{i}]: expected {_EXPECTED[kind]}, got {_json_type(item)}")
+    for i, axis in enumerate(meta["axes"]):
+        _check_meta_axis(path, f"axes[{i}]", axis)
+
+
+def _check_meta_axis(path: Path, key: str, axis) -> None:
+    def wrong(where: str, expected: str) -> SweepError:
+        return SweepError(f"{path}: {key}{where}: expected {expected}")
+
+    if not isinstance(axis, dict):
+        raise wrong("", f"an object, got {_json_type(axis)}")
+    if not isinstance(axis.get("name"), str):
+        raise wrong(".name", "a string")
+    keys = axis.get("keys")
+    if not isinstance(keys, list) or not keys or not all(isinstance(k, str) for k in keys):
+        raise wrong(".keys", "a list of scenario keys")
+    kind = axis.get("kind")
+    if kind not in (GRID_KIND, *RANDOM_KINDS):
+        raise wrong(".kind", f"one of {', '.join((GRID_KIND, *RANDOM_KINDS))}")
+    if kind in (GRID_KIND, "choice"):
+        values = axis.get("values")
+        if not isinstance(values, list) or not values or \
+                not all(isinstance(v, list) and len(v) == len(keys) for v in values):
+            raise wrong(".values", f"a list of points, each a list of {len(keys)} values")
+        return
+    low, high = axis.get("low"), axis.get("high")
+    finite = all(isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b) for b in (low, high))
+    if not finite or low > high or (kind == "log_uniform" and low <= 0):
+        raise wrong(".low, .high", "finite numbers, low <= high (and > 0 for log_uniform)")
 
 
 def _write_meta(directory: Path, meta: dict) -> None:
     tmp = directory / f"{META_NAME}.tmp"
-    tmp.write_text(json.dumps(meta, indent=2) + "\n")
-    os.replace(tmp, directory / META_NAME)
+    try:
+        tmp.write_text(json.dumps(meta, indent=2) + "\n")
+        os.replace(tmp, directory / META_NAME)
+    except OSError as e:
+        raise SweepError(f"{directory / META_NAME}: cannot write: {e.strerror or e}") from None
 
 
 def prepare_directory(sweep: Sweep, out: str | None, resume: bool) -> tuple[Path, dict]:
@@ -1102,6 +1297,31 @@ def pending_runs(runs: list[Run], done_rows: list[dict]) -> list[Run]:
     return todo
 
 
+def check_recorded_scenarios(sweep: Sweep, runs: list[Run], recorded: list[tuple[int, dict]], table: Path) -> None:
+    """Refuse to resume when a recorded run was made from another scenario than the sweep makes for it now
+    (the base scenario, or a file it names, was edited since): the table would mix two studies."""
+    planned = {run.index: run.hash for run in runs}
+    for line, row in recorded:
+        now = planned.get(row["run"])
+        if now is not None and row["scenario_hash"] != now:
+            raise SweepError(f"--resume {table.parent}: run {row['run']} ({table} line {line}) was made from "
+                             f"scenario {row['scenario_hash']}, but {sweep.source} now makes {now}: its base "
+                             f"scenario {sweep.scenario} (or a file that one names) changed since, or --seeds gives "
+                             f"other seeds; undo that, or run the sweep into a new --out")
+
+
+def check_writable(directory: Path, meta: dict) -> None:
+    """A sweep directory this command cannot write (read-only, another user's): one line before any run
+    rather than an OSError after them. Rewrites the record unchanged."""
+    _write_meta(directory, meta)
+    table = directory / TABLE_NAME
+    try:
+        if table.exists():
+            open(table, "a").close()
+    except OSError as e:
+        raise SweepError(f"{table}: cannot write: {e.strerror or e}") from None
+
+
 def _rows(tasks: list[Task], workers: int, ray: str | None, plan: Plan, function, stream) -> tuple[Iterator, str]:
     """The rows of the tasks as they finish, from the backend asked for, and its name."""
     hard_limit = plan.sweep.time_limit_s + HARD_LIMIT_GRACE_S
@@ -1148,11 +1368,18 @@ def run_sweep(path: str, *, out: str | None = None, workers: int | None = None, 
         if out is None:
             raise SweepError("--resume needs --out DIR: the directory of the sweep to continue")
         directory, meta = prepare_directory(sweep, out, resume=True)
-        todo = pending_runs(runs, RunTable(directory / TABLE_NAME).rows())
+        table = RunTable(directory / TABLE_NAME)
+        recorded = table.numbered_rows()
+        check_recorded_scenarios(sweep, runs, recorded, table.path)
+        todo = pending_runs(runs, [row for _, row in recorded])
         if not todo:
             print(f"{sweep.name}: nothing to run: all {len(runs)} runs are in {directory / TABLE_NAME}",
                   file=stream)
             return SweepResult(directory, len(runs), 0, len(runs), time.perf_counter() - began)
+        check_writable(directory, meta)
+        if table.incomplete_line is not None:
+            print(f"{sweep.name}: {table.path}: line {table.incomplete_line} is incomplete (the sweep was stopped "
+                  f"while writing it): replaced by its run's new row", file=stream)
     else:
         todo = runs
     if sweep.success:

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from controller import sweep_report
+from controller.outputs import check_distinct
 from controller.sweep import LOCAL_RAY, SweepError, bench_throughput, run_sweep
 
 
@@ -68,13 +69,25 @@ def cmd_sweep(args) -> int:
     if args.ray is not None and args.ray.endswith(".toml"):
         raise SweepError(f"--ray took {args.ray!r} as its ADDRESS: put --ray after the sweep file")
     if args.plots is not None:
-        sweep_report.check_plots_directory(Path(args.plots))
+        _claim_plots_directory(Path(args.plots), args.out, args.resume)
     result = run_sweep(args.target, out=args.out, workers=args.workers, ray=args.ray, resume=args.resume,
                        seeds=args.seeds)
+    if result.interrupted and result.ran + result.skipped == 0:
+        return 130   # stopped before any run finished: nothing to report
     code = sweep_report.report_main(result.directory, plots=args.plots, as_json=args.json, heatmap=args.heatmap,
                                     extra={"ran": result.ran, "skipped": result.skipped,
-                                           "wall_s": result.wall_s})
+                                           "wall_s": result.wall_s}, plots_claimed=True)
     return 130 if result.interrupted else code
+
+
+def _claim_plots_directory(plots: Path, out: str | None, resume: bool) -> None:
+    """--plots DIR, made before the sweep's first run, apart from --out DIR."""
+    if out is not None:
+        check_distinct([("--out", out), ("--plots", plots)])
+        if not resume and plots.resolve().is_relative_to(Path(out).resolve()):
+            raise SweepError(f"--plots {plots}: inside --out {out}, which must be new or empty; put the plots "
+                             f"elsewhere, or make them after with ciddp sweep report {out} --plots {plots}")
+    sweep_report.claim_plots_directory(plots)
 
 
 def _at_least_one(value: int, flag: str) -> None:

@@ -10,6 +10,14 @@
   those furthest from passing their first failed condition.
 
 A run that raised or timed out counts as a failure in every rate.
+
+What it cannot read is one line (SweepError), never a report: a sweep.json of
+another version or shape, a runs.csv that is missing, empty or has only its
+header (no run has finished yet), columns that are not sweep.json's axes, or a
+cell that is not what the sweep writes there (a run, seed or success that is
+not one, an axis value that is none of the axis's). The one exception is a
+last row cut short (the sweep was stopped, or is still writing it): it is not
+counted, and the report says so.
 """
 
 from __future__ import annotations
@@ -25,7 +33,8 @@ from typing import Callable
 
 import numpy as np
 
-from controller.sweep import TABLE_NAME, RunTable, SweepError, format_cell, read_meta, rerun_command
+from controller.outputs import OutputError, claim, claim_directory, strict_json
+from controller.sweep import META_NAME, TABLE_NAME, RunTable, SweepError, format_cell, read_meta, rerun_command
 
 Z_95 = 1.959963984540054          # the standard normal's 97.5 % quantile
 BINS = 5
@@ -75,7 +84,7 @@ def _bins(axis: dict) -> ReportAxis:
     if axis["kind"] == "integers" and high - low + 1 <= MAX_INTEGER_VALUES:
         labels = [str(v) for v in range(int(low), int(high) + 1)]
         return ReportAxis(axis["name"], axis["keys"], labels,
-                          lambda row: None if row.get(key) is None else str(int(row[key])))
+                          lambda row: str(row[key]) if _is_integer(row.get(key)) else None)
     if axis["kind"] == "integers":
         edges = np.floor(np.linspace(low, high + 1, BINS + 1)).astype(int)
         labels = [f"{a}-{b - 1}" for a, b in zip(edges[:-1], edges[1:])]
@@ -87,11 +96,20 @@ def _bins(axis: dict) -> ReportAxis:
 
     def label_of(row):
         v = row.get(key)
-        if not isinstance(v, (int, float)):
+        if not _is_number(v) or (axis["kind"] == "integers" and not (_is_integer(v) and low <= v <= high)):
             return None
+        # a continuous draw rounded to 4 digits may fall just outside the range: it joins the end bin
         i = int(np.searchsorted(edges, v, side="right")) - 1
         return labels[min(max(i, 0), BINS - 1)]
     return ReportAxis(axis["name"], axis["keys"], labels, label_of)
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _cells(values) -> tuple[str, ...]:
@@ -146,8 +164,8 @@ def heatmap(x: ReportAxis, y: ReportAxis, rows: list[dict]) -> dict:
 
 def _worst_key(row: dict):
     margin = row.get("margin")
-    return (0 if row.get("error") else 1, -(row.get("conditions_failed") or 0),
-            margin if isinstance(margin, (int, float)) else math.inf, row.get("run", 0))
+    furthest = margin if isinstance(margin, (int, float)) and not math.isnan(margin) else math.inf
+    return (0 if row.get("error") else 1, -(row.get("conditions_failed") or 0), furthest, row.get("run", 0))
 
 
 def worst_cases(meta: dict, rows: list[dict], varied_keys: list[str], n: int = WORST_SHOWN) -> list[dict]:
@@ -185,12 +203,43 @@ def _two_axes(axes: list[ReportAxis], text: str) -> tuple[ReportAxis, ReportAxis
                      f"(axes: {'; '.join(a.name for a in axes)})")
 
 
+def recorded_rows(table: RunTable, meta: dict) -> list[tuple[int, dict]]:
+    """(line, row) of the table's complete rows; SweepError when there is none, or when its columns
+    are not the axes of sweep.json."""
+    if not table.path.exists():
+        raise SweepError(f"{table.path}: no such file: no run of this sweep has finished yet")
+    numbered = table.numbered_rows()
+    if not table.columns:
+        raise SweepError(f"{table.path}: empty (not even a header): no run of this sweep has finished yet")
+    missing = next((k for a in meta["axes"] for k in a["keys"] if k not in table.columns), None)
+    if missing is not None:
+        raise SweepError(f"{table.path}: line 1: no column {missing!r}, which {META_NAME} varies: "
+                         f"the table and {META_NAME} are not of one sweep")
+    if not numbered:
+        cut = f" (line {table.incomplete_line} is incomplete)" if table.incomplete_line else ""
+        raise SweepError(f"{table.path}: a header and no row{cut}: no run of this sweep has finished yet")
+    return numbered
+
+
+def check_axis_cells(table: Path, axes: list[ReportAxis], numbered: list[tuple[int, dict]]) -> None:
+    """SweepError naming the line and the column of a row whose value is none of its axis's values
+    (a grid axis) or not a finite number (a random one): it would be counted nowhere, or in a wrong bin."""
+    for line, row in numbered:
+        for axis in axes:
+            if axis.label_of(row) not in axis.labels:
+                shown = _show_point(_cells(row.get(k) for k in axis.keys))
+                raise SweepError(f"{table}: line {line}: column {', '.join(map(repr, axis.keys))}: "
+                                 f"{shown or 'empty'} is not a value of the axis {axis.name!r} of {META_NAME}")
+
+
 def build_report(directory: Path, heatmap_axes: str | None = None) -> dict:
     """The report of the sweep in `directory` as one JSON-able dict."""
     meta = read_meta(directory)
-    table = directory / TABLE_NAME
-    rows = RunTable(table).rows()
+    table = RunTable(directory / TABLE_NAME)
+    numbered = recorded_rows(table, meta)
+    rows = [row for _, row in numbered]
     axes = report_axes(meta, rows)
+    check_axis_cells(table.path, axes[:-1], numbered)
     varied_keys = [k for a in meta["axes"] for k in a["keys"]]
     passed = sum(r.get("success") is True for r in rows)
     errors = sum(bool(r.get("error")) for r in rows)
@@ -205,7 +254,8 @@ def build_report(directory: Path, heatmap_axes: str | None = None) -> dict:
                   for i, text in enumerate(meta["success"])]
     return {
         "sweep": meta["name"], "description": meta.get("description", ""), "directory": str(directory),
-        "table": str(table), "scenario": meta["scenario"], "success": meta["success"], "conditions": conditions,
+        "table": str(table.path), "incomplete_line": table.incomplete_line, "scenario": meta["scenario"],
+        "success": meta["success"], "conditions": conditions,
         "runs": len(rows), "passed": passed, "errors": errors, "timeouts": timeouts,
         "rate": passed / len(rows) if rows else None, "wilson95": list(interval) if interval else None,
         "wall_clock_keys": meta.get("wall_clock_keys", []),
@@ -243,6 +293,9 @@ def format_report(report: dict) -> str:
     lines.append(f"passed {report['passed']} of {report['runs']} ({_percent(report['rate'])}, "
                  f"Wilson 95 % {_interval(report['wilson95'])}); {report['errors']} errors "
                  f"({report['timeouts']} time-outs)")
+    if report["incomplete_line"] is not None:
+        lines.append(f"not counted: line {report['incomplete_line']} of {report['table']}, incomplete (being "
+                     f"written, or cut short when the sweep was stopped); --resume runs it again")
     if len(report["conditions"]) > 1:
         lines.append("failed: " + "; ".join(f"`{c['condition']}` in {c['failed']} runs" for c in report["conditions"]))
     for s in report["sessions"]:
@@ -282,11 +335,13 @@ def plot_names(report: dict) -> list[str]:
     return names
 
 
-def check_plots_directory(directory: Path) -> None:
-    """--plots DIR must be new or empty: a sweep's figure names are known only at the end."""
-    if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
-        raise SweepError(f"--plots {directory}: already exists and is not empty; choose another directory "
-                         f"(nothing is overwritten)")
+def claim_plots_directory(directory: Path) -> None:
+    """Make --plots DIR before any work; it must be new or empty: a sweep's figure names are known
+    only at the end (each figure is then claimed in it, never written over a file)."""
+    claim_directory(directory, "--plots")
+    if any(directory.iterdir()):
+        raise OutputError(f"--plots {directory}: already exists and is not empty; choose another directory "
+                          f"(nothing is overwritten)")
 
 
 def write_plots(report: dict, directory: Path) -> list[Path]:
@@ -294,15 +349,17 @@ def write_plots(report: dict, directory: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    check_plots_directory(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     names = iter(plot_names(report))
     written = []
 
     def save(fig):
-        out = directory / next(names)
-        with open(out, "xb") as f:
-            fig.savefig(f, format="png", dpi=110)
+        out = claim(directory / next(names), "--plots")
+        try:
+            with open(out, "wb") as f:
+                fig.savefig(f, format="png", dpi=110)
+        except OSError as e:
+            out.unlink(missing_ok=True)
+            raise OutputError(f"--plots {out}: cannot write: {e.strerror or e}") from None
         plt.close(fig)
         written.append(out)
 
@@ -341,15 +398,16 @@ def write_plots(report: dict, directory: Path) -> list[Path]:
 
 # ----------------------------------------------------------------------------- command
 def report_main(directory: Path, *, plots: str | None = None, as_json: bool = False, heatmap: str | None = None,
-                extra: dict | None = None) -> int:
-    """Print the report of the sweep in `directory` (Markdown, or JSON), and write its plots."""
+                extra: dict | None = None, plots_claimed: bool = False) -> int:
+    """Print the report of the sweep in `directory` (Markdown, or JSON), and write its plots.
+    plots_claimed: the caller made the plots directory with claim_plots_directory before its work."""
     report = build_report(directory, heatmap)
-    if plots is not None:   # before anything is printed
-        check_plots_directory(Path(plots))
+    if plots is not None and not plots_claimed:   # before anything is printed
+        claim_plots_directory(Path(plots))
     if extra:
         report.update(extra)
     if as_json:
-        print(json.dumps(report, indent=2))
+        print(strict_json(report), end="")
     else:
         print(format_report(report))
     if plots is not None:

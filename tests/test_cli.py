@@ -338,7 +338,7 @@ def test_out_and_json_naming_the_same_file_are_one_line_before_the_run(fake_expe
     same = tmp_path / "same.rrd"
     assert cli.main(["run", "hop_in_place", "--out", "same.rrd", "--json", str(same)]) == 2
     err = capsys.readouterr().err
-    assert err == f"ciddp: error: --out same.rrd and --json {same}: the same file; give each output its own name\n"
+    assert err == f"ciddp: error: --out same.rrd and --json {same}: the same path; give each output its own name\n"
     assert fake_experiment["calls"] == 0 and not same.exists()
 
 

@@ -177,7 +177,7 @@ def test_two_outputs_naming_the_same_file_are_one_line(hopper_log, tmp_path, cap
                                                        outputs, flags):
     monkeypatch.chdir(tmp_path)
     code = replay_main(hopper_log, **outputs)
-    check_one_line_error(capsys, code, containing=f"{flags[0]} and {flags[1]}: the same file")
+    check_one_line_error(capsys, code, containing=f"{flags[0]} and {flags[1]}: the same path")
     assert [p.name for p in tmp_path.iterdir()] == ["hop.rrd"]
 
 

@@ -7,6 +7,7 @@ hops again after 0.5 s, so `count(flights.start_s > 0.5) >= 1` separates them.
 """
 
 import csv
+import io
 import json
 import os
 import shlex
@@ -278,12 +279,17 @@ def test_flatten_summary_handles_tables_lists_of_tables_and_lists_of_numbers():
     assert flat["none.n"] == 0 and flat["nothing"] is None
 
 
+def record(run: int, **cells) -> dict:
+    """The columns every row of a sweep has, and `cells`."""
+    return {"run": run, "scenario_hash": f"sha256:{run:016x}", "seed": 0, **cells}
+
+
 def test_the_table_widens_for_new_columns_and_reads_back_exactly(tmp_path):
     table = sw.RunTable(tmp_path / "runs.csv")
-    table.append({"run": 0, "error": "ValueError: x, y", "success": False})
-    table.append({"run": 1, "error": None, "success": True, "x": 0.1 + 0.2, "v": [0.3, 4.0]})
+    table.append(record(0, error="ValueError: x, y", success=False))
+    table.append(record(1, error=None, success=True, x=0.1 + 0.2, v=[0.3, 4.0]))
     rows = sw.RunTable(tmp_path / "runs.csv").rows()
-    assert rows[0] == {"run": 0, "error": "ValueError: x, y", "success": False, "x": None, "v": None}
+    assert rows[0] == record(0, error="ValueError: x, y", success=False, x=None, v=None)
     assert rows[1]["x"] == 0.1 + 0.2 and rows[1]["success"] is True and rows[1]["v"] == "[0.3, 4.0]"
     pd = pytest.importorskip("pandas")
     frame = pd.read_csv(tmp_path / "runs.csv")
@@ -297,6 +303,60 @@ def test_polars_reads_the_table(tmp_path):
     table.append({"run": 1, "success": True, "x": 0.1 + 0.2, "error": None})
     frame = pl.read_csv(tmp_path / "runs.csv")
     assert frame["x"].to_list() == [None, 0.1 + 0.2] and frame["success"].to_list() == [False, True]
+
+
+def three_rows(path: Path) -> str:
+    """A table of runs 0-2 at `path`, and its text."""
+    table = sw.RunTable(path)
+    for run in range(3):
+        table.append(record(run, success=True, error=None, x=0.5))
+    return path.read_bytes().decode()
+
+
+@pytest.mark.parametrize("cut", ["mid-line", "fewer cells"])
+def test_a_last_row_cut_short_is_not_read_and_the_next_append_replaces_it(tmp_path, cut):
+    path = tmp_path / "runs.csv"
+    text = three_rows(path)
+    partial = text[:-9] if cut == "mid-line" else text[:text.rindex(",True")] + "\r\n"
+    path.write_bytes(partial.encode())
+    again = sw.RunTable(path)
+    assert [r["run"] for r in again.rows()] == [0, 1] and again.incomplete_line == 4
+    again.append(record(2, success=False, error=None, x=0.25))
+    with open(path, newline="") as f:
+        lines = list(csv.reader(f))
+    assert [len(cells) for cells in lines] == [6, 6, 6, 6] and path.read_bytes().endswith(b"\r\n")
+    assert [(r["run"], r["success"]) for r in sw.RunTable(path).rows()] == [(0, True), (1, True), (2, False)]
+
+
+ROW_1 = "1,sha256:0000000000000001,0,True,,0.5"
+
+
+@pytest.mark.parametrize("old, new, words", [
+    (ROW_1, ",".join(["nan"] * 6), ["line 3", "column 'run'", "got 'nan'"]),
+    (ROW_1, ROW_1.replace(",0,True", ",abc,True"), ["line 3", "column 'seed'", "got 'abc'"]),
+    (ROW_1, ROW_1.replace("True", "maybe"), ["line 3", "column 'success'", "True or False"]),
+    (ROW_1, ROW_1 + ",extra", ["line 3", "7 cells", "6 columns"]),
+    (ROW_1, ROW_1.replace("sha256:0000000000000001", "sha256:oops"), ["line 3", "column 'scenario_hash'"]),
+    ("run,", "seed,", ["line 1", "'seed' appears twice"]),
+], ids=["nan", "seed", "success", "extra cell", "hash", "header"])
+def test_a_corrupt_table_is_one_line_naming_the_file_the_line_and_the_column(tmp_path, old, new, words):
+    path = tmp_path / "runs.csv"
+    text = three_rows(path)
+    assert old in text
+    path.write_bytes(text.replace(old, new, 1).encode())
+    with pytest.raises(sw.SweepError) as caught:
+        sw.RunTable(path).rows()
+    assert str(path) in str(caught.value) and "\n" not in str(caught.value)
+    for word in words:
+        assert word in str(caught.value)
+
+
+def test_a_table_that_is_not_utf8_is_one_line_naming_its_line(tmp_path):
+    path = tmp_path / "runs.csv"
+    sw.RunTable(path).append(record(0, success=True, error=None))
+    path.write_bytes(path.read_bytes() + b"1,sha256:\xff\r\n")
+    with pytest.raises(sw.SweepError, match=r"runs.csv: line 3: not UTF-8"):
+        sw.RunTable(path).rows()
 
 
 def test_pending_runs_skips_what_the_table_holds_counting_repeats():
@@ -358,6 +418,100 @@ def test_resume_refuses_a_directory_of_another_sweep(serial_sweep, tmp_path):
     other = write(tmp_path / "short.toml", SHORT_SWEEP.replace("seeds = 2", "seeds = 3"))
     with pytest.raises(sw.SweepError, match="another sweep file"):
         sw.run_sweep(str(other), out=str(result.directory), resume=True)
+
+
+QUICK_SWEEP = """
+scenario = "hop_in_place"
+seeds = 1
+[set]
+duration = 0.2
+[[axis]]
+key = "model.rho"
+values = [0.0, 0.1]
+"""
+
+
+def recorded_without_running(task):
+    """The row of a run that held, without running it: for what the sweep records, not the runs."""
+    return {**task.run.columns(), "success": True, "failed": None, "margin": None, "conditions_failed": 0,
+            "error": None, "overrides": json.dumps(list(task.run.overrides))}
+
+
+def never_run(task):
+    raise AssertionError(f"run {task.run.index} started")
+
+
+def quick_sweep(tmp_path, text=QUICK_SWEEP) -> tuple[Path, Path]:
+    """(the sweep file, its directory) of a sweep recorded without running it."""
+    path = write(tmp_path / "quick.toml", text)
+    result = sw.run_sweep(str(path), out=str(tmp_path / "out"), workers=1, function=recorded_without_running,
+                          stream=io.StringIO())
+    return path, result.directory
+
+
+def test_resume_after_a_kill_mid_append_runs_the_cut_row_again_on_a_line_of_its_own(tmp_path):
+    path, out = quick_sweep(tmp_path)
+    table = out / sw.TABLE_NAME
+    table.write_bytes(table.read_bytes()[:-20])     # killed while writing run 1's row
+    stream = io.StringIO()
+    resumed = sw.run_sweep(str(path), out=str(out), resume=True, workers=1, function=recorded_without_running,
+                           stream=stream)
+    assert (resumed.ran, resumed.skipped) == (1, 1)
+    assert f"{table}: line 3 is incomplete" in stream.getvalue()
+    with open(table, newline="") as f:
+        lines = list(csv.reader(f))
+    assert len(lines) == 3 and len({len(cells) for cells in lines}) == 1 and table.read_bytes().endswith(b"\r\n")
+    assert [r["run"] for r in rows_of(out)] == [0, 1]
+
+
+def test_resume_refuses_rows_made_from_a_base_scenario_edited_since(tmp_path, capsys):
+    write(tmp_path / "base.toml", 'extends = "hop_in_place"\nduration = 0.2\n')
+    path, out = quick_sweep(tmp_path, QUICK_SWEEP.replace('"hop_in_place"', '"base.toml"'))
+    more_seeds = sw.run_sweep(str(path), out=str(out), resume=True, workers=1, seeds=2,
+                              function=recorded_without_running, stream=io.StringIO())
+    assert (more_seeds.ran, more_seeds.skipped) == (2, 2)   # the base unchanged: only the new seed runs
+    before = (out / sw.TABLE_NAME).read_bytes()
+    write(tmp_path / "base.toml", 'extends = "hop_in_place"\nduration = 0.2\n[mpc]\nhorizon = 40\n')
+    code = cli.main(["sweep", str(path), "--workers", "1", "--out", str(out), "--resume"])
+    assert_one_line_error(code, capsys.readouterr().err, f"--resume {out}: run 0", "line 2", "base.toml",
+                          "new --out")
+    assert (out / sw.TABLE_NAME).read_bytes() == before
+
+
+def test_resume_into_a_directory_it_cannot_write_stops_before_any_run(tmp_path):
+    path, out = quick_sweep(tmp_path)
+    # sweep.json cannot be replaced, as in a read-only directory: its temporary name is a directory
+    (out / f"{sw.META_NAME}.tmp").mkdir()
+    with pytest.raises(sw.SweepError, match=f"{out / sw.META_NAME}: cannot write"):
+        sw.run_sweep(str(path), out=str(out), resume=True, workers=1, seeds=2, function=never_run)
+
+
+@pytest.mark.parametrize("flags, words", [
+    (["--plots", "afile/sub"], ["--plots afile/sub", "afile is a file"]),
+    (["--out", "out", "--plots", "out"], ["--out out and --plots out"]),
+    (["--out", "out", "--plots", "out/plots"], ["--plots out/plots: inside --out out"]),
+])
+def test_the_plots_directory_is_checked_before_any_run(tmp_path, monkeypatch, capsys, flags, words):
+    monkeypatch.chdir(tmp_path)
+    write(tmp_path / "afile", "mine")
+    path = write(tmp_path / "quick.toml", QUICK_SWEEP)
+    monkeypatch.setattr(sw, "serial_rows", lambda tasks, function: map(never_run, tasks))
+    code = cli.main(["sweep", str(path), "--workers", "1", *flags])
+    assert_one_line_error(code, capsys.readouterr().err, *words)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "runs").exists()
+    assert (tmp_path / "afile").read_text() == "mine"
+
+
+def test_a_sweep_stopped_before_any_run_finished_exits_130_without_a_report(tmp_path, monkeypatch, capsys):
+    def stopped(tasks, function):
+        raise KeyboardInterrupt
+        yield
+
+    monkeypatch.setattr(sw, "serial_rows", stopped)
+    path = write(tmp_path / "quick.toml", QUICK_SWEEP)
+    assert cli.main(["sweep", str(path), "--workers", "1", "--out", str(tmp_path / "out")]) == 130
+    captured = capsys.readouterr()
+    assert "ciddp: error" not in captured.err and captured.out == ""     # no report of a table with no row
 
 
 def test_the_rerun_command_of_a_row_reproduces_its_summary(serial_sweep, tmp_path, capsys):

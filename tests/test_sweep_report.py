@@ -1,6 +1,7 @@
 """ciddp sweep report: Wilson intervals, success per axis value (random axes in bins), heat
 maps, worst cases and their rerun commands, from a table written here (no runs)."""
 
+import csv
 import json
 
 import pytest
@@ -8,6 +9,7 @@ import pytest
 from controller import cli
 from controller import sweep as sw
 from controller import sweep_report as report
+from test_sweep import assert_one_line_error
 
 SWEEP = """
 scenario = "hop_in_place"
@@ -144,3 +146,146 @@ def test_an_unknown_heatmap_axis_is_one_line(sweep_dir, capsys):
     assert cli.main(["sweep", "report", str(sweep_dir), "--heatmap", "seed,mass"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--heatmap mass: no such axis" in err
+
+
+# ----------------------------------------------------------------------------- records it cannot read
+def edit_cell(directory, line: int, column: str, text: str) -> None:
+    path = directory / sw.TABLE_NAME
+    with open(path, newline="") as f:
+        lines = list(csv.reader(f))
+    lines[line - 1][lines[0].index(column)] = text
+    with open(path, "w", newline="") as f:
+        csv.writer(f).writerows(lines)
+
+
+def edit_meta(directory, **changes) -> None:
+    path = directory / sw.META_NAME
+    path.write_text(json.dumps({**json.loads(path.read_text()), **changes}))
+
+
+def nan_row(directory):
+    path = directory / sw.TABLE_NAME
+    lines = path.read_bytes().split(b"\r\n")
+    lines[2] = b",".join([b"nan"] * len(lines[0].split(b",")))
+    path.write_bytes(b"\r\n".join(lines))
+
+
+def not_utf8(directory):
+    path = directory / sw.TABLE_NAME
+    path.write_bytes(path.read_bytes().replace(b"time limit", b"time \xff", 1))
+
+
+def extra_cell(directory):
+    path = directory / sw.TABLE_NAME
+    lines = path.read_bytes().split(b"\r\n")
+    lines[1] += b",extra"
+    path.write_bytes(b"\r\n".join(lines))
+
+
+CORRUPT = {
+    "nan row": (nan_row, ["runs.csv: line 3: column 'run'", "got 'nan'"]),
+    "not utf-8": (not_utf8, ["runs.csv: line 2: not UTF-8"]),
+    "extra cell": (extra_cell, ["runs.csv: line 2: 19 cells, but the header has 18 columns"]),
+    "seed abc": (lambda d: edit_cell(d, 4, "seed", "abc"), ["runs.csv: line 4: column 'seed'", "got 'abc'"]),
+    "no axes": (lambda d: (d / sw.META_NAME).write_text('{"format": "ciddp-sweep"}'),
+                ["sweep.json: version: missing"]),
+    "axes oops": (lambda d: edit_meta(d, axes="oops"), ["sweep.json: axes: expected a list, got a string"]),
+    "version 99": (lambda d: edit_meta(d, version=99), ["sweep.json: version: 99", "reads version 1"]),
+}
+
+
+@pytest.mark.parametrize("corrupt", CORRUPT)
+def test_a_corrupt_record_is_one_line_for_report_and_resume(sweep_dir, capsys, corrupt):
+    damage, words = CORRUPT[corrupt]
+    damage(sweep_dir)
+    code = cli.main(["sweep", "report", str(sweep_dir)])
+    captured = capsys.readouterr()
+    assert_one_line_error(code, captured.err, str(sweep_dir), *words)
+    assert captured.out == ""
+
+    def never_run(task):
+        raise AssertionError("a run started")
+
+    with pytest.raises(sw.SweepError) as caught:
+        sw.run_sweep(str(sweep_dir.parent / "study.toml"), out=str(sweep_dir), resume=True, workers=1,
+                     function=never_run)
+    assert_one_line_error(2, str(caught.value), *words)
+
+
+@pytest.mark.parametrize("line, column, text, words", [
+    (3, "seed", "nan", ["line 3: column 'seed': expected an integer >= 0, got 'nan'"]),
+    (3, "run", "nan", ["line 3: column 'run'"]),
+    (3, "success", "nan", ["line 3: column 'success': expected True or False"]),
+    (3, "success", "maybe", ["line 3: column 'success'", "got 'maybe'"]),
+    (4, "model.rho", "nan", ["line 4: column 'model.rho', 'model.rho_sep': (nan, 0.0) is not a value of the axis "
+                             "'(rho, rho_sep)'"]),
+    (5, "plant.friction", "nan", ["line 5: column 'plant.friction': nan is not a value"]),
+    (5, "plant.mass_scale", "", ["line 5: column 'plant.mass_scale': empty is not a value"]),
+    (6, "plant.latency_steps", "3.5", ["line 6: column 'plant.latency_steps': 3.5 is not a value"]),
+    (6, "plant.latency_steps", "21", ["line 6: column 'plant.latency_steps': 21 is not a value"]),
+    (7, "overrides", "nan", ["line 7: column 'overrides': expected a JSON list"]),
+])
+def test_a_bad_value_is_one_line_naming_the_line_and_the_column_never_a_group(sweep_dir, capsys, line, column,
+                                                                              text, words):
+    edit_cell(sweep_dir, line, column, text)
+    for argv in (["sweep", "report", str(sweep_dir)], ["sweep", "report", str(sweep_dir), "--json"]):
+        code = cli.main(argv)
+        captured = capsys.readouterr()
+        assert_one_line_error(code, captured.err, f"{sweep_dir / sw.TABLE_NAME}: ", *words)
+        assert captured.out == ""
+
+
+@pytest.mark.parametrize("table, words", [
+    ("missing", ["runs.csv: no such file: no run of this sweep has finished yet"]),
+    ("empty", ["runs.csv: empty (not even a header): no run of this sweep has finished yet"]),
+    ("header", ["runs.csv: a header and no row: no run of this sweep has finished yet"]),
+    ("header and a cut row", ["runs.csv: a header and no row (line 2 is incomplete): no run of this sweep "
+                              "has finished yet"]),
+])
+def test_a_table_without_a_row_is_one_line_saying_no_run_has_finished(sweep_dir, capsys, table, words):
+    path = sweep_dir / sw.TABLE_NAME
+    header, first, *_ = path.read_bytes().split(b"\r\n")
+    kept = {"missing": None, "empty": b"", "header": header + b"\r\n",
+            "header and a cut row": header + b"\r\n" + first[:30]}[table]
+    path.unlink()
+    if kept is not None:
+        path.write_bytes(kept)
+    code = cli.main(["sweep", "report", str(sweep_dir)])
+    assert_one_line_error(code, capsys.readouterr().err, *words)
+
+
+def test_axes_that_are_not_the_tables_columns_are_one_line(sweep_dir, capsys):
+    edit_meta(sweep_dir, axes=[{"name": "zz", "keys": ["zz"], "kind": "values", "values": [[1]]}])
+    code = cli.main(["sweep", "report", str(sweep_dir)])
+    assert_one_line_error(code, capsys.readouterr().err, "runs.csv: line 1: no column 'zz'", "sweep.json")
+
+
+def test_an_incomplete_last_row_is_left_out_and_the_report_says_so(sweep_dir, capsys):
+    path = sweep_dir / sw.TABLE_NAME
+    path.write_bytes(path.read_bytes()[:-30])     # the sweep killed while it wrote run 5's row
+    assert cli.main(["sweep", "report", str(sweep_dir)]) == 0
+    text = capsys.readouterr().out
+    assert "## study: 5 runs of hop_in_place" in text
+    assert f"not counted: line 7 of {path}, incomplete" in text and "--resume runs it again" in text
+    assert cli.main(["sweep", "report", str(sweep_dir), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert (out["runs"], out["incomplete_line"]) == (5, 7)
+
+
+def test_the_json_report_is_strict_json(sweep_dir, capsys):
+    edit_meta(sweep_dir, sessions=[{"backend": "serial", "workers": 1, "runs": 6, "wall_s": float("nan")}])
+    assert cli.main(["sweep", "report", str(sweep_dir), "--json"]) == 0
+
+    def refuse(constant):
+        raise ValueError(f"not JSON: {constant}")
+
+    out = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    assert out["sessions"][0]["wall_s"] is None
+
+
+def test_plots_that_cannot_be_made_are_one_line_before_the_report(sweep_dir, tmp_path, capsys):
+    (tmp_path / "afile").write_text("mine")
+    code = cli.main(["sweep", "report", str(sweep_dir), "--plots", str(tmp_path / "afile" / "sub")])
+    captured = capsys.readouterr()
+    assert_one_line_error(code, captured.err, "--plots", "afile is a file")
+    assert captured.out == "" and (tmp_path / "afile").read_text() == "mine"
