@@ -36,6 +36,8 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
         if run.note:
             print(f"note: {run.note}", file=sys.stderr)
         scenario = _scenario(run, path)
+        if verify:
+            check_verifiable(scenario)  # before any work: a replay that cannot verify does nothing
         # Every output claimed before any work: a replay never ends in "file exists".
         _claim_outputs(claimed, run, json_path, plots_dir, video_path)
         summary = _summary(run, scenario)
@@ -125,9 +127,7 @@ def verify_run(run: RunLog, scenario) -> int:
     MPC series but NOT_VERIFIED (mpc_t, cost, iterations, alpha,
     regularization, failed, X_plan, U_plan, impulse_plan)."""
     from controller.experiment import run_experiment
-    if scenario.mpc.latency == "measured":
-        raise ReplayError('cannot verify: with mpc.latency = "measured" a run depends on the '
-                          "wall clock (each plan takes effect after its measured solve time)")
+    check_verifiable(scenario)
     fresh = run_experiment(scenario)
     difference = first_difference(run.trace, fresh, run.header.get("state_names"),
                                   run.header.get("control_names"))
@@ -139,6 +139,18 @@ def verify_run(run: RunLog, scenario) -> int:
           f"bit for bit in {', '.join(VERIFIED_PLANT + VERIFIED_MPC)} "
           f"(not compared: {', '.join(NOT_VERIFIED)}, wall-clock times)")
     return 0
+
+
+def check_verifiable(scenario) -> None:
+    """ReplayError when the logged scenario cannot be re-simulated here to the bit."""
+    from controller.plant import mjcf_path
+    if scenario.mpc.latency == "measured":
+        raise ReplayError('cannot verify: with mpc.latency = "measured" a run depends on the '
+                          "wall clock (each plan takes effect after its measured solve time)")
+    if scenario.plant.kind == "mujoco":
+        mjcf = mjcf_path(scenario.robot_spec, scenario.plant)
+        if not mjcf.is_file():
+            raise ReplayError(f"cannot verify: the plant's MJCF {mjcf} is not there to re-simulate it")
 
 
 def first_difference(logged: Trace, fresh: Trace, state_names=None, control_names=None) -> str | None:

@@ -347,7 +347,9 @@ def _check_mpc_latency(s: Scenario) -> None:
 
 
 CROSS_CHECKS = (_check_duration, _check_mpc_period, _check_cost, _check_reference, _check_ddp,
-                _check_plant_latency, _check_plant_mjcf, _check_mpc_latency, _check_initial_state)
+                _check_plant_latency, _check_mpc_latency, _check_initial_state)
+# Only for a scenario about to run: a log's scenario replays without the files it ran with.
+RUN_CHECKS = (_check_plant_mjcf,)
 
 
 # ----------------------------------------------------------------------------- building
@@ -380,7 +382,7 @@ def _robot_for(raw: dict, base_dir: Path | None) -> Robot:
 
 
 def _scenario_from_raw(raw: dict, source: str, overridden: dict[str, str] | None = None,
-                       base_dir: Path | None = None) -> Scenario:
+                       base_dir: Path | None = None, checks=CROSS_CHECKS) -> Scenario:
     try:
         if "robot" not in raw:
             raise _Invalid("robot", "missing required key")
@@ -389,7 +391,7 @@ def _scenario_from_raw(raw: dict, source: str, overridden: dict[str, str] | None
                    else str(robot.file))
         ctx = _Context(robot)
         scenario = _resolve(dataclasses.replace(_build(Scenario, raw, "", ctx), source=source))
-        for check in CROSS_CHECKS:
+        for check in checks:
             check(scenario)
         return scenario
     except _Invalid as e:
@@ -570,7 +572,8 @@ def load_scenario(name_or_path: str, *, overrides: list[str] | tuple[str, ...] =
                                                 ("seed", seed, "--seed")) if v is not None]
     for key, value, origin in changes:
         apply_override(raw, key, value, source, origin)
-    return _scenario_from_raw(raw, source, {key: flag for key, _, flag in changes})
+    origins = {key: flag for key, _, flag in changes}
+    return _scenario_from_raw(raw, source, origins, checks=CROSS_CHECKS + RUN_CHECKS)
 
 
 def scenarios_by_robot() -> dict[str, list[str]]:

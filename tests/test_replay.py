@@ -236,8 +236,25 @@ def test_verify_refuses_a_scenario_that_depends_on_the_wall_clock(tmp_path, fake
     path = tmp_path / "measured.rrd"
     write_log(path, hopping_trace(), measured)
     calls = fake_experiment(hopping_trace)
-    check_one_line_error(capsys, replay_main(path, verify=True), containing="measured")
-    assert calls == []  # refused before re-simulating
+    code = replay_main(path, verify=True, json_path=tmp_path / "s.json")
+    assert capsys.readouterr().out == ""  # refused before any work: no summary printed, no output made
+    assert code == 2 and calls == [] and not (tmp_path / "s.json").exists()
+    replay_main(path, verify=True)
+    check_one_line_error(capsys, 2, containing="measured")
+
+
+def test_verify_without_the_plants_mjcf_is_one_line_before_any_work(tmp_path, fake_experiment, capsys):
+    import dataclasses
+    gone = dataclasses.replace(HOPPER, plant=dataclasses.replace(HOPPER.plant, mjcf=str(tmp_path / "gone.xml")))
+    path = tmp_path / "gone.rrd"
+    write_log(path, hopping_trace(), gone)
+    calls = fake_experiment(hopping_trace)
+    code = replay_main(path, verify=True)
+    out, err = capsys.readouterr()
+    assert code == 2 and calls == [] and out == "", out
+    assert err == f"ciddp: error: cannot verify: the plant's MJCF {tmp_path / 'gone.xml'} is not there to re-simulate it\n"
+    # The numbers need no MJCF: without --verify the log replays all the same.
+    assert replay_main(path) == 0 and "hops" in capsys.readouterr().out
 
 
 def tampered(field, step, k, value=None):
