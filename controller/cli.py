@@ -124,6 +124,11 @@ def _live_viewer(args):
         except OSError as e:
             raise CliError(f"--connect: no viewer listening at {live.url} ({e.strerror or e}); "
                            f"start one with `rerun`, or use --spawn") from None
+    if live.mode == "spawn" and sys.platform.startswith("linux") and not (
+            os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        # The native viewer would fail to open a window (after seconds of its own errors).
+        raise CliError("--spawn: no display to open the viewer on (DISPLAY and WAYLAND_DISPLAY unset); "
+                       "use --serve and a browser, or --connect to a viewer elsewhere")
     if live.mode == "serve":  # rerun only logs a failed listen and the run would serve nothing
         host, port = live.address()
         try:

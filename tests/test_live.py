@@ -116,7 +116,8 @@ def test_spawn_starts_the_viewer_and_streams_to_it(tmp_path):
     stand_in.write_text(f'#!/bin/sh\necho $$ > "{pid_file}"\n'
                         f'exec "{RERUN}" --bind 127.0.0.1 --save "{received}" "$@" > "{tmp_path}/viewer.out" 2>&1\n')
     stand_in.chmod(0o755)
-    env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    # A display to open it on, as a desktop has (the stand-in needs none).
+    env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}", DISPLAY=":0")
     try:
         result = ciddp(*RUN, "--spawn", "--url", url(port), "--out", str(log), env=env)
         assert result.returncode == 0, result.stderr
@@ -224,3 +225,10 @@ def test_serve_on_an_address_in_use_is_one_line_before_the_run(tmp_path):
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
     assert result.stderr.startswith(f"ciddp: error: --serve: cannot listen at {url(port)} (")
     assert not (tmp_path / "run.rrd").exists()
+
+
+def test_spawn_without_a_display_is_one_line_before_the_run(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    result = ciddp(*RUN, "--spawn", "--out", str(tmp_path / "run.rrd"), env=env)
+    assert result.returncode == 2 and result.stderr.startswith("ciddp: error: --spawn: no display"), result.stderr
+    assert result.stderr.count("\n") == 1 and not (tmp_path / "run.rrd").exists()
