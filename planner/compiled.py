@@ -265,7 +265,8 @@ def _build(cc: str, source: str, tag: str, root: Path, so_name: str,
             except OSError as err:
                 return None, str(err)
             if proc.returncode != 0:
-                return None, (proc.stderr.strip().splitlines() or ["?"])[-1]
+                said = proc.stderr.strip().splitlines()
+                return None, said[-1] if said else f"exit code {proc.returncode}, no message"
             so_path = root / so_name
             os.replace(tmp_so, so_path)  # atomic: a concurrent process sees all or nothing
             return so_path, None

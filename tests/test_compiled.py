@@ -137,6 +137,13 @@ def test_a_failing_compiler_falls_back_too(cache, monkeypatch, tmp_path):
     assert not list(tmp_path.glob(compiled.BUILD_PREFIX + "*"))
 
 
+def test_a_compiler_failing_without_a_word_is_named_by_its_exit_code(cache, monkeypatch):
+    monkeypatch.setenv("CC", "/bin/false")
+    compiled._warned.clear()
+    with pytest.warns(RuntimeWarning, match="/bin/false failed: exit code 1, no message"):
+        compiled.compile_functions(functions(), "silent")
+
+
 # ------------------------------------------------------------------ a cache that cannot be written
 def deny_writes_inside(directory: Path, monkeypatch) -> None:
     """Make `directory` read-only. As root, who writes anyway, the kernel's
