@@ -143,8 +143,13 @@ def _live_viewer(args):
 def cmd_run(args) -> int:
     scenario = load_scenario(args.scenario, overrides=args.set or [], plant=args.plant,
                              duration=args.duration, seed=args.seed)
-    from controller.experiment import check_fits, run_experiment
-    check_fits(scenario)
+    from controller.experiment import ExperimentError, check_fits, run_experiment
+    try:
+        check_fits(scenario)
+    except ExperimentError as e:
+        if args.duration is None:
+            raise
+        raise CliError(f"{e} (from --duration)") from None  # a flag's error names the flag
     live = _live_viewer(args)
     # Every output claimed before the run: a long run never ends in "file exists".
     check_distinct([(flag, path) for flag, path in (("--out", args.out), ("--json", args.json)) if path])

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from controller import cli
+from controller.experiment import ExperimentError
 from controller.progress import ProgressPrinter
 from controller.scenario import REPO_ROOT, load_scenario
 from controller.summary import summarize
@@ -78,7 +79,8 @@ def test_a_missing_file_is_one_line_and_exit_2(tmp_path):
     (["run", "hop_in_place", "--duration", "-1"], ["duration", "> 0", "(from --duration)"]),
     (["run", "hop_in_place", "--duration", "0.0001"], ["one plant step", "(from --duration)"]),
     (["run", "hop_in_place", "--seed", "-2"], ["seed", ">= 0", "(from --seed)"]),
-    (["run", "hop_in_place", "--duration", "1e5", "--no-log"], ["duration", "GB of memory", "shorter pieces"]),
+    (["run", "hop_in_place", "--duration", "1e5", "--no-log"],
+     ["duration", "GB of memory", "shorter pieces", "(from --duration)"]),
     (["run", "hop_in_place", "--connect", "--no-log"], ["--no-log"]),
     (["run", "hop_in_place", "--connect", "--serve"], ["choose one"]),
     (["run", "hop_in_place", "--url", "rerun+http://127.0.0.1:9/proxy"], ["--url", "--connect"]),
@@ -230,6 +232,7 @@ def fake_experiment(monkeypatch):
     module = types.ModuleType("controller.experiment")
     module.run_experiment = run_experiment
     module.check_fits = lambda scenario: None
+    module.ExperimentError = ExperimentError
     module.bench_closed_loop = lambda quick=False: {"closed_loop_rtf": 12.5}
     monkeypatch.setitem(sys.modules, "controller.experiment", module)
     log_module = types.ModuleType("controller.log")
