@@ -23,7 +23,6 @@ import argparse
 import importlib.metadata
 import json
 import os
-import socket
 import sys
 import time
 import warnings
@@ -105,7 +104,7 @@ def _claim_log(args, scenario_name: str) -> Path | None:
 
 
 def _live_viewer(args):
-    """The LiveViewer the flags ask for, or None; a --connect target must already be listening."""
+    """The LiveViewer the flags ask for, or None; checked ready before the run (LiveViewer.check_ready)."""
     chosen = [mode for mode in ("connect", "spawn", "serve") if getattr(args, mode)]
     if len(chosen) > 1:
         raise CliError(f"--{chosen[0]} and --{chosen[1]}: choose one way to watch")
@@ -117,26 +116,7 @@ def _live_viewer(args):
         raise CliError(f"--{chosen[0]} and --no-log: a live run streams its log; drop --no-log")
     from controller.log import LiveViewer
     live = LiveViewer(chosen[0], args.url or DEFAULT_VIEWER_URL)
-    if live.mode == "connect":
-        host, port = live.address()
-        try:
-            socket.create_connection((host, port), timeout=2.0).close()
-        except OSError as e:
-            raise CliError(f"--connect: no viewer listening at {live.url} ({e.strerror or e}); "
-                           f"start one with `rerun`, or use --spawn") from None
-    if live.mode == "spawn" and sys.platform.startswith("linux") and not (
-            os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        # The native viewer would fail to open a window (after seconds of its own errors).
-        raise CliError("--spawn: no display to open the viewer on (DISPLAY and WAYLAND_DISPLAY unset); "
-                       "use --serve and a browser, or --connect to a viewer elsewhere")
-    if live.mode == "serve":  # rerun only logs a failed listen and the run would serve nothing
-        host, port = live.address()
-        try:
-            with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
-                probe.bind((host, port))
-        except OSError as e:
-            raise CliError(f"--serve: cannot listen at {live.url} ({e.strerror or e}); "
-                           f"choose another address or port with --url") from None
+    live.check_ready()
     return live
 
 

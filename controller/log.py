@@ -52,8 +52,10 @@ import math
 import os
 import platform
 import shutil
+import socket
 import struct
 import subprocess
+import sys
 import tempfile
 import uuid
 import warnings
@@ -150,6 +152,28 @@ class LiveViewer:
         except ValueError:
             raise LogError(f"--url {self.url}: the port is not a number in [0, 65535]") from None
         return parts.hostname, port
+
+    def check_ready(self) -> None:
+        """LogError (one line, before any work) when this way of watching cannot work here."""
+        host, port = self.address()
+        if self.mode == "connect":
+            try:
+                socket.create_connection((host, port), timeout=2.0).close()
+            except OSError as e:
+                raise LogError(f"--connect: no viewer listening at {self.url} ({e.strerror or e}); "
+                               f"start one with `rerun`, or use --spawn") from None
+        elif self.mode == "spawn" and sys.platform.startswith("linux") and not (
+                os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            # The native viewer would fail to open a window (after seconds of its own errors).
+            raise LogError("--spawn: no display to open the viewer on (DISPLAY and WAYLAND_DISPLAY unset); "
+                           "use --serve and a browser, or --connect to a viewer elsewhere")
+        elif self.mode == "serve":  # rerun only logs a failed listen, and the run would serve nothing
+            try:
+                with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
+                    probe.bind((host, port))
+            except OSError as e:
+                raise LogError(f"--serve: cannot listen at {self.url} ({e.strerror or e}); "
+                               f"choose another address or port with --url") from None
 
     def sink(self, rec: rr.RecordingStream):
         """The rerun sink streaming to this viewer (spawning the viewer first if asked)."""

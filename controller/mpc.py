@@ -13,8 +13,8 @@ at every plant step, the policy
     u = ubar_k + K_k (x - xbar(t))
 
 with k the plan step containing t and xbar interpolated linearly between
-plan states (the plant runs model.dt / plant.dt steps per planner step:
-5 for the hopper, 10 for the cart-pole and the quadruped). A new plan takes
+plan states (the plant runs model.dt / plant.dt steps per planner step,
+as the scenario sets the two). A new plan takes
 effect at once (latency "none", as in the paper), after a fixed delay, or
 after its measured solve time (in simulated time: the plant keeps the old
 policy meanwhile, as a real robot would).

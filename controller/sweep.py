@@ -90,6 +90,7 @@ MAX_PROBES_PER_AXIS = 8
 WALL_CLOCK_KEYS = ("real_time_factor", "solve_ms", "wall_s", "compile_s")
 TABLE_NAME = "runs.csv"
 META_NAME = "sweep.json"
+META_VERSION = 1                # of sweep.json: a reader refuses any other
 DEFAULT_OUT_DIR = Path("runs") / "out" / "sweeps"   # relative: under the directory ciddp runs in, as logs are
 LOCAL_RAY = "local"             # --ray without an address: a Ray instance started for the command
 
@@ -1109,7 +1110,7 @@ def _utc_now() -> str:
 
 
 def _sweep_meta(sweep: Sweep) -> dict:
-    return {"format": "ciddp-sweep", "version": 1, "name": sweep.name, "source": sweep.source,
+    return {"format": "ciddp-sweep", "version": META_VERSION, "name": sweep.name, "source": sweep.source,
             "description": sweep.description, "sweep_sha256": hashlib.sha256(sweep.text.encode()).hexdigest(),
             "scenario": sweep.scenario, "axes": [a.describe() for a in sweep.axes],
             "success": [c.text for c in sweep.success], "keep_logs": sweep.keep_logs,
@@ -1117,17 +1118,15 @@ def _sweep_meta(sweep: Sweep) -> dict:
             "wall_clock_keys": list(WALL_CLOCK_KEYS), "sessions": []}
 
 
-META_VERSION = 1
 _META_KEYS = (("name", str), ("description", str), ("scenario", str), ("sweep_sha256", str), ("success", list),
               ("axes", list), ("sessions", list))
-_EXPECTED = {str: "a string", list: "a list", dict: "an object"}
+_JSON_NAMES = {dict: "an object", list: "a list", str: "a string", int: "a number", float: "a number"}
 
 
 def _json_type(value) -> str:
     if isinstance(value, bool):
         return "a boolean"
-    names = {dict: "an object", list: "a list", str: "a string", int: "a number", float: "a number"}
-    return names.get(type(value), "null" if value is None else type(value).__name__)
+    return _JSON_NAMES.get(type(value), "null" if value is None else type(value).__name__)
 
 
 def read_meta(directory: Path) -> dict:
@@ -1153,11 +1152,11 @@ def _check_meta(path: Path, meta: dict) -> None:
         if key not in meta:
             raise SweepError(f"{path}: {key}: missing")
         if not isinstance(meta[key], kind):
-            raise SweepError(f"{path}: {key}: expected {_EXPECTED[kind]}, got {_json_type(meta[key])}")
+            raise SweepError(f"{path}: {key}: expected {_JSON_NAMES[kind]}, got {_json_type(meta[key])}")
     for key, kind in (("success", str), ("sessions", dict)):
         for i, item in enumerate(meta[key]):
             if not isinstance(item, kind):
-                raise SweepError(f"{path}: {key}[{i}]: expected {_EXPECTED[kind]}, got {_json_type(item)}")
+                raise SweepError(f"{path}: {key}[{i}]: expected {_JSON_NAMES[kind]}, got {_json_type(item)}")
     for i, axis in enumerate(meta["axes"]):
         _check_meta_axis(path, f"axes[{i}]", axis)
 

@@ -239,7 +239,7 @@ def build_report(directory: Path, heatmap_axes: str | None = None) -> dict:
     numbered = recorded_rows(table, meta)
     rows = [row for _, row in numbered]
     axes = report_axes(meta, rows)
-    check_axis_cells(table.path, axes[:-1], numbered)
+    check_axis_cells(table.path, axes[:-1], numbered)  # not the seed axis: its labels are the table's own seeds
     varied_keys = [k for a in meta["axes"] for k in a["keys"]]
     passed = sum(r.get("success") is True for r in rows)
     errors = sum(bool(r.get("error")) for r in rows)

@@ -89,18 +89,19 @@ def planar_bodies(q, qd, bodies, gravity: float):
     with dJ/dt qd = d(J qd)/dq qd. (Since Ja is a gradient, the other terms of
     d/dt dT/dqd - dT/dq cancel.) An angle linear in q has dJa/dt = 0.
     """
+    def velocity_product(J):  # dJ/dt qd = d(J qd)/dq qd
+        return ca.mtimes(ca.jacobian(ca.mtimes(J, qd), q), qd)
+
     nq = q.numel()
     M = ca.SX.zeros(nq, nq)
     c = ca.SX.zeros(nq)
-    for mass, com, inertia, angle_jacobian in bodies:
+    for mass, com, inertia, Ja in bodies:
         Jp = ca.jacobian(com, q)
-        velocity_product = ca.mtimes(ca.jacobian(ca.mtimes(Jp, qd), q), qd)
         body_M = mass * ca.mtimes(Jp.T, Jp)
-        body_c = mass * ca.mtimes(Jp.T, velocity_product) + mass * gravity * ca.jacobian(com[1], q).T
-        if angle_jacobian is not None:
-            Ja = angle_jacobian
+        body_c = mass * ca.mtimes(Jp.T, velocity_product(Jp)) + mass * gravity * ca.jacobian(com[1], q).T
+        if Ja is not None:
             body_M = body_M + inertia * ca.mtimes(Ja.T, Ja)
-            body_c = body_c + inertia * Ja.T * ca.mtimes(ca.jacobian(ca.mtimes(Ja, qd), q), qd)
+            body_c = body_c + inertia * Ja.T * velocity_product(Ja)
         M += body_M
         c += body_c
     return M, c

@@ -9,6 +9,16 @@ def default_sigint() -> None:
     passes that on, and a Python started with SIGINT ignored never raises KeyboardInterrupt."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
+
+def assert_one_line_error(code, stderr, *words):
+    """A user error as the CLI gives it: exit code 2, one line, no traceback, every word in it."""
+    assert code == 2, stderr
+    assert "Traceback" not in stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+
 # The smallest valid hopper scenario: only the required keys.
 MINIMAL_HOPPER = """
 robot = "hopper"

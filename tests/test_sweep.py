@@ -23,7 +23,7 @@ from controller import cli
 from controller import sweep as sw
 from controller.conditions import judge
 from controller.scenario import REPO_ROOT, load_scenario
-from samples import default_sigint
+from samples import assert_one_line_error, default_sigint
 
 SHORT_SWEEP = """
 description = "a short test sweep"
@@ -50,15 +50,6 @@ def rows_of(directory: Path) -> list[dict]:
 
 def by_run(rows):
     return {r["run"]: sw.reproducible(r) for r in rows}
-
-
-def assert_one_line_error(code, stderr, *words):
-    assert code == 2, stderr
-    assert "Traceback" not in stderr
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1, stderr
-    for word in words:
-        assert word in lines[0], lines[0]
 
 
 # ----------------------------------------------------------------------------- the shipped studies

@@ -9,7 +9,7 @@ import pytest
 from controller import cli
 from controller import sweep as sw
 from controller import sweep_report as report
-from test_sweep import assert_one_line_error
+from samples import assert_one_line_error
 
 SWEEP = """
 scenario = "hop_in_place"
