@@ -160,6 +160,7 @@ def run_experiment(scenario: Scenario, sinks=(), *, clock=time.perf_counter,
     trace = Trace(plant.nx, plant.nu, exp.ddp.N, plant_dt, mpc.period, n_contacts=plant.n_contacts,
                   capacity_plant=min(n_steps + 1, INITIAL_PLANT_ROWS),
                   capacity_mpc=min(n_steps // steps_per_update + 2, INITIAL_PLANT_ROWS // steps_per_update + 2))
+    trace.planner_build = exp.ddp.compile_info["build"]
     plant.reset(exp.x0)
     for sink in sinks:
         sink.start(trace, scenario)

@@ -13,7 +13,8 @@ Entity paths (static = logged once, without a timeline):
     meta/ciddp          static  TextDocument, JSON header: format marker and version,
                                 robot, trace shapes, plant_dt / mpc_dt, names
     meta/scenario       static  TextDocument, JSON: the fully resolved scenario
-    meta/versions       static  TextDocument, JSON: ciddp, mujoco, casadi, rerun-sdk, numpy, ...
+    meta/versions       static  TextDocument, JSON: ciddp, mujoco, casadi, rerun-sdk, numpy, python, git,
+                                planner_build (what the planned numbers' last bits depend on)
     meta/status         static  TextDocument, JSON: written by close(): n_plant, n_mpc, interrupted
     meta/summary        static  TextDocument, JSON: write_summary()
     raw/plant           sim_time        raw:row (int64), raw:<field> for every Trace.PLANT_FIELDS
@@ -241,7 +242,7 @@ class RunLogger:
         header = _header(trace, scenario_dict, self._drawing)
         self._log_json("meta/ciddp", header)
         self._log_json("meta/scenario", scenario_dict)
-        self._log_json("meta/versions", software_versions(self._git))
+        self._log_json("meta/versions", {**software_versions(self._git), "planner_build": trace.planner_build})
         self._drawing.log_static(self._rec)
         self._rec.send_blueprint(self._drawing.blueprint(), make_active=True, make_default=True)
         # The header on disk at once: even a run that dies at its first step is
@@ -754,9 +755,11 @@ def read_run(path: str | os.PathLike) -> RunLog:
     scenario_dict = _last_json(path, batches, "/meta/scenario")
     if scenario_dict is None:
         raise LogError(f"{path}: corrupt ciddp log (no meta/scenario)")
+    versions = _last_json(path, batches, "/meta/versions") or {}
+    trace.planner_build = versions.get("planner_build")
     return RunLog(trace=trace,
                   scenario_dict=scenario_dict,
-                  versions=_last_json(path, batches, "/meta/versions") or {},
+                  versions=versions,
                   summary=_last_json(path, batches, "/meta/summary"),
                   header=header, complete=status is not None, interrupted=interrupted, note=note)
 

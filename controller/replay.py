@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.log import LogError, RunLog, read_run
+from controller.log import LogError, RunLog, read_run, software_versions
 from controller.outputs import OutputError, check_distinct, claim, claim_directory, release, write_json
 from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
@@ -133,12 +133,23 @@ def verify_run(run: RunLog, scenario) -> int:
                                   run.header.get("control_names"))
     if difference is not None:
         print(f"verify: FAILED: {difference}")
+        changed = changed_versions(run.versions, {**software_versions(), "planner_build": fresh.planner_build})
+        if changed:
+            print(f"note: the log was made with {changed}: other software or another build can round "
+                  f"differently, so the re-simulation need not match to the bit")
         return 1
     note = " (the log was interrupted: its steps only)" if run.interrupted else ""
     print(f"verified: {run.trace.n_plant} plant steps and {run.trace.n_mpc} MPC updates identical{note}, "
           f"bit for bit in {', '.join(VERIFIED_PLANT + VERIFIED_MPC)} "
           f"(not compared: {', '.join(NOT_VERIFIED)}, wall-clock times)")
     return 0
+
+
+def changed_versions(logged: dict, here: dict) -> str:
+    """What the log's meta/versions names differently from here, e.g. "casadi 3.8.1 (here 3.8.2)";
+    "" when nothing differs (an entry the log lacks is not compared)."""
+    return "; ".join(f"{name} {logged[name]} (here {here.get(name)})" for name in logged
+                     if logged[name] is not None and logged[name] != here.get(name))
 
 
 def check_verifiable(scenario) -> None:

@@ -29,7 +29,9 @@ class Trace:
     ``trace.X_plan`` ([M, N+1, nx]); each is a view of the filled rows only
     (shapes and units in this module's docstring). ``n_plant`` (T) and
     ``n_mpc`` (M) count the rows, ``plant_dt`` / ``mpc_dt`` (s) are the
-    rates, ``interrupted`` is True when Ctrl-C ended the run early.
+    rates, ``interrupted`` is True when Ctrl-C ended the run early,
+    ``planner_build`` names the planner's build (compiled.build_description,
+    None if unknown): the last bits of every planned number depend on it.
     """
 
     def __init__(self, nx: int, nu: int, horizon: int, plant_dt: float, mpc_dt: float, *,
@@ -39,6 +41,7 @@ class Trace:
         self.n_plant = 0
         self.n_mpc = 0
         self.interrupted = False  # set when Ctrl-C ended the run early
+        self.planner_build: str | None = None
         self._plant = self._allocate_plant(capacity_plant)
         self._mpc = self._allocate_mpc(capacity_mpc)
 

@@ -138,13 +138,24 @@ def build_environment() -> tuple:
     return str(cache_dir()), os.environ.get("CC"), os.environ.get("CIDDP_INTERPRETED")
 
 
+INTERPRETED_BUILD = "interpreted CasADi"
+
+
 def _new_info() -> dict:
     """What compile_library reports before it has done anything (see compile_functions)."""
-    return {"compiled": False, "cached": False, "seconds": 0.0, "path": None, "persistent": True}
+    return {"compiled": False, "cached": False, "seconds": 0.0, "path": None, "persistent": True,
+            "build": INTERPRETED_BUILD}
+
+
+def build_description(cc: str, flags: tuple[str, ...]) -> str:
+    """What made a library, as far as its rounding depends on it: compiler, optimisation flags, CPU."""
+    optimisation = " ".join(f for f in flags if f.startswith(("-O", "-march", "-f")) and f != "-fPIC")
+    return f"{compiler_version(cc)} {optimisation} on {cpu_identity().split(' | ')[0]}"
 
 
 def _interpreted(functions, info: dict) -> tuple[dict[str, ca.Function], dict]:
-    return {f.name(): f for f in functions}, {**info, "compiled": False, "cached": False}
+    return {f.name(): f for f in functions}, {**info, "compiled": False, "cached": False,
+                                              "build": INTERPRETED_BUILD}
 
 
 # ---------------------------------------------------------------- temporary build directories
@@ -279,8 +290,10 @@ def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str,
     """Compile (or load from cache) and return ({name: function}, info).
 
     info: "compiled" (bool), "cached" (loaded without compiling), "seconds"
-    (time spent compiling), "path" (the library) and "persistent" (False
-    when the library lives in a private temporary directory).
+    (time spent compiling), "path" (the library), "persistent" (False
+    when the library lives in a private temporary directory) and "build"
+    (build_description, or INTERPRETED_BUILD: what the last bits of the
+    numbers depend on).
     """
     if os.environ.get("CIDDP_INTERPRETED"):
         return _interpreted(functions, _new_info())
@@ -308,8 +321,9 @@ def compile_library(source: str, tag: str, *, flags: tuple[str, ...] = CFLAGS,
         return None, info
     so_name = f"{tag}-{cache_key(source, cc, flags)}.so"
     cache = cache_dir()
+    built = {"compiled": True, "build": build_description(cc, flags)}
     if cache is not None and _is_file(cache / so_name):
-        info.update(compiled=True, cached=True, path=str(cache / so_name))
+        info.update(built, cached=True, path=str(cache / so_name))
         return cache / so_name, info
 
     start = time.perf_counter()
@@ -324,7 +338,7 @@ def compile_library(source: str, tag: str, *, flags: tuple[str, ...] = CFLAGS,
         try:
             private = _private_cache()
             if _is_file(private / so_name):  # built earlier in this process
-                info.update(compiled=True, cached=True, persistent=False, path=str(private / so_name))
+                info.update(built, cached=True, persistent=False, path=str(private / so_name))
                 return private / so_name, info
             so_path, failure = _build(cc, source, tag, private, so_name, flags)
             _warn_once("cache", f"cannot write the compile cache {where} ({reason}); compiling into a private "
@@ -338,7 +352,7 @@ def compile_library(source: str, tag: str, *, flags: tuple[str, ...] = CFLAGS,
     if failure is not None:
         _warn_once(f"compiler {fallback}", f"{fallback} (slower): {cc} failed: {failure}")
         return None, info
-    info.update(compiled=True, seconds=time.perf_counter() - start, path=str(so_path))
+    info.update(built, seconds=time.perf_counter() - start, path=str(so_path))
     return so_path, info
 
 

@@ -12,6 +12,7 @@ from controller.experiment import run_experiment
 from controller.scenario import load_scenario
 from controller.summary import summarize
 from controller.sweep import reproducible
+from planner import compiled
 
 pytestmark = pytest.mark.slow
 
@@ -90,6 +91,9 @@ def test_same_seed_same_run_bit_for_bit(hop_in_place):
     n = again.n_plant
     assert np.array_equal(again.x, trace.x[:n]) and np.array_equal(again.u, trace.u[:n])
     assert np.array_equal(again.X_plan, trace.X_plan[: again.n_mpc])
+    # What the bits depend on is named with them (the log records it, --verify compares it).
+    assert again.planner_build.startswith(compiled.compiler_version(compiled.find_compiler()))
+    assert again.planner_build.endswith(" on " + compiled.cpu_identity().split(" | ")[0])
     other = run_experiment(load_scenario("hop_in_place", duration=0.5, seed=1))
     assert not np.array_equal(other.x, again.x)
 

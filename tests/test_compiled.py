@@ -96,6 +96,10 @@ def test_another_cpu_or_compiler_never_loads_this_library(cache, monkeypatch):
     assert compiled.compiler_version(str(wrapper)) == "othercc 99.1"
     _, other_cc = compiled.compile_functions(functions(), "t")
     assert not other_cc["cached"] and other_cc["path"] not in (here["path"], other_cpu["path"])
+    # What the numbers' last bits depend on is named: the compiler, its optimisation flags, the CPU.
+    assert other_cc["build"] == "othercc 99.1 -O3 -march=native on Some Other CPU".replace(
+        "Some Other CPU", compiled.cpu_identity().split(" | ")[0])
+    assert other_cpu["build"].endswith(" on Some Other CPU") and here["build"] != other_cc["build"]
     assert compiled.compiler_version(real) == subprocess.run([real, "--version"], capture_output=True,
                                                              text=True).stdout.splitlines()[0].strip()
 
@@ -118,7 +122,7 @@ def test_without_a_compiler_it_warns_once_and_computes_the_same(cache, monkeypat
         warnings.simplefilter("always")
         built, info = compiled.compile_functions(functions(), "t")
         compiled.compile_functions(functions(3.0), "t")
-    assert not info["compiled"]
+    assert not info["compiled"] and info["build"] == compiled.INTERPRETED_BUILD
     messages = runtime_warnings(caught)
     assert len(messages) == 1 and "no C compiler" in messages[0] and "/nonexistent/cc" in messages[0]
     assert "External" not in str(built["f_scaled"])

@@ -73,6 +73,7 @@ def log_run(path, trace, scenario, close=True, summary=None):
     logger = RunLogger(path)
     replay = Trace(trace.nx, trace.nu, trace.horizon, trace.plant_dt, trace.mpc_dt, n_contacts=trace.n_contacts,
                    capacity_plant=4, capacity_mpc=4)
+    replay.planner_build = trace.planner_build
     logger.start(replay, scenario)
     j = 0
     for i in range(trace.n_plant):
@@ -92,6 +93,7 @@ def log_run(path, trace, scenario, close=True, summary=None):
 def test_round_trip_is_bit_exact(tmp_path, robot):
     scenario = load_scenario(SCENARIOS[robot])
     trace = fill(new_trace(robot), 1234, seed=1)
+    trace.planner_build = "cc 1.0 -O3 on Some CPU"
     path = tmp_path / "run.rrd"
     log_run(path, trace, scenario)
 
@@ -99,7 +101,8 @@ def test_round_trip_is_bit_exact(tmp_path, robot):
     assert_same_trace(trace, run.trace)
     assert run.scenario_dict == json.loads(json.dumps(scenario_to_dict(scenario)))
     assert scenario_from_dict(run.scenario_dict) == scenario
-    assert run.versions == software_versions()
+    assert run.versions == {**software_versions(), "planner_build": "cc 1.0 -O3 on Some CPU"}
+    assert run.trace.planner_build == "cc 1.0 -O3 on Some CPU"
     assert run.versions["rerun-sdk"] == rr.__version__
     assert run.robot == robot and run.header["seed"] == scenario.seed
     assert run.complete and not run.interrupted and run.summary is None

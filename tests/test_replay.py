@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from controller.log import RunLogger, read_run
-from controller.replay import first_difference, replay_main
+from controller.replay import changed_versions, first_difference, replay_main
 from controller.scenario import load_scenario
 from controller.summary import format_summary, summarize
 from controller.trace import Trace
@@ -273,6 +273,49 @@ def test_verify_names_the_first_differing_step_field_and_values(hopper_log, fake
     logged = hopping_trace().x[777, 2]
     assert "plant step 777" in out and "x[2] (theta)" in out
     assert repr(float(logged)) in out and repr(float(np.nextafter(logged, np.inf))) in out
+
+
+def test_a_failed_verify_names_what_the_log_was_made_with_that_differs(tmp_path, fake_experiment, capsys):
+    logged = hopping_trace()
+    logged.planner_build = "cc 1.0 -O3 -march=native on Some CPU"
+    path = tmp_path / "other_build.rrd"
+    write_log(path, logged, HOPPER)
+
+    def fresh_interpreted():
+        trace = tampered("x", 777, 2)()
+        trace.planner_build = "interpreted CasADi"
+        return trace
+    fake_experiment(fresh_interpreted)
+    assert replay_main(path, verify=True) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert out[-2].startswith("verify: FAILED: plant step 777")
+    assert out[-1] == ("note: the log was made with planner_build cc 1.0 -O3 -march=native on Some CPU "
+                       "(here interpreted CasADi): other software or another build can round differently, "
+                       "so the re-simulation need not match to the bit")
+
+
+def test_a_failed_verify_of_the_same_build_has_no_note(tmp_path, fake_experiment, capsys):
+    logged = hopping_trace()
+    logged.planner_build = "interpreted CasADi"
+    path = tmp_path / "same_build.rrd"
+    write_log(path, logged, HOPPER)
+
+    def fresh_same_build():
+        trace = tampered("x", 777, 2)()
+        trace.planner_build = "interpreted CasADi"
+        return trace
+    fake_experiment(fresh_same_build)
+    assert replay_main(path, verify=True) == 1
+    out = capsys.readouterr().out
+    assert "verify: FAILED: plant step 777" in out and "note:" not in out
+
+
+def test_changed_versions_names_each_difference_and_skips_what_the_log_lacks():
+    logged = {"casadi": "3.8.1", "numpy": "2.4.6", "git": None, "planner_build": "interpreted CasADi"}
+    here = {"casadi": "3.8.2", "numpy": "2.4.6", "git": "abc", "planner_build": "cc -O3"}
+    assert changed_versions(logged, here) == "casadi 3.8.1 (here 3.8.2); planner_build interpreted CasADi (here cc -O3)"
+    assert changed_versions({"ciddp": "0.1"}, {}) == "ciddp 0.1 (here None)"
+    assert changed_versions(here, here) == "" and changed_versions({}, here) == ""
 
 
 def test_verify_reports_the_earlier_of_x_and_u():
