@@ -275,18 +275,24 @@ def test_verify_names_the_first_differing_step_field_and_values(hopper_log, fake
     assert repr(float(logged)) in out and repr(float(np.nextafter(logged, np.inf))) in out
 
 
-def test_a_failed_verify_names_what_the_log_was_made_with_that_differs(tmp_path, fake_experiment, capsys):
+def verify_across_builds(tmp_path, fake_experiment, logged_build, fresh_build):
+    """replay --verify (exit code 1) of a log made by logged_build against a re-simulation by
+    fresh_build that differs from it in one ulp of x[777, 2]; the output is left for capsys."""
     logged = hopping_trace()
-    logged.planner_build = "cc 1.0 -O3 -march=native on Some CPU"
-    path = tmp_path / "other_build.rrd"
+    logged.planner_build = logged_build
+    path = tmp_path / "build.rrd"
     write_log(path, logged, HOPPER)
 
-    def fresh_interpreted():
+    def fresh():
         trace = tampered("x", 777, 2)()
-        trace.planner_build = "interpreted CasADi"
+        trace.planner_build = fresh_build
         return trace
-    fake_experiment(fresh_interpreted)
+    fake_experiment(fresh)
     assert replay_main(path, verify=True) == 1
+
+
+def test_a_failed_verify_names_what_the_log_was_made_with_that_differs(tmp_path, fake_experiment, capsys):
+    verify_across_builds(tmp_path, fake_experiment, "cc 1.0 -O3 -march=native on Some CPU", "interpreted CasADi")
     out = capsys.readouterr().out.splitlines()
     assert out[-2].startswith("verify: FAILED: plant step 777")
     assert out[-1] == ("note: the log was made with planner_build cc 1.0 -O3 -march=native on Some CPU "
@@ -295,17 +301,7 @@ def test_a_failed_verify_names_what_the_log_was_made_with_that_differs(tmp_path,
 
 
 def test_a_failed_verify_of_the_same_build_has_no_note(tmp_path, fake_experiment, capsys):
-    logged = hopping_trace()
-    logged.planner_build = "interpreted CasADi"
-    path = tmp_path / "same_build.rrd"
-    write_log(path, logged, HOPPER)
-
-    def fresh_same_build():
-        trace = tampered("x", 777, 2)()
-        trace.planner_build = "interpreted CasADi"
-        return trace
-    fake_experiment(fresh_same_build)
-    assert replay_main(path, verify=True) == 1
+    verify_across_builds(tmp_path, fake_experiment, "interpreted CasADi", "interpreted CasADi")
     out = capsys.readouterr().out
     assert "verify: FAILED: plant step 777" in out and "note:" not in out
 
