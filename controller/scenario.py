@@ -452,6 +452,9 @@ def _read_toml(name_or_path: str, relative_to: Path | None = None) -> tuple[dict
 
     Paths inside it (``robot`` as a file, ``plant.mjcf``) are made absolute,
     relative to the file, so that a scenario that extends it keeps them right."""
+    if name_or_path.endswith(".py"):
+        raise ScenarioError(f"{name_or_path}: is a robot file, not a scenario; a scenario (a name in runs/ or a "
+                            f".toml file) names it with robot = \"{name_or_path}\"")
     path = scenario_path(name_or_path)
     if relative_to is not None and looks_like_path(name_or_path) and not path.is_absolute():
         path = relative_to / path

@@ -30,12 +30,16 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import casadi as ca
 import numpy as np
+
+# A robot's name names its planner's compiled functions, which CasADi allows only this shape of name.
+NAME_PATTERN = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 
 Points = Callable[[ca.SX], dict]  # q (nq SX) -> {name: SX (2,) world (x, z)}
 Angles = Callable[[ca.SX], dict]  # q -> {name: SX scalar planar angle}
@@ -290,6 +294,9 @@ def check_robot_data(robot: Robot) -> None:
         if name not in names:
             fail(f"{what}: {name!r} is not one of the {kind} ({', '.join(names)})")
 
+    if not NAME_PATTERN.fullmatch(robot.name):
+        fail("name must be a letter then letters, digits or underscores (it names the planner's "
+             "compiled functions)")
     unique("joints", robot.joint_names)
     unique("actuators", robot.control_names)
     unique("bodies", [b.name for b in robot.bodies])
@@ -298,7 +305,10 @@ def check_robot_data(robot: Robot) -> None:
     points, angles = robot.points(q), robot.angles(q)
     bad_points = [n for n, v in points.items() if not (isinstance(v, ca.SX) and v.numel() == 2)]
     if bad_points:
-        fail(f"point {bad_points[0]!r}: points(q) must map each name to an SX of 2 entries (x, z)")
+        value = points[bad_points[0]]
+        got = f"{type(value).__name__} of shape {getattr(value, 'shape', '?')}"
+        fail(f"point {bad_points[0]!r}: points(q) must map each name to an SX of 2 entries (x, z), got a {got} "
+             f"(a constant point is ca.SX(ca.DM([x, z])))")
     point_names, angle_names = tuple(points), tuple(angles)
     for j in robot.joints:
         if not j.lower < j.upper:
@@ -323,6 +333,8 @@ def check_robot_data(robot: Robot) -> None:
     known("base_point", robot.base_point, point_names, "points")
     if robot.pitch is not None:
         known("pitch", robot.pitch, robot.joint_names, "joints")
+        if not robot.joints[robot.joint_index(robot.pitch)].angle:
+            fail(f"pitch: joint {robot.pitch!r} is not an angle (angle=True): the fall test reads it in rad")
     if not (math.isfinite(robot.fall_height) and robot.fall_pitch > 0):
         fail(f"fall_height must be finite and fall_pitch > 0, got {robot.fall_height}, {robot.fall_pitch}")
     for field_name, n in (("standing", robot.nx), ("nominal_control", robot.nu)):

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import casadi as ca
 import pytest
 
 from controller.check_robot import check_robot
@@ -100,7 +101,16 @@ INCONSISTENT_ROBOTS = [
     (dict(standing=lambda r: r.standing[:-1]), "standing: must be 8 finite numbers"),
     (dict(nominal_control=lambda r: (0.0, float("nan"))), "nominal_control: must be 2 finite numbers"),
     (dict(pitch=lambda r: "roll"), "pitch: 'roll' is not one of the joints"),
+    (dict(pitch=lambda r: "z"), "pitch: joint 'z' is not an angle (angle=True)"),
+    (dict(points=lambda r: lambda q: {**r.points(q), "pivot": ca.vertcat(0, 0)}),
+     "point 'pivot': points(q) must map each name to an SX of 2 entries (x, z), got a DM of shape (2, 1)"),
 ]
+
+
+@pytest.mark.parametrize("name", ["my hopper/v2", "2legs", "hop-per", ""])
+def test_a_robot_name_casadi_cannot_name_functions_with_is_rejected(name):
+    with pytest.raises(ValueError, match="name must be a letter then letters, digits or underscores"):
+        dataclasses.replace(robots.load("hopper"), name=name)
 
 
 @pytest.mark.parametrize("change, message", INCONSISTENT_ROBOTS, ids=lambda v: v if isinstance(v, str) else "")

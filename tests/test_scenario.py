@@ -415,6 +415,11 @@ def test_a_directory_is_not_a_scenario(tmp_path):
     assert "is a directory" in error_of(str(tmp_path) + "/")
 
 
+def test_a_robot_file_given_as_a_scenario_says_what_it_is():
+    assert error_of("my_robot.py") == ('my_robot.py: is a robot file, not a scenario; a scenario (a name in runs/ '
+                                       'or a .toml file) names it with robot = "my_robot.py"')
+
+
 def test_a_waypoint_reference(tmp_path):
     from controller.reference import Reference
     text = MINIMAL_HOPPER.replace("[reference]\n", '[reference]\nkind = "waypoints"\n') + (
