@@ -14,7 +14,8 @@ Entity paths (static = logged once, without a timeline):
                                 robot, trace shapes, plant_dt / mpc_dt, names
     meta/scenario       static  TextDocument, JSON: the fully resolved scenario
     meta/versions       static  TextDocument, JSON: ciddp, mujoco, casadi, rerun-sdk, numpy, python, git,
-                                planner_build (what the planned numbers' last bits depend on)
+                                robot_file and mjcf (path and content hash), planner_build (what
+                                the planned numbers' last bits depend on)
     meta/status         static  TextDocument, JSON: written by close(): n_plant, n_mpc, interrupted
     meta/summary        static  TextDocument, JSON: write_summary()
     raw/plant           sim_time        raw:row (int64), raw:<field> for every Trace.PLANT_FIELDS
@@ -242,7 +243,8 @@ class RunLogger:
         header = _header(trace, scenario_dict, self._drawing)
         self._log_json("meta/ciddp", header)
         self._log_json("meta/scenario", scenario_dict)
-        self._log_json("meta/versions", {**software_versions(self._git), "planner_build": trace.planner_build})
+        self._log_json("meta/versions", {**software_versions(self._git), **run_inputs(scenario),
+                                          "planner_build": trace.planner_build})
         self._drawing.log_static(self._rec)
         self._rec.send_blueprint(self._drawing.blueprint(), make_active=True, make_default=True)
         # The header on disk at once: even a run that dies at its first step is
@@ -477,6 +479,15 @@ def software_versions(git: GitDescribe | None = None) -> dict:
     versions["python"] = platform.python_version()
     versions["git"] = (git or GitDescribe()).result()
     return versions
+
+
+def run_inputs(scenario) -> dict:
+    """What a run of the scenario (a Scenario; nothing for a dict) reads besides it, for meta/versions:
+    {"robot_file": "<path> sha256:...", "mjcf": ...} (controller.scenario.read_files)."""
+    from controller.scenario import read_files
+    if isinstance(scenario, dict):
+        return {}
+    return {role: f"{path} {digest}" for role, (path, digest) in read_files(scenario).items()}
 
 
 @functools.cache

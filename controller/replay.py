@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.log import LogError, RunLog, read_run, software_versions
+from controller.log import LogError, RunLog, read_run, run_inputs, software_versions
 from controller.outputs import OutputError, check_distinct, claim, claim_directory, release, write_json
 from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
@@ -133,10 +133,11 @@ def verify_run(run: RunLog, scenario) -> int:
                                   run.header.get("control_names"))
     if difference is not None:
         print(f"verify: FAILED: {difference}")
-        changed = changed_versions(run.versions, {**software_versions(), "planner_build": fresh.planner_build})
+        here = {**software_versions(), **run_inputs(scenario), "planner_build": fresh.planner_build}
+        changed = changed_versions(run.versions, here)
         if changed:
-            print(f"note: the log was made with {changed}: other software or another build can round "
-                  f"differently, so the re-simulation need not match to the bit")
+            print(f"note: the log was made with {changed}: other inputs, software or builds give other "
+                  f"numbers (a build or a version may differ in the last bits only)")
         return 1
     note = " (the log was interrupted: its steps only)" if run.interrupted else ""
     print(f"verified: {run.trace.n_plant} plant steps and {run.trace.n_mpc} MPC updates identical{note}, "

@@ -32,6 +32,7 @@ not set (tables merge key by key; arrays, like ``plant.pushes``, are replaced).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib.resources
 import math
 import os
@@ -423,6 +424,25 @@ def scenario_to_dict(s: Scenario) -> dict:
     JSON- and TOML-able; :func:`scenario_from_dict` rebuilds an equal Scenario.
     """
     return _plain(s)
+
+
+def read_files(s: Scenario) -> dict[str, tuple[Path, str]]:
+    """The files a run of the scenario reads besides the scenario, by role, each as (path, its
+    content's "sha256:<16 hex>", or "missing" if it cannot be read): "robot_file" (the robot's
+    Python file) and, for a MuJoCo plant, "mjcf". A run's numbers depend on what is in them as much
+    as on the scenario's values."""
+    from controller.plant import mjcf_path
+    files = {"robot_file": s.robot_spec.file}
+    if s.plant.kind == "mujoco":
+        files["mjcf"] = mjcf_path(s.robot_spec, s.plant)
+    return {role: (Path(path), _digest(Path(path))) for role, path in files.items() if path is not None}
+
+
+def _digest(path: Path) -> str:
+    try:
+        return f"sha256:{hashlib.sha256(path.read_bytes()).hexdigest()[:16]}"
+    except OSError:
+        return "missing"
 
 
 # ----------------------------------------------------------------------------- files and overrides

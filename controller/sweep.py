@@ -74,7 +74,7 @@ import numpy as np
 
 from controller.conditions import Condition, ConditionError, judge
 from controller.scenario import (REPO_ROOT, ScenarioError, display_path, load_scenario, looks_like_path,
-                                 scenario_to_dict, toml_type)
+                                 read_files, scenario_to_dict, toml_type)
 from planner.compiled import cpu_identity
 
 KEEP_LOGS = ("none", "failures", "all")
@@ -372,8 +372,11 @@ def toml_value(value) -> str:
 
 
 def scenario_hash(scenario) -> str:
-    """The resolved scenario's identity: sha256 of its canonical JSON, 16 hex digits."""
-    text = json.dumps(scenario_to_dict(scenario), sort_keys=True, separators=(",", ":"))
+    """The resolved scenario's identity, with what is in the files it reads (the robot file, the
+    MJCF; not where they are): sha256 of the canonical JSON, 16 hex digits."""
+    contents = {role: digest for role, (_, digest) in read_files(scenario).items()}
+    identity = {**scenario_to_dict(scenario), "files": contents}
+    text = json.dumps(identity, sort_keys=True, separators=(",", ":"))
     return "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -1305,7 +1308,8 @@ def check_recorded_scenarios(sweep: Sweep, runs: list[Run], recorded: list[tuple
         if now is not None and row["scenario_hash"] != now:
             raise SweepError(f"--resume {table.parent}: run {row['run']} ({table} line {line}) was made from "
                              f"scenario {row['scenario_hash']}, but {sweep.source} now makes {now}: its base "
-                             f"scenario {sweep.scenario} (or a file that one names) changed since, or --seeds gives "
+                             f"scenario {sweep.scenario} (or a scenario it extends, its robot file or its MJCF) "
+                             f"changed since, or --seeds gives "
                              f"other seeds; undo that, or run the sweep into a new --out")
 
 

@@ -296,8 +296,8 @@ def test_a_failed_verify_names_what_the_log_was_made_with_that_differs(tmp_path,
     out = capsys.readouterr().out.splitlines()
     assert out[-2].startswith("verify: FAILED: plant step 777")
     assert out[-1] == ("note: the log was made with planner_build cc 1.0 -O3 -march=native on Some CPU "
-                       "(here interpreted CasADi): other software or another build can round differently, "
-                       "so the re-simulation need not match to the bit")
+                       "(here interpreted CasADi): other inputs, software or builds give other numbers "
+                       "(a build or a version may differ in the last bits only)")
 
 
 def test_a_failed_verify_of_the_same_build_has_no_note(tmp_path, fake_experiment, capsys):

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -168,6 +169,42 @@ def test_a_user_robot_from_its_own_folder_checks_and_runs(user_folder, tmp_path)
     assert summary["robot"] == "heavy_hopper" and summary["duration_s"] == pytest.approx(0.6)
     assert summary["hops"] >= 1, "the heavy hopper leaves the ground in its first 0.6 s"
     assert not summary["fell"]
+
+
+def test_what_is_in_the_robot_file_and_the_mjcf_is_part_of_a_runs_identity(user_folder, tmp_path):
+    """A sweep's resume compares this identity: an edited robot file or MJCF makes another study."""
+    from controller.scenario import load_scenario
+    from controller.sweep import scenario_hash
+
+    def identity(folder):
+        return scenario_hash(load_scenario(str(folder / "hop.toml")))
+
+    copy = tmp_path / "copy"
+    shutil.copytree(user_folder, copy)
+    before = identity(copy)
+    assert identity(copy) == before
+    with open(copy / "heavy_hopper.py", "a") as f:
+        f.write("# an edit\n")
+    edited_robot = identity(copy)
+    assert edited_robot != before
+    mjcf = copy / "heavy_hopper.xml"
+    mjcf.write_text(mjcf.read_text().replace('mass="3.5"', 'mass="3.6"', 1))
+    assert identity(copy) not in (edited_robot, before)
+
+
+def test_verify_of_a_log_whose_mjcf_was_edited_names_the_file(user_folder, tmp_path):
+    folder = tmp_path / "robot"
+    shutil.copytree(user_folder, folder)
+    (folder / "hop.toml").write_text(USER_SCENARIO.replace("duration = 0.6", "duration = 0.1"))
+    assert ciddp("run", "hop.toml", "--out", "hop.rrd", cwd=folder).returncode == 0
+    assert ciddp("replay", "hop.rrd", "--verify", cwd=folder).returncode == 0
+    mjcf = folder / "heavy_hopper.xml"
+    mjcf.write_text(mjcf.read_text().replace('mass="3.5"', 'mass="3.7"', 1))
+    verified = ciddp("replay", "hop.rrd", "--verify", cwd=folder)
+    assert verified.returncode == 1, verified.stdout + verified.stderr
+    note = verified.stdout.splitlines()[-1]
+    assert note.startswith(f"note: the log was made with mjcf {mjcf} sha256:") and f"(here {mjcf} sha256:" in note
+    assert "robot_file" not in note
 
 
 def test_one_changed_mass_fails_check_robot_naming_the_body(user_folder, tmp_path):
