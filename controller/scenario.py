@@ -32,6 +32,7 @@ not set (tables merge key by key; arrays, like ``plant.pushes``, are replaced).
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import hashlib
 import importlib.resources
 import math
@@ -139,14 +140,43 @@ def toml_type(value: Any) -> str:
     return f"a {type(value).__name__}"
 
 
+def schema_keys(cls=None, prefix: str = "") -> set[str]:
+    """Every key a scenario file may set, dotted and without indices ("mpc.horizon", "plant.pushes")."""
+    cls = cls or Scenario
+    hints = typing.get_type_hints(cls)
+    keys = set()
+    for f in dataclasses.fields(cls):
+        if f.init and f.name not in NOT_KEYS:
+            keys.add(prefix + f.name)
+            if dataclasses.is_dataclass(hints[f.name]):
+                keys |= schema_keys(hints[f.name], f"{prefix}{f.name}.")
+    return keys
+
+
 class _Context:
     """The robot's dimensions and defaults while one scenario is being converted."""
 
     def __init__(self, robot: Robot):
         self.robot = robot
+        keys = schema_keys()
+        unknown = sorted(set(robot.scenario_defaults) - keys)
+        if unknown:
+            close = difflib.get_close_matches(str(unknown[0]), keys, n=1)
+            raise _Invalid("robot", f"{robot.file or robot.name}: scenario_defaults: {unknown[0]!r} is not a "
+                                    f"scenario key{f' (did you mean {close[0]!r}?)' if close else ''}")
         self.defaults = dict(robot.scenario_defaults)
         self.defaults.setdefault("initial_state", tuple(float(v) for v in robot.standing))
         self.defaults.setdefault("start_noise", (0.0,) * robot.nx)
+
+    def default(self, key: str, hint, ctx_field):
+        """The robot's default for `key`, converted; a bad one is blamed on the robot file."""
+        try:
+            return _convert(self.defaults[_schema_key(key)], hint, key, self, ctx_field)
+        except _Invalid as e:
+            if _schema_key(key) not in self.robot.scenario_defaults:
+                raise
+            raise _Invalid(e.key, f"{e.problem} (the default of the robot file "
+                                  f"{self.robot.file or self.robot.name}, scenario_defaults)") from None
 
     def length(self, field_: dataclasses.Field) -> int | None:
         attribute = length_of(field_)
@@ -238,7 +268,7 @@ def _build(cls, raw, key: str, ctx: _Context):
         elif path in REQUIRED:
             raise _Invalid(path, "missing required key")
         elif _schema_key(path) in ctx.defaults:
-            values[f.name] = _convert(ctx.defaults[_schema_key(path)], hints[f.name], path, ctx, f)
+            values[f.name] = ctx.default(path, hints[f.name], f)
         elif dataclasses.is_dataclass(hints[f.name]):
             values[f.name] = _build(hints[f.name], {}, path, ctx)  # an absent table: all defaults
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:

@@ -11,6 +11,7 @@ from controller.scenario import (RUNS_DIR, Scenario, ScenarioError, list_scenari
                                  parse_override, scenario_from_dict, scenario_to_dict)
 from samples import MINIMAL_HOPPER
 
+REPO = RUNS_DIR.parent
 SHIPPED = sorted(p.stem for p in RUNS_DIR.glob("*.toml"))
 
 
@@ -413,6 +414,37 @@ def test_deeply_nested_toml_is_one_line(tmp_path):
 
 def test_a_directory_is_not_a_scenario(tmp_path):
     assert "is a directory" in error_of(str(tmp_path) + "/")
+
+
+ROBOT_WITH_DEFAULTS = """
+import dataclasses
+from planner.robots.hopper import make_robot
+ROBOT = dataclasses.replace(make_robot(), name="defaulted", mjcf={mjcf!r}, scenario_defaults={defaults})
+"""
+
+
+@pytest.mark.parametrize("defaults, message", [
+    ('{"mpc.horizn": 40}', "robot: {robot}: scenario_defaults: 'mpc.horizn' is not a scenario key "
+                           "(did you mean 'mpc.horizon'?)"),
+    ('{"mpc.horizon": -5}', "mpc.horizon: must be in [1, 1000], got -5 (the default of the robot file {robot}, "
+                            "scenario_defaults)"),
+    ('{"model.dt": "fast"}', "model.dt: expected a number, got a string 'fast' (the default of the robot file "
+                             "{robot}, scenario_defaults)"),
+])
+def test_a_robot_files_bad_scenario_default_is_blamed_on_the_robot_file(tmp_path, defaults, message):
+    robot = tmp_path / "defaulted.py"
+    robot.write_text(ROBOT_WITH_DEFAULTS.format(mjcf=str(REPO / "mjcf" / "hopper.xml"), defaults=defaults))
+    scenario = write(tmp_path, MINIMAL_HOPPER.replace('robot = "hopper"', 'robot = "defaulted.py"'))
+    assert error_of(scenario) == f"{scenario}: " + message.format(robot=robot)
+
+
+def test_a_robot_files_scenario_default_applies_where_the_scenario_is_silent(tmp_path):
+    robot = tmp_path / "defaulted.py"
+    robot.write_text(ROBOT_WITH_DEFAULTS.format(mjcf=str(REPO / "mjcf" / "hopper.xml"),
+                                                defaults='{"mpc.horizon": 17}'))
+    text = MINIMAL_HOPPER.replace('robot = "hopper"', 'robot = "defaulted.py"')
+    assert load_scenario(write(tmp_path, text)).mpc.horizon == 17
+    assert load_scenario(write(tmp_path, text + "[mpc]\nhorizon = 9\n")).mpc.horizon == 9
 
 
 def test_a_robot_file_given_as_a_scenario_says_what_it_is():
