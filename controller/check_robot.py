@@ -11,7 +11,9 @@ number is named where it is:
 - at ``samples`` random configurations inside the joint ranges: the mass
   matrix M(q), the bias c(q, qd) (gravity, Coriolis, centrifugal), every named
   point that has a same-named site, and each contact's Jacobian (normal and
-  tangential rows) against ``mj_jacSite`` at the contact's site.
+  tangential rows) against MuJoCo's: ``mj_jacSite`` at the contact's site
+  for a point foot, ``mj_jac`` of the site's body's material point at the
+  contact for a rolling sphere foot (``Contact.radius``).
 
 Every item reports its worst absolute error; an item fails above ``tolerance``.
 A NaN error is a mismatch, never a pass: a first item names the first NaN among
@@ -94,6 +96,14 @@ class _Comparison:
         """d(site x, z)/dq in planner coordinates, (2, nq)."""
         jacp = np.zeros((3, self.model.nv))
         self.mj.mj_jacSite(self.model, self.data, jacp, None, site)
+        return jacp[[0, 2]][:, self.map.dof_index] * self.map.signs
+
+    def material_point_jacobian(self, site: int, point_xz: np.ndarray) -> np.ndarray:
+        """d(x, z)/dq in planner coordinates, (2, nq), of the material point of the site's body
+        that is at point_xz now (for a rolling sphere's lowest point, not the site)."""
+        jacp = np.zeros((3, self.model.nv))
+        point = np.array([point_xz[0], self.data.site_xpos[site][1], point_xz[1]])
+        self.mj.mj_jac(self.model, self.data, jacp, None, point, int(self.model.site_bodyid[site]))
         return jacp[[0, 2]][:, self.map.dof_index] * self.map.signs
 
     def inertia_about_y(self, body: int) -> float:
@@ -223,7 +233,11 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
                 if site < 0:  # the contact's kinematics would go unchecked: a mismatch, not a pass
                     errors["jacobian"][f"contact {contact.name!r} (the MJCF has no site {site_name!r})"] = math.inf
                     continue
-                mj_rows = cmp.site_jacobian(site)[[1, 0]]  # normal (z) row, then tangential (x)
+                # normal (z) row, then tangential (x): a point foot's site, a rolling sphere's
+                # material point at the contact
+                rows = (cmp.material_point_jacobian(site, point_at[contact.point]) if contact.radius > 0
+                        else cmp.site_jacobian(site))
+                mj_rows = rows[[1, 0]]
                 _keep_worst(errors["jacobian"], f"contact {contact.name!r}",
                             np.abs(mj_rows - J[2 * i:2 * i + 2]).max())
     add("body centres of mass", errors["com"])

@@ -72,10 +72,22 @@ def rigid_body_system(robot) -> RigidBodySystem:
     if robot.contacts:
         feet = [points[c.point] for c in robot.contacts]
         phi = ca.vertcat(*[p[1] for p in feet])
-        # Per contact: the normal row (+z) first, then the tangential row (+x).
-        rows = [ca.vertcat(ca.jacobian(p[1], q), ca.jacobian(p[0], q)) for p in feet]
+        # Per contact: the normal row (+z) first, then the tangential row (+x): the
+        # velocity of the body's material point at the contact (a rolling sphere's
+        # adds radius * d(angle)/dt to its lowest point's).
+        rows = [ca.vertcat(ca.jacobian(p[1], q), _tangential_row(c, p, angles, q))
+                for c, p in zip(robot.contacts, feet)]
         contact = ContactGeometry(phi=phi, jacobian=ca.vertcat(*rows), mu=tuple(c.mu for c in robot.contacts))
     return RigidBodySystem(q, qd, M, bias, robot.actuation(), contact)
+
+
+def _tangential_row(contact, point, angles, q):
+    """d(x velocity of the material point at the contact)/d qd, (1, nq): the contact point's own, plus
+    radius * d(angle)/dq for a rolling sphere foot (docs/design.md (C0))."""
+    row = ca.jacobian(point[0], q)
+    if contact.angle is None:
+        return row
+    return row + contact.radius * ca.jacobian(angles[contact.angle], q)
 
 
 def planar_bodies(q, qd, bodies, gravity: float):

@@ -90,14 +90,29 @@ class Body:
 
 @dataclass(frozen=True)
 class Contact:
-    """A point contact with the ground z = 0."""
+    """A point contact with the ground z = 0.
+
+    A point foot: the contact point moves with the site (``site``, default:
+    the site named as the point), and friction acts there. A sphere (or disc)
+    foot of radius r fixed to a body touches the ground at its lowest point,
+    which moves with the sphere's centre, but the body's material point there,
+    on which friction acts, also moves with the body's turning: its x
+    velocity is the lowest point's plus r times the body's angular velocity.
+    Give such a foot its ``radius`` and the body's ``angle`` and the
+    tangential row of the contact's Jacobian has that term; left out, the
+    foot is a point sliding with the sphere's centre (a model mismatch of
+    lever r against a rolling MJCF sphere).
+    """
 
     name: str        # e.g. "foot", "front"
-    point: str       # the named point that touches the ground
+    point: str       # the named point that touches the ground (a sphere foot's lowest point)
     geom: str        # the MJCF geom that touches the floor (its friction is the plant's mu)
     mu: float        # friction coefficient
-    site: str | None = None  # the MJCF site whose translational Jacobian is the contact's (default: `point`);
-                             # for a sphere's lowest point, its centre (the two move together)
+    site: str | None = None  # the MJCF site the point moves with (radius 0) or on the sphere's body
+                             # (radius > 0), for check-robot (default: the site named `point`)
+    radius: float = 0.0      # m: a sphere foot's radius (0: a point foot, fixed to its body)
+    angle: str | None = None  # a sphere foot's body's named angle, growing counter-clockwise with x to the
+                              # right and z up (a point below the body's pivot moving towards +x)
 
 
 @dataclass(frozen=True)
@@ -329,6 +344,13 @@ def check_robot_data(robot: Robot) -> None:
         known(f"contact {c.name!r} point", c.point, point_names, "points")
         if not c.mu >= 0:
             fail(f"contact {c.name!r}: mu must be >= 0, got {c.mu}")
+        if not (c.radius >= 0 and math.isfinite(c.radius)):
+            fail(f"contact {c.name!r}: radius must be a finite number >= 0, got {c.radius}")
+        if (c.radius > 0) != (c.angle is not None):
+            fail(f"contact {c.name!r}: a sphere foot needs both its radius and its body's angle "
+                 f"(got radius {c.radius}, angle {c.angle!r})")
+        if c.angle is not None:
+            known(f"contact {c.name!r} angle", c.angle, angle_names, "angles")
     known("base_body", robot.base_body, [b.name for b in robot.bodies], "bodies")
     known("base_point", robot.base_point, point_names, "points")
     if robot.pitch is not None:

@@ -112,7 +112,9 @@ def test_4d_projected_newton_is_feasible_descends_and_is_mostly_exact(iterations
     """Four controls (the quadruped) are above ENUMERATION_MAX: projected Newton's unrolled
     iterations do not solve every box QP exactly (measured: 92 % of these random, partly
     ill-conditioned problems at 3 iterations, 99 % at 6), but every answer is feasible
-    and no worse than the warm start, so the DDP step it gives still descends."""
+    and no worse than the warm start. The warm start (the previous iteration's step) can
+    be worse than 0, so an answer can predict an increase (never seen in the quadruped's
+    own problems; see boxqp.py)."""
     rng = np.random.default_rng(2014)
     problems = random_problems(rng, 1000, 4)
     X, _, PD = solve_many(qp_function(4, "projected", iterations), problems)

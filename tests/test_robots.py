@@ -12,10 +12,12 @@ import sys
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 import pytest
 
 from controller.check_robot import check_robot
 from planner import robots
+from planner.model import rigid_body_system
 from planner.robot import Robot
 
 REPO = Path(__file__).resolve().parent.parent
@@ -103,6 +105,12 @@ INCONSISTENT_ROBOTS = [
     (dict(nominal_control=lambda r: (0.0, float("nan"))), "nominal_control: must be 2 finite numbers"),
     (dict(pitch=lambda r: "roll"), "pitch: 'roll' is not one of the joints"),
     (dict(pitch=lambda r: "z"), "pitch: joint 'z' is not an angle (angle=True)"),
+    (dict(contacts=lambda r: (dataclasses.replace(r.contacts[0], radius=0.02),)),
+     "contact 'foot': a sphere foot needs both its radius and its body's angle (got radius 0.02, angle None)"),
+    (dict(contacts=lambda r: (dataclasses.replace(r.contacts[0], radius=-0.02, angle="leg"),)),
+     "contact 'foot': radius must be a finite number >= 0, got -0.02"),
+    (dict(contacts=lambda r: (dataclasses.replace(r.contacts[0], radius=0.02, angle="shin"),)),
+     "contact 'foot' angle: 'shin' is not one of the angles"),
     (dict(points=lambda r: lambda q: {**r.points(q), "pivot": ca.vertcat(0, 0)}),
      "point 'pivot': points(q) must map each name to an SX of 2 entries (x, z), got a DM of shape (2, 1)"),
 ]
@@ -155,6 +163,31 @@ def test_an_asymmetric_actuator_limit_reaches_the_model_plant_and_check(tmp_path
 def test_check_robot_passes_for_every_registered_robot(name):
     items = check_robot(robots.load(name), samples=100)
     assert all(item.ok for item in items), [i for i in items if not i.ok]
+
+
+def rolling_quadruped(radius_factor=1.0):
+    quadruped = robots.load("quadruped")
+    r = quadruped.params.foot_radius
+    return dataclasses.replace(quadruped, contacts=tuple(
+        dataclasses.replace(c, radius=radius_factor * r, angle=f"{c.name}_shank") for c in quadruped.contacts))
+
+
+def test_a_rolling_sphere_foot_has_mujocos_contact_jacobian_and_check_robot_holds_it():
+    """Friction acts on the shank's material point at the contact, whose x velocity is the
+    sphere centre's plus radius times the shank's turning: MuJoCo's (mj_jac) has it."""
+    item = next(i for i in check_robot(rolling_quadruped(), samples=20) if i.name == "contact Jacobians")
+    assert item.ok and item.worst < 1e-12
+    wrong = next(i for i in check_robot(rolling_quadruped(2.0), samples=20) if i.name == "contact Jacobians")
+    assert not wrong.ok and wrong.worst == pytest.approx(robots.load("quadruped").params.foot_radius, rel=1e-9)
+    # The shipped quadruped's feet are points sliding with the spheres' centres (docs/design.md (C0)):
+    # its tangential rows lack exactly the rolling term.
+    def contact_jacobian(robot):
+        system = rigid_body_system(robot)
+        q = np.asarray(robot.standing[:robot.nq])
+        return np.asarray(ca.Function("J", [system.q], [system.contact.jacobian])(q))
+    J_point, J_roll = contact_jacobian(robots.load("quadruped")), contact_jacobian(rolling_quadruped())
+    np.testing.assert_array_equal(J_point[0::2], J_roll[0::2])
+    assert np.abs(J_roll[1::2] - J_point[1::2]).max() == pytest.approx(robots.load("quadruped").params.foot_radius)
 
 
 def test_a_user_robot_from_its_own_folder_checks_and_runs(user_folder, tmp_path):
