@@ -8,6 +8,9 @@ number is named where it is:
 - each body's mass, rotational inertia about y (bodies that rotate) and centre of mass;
 - each joint's range and armature, each actuator's limit against ``ctrlrange``, each
   contact's friction against its geom's, the total mass;
+- each contact's geom: that its contype / conaffinity let it touch a ground plane
+  (z = 0, facing up), and that at the standing pose its lowest point is the
+  contact point (a geom elsewhere, another radius, a point beside the geom);
 - at ``samples`` random configurations inside the joint ranges: the mass
   matrix M(q), the bias c(q, qd) (gravity, Coriolis, centrifugal), every named
   point that has a same-named site, and each contact's Jacobian (normal and
@@ -168,6 +171,40 @@ def _nan_in_mjcf(mj, model) -> dict[str, float]:
     return {}
 
 
+def _ground_planes(cmp) -> list[int]:
+    """The MJCF's planes that are the planner's ground: fixed to the world, at z = 0, facing +z."""
+    model, data, mj = cmp.model, cmp.data, cmp.mj
+    return [g for g in range(model.ngeom)
+            if model.geom_type[g] == mj.mjtGeom.mjGEOM_PLANE and model.geom_bodyid[g] == 0
+            and abs(data.geom_xpos[g][2]) <= TOLERANCE and data.geom_xmat[g][8] >= 1 - TOLERANCE]
+
+
+def _collide(model, a: int, b: int) -> bool:
+    """MuJoCo's contype / conaffinity test: can geoms a and b make contacts?"""
+    return bool(model.geom_contype[a] & model.geom_conaffinity[b] or model.geom_contype[b] & model.geom_conaffinity[a])
+
+
+def _contact_geom_items(cmp, robot: Robot, add) -> None:
+    """Each contact's geom can touch the ground, and at the standing pose its lowest point (the
+    nearest to the ground) is the contact point: the planner's contact is where the plant's is."""
+    cmp.set(np.asarray(robot.standing[:robot.nq], float), np.zeros(robot.nq))
+    point_at = dict(zip(cmp.point_names, np.asarray(cmp.points(robot.standing[:robot.nq])).T))
+    ground = _ground_planes(cmp)
+    for k, contact in enumerate(robot.contacts):
+        geom = cmp.map.contact_geoms[k]
+        planes = [g for g in ground if _collide(cmp.model, geom, g)]
+        where = f"contact {contact.name!r} (geom {contact.geom!r})"
+        add(f"contact {contact.name!r} geom meets the ground",
+            {f"{where}: its contype / conaffinity meet no plane at z = 0 facing up": math.inf} if not planes else {})
+        if planes:
+            fromto = np.zeros(6)
+            cmp.mj.mj_geomDistance(cmp.model, cmp.data, geom, planes[0], 1e3, fromto)
+            lowest = fromto[[0, 2]]  # the geom's point nearest the plane: (x, z)
+            add(f"contact {contact.name!r} point at its geom's lowest point",
+                {f"{where} at the standing pose, lowest point {np.round(lowest, 6).tolist()}":
+                 float(np.abs(lowest - point_at[contact.point]).max())})
+
+
 def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, seed: int = 0) -> list[Item]:
     """Compare the robot file with its MJCF; the items in the order they are checked."""
     if samples < 1:
@@ -203,6 +240,8 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
             {f"contact {contact.name!r} (geom {contact.geom!r})": abs(cmp.model.geom_friction[geom, 0] - contact.mu)})
     # Every body of the MJCF, so that one the robot file does not know of shows here.
     add("total mass", {"all bodies": abs(float(cmp.model.body_mass.sum()) - robot.total_mass)})
+    if robot.contacts:
+        _contact_geom_items(cmp, robot, add)
 
     rng = np.random.default_rng(seed)
     Q = sample_configurations(robot, rng, samples)

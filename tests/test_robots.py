@@ -288,6 +288,39 @@ def test_a_foot_friction_other_than_the_robot_files_fails_check_robot(tmp_path):
     assert items["mass matrix M(q)"].ok
 
 
+FRONT_FOOT = '<geom name="front_foot" class="contact" type="sphere" pos="0 0 -0.2" size="0.02"'
+
+# (an edit of the quadruped's MJCF that puts the plant's contact elsewhere than the planner's, the item, its error)
+MISPLACED_CONTACTS = [
+    (FRONT_FOOT, FRONT_FOOT.replace('size="0.02"', 'size="0.05"'), "contact 'front' point at its geom's lowest point",
+     0.03),
+    (FRONT_FOOT, FRONT_FOOT.replace('pos="0 0 -0.2"', 'pos="0 0 -0.19"'), "contact 'front' point at its geom's lowest point",
+     0.01 * math.cos(0.7 - 1.4)),  # 1 cm up the shank, which stands at hip + knee = -0.7 rad
+    (FRONT_FOOT, FRONT_FOOT + ' contype="0"', "contact 'front' geom meets the ground", math.inf),
+]
+
+
+@pytest.mark.parametrize("old, new, item, error", MISPLACED_CONTACTS, ids=["radius", "moved", "cannot collide"])
+def test_a_contact_geom_elsewhere_than_the_contact_point_fails_check_robot(old, new, item, error, tmp_path):
+    """A geom that is not where the planner's contact point is (another radius, moved) or that cannot
+    touch the floor ran with exit 0 and wrong numbers (a sunken start, no contact force at all)."""
+    items = check_with_edited_mjcf(robots.load("quadruped"), tmp_path, old, new)
+    assert not items[item].ok and items[item].worst == pytest.approx(error, rel=1e-9)
+    assert "geom 'front_foot'" in items[item].where
+    other = "contact 'hind' point at its geom's lowest point"
+    assert items[other].ok and items["contact 'hind' geom meets the ground"].ok
+
+
+def test_a_contact_naming_a_geom_that_is_not_the_foot_fails_check_robot(tmp_path):
+    quadruped = robots.load("quadruped")
+    on_the_shank = dataclasses.replace(quadruped, contacts=(dataclasses.replace(quadruped.contacts[0],
+                                                                                geom="front_shank"),
+                                                            quadruped.contacts[1]))
+    items = {i.name: i for i in check_robot(on_the_shank, samples=5)}
+    item = items["contact 'front' geom meets the ground"]  # a visual geom: it collides with nothing
+    assert not item.ok and item.worst == math.inf and "contype / conaffinity" in item.where
+
+
 def test_a_body_the_robot_file_does_not_know_of_fails_the_total_mass(tmp_path):
     hopper = robots.load("hopper")
     extra = '<body name="payload" pos="0 0 0.5"><inertial pos="0 0 0" mass="0.25" diaginertia="1e-4 1e-4 1e-4"/></body>'
