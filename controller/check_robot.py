@@ -231,9 +231,13 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
         dof = cmp.map.dof_index[k]
         add(f"joint {joint.name!r} armature", {f"joint {joint.name!r}": abs(cmp.model.dof_armature[dof] - joint.armature)})
     for k, actuator in enumerate(robot.actuators):
+        # The MJCF's limit on u is ctrlrange times gear and gain: a wrong gear shows here.
+        a = cmp.map.actuator_ids[k]
+        scaled = (f"ctrlrange {cmp.model.actuator_ctrlrange[a].tolist()} x gear {cmp.model.actuator_gear[a, 0]:g}"
+                  f" x gain {cmp.model.actuator_gainprm[a, 0]:g} = [{cmp.map.u_min[k]:g}, {cmp.map.u_max[k]:g}]")
         add(f"actuator {actuator.name!r} limit",
-            {f"actuator {actuator.name!r}": _limit_error((cmp.map.u_min[k], cmp.map.u_max[k]),
-                                                        (actuator.lower, actuator.upper))})
+            {f"actuator {actuator.name!r} ({scaled})": _limit_error((cmp.map.u_min[k], cmp.map.u_max[k]),
+                                                                   (actuator.lower, actuator.upper))})
     for k, contact in enumerate(robot.contacts):  # the contact geoms have priority: their friction is the plant's
         geom = cmp.map.contact_geoms[k]
         add(f"contact {contact.name!r} friction",

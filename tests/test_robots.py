@@ -311,6 +311,14 @@ def test_a_contact_geom_elsewhere_than_the_contact_point_fails_check_robot(old, 
     assert items[other].ok and items["contact 'hind' geom meets the ground"].ok
 
 
+def test_an_actuators_gear_is_named_in_its_limits_mismatch(tmp_path):
+    items = check_with_edited_mjcf(robots.load("hopper"), tmp_path, '<motor name="tau" joint="theta" ctrlrange="-10 10"/>',
+                                   '<motor name="tau" joint="theta" ctrlrange="-10 10" gear="2"/>')
+    limit = items["actuator 'tau' limit"]
+    assert not limit.ok and limit.worst == 10.0
+    assert limit.where == "actuator 'tau' (ctrlrange [-10.0, 10.0] x gear 2 x gain 1 = [-20, 20])"
+
+
 def test_a_contact_naming_a_geom_that_is_not_the_foot_fails_check_robot(tmp_path):
     quadruped = robots.load("quadruped")
     on_the_shank = dataclasses.replace(quadruped, contacts=(dataclasses.replace(quadruped.contacts[0],
