@@ -317,8 +317,9 @@ class MujocoMap:
                                  f"along +-{list(joint.axis)} at qpos0")
             signs.append(math.copysign(1.0, s))
         if m.nq != len(ids) or m.nv != len(ids):
-            raise PlantError(f"{self.path}: expected exactly the joints {robot.joint_names}, "
-                             f"the model has nq = {m.nq}")
+            others = [mj.mj_id2name(m, mj.mjtObj.mjOBJ_JOINT, j) or f"#{j}" for j in range(m.njnt) if j not in ids]
+            raise PlantError(f"{self.path}: expected exactly the joints {robot.joint_names}, the model has nq = "
+                             f"{m.nq}{f', with joints the robot file lacks: {others}' if others else ''}")
         self.joint_ids = np.array(ids)
         self.qpos_index = np.array([m.jnt_qposadr[j] for j in ids])
         self.dof_index = np.array([m.jnt_dofadr[j] for j in ids])

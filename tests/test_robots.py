@@ -311,6 +311,15 @@ def test_a_contact_geom_elsewhere_than_the_contact_point_fails_check_robot(old, 
     assert items[other].ok and items["contact 'hind' geom meets the ground"].ok
 
 
+def test_a_joint_the_robot_file_lacks_is_named(tmp_path):
+    from controller.plant import PlantError
+    floor = '<geom name="floor" class="contact" type="plane" size="0 0 0.05" material="grid"/>'
+    extra = floor + ('<body name="flag" pos="1 0 1"><joint name="ankle" type="hinge" axis="0 1 0"/>'
+                     '<inertial pos="0 0 0" mass="0.1" diaginertia="1e-4 1e-4 1e-4"/></body>')
+    with pytest.raises(PlantError, match=r"the model has nq = 5, with joints the robot file lacks: \['ankle'\]"):
+        check_with_edited_mjcf(robots.load("hopper"), tmp_path, floor, extra)
+
+
 def test_an_actuators_gear_is_named_in_its_limits_mismatch(tmp_path):
     items = check_with_edited_mjcf(robots.load("hopper"), tmp_path, '<motor name="tau" joint="theta" ctrlrange="-10 10"/>',
                                    '<motor name="tau" joint="theta" ctrlrange="-10 10" gear="2"/>')
