@@ -147,6 +147,14 @@ def _mean_x_velocity(t: np.ndarray, x: np.ndarray, window_s: float) -> float | N
     return float((x[-1] - x[first]) / (t[-1] - t[first]))
 
 
+def _velocity_window(s: dict) -> str:
+    """What the mean x velocity was taken over, as the summary's text says it."""
+    duration = s.get("duration_s")
+    if duration is not None and duration < LAST_WINDOW_S:
+        return f"the whole run ({duration:.2f} s)"
+    return f"the last {LAST_WINDOW_S:g} s"
+
+
 def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray,
                  pitch: np.ndarray | None) -> dict:
     found = flights(trace, robot, height)
@@ -272,7 +280,7 @@ def format_summary(summary: dict) -> str:
     lines += [
         f"  tracking rms      {_maybe(s['tracking_rms'], '.4f')} (||q - q_ref||)",
         f"  x drift           {drift} m   (final x {_maybe(s['x_final_m'], '+.3f')} m, "
-        f"mean x velocity {_maybe(s['x_velocity_last_2s_mps'], '+.3f')} m/s over the last 2 s)",
+        f"mean x velocity {_maybe(s['x_velocity_last_2s_mps'], '+.3f')} m/s over {_velocity_window(s)})",
         f"  saturation        {_maybe(saturation, '.1f')} % of plant steps",
         f"  solve ms          {solve_text}",
         f"  real-time factor  {_maybe(s['real_time_factor'], '.1f')}x",

@@ -249,4 +249,5 @@ def test_final_x_and_mean_velocity_over_the_last_two_seconds():
     assert s["x_velocity_last_2s_mps"] == pytest.approx(0.5)
     shorter = summarize(make_trace(x[:150], 0.01), HOPPER)  # 1.5 s: the whole run is the window
     assert shorter["x_velocity_last_2s_mps"] == pytest.approx(0.5 * 0.99 / 1.49)
-    assert "mean x velocity +0.500 m/s" in format_summary(s)
+    assert "mean x velocity +0.500 m/s over the last 2 s)" in format_summary(s)
+    assert "mean x velocity +0.332 m/s over the whole run (1.50 s))" in format_summary(shorter)
