@@ -38,6 +38,9 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
         scenario = _scenario(run, path)
         if verify:
             check_verifiable(scenario)  # before any work: a replay that cannot verify does nothing
+        if video_path is not None and not run.robot_spec.mjcf_path.is_file():
+            raise ReplayError(f"--video {video_path}: the robot's MJCF {run.robot_spec.mjcf_path} is not there "
+                              f"to render it")
         # Every output claimed before any work: a replay never ends in "file exists".
         _claim_outputs(claimed, run, json_path, plots_dir, video_path)
         summary = _summary(run, scenario)

@@ -257,6 +257,23 @@ def test_verify_without_the_plants_mjcf_is_one_line_before_any_work(tmp_path, fa
     assert replay_main(path) == 0 and "hops" in capsys.readouterr().out
 
 
+def test_a_video_of_a_robot_whose_mjcf_is_gone_is_one_line_before_any_work(tmp_path, capsys):
+    mjcf = tmp_path / "copy.xml"
+    mjcf.write_text((Path(HOPPER.robot_spec.mjcf_path)).read_text())
+    (tmp_path / "my_hopper.py").write_text(
+        "import dataclasses\nfrom planner.robots.hopper import make_robot\n"
+        f"ROBOT = dataclasses.replace(make_robot(), name='my_hopper', mjcf={str(mjcf)!r})\n")
+    scenario_file = tmp_path / "hop.toml"
+    scenario_file.write_text('extends = "hop_in_place"\nrobot = "my_hopper.py"\n')
+    path = tmp_path / "mine.rrd"
+    write_log(path, hopping_trace(), load_scenario(str(scenario_file)))
+    mjcf.unlink()
+    code = replay_main(path, video_path=tmp_path / "v.gif", json_path=tmp_path / "s.json")
+    out, err = capsys.readouterr()
+    assert code == 2 and out == "" and not (tmp_path / "v.gif").exists() and not (tmp_path / "s.json").exists()
+    assert err == f"ciddp: error: --video {tmp_path / 'v.gif'}: the robot's MJCF {mjcf} is not there to render it\n"
+
+
 def tampered(field, step, k, value=None):
     def make():
         trace = hopping_trace()
