@@ -1112,10 +1112,21 @@ def _utc_now() -> str:
     return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
+def _lasting_reference(scenario: str) -> str:
+    """A base scenario as the record keeps it: a name, or an absolute path (a report may be read
+    from another directory than the sweep ran in)."""
+    return str(Path(scenario).resolve()) if looks_like_path(scenario) else scenario
+
+
+def scenario_for_here(scenario: str) -> str:
+    """A recorded base scenario as `ciddp run` takes it from the current directory."""
+    return display_path(Path(scenario)) if looks_like_path(scenario) else scenario
+
+
 def _sweep_meta(sweep: Sweep) -> dict:
     return {"format": "ciddp-sweep", "version": META_VERSION, "name": sweep.name, "source": sweep.source,
             "description": sweep.description, "sweep_sha256": hashlib.sha256(sweep.text.encode()).hexdigest(),
-            "scenario": sweep.scenario, "axes": [a.describe() for a in sweep.axes],
+            "scenario": _lasting_reference(sweep.scenario), "axes": [a.describe() for a in sweep.axes],
             "success": [c.text for c in sweep.success], "keep_logs": sweep.keep_logs,
             "time_limit_s": sweep.time_limit_s, "samples": sweep.samples, "sample_seed": sweep.sample_seed,
             "wall_clock_keys": list(WALL_CLOCK_KEYS), "sessions": []}

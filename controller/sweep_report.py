@@ -34,7 +34,8 @@ from typing import Callable
 import numpy as np
 
 from controller.outputs import OutputError, claim, claim_directory, strict_json
-from controller.sweep import META_NAME, TABLE_NAME, RunTable, SweepError, format_cell, read_meta, rerun_command
+from controller.sweep import (META_NAME, TABLE_NAME, RunTable, SweepError, format_cell, read_meta, rerun_command,
+                              scenario_for_here)
 
 Z_95 = 1.959963984540054          # the standard normal's 97.5 % quantile
 BINS = 5
@@ -176,7 +177,7 @@ def worst_cases(meta: dict, rows: list[dict], varied_keys: list[str], n: int = W
         result.append({"run": row.get("run"), "seed": row.get("seed"),
                        "varied": {k: row.get(k) for k in varied_keys},
                        "failed": row.get("failed"), "error": row.get("error"), "log": row.get("log"),
-                       "command": rerun_command(meta["scenario"], row.get("seed"), overrides)})
+                       "command": rerun_command(scenario_for_here(meta["scenario"]), row.get("seed"), overrides)})
     return result
 
 

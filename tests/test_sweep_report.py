@@ -119,6 +119,22 @@ def test_worst_cases_come_with_the_command_that_reruns_them(sweep_dir):
     assert worst[2]["varied"]["plant.friction"] == 0.999
 
 
+def test_a_rerun_command_of_a_scenario_file_works_from_where_the_report_is_read(tmp_path, monkeypatch):
+    studies = tmp_path / "studies"
+    studies.mkdir()
+    (studies / "mine.toml").write_text('extends = "hop_in_place"\n')
+    (studies / "study.toml").write_text(SWEEP.replace('scenario = "hop_in_place"', 'scenario = "mine.toml"'))
+    monkeypatch.chdir(studies)  # the sweep runs here: its base is "mine.toml" from here
+    directory, _ = sw.prepare_directory(sw.read_sweep("study.toml"), str(tmp_path / "out"), resume=False)
+    sw.RunTable(directory / sw.TABLE_NAME).append(row(0, 0, 0.0, 0.1, 0.6, 0, False, failed="hops >= 3 [1 >= 3]",
+                                                      margin=-2.0))
+    for here, expected in ((studies, "mine.toml"), (tmp_path, "studies/mine.toml"),
+                           (tmp_path / "out", str(studies / "mine.toml"))):
+        monkeypatch.chdir(here)
+        command = report.build_report(directory)["worst"][0]["command"]
+        assert command.startswith(f"ciddp run {expected} --seed 0"), (here, command)
+
+
 def test_the_text_report_is_markdown_tables(sweep_dir):
     text = report.format_report(report.build_report(sweep_dir))
     assert "| (rho, rho_sep) | runs | passed | rate | Wilson 95 % |" in text
