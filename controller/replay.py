@@ -328,17 +328,18 @@ def _plot_controls(plt, run: RunLog, flights: list[dict]):
 
 def _plot_impulse(plt, run: RunLog, flights: list[dict]):
     trace, names = run.trace, run.header["contact_names"]
+    planner_dt = float(run.scenario_dict["model"]["dt"])
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
     for j, label in enumerate(("normal", "tangential")):
         ax = axes[j]
         _shade_flight(ax, flights)
-        # The plant's ground impulse over one plant step, and the planner's first
-        # predicted impulse (over one planner step) at each MPC update.
+        # Both over one planner step, so that they compare: the plant's ground force
+        # times the planner's step, and the planner's first predicted impulse at each update.
         for k, name in enumerate(names):
-            line, = ax.plot(trace.t, trace.force[:, k, j] * trace.plant_dt, lw=0.8,
-                            label=f"{name}: plant (per plant step)")
+            line, = ax.plot(trace.t, trace.force[:, k, j] * planner_dt, lw=0.8,
+                            label=f"{name}: plant (force x {planner_dt:g} s)")
             ax.plot(trace.mpc_t, trace.impulse_plan[:, 0, k, j], ".", ms=2, color=line.get_color(),
-                    label=f"{name}: planned (per planner step)")
+                    label=f"{name}: planned (first planner step)")
         ax.set_ylabel(f"{label} (N s)")
     axes[0].legend(loc="upper right", fontsize="small")
     return _titled(fig, axes[-1], run, "ground impulse")
