@@ -195,6 +195,23 @@ def test_plots_are_written_as_png(hopper_log, tmp_path, capsys):
         assert data.startswith(PNG_MAGIC) and len(data) > 10_000, p.name
 
 
+def test_the_impulse_plot_draws_the_plant_and_the_plan_over_one_planner_step(hopper_log):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from controller.replay import _plot_impulse
+    run = read_run(hopper_log)
+    fig = _plot_impulse(plt, run, [])
+    plant_line, planned = fig.axes[0].get_lines()[:2]
+    planner_dt = HOPPER.model.dt
+    assert planner_dt != run.trace.plant_dt
+    np.testing.assert_array_equal(plant_line.get_ydata(), run.trace.force[:, 0, 0] * planner_dt)
+    np.testing.assert_array_equal(planned.get_ydata(), run.trace.impulse_plan[:, 0, 0, 0])
+    assert plant_line.get_label() == f"foot: plant (force x {planner_dt:g} s)"
+    plt.close(fig)
+
+
 def test_cartpole_plots_have_no_impulse_figure(tmp_path, capsys):
     path = tmp_path / "cp.rrd"
     write_log(path, cartpole_trace(), CARTPOLE)
