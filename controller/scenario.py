@@ -168,10 +168,10 @@ class _Context:
         self.defaults.setdefault("initial_state", tuple(float(v) for v in robot.standing))
         self.defaults.setdefault("start_noise", (0.0,) * robot.nx)
 
-    def default(self, key: str, hint, ctx_field):
+    def default(self, key: str, hint, field_):
         """The robot's default for `key`, converted; a bad one is blamed on the robot file."""
         try:
-            return _convert(self.defaults[_schema_key(key)], hint, key, self, ctx_field)
+            return _convert(self.defaults[_schema_key(key)], hint, key, self, field_)
         except _Invalid as e:
             if _schema_key(key) not in self.robot.scenario_defaults:
                 raise
