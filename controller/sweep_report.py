@@ -50,7 +50,8 @@ def wilson(passed: int, runs: int, z: float = Z_95) -> tuple[float, float] | Non
     p, n = passed / runs, runs
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # The interval holds p exactly; rounding can put a bound a hair inside it at p = 0 or 1.
+    return min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
 
 
 @dataclass

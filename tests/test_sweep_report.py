@@ -43,6 +43,27 @@ def test_wilson_without_runs_is_none():
     assert report.wilson(0, 0) is None
 
 
+def test_the_wilson_interval_holds_the_rate_at_all_or_none_passing():
+    """At 0 / n and n / n rounding put a bound a hair inside the rate (203 such n below 400),
+    and --plots then failed on a negative error bar."""
+    for n in range(1, 400):
+        for passed in (0, n):
+            low, high = report.wilson(passed, n)
+            assert low <= passed / n <= high, (passed, n, low, high)
+
+
+def test_plots_of_groups_that_all_pass_or_all_fail(tmp_path, capsys):
+    path = tmp_path / "study.toml"
+    path.write_text(SWEEP)
+    directory, _ = sw.prepare_directory(sw.read_sweep(path), str(tmp_path / "out"), resume=False)
+    table = sw.RunTable(directory / sw.TABLE_NAME)
+    for run in range(20):  # rho 0: all 10 fail; rho 0.1: all 10 pass
+        rho = 0.0 if run < 10 else 0.1
+        table.append(row(run, run % 2, rho, 0.5, 1.0, 0, rho > 0, **({} if rho else {"failed": "hops >= 3 [0 >= 3]"})))
+    assert cli.main(["sweep", "report", str(directory), "--plots", str(tmp_path / "plots")]) == 0, capsys.readouterr()
+    assert (tmp_path / "plots" / "success_rho_rho_sep.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def row(run, seed, rho, friction, mass, latency, success, **extra):
     base = {"run": run, "scenario_hash": f"sha256:{run:016x}", "seed": seed, "model.rho": rho,
             "model.rho_sep": rho / 10, "plant.friction": friction, "plant.mass_scale": mass,
