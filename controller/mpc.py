@@ -17,7 +17,9 @@ plan states (the plant runs model.dt / plant.dt steps per planner step,
 as the scenario sets the two). A new plan takes
 effect at once (latency "none", as in the paper), after a fixed delay, or
 after its measured solve time (in simulated time: the plant keeps the old
-policy meanwhile, as a real robot would).
+policy meanwhile, as a real robot would). With a delay longer than the MPC
+period several plans are in flight; each takes effect at its own time, and
+a plan due before an older one supersedes it.
 
 An update that fails is counted. With no step accepted (no descent) the new
 plan is the warm start itself (single shooting: the shifted controls rolled
@@ -98,7 +100,9 @@ class MPC:
         self._U0 = np.zeros((self.N, ddp.nu))
         self._X0 = np.zeros((self.N + 1, ddp.nx)) if ddp.settings.shooting == "multiple" else None
         self.active: Plan | None = None
-        self._pending: tuple[float, Plan] | None = None
+        # Plans computed but not yet in force, oldest first, each with the time it takes effect:
+        # with a delay longer than the MPC period several are in flight at once.
+        self._pending: list[tuple[float, Plan]] = []
 
     # ---------------------------------------------------------------- planning
     def start(self, t: float, x: np.ndarray) -> UpdateInfo:
@@ -112,7 +116,7 @@ class MPC:
             iterations += result.iterations
             self._U0[:] = result.U
         info = self._accept(t, result, iterations, self.clock() - began)
-        self.active, self._pending = info.plan, None
+        self.active, self._pending = info.plan, []
         return info
 
     def update(self, t: float, x: np.ndarray) -> UpdateInfo:
@@ -145,7 +149,7 @@ class MPC:
         return min(max(int(round((t - plan.t0) / self.dt)), 0), self.N - 1)
 
     def _latest_plan(self) -> Plan:
-        return self._pending[1] if self._pending is not None else self.active
+        return self._pending[-1][1] if self._pending else self.active
 
     def _accept(self, t: float, result, iterations: int, seconds: float) -> UpdateInfo:
         accepted = [a for a in result.alphas if a > 0]
@@ -161,21 +165,30 @@ class MPC:
         s = self.settings
         delay = {"none": 0.0, "fixed": s.latency_s, "measured": info.solve_ms * 1e-3}[s.latency]
         if delay <= 0.0:
-            self.active, self._pending = info.plan, None
+            self.active, self._pending = info.plan, []
         else:
-            self._pending = (t + delay, info.plan)
+            self._pending.append((t + delay, info.plan))
 
     # ---------------------------------------------------------------- acting
     def control(self, t: float, x: np.ndarray) -> np.ndarray:
         """The policy at plant time t: u = ubar_k + K_k (x - xbar(t))."""
-        if self._pending is not None and t >= self._pending[0] - 1e-12:
-            self.active, self._pending = self._pending[1], None
+        if self._pending:
+            self._take_effect(t)
         plan = self.active
         s = (t - plan.t0) / self.dt
         k = min(int(s + 1e-9), self.N - 1)
         frac = min(max(s - k, 0.0), 1.0)
         # Not clipped here: the plant clips to its actuator limits and counts saturation.
         return plan.offset[k] - frac * plan.slope[k] + plan.K[k] @ x
+
+
+    def _take_effect(self, t: float) -> None:
+        """The newest pending plan whose time has come is in force; it supersedes the older ones
+        (with a measured delay a later plan can be due before an earlier one)."""
+        due = [i for i, (when, _) in enumerate(self._pending) if t >= when - 1e-12]
+        if due:
+            self.active = self._pending[due[-1]][1]
+            del self._pending[:due[-1] + 1]
 
 
 def _shifted(rows: np.ndarray, start: int, out: np.ndarray) -> None:

@@ -66,6 +66,43 @@ def test_fixed_latency_delays_the_new_plan(experiment):
     assert mpc.active is not old and mpc.active.t0 == 0.005
 
 
+def test_a_latency_longer_than_the_mpc_period_applies_every_plan_in_turn(experiment):
+    """12 ms at 5 ms per update: three plans in flight, each in force 12 ms after its update
+    (the pending plan was overwritten by the next update, so none was ever applied)."""
+    e = experiment
+    settings = dataclasses.replace(e.scenario.mpc, latency="fixed", latency_s=0.012)
+    mpc = MPC(e.ddp, e.scenario.cost, settings, Reference(e.scenario.reference, 8))
+    mpc.start(0.0, e.x0)
+    start_plan = mpc.active
+    x = start_plan.X[1]
+    in_force = []
+    for i in range(1, 9):
+        t = 0.005 * i
+        mpc.update(t, x)
+        for step in range(5):
+            mpc.control(t + 0.001 * step, x)
+            in_force.append(round(mpc.active.t0, 6))
+    assert in_force[:12] == [0.0] * 12  # until 0.017 the start-up plan
+    assert sorted(set(in_force)) == [0.0, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03]
+    assert in_force[12] == 0.005 and in_force[17] == 0.01  # t = 0.017, 0.022: each 12 ms after its update
+
+
+def test_a_plan_due_before_an_older_one_supersedes_it(experiment):
+    """With a measured delay a later plan can be ready before an earlier one: the newest due plan wins."""
+    e = experiment
+    settings = dataclasses.replace(e.scenario.mpc, latency="fixed", latency_s=0.02)
+    mpc = MPC(e.ddp, e.scenario.cost, settings, Reference(e.scenario.reference, 8))
+    mpc.start(0.0, e.x0)
+    x = mpc.active.X[1]
+    mpc.update(0.005, x)   # due at 0.025
+    slow = mpc._pending[-1][1]
+    mpc.settings = dataclasses.replace(settings, latency_s=0.001)
+    mpc.update(0.010, x)   # due at 0.011
+    mpc.control(0.011, x)
+    assert mpc.active.t0 == 0.010 and not mpc._pending  # the older plan is dropped, never applied
+    assert mpc.active is not slow
+
+
 def test_a_failed_update_keeps_the_previous_plan_and_is_counted(mpc, experiment, monkeypatch):
     mpc.start(0.0, experiment.x0)
     before = mpc.active
