@@ -513,25 +513,45 @@ class Task:
     time_limit_s: float
 
 
+class _Limit:
+    """What a _time_limit block knows: whether its alarm fired."""
+
+    def __init__(self, seconds: float):
+        self.message = f"time limit: still running after {seconds:g} s"
+        self.fired = False
+
+
+TIME_LIMIT_RETRY_S = 0.1  # the alarm again this soon after firing, should something swallow it
+
+
 @contextlib.contextmanager
 def _time_limit(seconds: float):
     """Raise RunTimeLimit in this thread after `seconds` of wall time (at the next Python bytecode:
-    every MPC update returns to Python). Only the main thread can take signals; elsewhere the
-    caller's hard limit is the only one."""
+    every MPC update returns to Python), yielding a _Limit. Only the main thread can take signals;
+    elsewhere the caller's hard limit is the only one.
+
+    Code that catches every exception can swallow the RunTimeLimit (rerun turns an error inside
+    its calls into a warning): the alarm then fires again, and a block that still ends normally
+    after it fired raises RunTimeLimit on leaving, so a run past its limit is never a result."""
+    limit = _Limit(seconds)
     if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
-        yield
+        yield limit
         return
 
     def expired(signum, frame):
-        raise RunTimeLimit(f"time limit: still running after {seconds:g} s")
+        limit.fired = True
+        signal.setitimer(signal.ITIMER_REAL, TIME_LIMIT_RETRY_S)
+        raise RunTimeLimit(limit.message)
 
     previous = signal.signal(signal.SIGALRM, expired)
     signal.setitimer(signal.ITIMER_REAL, seconds)
     try:
-        yield
+        yield limit
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
+    if limit.fired:
+        raise RunTimeLimit(limit.message)
 
 
 def flatten_summary(summary: dict, prefix: str = "") -> dict:
@@ -588,8 +608,9 @@ def execute(task: Task) -> dict:
     from controller.summary import summarize
 
     started = time.perf_counter()
+    limit = None
     try:
-        with _time_limit(task.time_limit_s):
+        with _time_limit(task.time_limit_s) as limit:
             experiment = build(task.run.scenario)
             compile_s = _compile_seconds(experiment)
             sinks = []
@@ -606,7 +627,10 @@ def execute(task: Task) -> dict:
                 logger.finish()  # the file complete now: a worker runs many runs in one process
             verdict = judge(task.conditions, summary)
     except Exception as e:
-        return failure_row(task, _error_text(e), time.perf_counter() - started)
+        # Past the limit whatever was raised (the alarm can land in an import, which then fails
+        # with an ImportError of its own): a time-out.
+        text = limit.message if limit is not None and limit.fired else _error_text(e)
+        return failure_row(task, text, time.perf_counter() - started)
     row = {**task.run.columns(), **verdict, "error": None, "wall_s": time.perf_counter() - started,
            "compile_s": compile_s, "log": _kept_log(task, verdict["success"]),
            "overrides": json.dumps(list(task.run.overrides))}

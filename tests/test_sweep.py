@@ -7,6 +7,7 @@ hops again after 0.5 s, so `count(flights.start_s > 0.5) >= 1` separates them.
 """
 
 import csv
+import dataclasses
 import io
 import json
 import os
@@ -599,6 +600,54 @@ def test_runs_that_raise_or_time_out_are_rows_and_the_sweep_goes_on(tmp_path):
     for duration in (0.2, 600.0):
         row = rows[(str(broken), duration)]
         assert row["success"] is False and "cannot load MJCF" in row["error"], row["error"]
+
+
+def _work_that_swallows_errors(until_s: float, swallowed_share: float) -> int:
+    """Busy work until until_s (monotonic) of which swallowed_share of the time is inside a
+    try/except Exception that ignores what it catches (as rerun's calls do); returns the loops."""
+    loops = 0
+    while time.monotonic() < until_s:
+        try:
+            end = time.monotonic() + 0.01 * swallowed_share
+            while time.monotonic() < end:
+                pass
+        except Exception:
+            pass
+        end = time.monotonic() + 0.01 * (1 - swallowed_share)
+        while time.monotonic() < end:
+            pass
+        loops += 1
+    return loops
+
+
+def test_a_time_limit_that_something_swallows_still_ends_the_run():
+    """rerun catches errors in its calls: the alarm landing there was lost, and the run, past its
+    limit, was counted a success. The alarm fires again; a block that ends normally after it raises."""
+    started = time.monotonic()
+    with pytest.raises(sw.RunTimeLimit, match="still running after 0.05 s"):
+        with sw._time_limit(0.05):
+            _work_that_swallows_errors(time.monotonic() + 5.0, swallowed_share=0.5)
+    assert time.monotonic() - started < 2.0  # a repeat of the alarm lands outside the swallowing part
+    started = time.monotonic()
+    with pytest.raises(sw.RunTimeLimit):
+        with sw._time_limit(0.05):  # every alarm swallowed: the block runs out, then raises
+            _work_that_swallows_errors(time.monotonic() + 0.5, swallowed_share=1.0)
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+
+
+def test_a_run_whose_alarm_landed_in_another_error_is_a_time_out(monkeypatch):
+    task = _task_list(1)[0]
+    task = dataclasses.replace(task, time_limit_s=0.05)
+
+    def build_that_fails_once_timed_out(scenario):
+        try:
+            time.sleep(0.2)   # the alarm lands here, in an import, say, which fails in its own way
+        except sw.RunTimeLimit:
+            raise ImportError("initialization failed") from None
+    import controller.experiment as experiment
+    monkeypatch.setattr(experiment, "build", build_that_fails_once_timed_out)
+    row = sw.execute(task)
+    assert row["error"] == "time limit: still running after 0.05 s" and row["success"] is False
 
 
 def _sleep_ignoring_the_alarm(task):
