@@ -335,9 +335,9 @@ def entry() -> None:
     """The `ciddp` command: main(), then the process's exit."""
     code = main()
     log = sys.modules.get("controller.log")  # imported only by the commands that log
-    if log is not None and log.abandoned_live_streams():
-        # rerun would wait at exit, without end, for a live viewer that stopped reading;
-        # the log file is closed and complete, so leave without that wait.
+    if log is not None and log.abandoned_streams():
+        # rerun would wait at exit, without end, for a live viewer that stopped reading or a
+        # log file it could not write; the other logs are closed, so leave without that wait.
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

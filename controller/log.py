@@ -78,6 +78,10 @@ FORMAT = "ciddp-log"
 FORMAT_VERSION = 2
 FLUSH_EVERY_S = 1.0     # simulated seconds between sends (a few dozen send_columns each) and file flushes
 LIVE_FLUSH_TIMEOUT_S = 5.0  # wall s a flush waits for a live viewer before the run goes on without it
+# Wall s a flush waits for the file. Finite on purpose: with an unbounded wait, a file writer that
+# failed (a full disk, a file-size limit) leaves rerun's flush waiting for ever; with a bound it
+# raises once it has passed. Far above a flush's time on a working disk (a simulated second is ~1 MB).
+FILE_FLUSH_TIMEOUT_S = 15.0
 SCENE_EVERY_S = 0.01    # simulated seconds between 3D scene frames
 PLAN_EVERY_S = 0.1      # simulated seconds between drawn plans (raw/mpc keeps every plan)
 FORCE_ARROW_M_PER_N = 0.005  # contact-force arrow length in the 3D scene
@@ -89,6 +93,10 @@ _ROW = "row"
 
 class LogError(Exception):
     """A log that cannot be written or read: the message is one line for the user."""
+
+
+class LogWriteError(Exception):
+    """rerun's file writer has failed (it said why)."""
 
 
 @dataclass
@@ -301,7 +309,14 @@ class RunLogger:
         self._flush_sinks(wait)
 
     def _flush_sinks(self, wait: bool = True) -> None:
-        given_up = self._rec.flush(wait)
+        try:
+            given_up = self._rec.flush(wait)
+        except LogWriteError as err:
+            # Nothing more can reach the file: close() and finish() have nothing to do.
+            _ABANDONED.extend(self._rec.streams())
+            self._rec = None
+            raise LogError(f"{self.path}: cannot write the log ({err}; is the disk full?); "
+                           f"it is readable up to its last complete chunk") from None
         if given_up is not None:
             warnings.warn(f"the live viewer at {self.live.url} does not answer ({given_up}); "
                           f"the log file is still written")
@@ -379,15 +394,15 @@ class _Slots:
         return first[keep]
 
 
-# Live streams given up on (their viewer stopped reading), kept referenced: rerun closes a
-# stream by flushing it, and waits without end for a gRPC viewer that does not read.
+# Streams given up on, kept referenced: rerun closes a stream by flushing it, and waits without
+# end for a gRPC viewer that does not read, or for a file writer that failed (a full disk).
 _ABANDONED: list[rr.RecordingStream] = []
 
 
-def abandoned_live_streams() -> bool:
-    """True when a live viewer stopped reading in this process: closing its stream (at exit
-    too) would wait for it forever, so the caller should end the process with os._exit once
-    its own output is flushed (the log files are closed and complete)."""
+def abandoned_streams() -> bool:
+    """True when a live viewer stopped reading, or a log file could not be written, in this
+    process: closing its stream (at exit too) would wait for it forever, so the caller should
+    end the process with os._exit once its own output is flushed (every other log is closed)."""
     return bool(_ABANDONED)
 
 
@@ -399,25 +414,28 @@ class _Recordings:
     def __init__(self, file: rr.RecordingStream, live: rr.RecordingStream | None):
         self.file, self.live = file, live
 
-    def _each(self):
+    def streams(self) -> tuple[rr.RecordingStream, ...]:
         return (self.file,) if self.live is None else (self.file, self.live)
 
     def log(self, *args, **kwargs) -> None:
-        for rec in self._each():
+        for rec in self.streams():
             rec.log(*args, **kwargs)
 
     def send_columns(self, *args, **kwargs) -> None:
-        for rec in self._each():
+        for rec in self.streams():
             rec.send_columns(*args, **kwargs)
 
     def send_blueprint(self, *args, **kwargs) -> None:
-        for rec in self._each():
+        for rec in self.streams():
             rec.send_blueprint(*args, **kwargs)
 
     def flush(self, wait: bool = True) -> str | None:
         """Flush both (wait: until on disk / received); a viewer that does not take its data
         within LIVE_FLUSH_TIMEOUT_S is given up. Returns why, when it is."""
-        self.file.flush(timeout_sec=1e38 if wait else 0.0)
+        try:
+            self.file.flush(timeout_sec=FILE_FLUSH_TIMEOUT_S if wait else 0.0)
+        except RuntimeError as err:
+            raise LogWriteError(str(err).splitlines()[0]) from None
         if self.live is None:
             return None
         try:
@@ -429,7 +447,7 @@ class _Recordings:
         return None
 
     def disconnect(self) -> None:
-        for rec in self._each():
+        for rec in self.streams():
             rec.disconnect()
 
 

@@ -140,6 +140,33 @@ def unwritable_dir(tmp_path):
     d.chmod(0o755)
 
 
+FULL_DISK_RUN = """
+import resource, sys
+import controller.log as log
+log.FILE_FLUSH_TIMEOUT_S = 2.0   # the wait before a failed file writer is given up: short, for the test
+resource.setrlimit(resource.RLIMIT_FSIZE, (1_500_000, 1_500_000))   # as a full disk: writes fail past 1.5 MB
+from controller.cli import entry
+sys.argv = ["ciddp", "run", "hop_in_place", "--duration", "10", "--out", "full.rrd", "--json", "s.json"]
+entry()
+"""
+
+
+def test_a_log_that_cannot_be_written_is_one_line_and_the_run_ends(tmp_path):
+    """A full disk (here a file-size limit): rerun's file writer fails and an unbounded flush waited
+    for it for ever, deaf to Ctrl-C, leaving an empty --json file behind."""
+    result = subprocess.run([sys.executable, "-c", FULL_DISK_RUN], capture_output=True, text=True, cwd=tmp_path,
+                            timeout=60, env={**__import__("os").environ, "PYTHONPATH": str(REPO_ROOT)})
+    ours = [line for line in result.stderr.splitlines() if line.startswith("ciddp:")]
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    # rerun says either that its writer thread shut down or that the flush timed out
+    assert len(ours) == 1 and ours[0].startswith("ciddp: error: full.rrd: cannot write the log (")
+    assert ours[0].endswith("; is the disk full?); it is readable up to its last complete chunk"), ours
+    assert not (tmp_path / "s.json").exists()   # the claimed output is not left behind
+    from controller.log import read_run
+    run = read_run(tmp_path / "full.rrd")
+    assert run.trace.n_plant > 1000 and run.interrupted
+
+
 @pytest.mark.parametrize("flag", ["--out", "--json"])
 def test_an_output_under_a_file_or_in_an_unwritable_dir_is_one_line_before_the_run(
         tmp_path, unwritable_dir, fake_experiment, capsys, flag):
