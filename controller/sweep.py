@@ -1348,6 +1348,17 @@ def check_recorded_scenarios(sweep: Sweep, runs: list[Run], recorded: list[tuple
                              f"other seeds; undo that, or run the sweep into a new --out")
 
 
+def _remove_partial_logs(tasks: list["Task"], stream, name: str) -> None:
+    """A log of a run still to do is what an attempt cut short left (a killed sweep): the sweep's own,
+    of a run with no row; removed so that the run can log again."""
+    partial = [t.log_path for t in tasks if t.log_path is not None and os.path.isfile(t.log_path)]
+    for path in partial:
+        os.remove(path)
+    if partial:
+        print(f"{name}: removed {len(partial)} partial log(s) of runs cut short, which run again: "
+              f"{', '.join(os.path.basename(p) for p in partial)}", file=stream)
+
+
 def check_writable(directory: Path, meta: dict) -> None:
     """A sweep directory this command cannot write (read-only, another user's): one line before any run
     rather than an OSError after them. Rewrites the record unchanged."""
@@ -1431,6 +1442,8 @@ def run_sweep(path: str, *, out: str | None = None, workers: int | None = None, 
     logs = (directory / "logs").resolve()
     tasks = [Task(run, sweep.success, str(logs / f"run-{run.index:05d}.rrd") if sweep.keep_logs != "none" else None,
                   sweep.keep_logs, sweep.time_limit_s) for run in todo]
+    if resume:
+        _remove_partial_logs(tasks, stream, sweep.name)
     rows, backend = _rows(tasks, workers, ray, plan, function, stream)
     session = {"started": _utc_now(), "backend": backend, "workers": workers, "runs": 0, "wall_s": None}
     meta["sessions"].append(session)

@@ -456,6 +456,26 @@ def test_resume_after_a_kill_mid_append_runs_the_cut_row_again_on_a_line_of_its_
     assert [r["run"] for r in rows_of(out)] == [0, 1]
 
 
+def test_resume_after_a_kill_runs_again_a_run_that_left_a_partial_log(tmp_path):
+    """A run cut short by the kill leaves its log behind; its rerun refused to overwrite it, and the
+    run became a permanent 'already exists' error."""
+    path, out = quick_sweep(tmp_path, QUICK_SWEEP.replace("seeds = 1", 'seeds = 1\nkeep_logs = "all"'))
+    table = out / sw.TABLE_NAME
+    lines = table.read_bytes().splitlines(keepends=True)
+    table.write_bytes(b"".join(lines[:2]))            # run 1 was in flight when the sweep was killed
+    partial = out / "logs" / "run-00001.rrd"
+    partial.parent.mkdir(exist_ok=True)
+    partial.write_bytes(b"RRF2 a partial log")
+    stream = io.StringIO()
+    resumed = sw.run_sweep(str(path), out=str(out), resume=True, workers=1, stream=stream)
+    assert (resumed.ran, resumed.skipped) == (1, 1)
+    assert "removed 1 partial log(s) of runs cut short, which run again: run-00001.rrd" in stream.getvalue()
+    row = rows_of(out)[1]
+    assert row["run"] == 1 and row["error"] is None and Path(row["log"]) == partial.resolve()
+    from controller.log import read_run
+    assert read_run(partial).complete
+
+
 def test_resume_refuses_rows_made_from_a_base_scenario_edited_since(tmp_path, capsys):
     write(tmp_path / "base.toml", 'extends = "hop_in_place"\nduration = 0.2\n')
     path, out = quick_sweep(tmp_path, QUICK_SWEEP.replace('"hop_in_place"', '"base.toml"'))
