@@ -1234,6 +1234,30 @@ def _write_meta(directory: Path, meta: dict) -> None:
         raise SweepError(f"{directory / META_NAME}: cannot write: {e.strerror or e}") from None
 
 
+LOCK_NAME = ".lock"  # held (flock) by the sweep running in a directory
+
+
+@contextlib.contextmanager
+def _exclusive(directory: Path):
+    """Hold the sweep directory for this sweep: a second sweep into it at the same time (a --resume
+    started while the first runs) would append the same runs twice and overwrite its record."""
+    import fcntl
+    try:
+        lock = open(directory / LOCK_NAME, "a+")
+    except OSError as e:
+        raise SweepError(f"--out {directory}: cannot write: {e.strerror or e}") from None
+    with lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise SweepError(f"--out {directory}: another sweep is running in it; wait for it to end "
+                             f"(or stop it), then --resume") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def prepare_directory(sweep: Sweep, out: str | None, resume: bool) -> tuple[Path, dict]:
     """The output directory and its record; never reuses a directory unless --resume says so."""
     if out is None:
@@ -1406,58 +1430,61 @@ def run_sweep(path: str, *, out: str | None = None, workers: int | None = None, 
 
     workers: local processes (default: all cores; 1 runs in this process); ray: an address or
     LOCAL_RAY to run as Ray tasks instead."""
-    began = time.perf_counter()
-    if ray is not None:
-        ray_source_checkout()
-    sweep = read_sweep(path, seeds=seeds)
-    plan = Plan(sweep)
-    runs = plan.runs()
-    workers = workers or available_cores()
-    if resume:
-        if out is None:
-            raise SweepError("--resume needs --out DIR: the directory of the sweep to continue")
-        directory, meta = prepare_directory(sweep, out, resume=True)
-        table = RunTable(directory / TABLE_NAME)
-        recorded = table.numbered_rows()
-        check_recorded_scenarios(sweep, runs, recorded, table.path)
-        todo = pending_runs(runs, [row for _, row in recorded])
-        if not todo:
-            print(f"{sweep.name}: nothing to run: all {len(runs)} runs are in {directory / TABLE_NAME}",
-                  file=stream)
-            return SweepResult(directory, len(runs), 0, len(runs), time.perf_counter() - began)
-        check_writable(directory, meta)
-        if table.incomplete_line is not None:
-            print(f"{sweep.name}: {table.path}: line {table.incomplete_line} is incomplete (the sweep was stopped "
-                  f"while writing it): replaced by its run's new row", file=stream)
-    else:
-        todo = runs
-    if sweep.success:
-        check_conditions(sweep, todo[0], stream)
-    if not resume:
-        directory, meta = prepare_directory(sweep, out, resume=False)
-    warm = warm_compiled_cache(plan, todo)
-    print(f"{sweep.name}: {len(todo)} of {len(runs)} runs to do; {warm['libraries']} compiled planner(s) "
-          f"ready ({warm['builds']} builds, {warm['seconds']:.1f} s); results in {directory / TABLE_NAME}",
-          file=stream)
-    logs = (directory / "logs").resolve()
-    tasks = [Task(run, sweep.success, str(logs / f"run-{run.index:05d}.rrd") if sweep.keep_logs != "none" else None,
-                  sweep.keep_logs, sweep.time_limit_s) for run in todo]
-    if resume:
-        _remove_partial_logs(tasks, stream, sweep.name)
-    rows, backend = _rows(tasks, workers, ray, plan, function, stream)
-    session = {"started": _utc_now(), "backend": backend, "workers": workers, "runs": 0, "wall_s": None}
-    meta["sessions"].append(session)
-    progress = SweepProgress(sweep.name, len(runs), len(runs) - len(todo), stream)
-    try:
-        interrupted = _record(rows, RunTable(directory / TABLE_NAME), session, progress)
-    finally:
-        session.update(wall_s=time.perf_counter() - began, finished=_utc_now())
-        _write_meta(directory, meta)
-    if interrupted:
-        print(f"{sweep.name}: interrupted: {progress.done} of {len(runs)} runs in {directory / TABLE_NAME}; "
-              f"continue with --resume --out {directory}", file=stream)
-    return SweepResult(directory, len(runs), session["runs"], len(runs) - len(todo),
-                       session["wall_s"], interrupted)
+    with contextlib.ExitStack() as held:  # the sweep directory's lock, once there is one
+        began = time.perf_counter()
+        if ray is not None:
+            ray_source_checkout()
+        sweep = read_sweep(path, seeds=seeds)
+        plan = Plan(sweep)
+        runs = plan.runs()
+        workers = workers or available_cores()
+        if resume:
+            if out is None:
+                raise SweepError("--resume needs --out DIR: the directory of the sweep to continue")
+            directory, meta = prepare_directory(sweep, out, resume=True)
+            held.enter_context(_exclusive(directory))
+            table = RunTable(directory / TABLE_NAME)
+            recorded = table.numbered_rows()
+            check_recorded_scenarios(sweep, runs, recorded, table.path)
+            todo = pending_runs(runs, [row for _, row in recorded])
+            if not todo:
+                print(f"{sweep.name}: nothing to run: all {len(runs)} runs are in {directory / TABLE_NAME}",
+                      file=stream)
+                return SweepResult(directory, len(runs), 0, len(runs), time.perf_counter() - began)
+            check_writable(directory, meta)
+            if table.incomplete_line is not None:
+                print(f"{sweep.name}: {table.path}: line {table.incomplete_line} is incomplete (the sweep was stopped "
+                      f"while writing it): replaced by its run's new row", file=stream)
+        else:
+            todo = runs
+        if sweep.success:
+            check_conditions(sweep, todo[0], stream)
+        if not resume:
+            directory, meta = prepare_directory(sweep, out, resume=False)
+            held.enter_context(_exclusive(directory))
+        warm = warm_compiled_cache(plan, todo)
+        print(f"{sweep.name}: {len(todo)} of {len(runs)} runs to do; {warm['libraries']} compiled planner(s) "
+              f"ready ({warm['builds']} builds, {warm['seconds']:.1f} s); results in {directory / TABLE_NAME}",
+              file=stream)
+        logs = (directory / "logs").resolve()
+        tasks = [Task(run, sweep.success, str(logs / f"run-{run.index:05d}.rrd") if sweep.keep_logs != "none" else None,
+                      sweep.keep_logs, sweep.time_limit_s) for run in todo]
+        if resume:
+            _remove_partial_logs(tasks, stream, sweep.name)
+        rows, backend = _rows(tasks, workers, ray, plan, function, stream)
+        session = {"started": _utc_now(), "backend": backend, "workers": workers, "runs": 0, "wall_s": None}
+        meta["sessions"].append(session)
+        progress = SweepProgress(sweep.name, len(runs), len(runs) - len(todo), stream)
+        try:
+            interrupted = _record(rows, RunTable(directory / TABLE_NAME), session, progress)
+        finally:
+            session.update(wall_s=time.perf_counter() - began, finished=_utc_now())
+            _write_meta(directory, meta)
+        if interrupted:
+            print(f"{sweep.name}: interrupted: {progress.done} of {len(runs)} runs in {directory / TABLE_NAME}; "
+                  f"continue with --resume --out {directory}", file=stream)
+        return SweepResult(directory, len(runs), session["runs"], len(runs) - len(todo),
+                           session["wall_s"], interrupted)
 
 
 # ============================================================================= benchmark

@@ -476,6 +476,23 @@ def test_resume_after_a_kill_runs_again_a_run_that_left_a_partial_log(tmp_path):
     assert read_run(partial).complete
 
 
+def test_a_second_sweep_into_a_directory_a_sweep_is_running_in_is_refused(tmp_path):
+    """Two sweeps on one --out at once (a --resume started while the first ran) appended the same
+    runs twice and the second overwrote the first's session record."""
+    path, out = quick_sweep(tmp_path)
+    table = out / sw.TABLE_NAME
+    table.write_bytes(b"".join(table.read_bytes().splitlines(keepends=True)[:2]))  # run 1 still to do
+    before = table.read_bytes()
+    with sw._exclusive(out):   # as the first sweep, still running, holds it
+        with pytest.raises(sw.SweepError, match=f"--out {out}: another sweep is running in it"):
+            sw.run_sweep(str(path), out=str(out), resume=True, workers=1, function=never_run,
+                         stream=io.StringIO())
+    assert table.read_bytes() == before
+    resumed = sw.run_sweep(str(path), out=str(out), resume=True, workers=1, function=recorded_without_running,
+                           stream=io.StringIO())
+    assert resumed.ran == 1   # once the first has ended
+
+
 def test_resume_refuses_rows_made_from_a_base_scenario_edited_since(tmp_path, capsys):
     write(tmp_path / "base.toml", 'extends = "hop_in_place"\nduration = 0.2\n')
     path, out = quick_sweep(tmp_path, QUICK_SWEEP.replace('"hop_in_place"', '"base.toml"'))
