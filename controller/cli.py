@@ -331,9 +331,17 @@ def main(argv: list[str] | None = None) -> int:
         raise
 
 
+EXIT_BROKEN_PIPE = 128 + 13  # as a shell reports a command killed by SIGPIPE
+
+
 def entry() -> None:
     """The `ciddp` command: main(), then the process's exit."""
-    code = main()
+    try:
+        code = main()
+    except BrokenPipeError:
+        # The reader of our output went away (`ciddp ... | head`): nothing to say, and no one to say it to.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        code = EXIT_BROKEN_PIPE
     log = sys.modules.get("controller.log")  # imported only by the commands that log
     if log is not None and log.abandoned_streams():
         # rerun would wait at exit, without end, for a live viewer that stopped reading or a

@@ -140,6 +140,15 @@ def unwritable_dir(tmp_path):
     d.chmod(0o755)
 
 
+def test_output_to_a_reader_that_went_away_is_no_traceback():
+    """`ciddp sweep report DIR | head` ended in a BrokenPipeError traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "list"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, cwd=REPO_ROOT)
+    proc.stdout.close()   # the reader is gone before anything is written
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == cli.EXIT_BROKEN_PIPE and err == "", err
+
+
 FULL_DISK_RUN = """
 import resource, sys
 import controller.log as log
