@@ -1270,7 +1270,9 @@ def prepare_directory(sweep: Sweep, out: str | None, resume: bool) -> tuple[Path
             raise SweepError(f"--resume {directory}: made by another sweep file (or this one before an edit); "
                              f"resume with that file or choose a new --out")
         return directory, meta
-    if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
+    if directory.exists() and not directory.is_dir():
+        raise SweepError(f"--out {directory}: is a file, not a directory; choose another (nothing is overwritten)")
+    if directory.exists() and any(directory.iterdir()):
         raise SweepError(f"--out {directory}: already exists and is not empty; --resume to continue "
                          f"the sweep in it, or choose another directory (nothing is overwritten)")
     try:

@@ -199,7 +199,12 @@ def _two_axes(axes: list[ReportAxis], text: str) -> tuple[ReportAxis, ReportAxis
     for i in range(1, len(parts)):
         first, second = _find_axis(axes, ",".join(parts[:i])), _find_axis(axes, ",".join(parts[i:]))
         if first and second:
+            if first is second:
+                raise SweepError(f"--heatmap {text}: the same axis twice; expected two different axes")
             return first, second
+    if len(parts) == 1 and _find_axis(axes, text) is not None:
+        raise SweepError(f"--heatmap {text}: one axis; expected two, AXIS,AXIS "
+                         f"(axes: {'; '.join(a.name for a in axes)})")
     unknown = next((p for p in parts if _find_axis(axes, p) is None), text)
     raise SweepError(f"--heatmap {unknown.strip()}: no such axis; expected AXIS,AXIS "
                      f"(axes: {'; '.join(a.name for a in axes)})")

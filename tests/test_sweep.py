@@ -245,6 +245,14 @@ def test_a_used_out_directory_is_refused_and_left_alone(tmp_path, capsys):
     assert [p.name for p in out.iterdir()] == ["mine.txt"]
 
 
+def test_an_out_that_is_a_file_is_refused_as_a_file_and_left_alone(tmp_path, capsys):
+    out = tmp_path / "afile"
+    out.write_text("")
+    code = cli.main(["sweep", str(write(tmp_path / "s.toml", SHORT_SWEEP)), "--out", str(out)])
+    assert_one_line_error(code, capsys.readouterr().err, f"--out {out}: is a file, not a directory")
+    assert out.read_text() == ""
+
+
 def test_a_bad_sweep_file_from_the_shell_is_one_line_and_exit_2(tmp_path):
     path = write(tmp_path / "bad.toml", 'scenario = "hop_in_place"\nkeep_logs = 1\n')
     result = subprocess.run([sys.executable, "-m", "controller.cli", "sweep", str(path)], capture_output=True,

@@ -185,6 +185,15 @@ def test_an_unknown_heatmap_axis_is_one_line(sweep_dir, capsys):
     assert err.count("\n") == 1 and "--heatmap mass: no such axis" in err
 
 
+@pytest.mark.parametrize("given, message", [("plant.friction", "--heatmap plant.friction: one axis; expected two"),
+                                            ("plant.friction,plant.friction",
+                                             "--heatmap plant.friction,plant.friction: the same axis twice")])
+def test_a_heatmap_of_one_axis_or_the_same_twice_is_one_line(sweep_dir, capsys, given, message):
+    assert cli.main(["sweep", "report", str(sweep_dir), "--heatmap", given]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+
+
 # ----------------------------------------------------------------------------- records it cannot read
 def edit_cell(directory, line: int, column: str, text: str) -> None:
     path = directory / sw.TABLE_NAME
