@@ -1407,8 +1407,25 @@ def _rows(tasks: list[Task], workers: int, ray: str | None, plan: Plan, function
     return pool_rows(tasks, workers, function, hard_limit), "pool"
 
 
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM (`kill PID`) stops the sweep as Ctrl-C does: its finished rows and its session kept."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _record(rows: Iterator[dict], table: RunTable, session: dict, progress: SweepProgress) -> bool:
-    """Append each row to the table as it comes; True if Ctrl-C stopped it."""
+    """Append each row to the table as it comes; True if Ctrl-C (or SIGTERM) stopped it."""
     interrupted = False
     try:
         for row in rows:
@@ -1478,7 +1495,8 @@ def run_sweep(path: str, *, out: str | None = None, workers: int | None = None, 
         meta["sessions"].append(session)
         progress = SweepProgress(sweep.name, len(runs), len(runs) - len(todo), stream)
         try:
-            interrupted = _record(rows, RunTable(directory / TABLE_NAME), session, progress)
+            with _terminate_as_interrupt():
+                interrupted = _record(rows, RunTable(directory / TABLE_NAME), session, progress)
         finally:
             session.update(wall_s=time.perf_counter() - began, finished=_utc_now())
             _write_meta(directory, meta)

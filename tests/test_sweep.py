@@ -782,6 +782,18 @@ def test_a_killed_pool_sweep_loses_only_runs_in_flight(tmp_path):
 
 
 @pytest.mark.slow
+def test_sigterm_stops_a_pool_sweep_as_ctrl_c_does_and_records_its_session(tmp_path):
+    """`kill PID` ended the sweep with no word and no session in sweep.json (the report's wall
+    times then covered only the earlier sessions)."""
+    process, _, out = pool_sweep_with_rows(tmp_path, 3, subprocess.PIPE)
+    process.send_signal(signal.SIGTERM)
+    stdout, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130 and "interrupted" in stderr and "Traceback" not in stderr, stderr
+    session = json.loads((out / sw.META_NAME).read_text())["sessions"][-1]
+    assert session["interrupted"] is True and session["runs"] == len(rows_of(out)) >= 2
+
+
+@pytest.mark.slow
 def test_ctrl_c_stops_a_pool_sweep_with_exit_130_and_keeps_its_rows(tmp_path):
     process, _, out = pool_sweep_with_rows(tmp_path, 3, subprocess.PIPE)
     process.send_signal(signal.SIGINT)
