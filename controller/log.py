@@ -77,6 +77,7 @@ APPLICATION_ID = "ciddp"
 FORMAT = "ciddp-log"
 FORMAT_VERSION = 2
 FLUSH_EVERY_S = 1.0     # simulated seconds between sends (a few dozen send_columns each) and file flushes
+WEB_VIEWER_PORT = 9090      # where --serve's web viewer listens (rerun's default), on every interface
 LIVE_FLUSH_TIMEOUT_S = 5.0  # wall s a flush waits for a live viewer before the run goes on without it
 # Wall s a flush waits for the file. Finite on purpose: with an unbounded wait, a file writer that
 # failed (a full disk, a file-size limit) leaves rerun's flush waiting for ever; with a bound it
@@ -184,6 +185,12 @@ class LiveViewer:
             except OSError as e:
                 raise LogError(f"--serve: cannot listen at {self.url} ({e.strerror or e}); "
                                f"choose another address or port with --url") from None
+            try:  # the web viewer rerun serves beside the data, on every interface
+                with socket.socket(socket.AF_INET) as probe:
+                    probe.bind(("0.0.0.0", WEB_VIEWER_PORT))
+            except OSError as e:
+                raise LogError(f"--serve: the web viewer's port {WEB_VIEWER_PORT} is in use ({e.strerror or e}): "
+                               f"another run is serving; wait for it, or watch this one with --connect") from None
 
     def sink(self, rec: rr.RecordingStream):
         """The rerun sink streaming to this viewer (spawning the viewer first if asked)."""
@@ -198,7 +205,11 @@ class LiveViewer:
     def after_start(self) -> None:
         """What follows the first data: for "serve", the web viewer, connected to our server."""
         if self.mode == "serve":
-            rr.serve_web_viewer(open_browser=True, connect_to=self.url)
+            try:
+                rr.serve_web_viewer(web_port=WEB_VIEWER_PORT, open_browser=True, connect_to=self.url)
+            except RuntimeError as e:  # taken since check_ready
+                raise LogError(f"--serve: cannot serve the web viewer on port {WEB_VIEWER_PORT} "
+                               f"({str(e).splitlines()[0]})") from None
 
 
 # ---------------------------------------------------------------------------

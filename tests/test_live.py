@@ -157,7 +157,7 @@ def test_serve_hosts_the_run_for_a_viewer_that_connects_later(tmp_path, monkeypa
             stop(viewer.pid)
     monkeypatch.setattr(cli, "_serve_until_interrupted", a_viewer_connects_then_ctrl_c)
     assert cli.main([*RUN, "--serve", "--url", url(port), "--out", str(log)]) == 0
-    assert web_viewer == {"open_browser": True, "connect_to": url(port)}
+    assert web_viewer == {"web_port": 9090, "open_browser": True, "connect_to": url(port)}
     assert_same_run(received, log)
 
 
@@ -224,6 +224,22 @@ def test_serve_on_an_address_in_use_is_one_line_before_the_run(tmp_path):
         result = ciddp(*RUN, "--serve", "--url", url(port), "--out", str(tmp_path / "run.rrd"))
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
     assert result.stderr.startswith(f"ciddp: error: --serve: cannot listen at {url(port)} (")
+    assert not (tmp_path / "run.rrd").exists()
+
+
+def test_serve_when_the_web_viewers_port_is_taken_is_one_line_before_the_run(tmp_path):
+    """The web viewer rerun serves beside the data listens on 9090 whatever --url says: taken, the run
+    ended in a traceback after its start, leaving a log of nothing."""
+    from controller.log import WEB_VIEWER_PORT
+    with socket.socket() as taken:
+        try:
+            taken.bind(("0.0.0.0", WEB_VIEWER_PORT))
+        except OSError:
+            pytest.skip(f"port {WEB_VIEWER_PORT} is in use here already")
+        taken.listen()
+        result = ciddp(*RUN, "--serve", "--url", url(free_port()), "--out", str(tmp_path / "run.rrd"))
+    assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
+    assert result.stderr.startswith(f"ciddp: error: --serve: the web viewer's port {WEB_VIEWER_PORT} is in use (")
     assert not (tmp_path / "run.rrd").exists()
 
 
