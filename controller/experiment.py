@@ -17,10 +17,13 @@ it starts (:func:`check_fits`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import signal
 import statistics
 import tempfile
+import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -180,9 +183,31 @@ def run_experiment(scenario: Scenario, sinks=(), *, clock=time.perf_counter,
     except KeyboardInterrupt:
         trace.interrupted = True
     finally:
-        for sink in sinks:
-            sink.close(trace)
+        with _ctrl_c_deferred():  # a Ctrl-C while the logs close would cut them short: the close finishes first
+            for sink in sinks:
+                sink.close(trace)
     return trace
+
+
+@contextlib.contextmanager
+def _ctrl_c_deferred():
+    """A first Ctrl-C inside the block is held back (the run's work is done; its outputs close in a
+    moment, bounded by the log's flush timeout); a second one interrupts at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pressed = []
+
+    def hold_back(signum, frame):
+        if pressed:
+            raise KeyboardInterrupt
+        pressed.append(signum)
+
+    previous = signal.signal(signal.SIGINT, hold_back)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _record_update(trace: Trace, t: float, info: UpdateInfo, wall_s: float) -> None:

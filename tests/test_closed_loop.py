@@ -4,6 +4,9 @@ test_hop_in_place_height is the CI test of hop-in-place height.
 """
 
 import math
+import os
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -96,6 +99,35 @@ def test_same_seed_same_run_bit_for_bit(hop_in_place):
     assert again.planner_build.endswith(" on " + compiled.cpu_identity().split(" | ")[0])
     other = run_experiment(load_scenario("hop_in_place", duration=0.5, seed=1))
     assert not np.array_equal(other.x, again.x)
+
+
+class CtrlCWhileClosing:
+    """A sink that gets Ctrl-C (presses) times in the middle of its close()."""
+
+    def __init__(self, presses: int):
+        self.presses, self.closed = presses, False
+
+    def start(self, trace, scenario):
+        pass
+
+    def update(self, trace, t):
+        pass
+
+    def close(self, trace):
+        for _ in range(self.presses):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)   # the signal is handled at the next bytecode
+        self.closed = True
+
+
+def test_a_ctrl_c_while_the_logs_close_lets_them_finish():
+    """Pressed after the last step, Ctrl-C cut the log's close short: no summary, rows lost."""
+    short = load_scenario("hop_in_place", duration=0.05)
+    sink = CtrlCWhileClosing(1)
+    trace = run_experiment(short, sinks=[sink])
+    assert sink.closed and not trace.interrupted and trace.n_plant == 50
+    with pytest.raises(KeyboardInterrupt):  # a second press is obeyed at once
+        run_experiment(short, sinks=[CtrlCWhileClosing(2)])
 
 
 def test_a_planner_built_again_in_a_process_is_reused_and_runs_the_same(monkeypatch, tmp_path):
