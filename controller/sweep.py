@@ -58,6 +58,7 @@ import os
 import re
 import shlex
 import signal
+import socket
 import statistics
 import sys
 import tempfile
@@ -69,6 +70,7 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, TextIO
+from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -780,6 +782,28 @@ def _ray_runtime_env(local: bool) -> dict:
     return env
 
 
+RAY_REACH_TIMEOUT_S = 5.0  # a cluster address must accept a connection within this (Ray's own retries take minutes)
+
+
+def check_ray_reachable(address: str) -> None:
+    """SweepError (one line, before any directory is made) when a HOST:PORT cluster address accepts no
+    connection; LOCAL_RAY and "auto" are not checked."""
+    if address in (LOCAL_RAY, "auto"):
+        return
+    parts = urlsplit(address if "://" in address else f"ray://{address}")
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host = port = None
+    if not host or not port:
+        raise SweepError(f"--ray {address}: expected HOST:PORT (or ray://HOST:PORT, or auto)")
+    try:
+        socket.create_connection((host, port), timeout=RAY_REACH_TIMEOUT_S).close()
+    except OSError as e:
+        raise SweepError(f"--ray {address}: cannot reach the cluster ({e.strerror or e}); is its head "
+                         f"running (`ray start --head`)?") from None
+
+
 def ray_rows(tasks: list[Task], address: str, workers: int, plan: Plan, runs: list[Run],
              hard_limit_s: float | None = None, stream: TextIO = sys.stderr) -> Iterator[dict]:
     """Rows in the order runs finish, from Ray tasks: on the cluster at `address`, or on a Ray
@@ -1453,6 +1477,7 @@ def run_sweep(path: str, *, out: str | None = None, workers: int | None = None, 
         began = time.perf_counter()
         if ray is not None:
             ray_source_checkout()
+            check_ray_reachable(ray)
         sweep = read_sweep(path, seeds=seeds)
         plan = Plan(sweep)
         runs = plan.runs()

@@ -215,6 +215,16 @@ def test_ray_from_an_installation_without_a_checkout_stops_before_anything_start
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("address, words", [("127.0.0.1:1", ["cannot reach the cluster", "ray start --head"]),
+                                            ("nowhere", ["expected HOST:PORT"])])
+def test_ray_at_an_address_nothing_answers_is_one_line_before_anything_starts(tmp_path, capsys, address, words):
+    """Ray's own retries went on for minutes, and the sweep's directory was already made."""
+    path = write(tmp_path / "s.toml", SHORT_SWEEP)
+    code = cli.main(["sweep", str(path), "--ray", address, "--out", str(tmp_path / "out")])
+    assert_one_line_error(code, capsys.readouterr().err, f"--ray {address}: ", *words)
+    assert not (tmp_path / "out").exists()
+
+
 def test_the_default_out_directory_is_under_the_current_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert sw.DEFAULT_OUT_DIR == cli.DEFAULT_LOG_DIR / "sweeps"
