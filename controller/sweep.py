@@ -256,6 +256,12 @@ class _Reader:
                     if not isinstance(point, list) or len(point) != len(keys):
                         raise self.error(f"{where}[{i}]", f"expected an array of {len(keys)} values, one per key")
                 values = tuple(tuple(p) for p in points)
+            if kind == GRID_KIND:
+                seen = [repr(v) for v in values]
+                twice = next((i for i, v in enumerate(seen) if v in seen[:i]), None)
+                if twice is not None:
+                    raise self.error(f"{where}[{twice}]", f"{points[twice]!r} is listed twice (its runs would "
+                                                          f"count twice)")
             return Axis(name, keys, kind, values=values)
         if len(keys) != 1:
             raise self.error(where, "takes one key; vary keys together with values or choice")
@@ -281,6 +287,14 @@ def _base_reference(value: str, sweep_path: Path, reader: _Reader) -> str:
     if not looks_like_path(text):
         return text
     return display_path((sweep_path.parent / text).resolve())
+
+
+def _dotted_keys(table: dict, prefix: str = "") -> list[str]:
+    """{"model": {"rho": 0}, "duration": 1} -> ["model.rho", "duration"] (a TOML table's keys, dotted)."""
+    keys = []
+    for k, v in table.items():
+        keys += _dotted_keys(v, f"{prefix}{k}.") if isinstance(v, dict) else [f"{prefix}{k}"]
+    return keys
 
 
 def read_sweep(path: str | os.PathLike, *, seeds: int | None = None) -> Sweep:
@@ -310,6 +324,8 @@ def read_sweep(path: str | os.PathLike, *, seeds: int | None = None) -> Sweep:
     names = [a.name for a in axes]
     if len(set(names)) != len(names):
         raise reader.error("axis", "two axes have the same name")
+    if "seed" in names:
+        raise reader.error("axis", "an axis named 'seed': that is the seeds' own column; name it otherwise")
     has_random = any(a.random for a in axes)
     if has_random and "samples" not in raw:
         raise reader.error("samples", "missing: random axes need the number of samples")
@@ -329,6 +345,9 @@ def read_sweep(path: str | os.PathLike, *, seeds: int | None = None) -> Sweep:
         raise reader.error("set", f"expected a table of scenario keys, got {toml_type(fixed)}")
     if "seed" in fixed:
         raise reader.error("set.seed", "the seed is not set here: use seeds = N or a list")
+    both = sorted(set(_dotted_keys(fixed)) & set(all_keys))
+    if both:
+        raise reader.error(f"set.{both[0]}", "also varied by an axis (which would silently win); set it in one place")
     return Sweep(
         name=path.stem, source=source, text=text,
         description=reader.string(raw.get("description", ""), "description"),

@@ -179,6 +179,12 @@ def test_seeds_flag_replaces_the_count_and_the_draws_are_deterministic():
     ('scenario = "hop_in_place"\n[[axis]]\nkey = "plant.pushes[0].time"\nvalues = [1.0]\n',
      ["plant.pushes[0].time", "no such element"]),
     ('scenario = "hop_in_place"\n[set]\nduration = -1.0\n', ["set", "duration"]),
+    ('scenario = "hop_in_place"\n[[axis]]\nkey = "model.rho"\nvalues = [0.1, 0.2, 0.1]\n',
+     ["axis[0].values[2]", "0.1 is listed twice"]),
+    ('scenario = "hop_in_place"\n[[axis]]\nname = "seed"\nkey = "model.rho"\nvalues = [0.1]\n',
+     ["axis", "an axis named 'seed'"]),
+    ('scenario = "hop_in_place"\n[set]\nmodel.rho = 0.2\n[[axis]]\nkey = "model.rho"\nvalues = [0.1]\n',
+     ["set.model.rho", "also varied by an axis"]),
     ('scenario = "hop_in_place"\n[[axis]\n', ["TOML syntax error"]),
 ])
 def test_a_bad_sweep_file_is_one_line_naming_the_file_and_the_key(tmp_path, capsys, text, words):
