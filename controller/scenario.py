@@ -557,7 +557,7 @@ def _read_extended(name_or_path: str, relative_to: Path | None = None,
     raw, source, path = _read_toml(name_or_path, relative_to)
     if path in chain:
         raise ScenarioError(f"{source}: extends: a cycle ({' -> '.join(p.name for p in chain + (path,))})")
-    if len(chain) >= MAX_EXTENDS_DEPTH:
+    if len(chain) > MAX_EXTENDS_DEPTH:  # chain: the files extending this one
         raise ScenarioError(f"{source}: extends: more than {MAX_EXTENDS_DEPTH} levels")
     parent = raw.pop("extends", None)
     if parent is None:

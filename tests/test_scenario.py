@@ -447,6 +447,16 @@ def test_a_robot_files_scenario_default_applies_where_the_scenario_is_silent(tmp
     assert load_scenario(write(tmp_path, text + "[mpc]\nhorizon = 9\n")).mpc.horizon == 9
 
 
+def test_extends_takes_max_extends_depth_levels_and_no_more(tmp_path):
+    from controller.scenario import MAX_EXTENDS_DEPTH
+    (tmp_path / "s0.toml").write_text('extends = "hop_in_place"\n')
+    for i in range(1, MAX_EXTENDS_DEPTH + 1):
+        (tmp_path / f"s{i}.toml").write_text(f'extends = "s{i - 1}.toml"\n')
+    # s{D-1} extends D times (down to hop_in_place); s{D} once more
+    assert load_scenario(str(tmp_path / f"s{MAX_EXTENDS_DEPTH - 1}.toml")).robot == "hopper"
+    assert f"more than {MAX_EXTENDS_DEPTH} levels" in error_of(str(tmp_path / f"s{MAX_EXTENDS_DEPTH}.toml"))
+
+
 def test_a_robot_file_given_as_a_scenario_says_what_it_is():
     assert error_of("my_robot.py") == ('my_robot.py: is a robot file, not a scenario; a scenario (a name in runs/ '
                                        'or a .toml file) names it with robot = "my_robot.py"')
