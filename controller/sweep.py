@@ -1142,7 +1142,14 @@ class RunTable:
         missing = [c for c in RECORD_COLUMNS if c not in text.columns]
         if text.columns and missing:
             raise SweepError(f"{self.path}: line 1: no column {missing[0]!r}: not a table of ciddp sweep")
-        return [(line, _parse_row(self.path, line, text.columns, cells)) for line, cells in text.rows]
+        numbered = [(line, _parse_row(self.path, line, text.columns, cells)) for line, cells in text.rows]
+        first_line = {}
+        for line, row in numbered:
+            if row["run"] in first_line:  # counted twice, it would inflate every rate and interval
+                raise SweepError(f"{self.path}: line {line}: run {row['run']} again (first on line "
+                                 f"{first_line[row['run']]})")
+            first_line[row["run"]] = line
+        return numbered
 
     def rows(self) -> list[dict]:
         return [row for _, row in self.numbered_rows()]
@@ -1201,6 +1208,8 @@ def _sweep_meta(sweep: Sweep) -> dict:
 
 _META_KEYS = (("name", str), ("description", str), ("scenario", str), ("sweep_sha256", str), ("success", list),
               ("axes", list), ("sessions", list))
+# A session's numbers as the report reads them (wall_s is null while a session runs).
+_SESSION_FIELDS = (("wall_s", (int, float, type(None))), ("runs", (int,)), ("workers", (int, type(None))))
 _JSON_NAMES = {dict: "an object", list: "a list", str: "a string", int: "a number", float: "a number"}
 
 
@@ -1238,6 +1247,10 @@ def _check_meta(path: Path, meta: dict) -> None:
         for i, item in enumerate(meta[key]):
             if not isinstance(item, kind):
                 raise SweepError(f"{path}: {key}[{i}]: expected {_JSON_NAMES[kind]}, got {_json_type(item)}")
+    for i, session in enumerate(meta["sessions"]):
+        for field, kinds in _SESSION_FIELDS:
+            if field in session and not (isinstance(session[field], kinds) and not isinstance(session[field], bool)):
+                raise SweepError(f"{path}: sessions[{i}].{field}: expected a number, got {_json_type(session[field])}")
     for i, axis in enumerate(meta["axes"]):
         _check_meta_axis(path, f"axes[{i}]", axis)
 

@@ -237,7 +237,17 @@ CORRUPT = {
                 ["sweep.json: version: missing"]),
     "axes oops": (lambda d: edit_meta(d, axes="oops"), ["sweep.json: axes: expected a list, got a string"]),
     "version 99": (lambda d: edit_meta(d, version=99), ["sweep.json: version: 99", "reads version 1"]),
+    "wall_s text": (lambda d: edit_meta(d, sessions=[{"runs": 3, "wall_s": "fast", "workers": 1}]),
+                    ["sweep.json: sessions[0].wall_s: expected a number, got a string"]),
+    "duplicated row": (lambda d: duplicate_row(d, 2), ["runs.csv: line 8: run 1 again (first on line 3)"]),
 }
+
+
+def duplicate_row(directory, line: int) -> None:
+    """A row appended twice (by hand, or by two sweeps at once before the directory lock)."""
+    path = directory / sw.TABLE_NAME
+    lines = path.read_bytes().split(b"\r\n")
+    path.write_bytes(b"\r\n".join(lines[:-1] + [lines[line], b""]))
 
 
 @pytest.mark.parametrize("corrupt", CORRUPT)
