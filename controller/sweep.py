@@ -494,9 +494,21 @@ class Plan:
                 result.append(varied)
         return result
 
-    def runs(self) -> list[Run]:
+    def count(self) -> int:
+        """How many runs the sweep makes (without making them)."""
+        grid = math.prod(len(a.values) for a in self.sweep.axes if not a.random)
+        return len(self.sweep.seeds) * grid * (self.sweep.samples if any(a.random for a in self.sweep.axes) else 1)
+
+    def runs(self, stream: TextIO | None = None) -> list[Run]:
         """Every run, each scenario validated (SweepError at the first bad one). Seeds outermost, so a
-        sweep stopped early has seen every axis value."""
+        sweep stopped early has seen every axis value. SweepError above MAX_RUNS; with `stream`, a
+        sweep of more than NOTE_RUNS says that resolving them takes a while."""
+        n = self.count()
+        if n > MAX_RUNS:
+            raise SweepError(f"{self.sweep.source}: {n} runs, more than {MAX_RUNS} in one sweep: split it "
+                             f"(fewer values or seeds per file)")
+        if stream is not None and n > NOTE_RUNS:
+            print(f"{self.sweep.name}: resolving and checking {n} runs' scenarios first ...", file=stream)
         points = self.points()
         return [self.resolve(i * len(points) + j, seed, varied)
                 for i, seed in enumerate(self.sweep.seeds) for j, varied in enumerate(points)]
@@ -977,6 +989,8 @@ def check_conditions(sweep: Sweep, run: Run, stream: TextIO = sys.stderr) -> Non
 
 
 # ============================================================================= the results table
+MAX_RUNS = 100_000   # runs in one sweep: beyond, resolving them alone takes many minutes (~10 ms each)
+NOTE_RUNS = 2_000    # a sweep of more runs says it is resolving them (it prints nothing else meanwhile)
 RECORD_COLUMNS = ("run", "scenario_hash", "seed", "success")     # every row of a sweep has them
 TEXT_COLUMNS = ("scenario_hash", "failed", "error", "log", "overrides")   # read back as text, never as numbers
 _HASH = re.compile(r"sha256:[0-9a-f]{16}")
@@ -1512,7 +1526,7 @@ def run_sweep(path: str, *, out: str | None = None, workers: int | None = None, 
             check_ray_reachable(ray)
         sweep = read_sweep(path, seeds=seeds)
         plan = Plan(sweep)
-        runs = plan.runs()
+        runs = plan.runs(stream)
         workers = workers or available_cores()
         if resume:
             if out is None:

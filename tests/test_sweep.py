@@ -179,6 +179,8 @@ def test_seeds_flag_replaces_the_count_and_the_draws_are_deterministic():
     ('scenario = "hop_in_place"\n[[axis]]\nkey = "plant.pushes[0].time"\nvalues = [1.0]\n',
      ["plant.pushes[0].time", "no such element"]),
     ('scenario = "hop_in_place"\n[set]\nduration = -1.0\n', ["set", "duration"]),
+    ('scenario = "hop_in_place"\nseeds = 1000\n[[axis]]\nkey = "model.rho"\nvalues = ' + str([i / 1000 for i in range(101)])
+     + '\n', ["101000 runs, more than 100000 in one sweep: split it"]),
     ('scenario = "hop_in_place"\n[[axis]]\nkey = "model.rho"\nvalues = [0.1, 0.2, 0.1]\n',
      ["axis[0].values[2]", "0.1 is listed twice"]),
     ('scenario = "hop_in_place"\n[[axis]]\nname = "seed"\nkey = "model.rho"\nvalues = [0.1]\n',
@@ -267,6 +269,15 @@ def test_an_out_that_is_a_file_is_refused_as_a_file_and_left_alone(tmp_path, cap
     code = cli.main(["sweep", str(write(tmp_path / "s.toml", SHORT_SWEEP)), "--out", str(out)])
     assert_one_line_error(code, capsys.readouterr().err, f"--out {out}: is a file, not a directory")
     assert out.read_text() == ""
+
+
+def test_a_large_sweep_says_it_is_resolving_its_runs(tmp_path, monkeypatch):
+    """Resolving takes ~10 ms a run, with nothing else printed: 10 000 runs were 85 s of silence."""
+    monkeypatch.setattr(sw, "NOTE_RUNS", 3)
+    plan = sw.Plan(sw.read_sweep(write(tmp_path / "s.toml", SHORT_SWEEP)))
+    stream = io.StringIO()
+    assert len(plan.runs(stream)) == plan.count() == 4
+    assert stream.getvalue() == "s: resolving and checking 4 runs' scenarios first ...\n"
 
 
 def test_a_bad_sweep_file_from_the_shell_is_one_line_and_exit_2(tmp_path):
