@@ -35,6 +35,7 @@ from controller.progress import ProgressPrinter
 from controller.scenario import ScenarioError, display_path, list_scenarios, load_scenario
 from controller.summary import format_summary, summarize
 
+EXIT_RUN_FAILED = 1            # the run ran but did not finish: its plant diverged
 EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130          # the shell's convention for SIGINT
 DEFAULT_LOG_DIR = Path("runs") / "out"   # relative: under the directory ciddp runs in
@@ -161,6 +162,9 @@ def cmd_run(args) -> int:
         _serve_until_interrupted(live.url)
     if logger:
         logger.finish()
+    if trace.diverged:
+        print(f"ciddp: the plant diverged, which ended the run: {trace.diverged}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     return EXIT_INTERRUPTED if interrupted else 0
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.mpc import MPC, UpdateInfo
-from controller.plant import Plant, make_plant
+from controller.plant import Plant, PlantDiverged, make_plant
 from controller.reference import Reference
 from controller.scenario import Scenario, load_scenario
 from controller.trace import Trace
@@ -182,6 +182,8 @@ def run_experiment(scenario: Scenario, sinks=(), *, clock=time.perf_counter,
             trace.append_plant(t, x, u, contact.force, contact.height, mpc.reference.at(t))
     except KeyboardInterrupt:
         trace.interrupted = True
+    except PlantDiverged as e:  # the run ends here; what ran is its result (a push too hard, a gain too high)
+        trace.diverged = str(e)
     finally:
         with _ctrl_c_deferred():  # a Ctrl-C while the logs close would cut them short: the close finishes first
             for sink in sinks:

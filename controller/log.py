@@ -16,7 +16,8 @@ Entity paths (static = logged once, without a timeline):
     meta/versions       static  TextDocument, JSON: ciddp, mujoco, casadi, rerun-sdk, numpy, python, git,
                                 robot_file and mjcf (path and content hash), planner_build (what
                                 the planned numbers' last bits depend on)
-    meta/status         static  TextDocument, JSON: written by close(): n_plant, n_mpc, interrupted
+    meta/status         static  TextDocument, JSON: written by close(): n_plant, n_mpc, interrupted,
+                                diverged (how the plant diverged, when that ended the run; else null)
     meta/summary        static  TextDocument, JSON: write_summary()
     raw/plant           sim_time        raw:row (int64), raw:<field> for every Trace.PLANT_FIELDS
     raw/mpc             sim_time, mpc_step  raw:<field> for every Trace.MPC_FIELDS
@@ -283,7 +284,7 @@ class RunLogger:
             return
         self.flush(trace)
         self._log_json("meta/status", {"n_plant": int(trace.n_plant), "n_mpc": int(trace.n_mpc),
-                                       "interrupted": trace.interrupted})
+                                       "interrupted": trace.interrupted, "diverged": trace.diverged})
         self._flush_sinks()
 
     def write_summary(self, summary: dict) -> None:
@@ -792,6 +793,8 @@ def read_run(path: str | os.PathLike) -> RunLog:
         raise LogError(f"{path}: corrupt meta/status (no interrupted flag)")
     interrupted = True if status is None else status["interrupted"]
     trace.interrupted = interrupted
+    if status is not None and isinstance(status.get("diverged"), str):
+        trace.diverged = status["diverged"]
     scenario_dict = _last_json(path, batches, "/meta/scenario")
     if scenario_dict is None:
         raise LogError(f"{path}: corrupt ciddp log (no meta/scenario)")

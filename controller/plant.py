@@ -41,6 +41,11 @@ class PlantError(RuntimeError):
     """The plant cannot go on: a bad MJCF file, a non-finite control or state."""
 
 
+class PlantDiverged(PlantError):
+    """The simulation diverged (a state or acceleration beyond MAX_VALUE, or not finite): the run ends
+    there, its trace and log up to the step before."""
+
+
 @dataclass(frozen=True)
 class Push:
     """An impulse (N s) on the robot's base body at a time (s)."""
@@ -227,7 +232,7 @@ class _PlantBase:
 
     def _state_error(self, x: np.ndarray) -> PlantError:
         """The state after step (steps - 1) is not finite."""
-        return PlantError(f"step {self.steps - 1}: state is not finite (or beyond {MAX_VALUE:g}) "
+        return PlantDiverged(f"step {self.steps - 1}: state is not finite (or beyond {MAX_VALUE:g}) "
                           f"after the step: x = {x.tolist()}")
 
     def _delayed(self, commanded: np.ndarray) -> np.ndarray:
@@ -256,10 +261,22 @@ class _PlantBase:
 
 
 # ---------------------------------------------------------------------- MuJoCo
+# MuJoCo's warning for what PlantDiverged reports itself (with the step and the state).
+MUJOCO_DIVERGENCE_WARNING = "Nan, Inf or huge value in QACC"
+
+
+def _mujoco_warning(message: str) -> None:
+    """MuJoCo's warnings as Python warnings, not lines on stdout and a MUJOCO_LOG.TXT in the
+    current directory (its default); the divergence warning is left to PlantDiverged."""
+    if MUJOCO_DIVERGENCE_WARNING not in message:
+        warnings.warn(f"MuJoCo: {message.strip()}", RuntimeWarning, stacklevel=2)
+
+
 def load_mjcf(path: Path):
     """MjModel from a file; a missing or malformed file is one PlantError line naming it."""
     import mujoco
 
+    mujoco.set_mju_user_warning(_mujoco_warning)
     if not path.is_file():
         raise PlantError(f"{path}: MJCF file not found")
     try:
@@ -486,7 +503,7 @@ class MujocoPlant(_PlantBase):
             raise self._acceleration_error()
 
     def _acceleration_error(self) -> PlantError:
-        return PlantError(f"step {self.steps}: MuJoCo acceleration diverged: qacc = {self._qacc.tolist()}, "
+        return PlantDiverged(f"step {self.steps}: MuJoCo acceleration diverged: qacc = {self._qacc.tolist()}, "
                           f"x = {self.state().tolist()}")
 
     # ----------------------------------------------------------- contact

@@ -207,6 +207,8 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     for goal in robot.goals:
         at, held = goal_reached(trace, robot, goal) if n else (None, None)
         summary[f"{goal.name}_at_s"], summary[f"{goal.name}_held_s"] = at, held
+    if trace.diverged is not None:  # only then: the summaries of other runs keep their keys
+        summary["diverged"] = trace.diverged
     return summary
 
 
@@ -266,7 +268,8 @@ def format_summary(summary: dict) -> str:
     """The summary as a block a person reads at a glance."""
     s = summary
     title = (f"{s['scenario']}: {s['robot']} on the {s['plant']} plant, seed {s['seed']}, "
-             f"{s['duration_s']:.3f} s simulated" + ("  [INTERRUPTED]" if s["interrupted"] else ""))
+             f"{s['duration_s']:.3f} s simulated" + ("  [INTERRUPTED]" if s["interrupted"] else "")
+             + ("  [DIVERGED]" if s.get("diverged") else ""))
     lines = [title]
     lines += _hop_lines(s) if s.get("hops") is not None else []
     lines += _contact_lines(s) if (s.get("contacts") or {}) and len(s["contacts"]) > 1 else []

@@ -75,6 +75,7 @@ from urllib.parse import urlsplit
 import numpy as np
 
 from controller.conditions import Condition, ConditionError, judge
+from controller.plant import PlantDiverged
 from controller.scenario import (REPO_ROOT, ScenarioError, display_path, load_scenario, looks_like_path,
                                  read_files, scenario_to_dict, toml_type)
 from planner.compiled import cpu_identity
@@ -654,6 +655,8 @@ def execute(task: Task) -> dict:
             trace = run_experiment(task.run.scenario, sinks=sinks, experiment=experiment)
             if trace.interrupted:   # Ctrl-C reached the run: the sweep stops, the run is not a result
                 raise KeyboardInterrupt
+            if trace.diverged:      # a run whose plant diverged is an error row, as it always was
+                raise PlantDiverged(trace.diverged)
             summary = summarize(trace, task.run.scenario)
             for logger in sinks:
                 logger.write_summary(summary)

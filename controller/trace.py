@@ -31,7 +31,8 @@ class Trace:
     ``n_mpc`` (M) count the rows, ``plant_dt`` / ``mpc_dt`` (s) are the
     rates, ``interrupted`` is True when Ctrl-C ended the run early,
     ``planner_build`` names the planner's build (compiled.build_description,
-    None if unknown): the last bits of every planned number depend on it.
+    None if unknown): the last bits of every planned number depend on it;
+    ``diverged`` says how the plant diverged when that ended the run early.
     """
 
     def __init__(self, nx: int, nu: int, horizon: int, plant_dt: float, mpc_dt: float, *,
@@ -42,6 +43,7 @@ class Trace:
         self.n_mpc = 0
         self.interrupted = False  # set when Ctrl-C ended the run early
         self.planner_build: str | None = None
+        self.diverged: str | None = None  # the plant's divergence that ended the run early, if one did
         self._plant = self._allocate_plant(capacity_plant)
         self._mpc = self._allocate_mpc(capacity_mpc)
 

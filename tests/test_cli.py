@@ -149,6 +149,24 @@ def test_output_to_a_reader_that_went_away_is_no_traceback():
     assert proc.wait(timeout=60) == cli.EXIT_BROKEN_PIPE and err == "", err
 
 
+def test_a_plant_that_diverges_ends_the_run_with_its_summary_its_log_and_exit_1(tmp_path):
+    """It was exit 2 as if the input were refused, mid-run, with no summary and no log line, and the
+    log replayed as a plain short run."""
+    (tmp_path / "shove.toml").write_text('extends = "hop_in_place"\nduration = 0.5\n'
+                                         '[[plant.pushes]]\ntime = 0.2\nimpulse = [1e6, 0.0]\n')
+    result = ciddp("run", "shove.toml", "--out", "shove.rrd", "--json", "s.json", cwd=tmp_path)
+    assert result.returncode == 1, result.stderr
+    assert "shove: hopper on the mujoco plant, seed 0, 0.201 s simulated  [DIVERGED]" in result.stdout
+    ours = [line for line in result.stderr.splitlines() if line.startswith(("ciddp:", "log:"))]
+    assert ours[0] == "log: shove.rrd" and len(ours) == 2
+    assert ours[1].startswith("ciddp: the plant diverged, which ended the run: step 201: MuJoCo acceleration diverged")
+    assert json.loads((tmp_path / "s.json").read_text())["diverged"].startswith("step 201: ")
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists() and "WARNING" not in result.stdout + result.stderr
+    replayed = ciddp("replay", "shove.rrd", "--verify", cwd=tmp_path)
+    assert replayed.returncode == 0 and "0.201 s simulated  [DIVERGED]" in replayed.stdout
+    assert "verified: 201 plant steps" in replayed.stdout
+
+
 FULL_DISK_RUN = """
 import resource, sys
 import controller.log as log

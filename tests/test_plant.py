@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from controller.check_robot import check_robot
-from controller.plant import ContactReading, ModelPlant, MujocoPlant, Plant, PlantError, PlantSettings, Push, make_plant
+from controller.plant import (ContactReading, ModelPlant, MujocoPlant, Plant, PlantDiverged, PlantError, PlantSettings,
+                              Push, make_plant)
 from planner import compiled
 from planner.model import ModelSettings
 from planner.robots import cartpole, hopper, load
@@ -465,13 +466,15 @@ def test_non_finite_control_raises_naming_step_and_value(kind):
 
 
 @pytest.mark.parametrize("native", [True, False], ids=["step in C", "python step"])
-def test_non_finite_state_raises_instead_of_resetting(monkeypatch, tmp_path, native):
-    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to ./MUJOCO_LOG.TXT
+def test_non_finite_state_raises_instead_of_resetting(monkeypatch, tmp_path, native, capfd):
+    monkeypatch.chdir(tmp_path)  # where MuJoCo's default handler would write ./MUJOCO_LOG.TXT
     plant = MujocoPlant(HOPPER, native=native)
     plant.step([0.0, SUPPORTED])
     plant.data.qvel[0] = np.nan     # what a diverging simulation looks like
-    with pytest.raises(PlantError, match=r"step 1: MuJoCo acceleration diverged: qacc = \[nan"):
+    with pytest.raises(PlantDiverged, match=r"step 1: MuJoCo acceleration diverged: qacc = \[nan"):
         plant.step([0.0, SUPPORTED])
+    # MuJoCo's own warning of it is left to the error: no line on stdout, no MUJOCO_LOG.TXT here
+    assert "QACC" not in capfd.readouterr().out and not (tmp_path / "MUJOCO_LOG.TXT").exists()
     plant.reset()
     plant.data.qvel[0] = 2e10       # a base flying off sideways: finite accelerations, a state beyond 1e10
     with pytest.raises(PlantError, match=r"step 0: state is not finite \(or beyond 1e\+10\) after the step: x = "):

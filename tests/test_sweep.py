@@ -271,6 +271,15 @@ def test_an_out_that_is_a_file_is_refused_as_a_file_and_left_alone(tmp_path, cap
     assert out.read_text() == ""
 
 
+def test_a_run_whose_plant_diverges_is_an_error_row(tmp_path):
+    write(tmp_path / "shove.toml", 'extends = "hop_in_place"\nduration = 0.3\n'
+                                   '[[plant.pushes]]\ntime = 0.2\nimpulse = [1e6, 0.0]\n')
+    path = write(tmp_path / "s.toml", 'scenario = "shove.toml"\nseeds = 1\nsuccess = ["hops >= 0"]\n')
+    result = sw.run_sweep(str(path), out=str(tmp_path / "out"), workers=1, stream=io.StringIO())
+    (row,) = rows_of(result.directory)
+    assert row["success"] is False and row["error"].startswith("PlantDiverged: step 201: MuJoCo acceleration")
+
+
 def test_a_large_sweep_says_it_is_resolving_its_runs(tmp_path, monkeypatch):
     """Resolving takes ~10 ms a run, with nothing else printed: 10 000 runs were 85 s of silence."""
     monkeypatch.setattr(sw, "NOTE_RUNS", 3)
