@@ -261,8 +261,9 @@ class _PlantBase:
 
 
 # ---------------------------------------------------------------------- MuJoCo
-# MuJoCo's warning for what PlantDiverged reports itself (with the step and the state).
-MUJOCO_DIVERGENCE_WARNING = "Nan, Inf or huge value in QACC"
+# MuJoCo's warnings for what PlantDiverged reports itself, with the step and the state
+# (its mjWARN_BADQACC, BADQVEL, BADQPOS).
+MUJOCO_DIVERGENCE_WARNING = "Nan, Inf or huge value in Q"
 
 
 def _mujoco_warning(message: str) -> None:
