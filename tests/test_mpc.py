@@ -51,11 +51,16 @@ def test_warm_start_is_the_previous_plan_shifted(mpc, experiment):
     assert np.array_equal(U0[-2:], [previous[-1], previous[-1]])
 
 
-def test_fixed_latency_delays_the_new_plan(experiment):
-    e = experiment
-    settings = dataclasses.replace(e.scenario.mpc, latency="fixed", latency_s=0.003)
+def started_with_latency(e, latency_s: float) -> MPC:
+    """An MPC of the experiment's scenario with a fixed latency, after its start-up."""
+    settings = dataclasses.replace(e.scenario.mpc, latency="fixed", latency_s=latency_s)
     mpc = MPC(e.ddp, e.scenario.cost, settings, Reference(e.scenario.reference, 8))
     mpc.start(0.0, e.x0)
+    return mpc
+
+
+def test_fixed_latency_delays_the_new_plan(experiment):
+    mpc = started_with_latency(experiment, 0.003)
     old = mpc.active
     x = old.X[1]
     mpc.update(0.005, x)
@@ -69,10 +74,7 @@ def test_fixed_latency_delays_the_new_plan(experiment):
 def test_a_latency_longer_than_the_mpc_period_applies_every_plan_in_turn(experiment):
     """12 ms at 5 ms per update: three plans in flight, each in force 12 ms after its update
     (the pending plan was overwritten by the next update, so none was ever applied)."""
-    e = experiment
-    settings = dataclasses.replace(e.scenario.mpc, latency="fixed", latency_s=0.012)
-    mpc = MPC(e.ddp, e.scenario.cost, settings, Reference(e.scenario.reference, 8))
-    mpc.start(0.0, e.x0)
+    mpc = started_with_latency(experiment, 0.012)
     start_plan = mpc.active
     x = start_plan.X[1]
     in_force = []
@@ -89,14 +91,11 @@ def test_a_latency_longer_than_the_mpc_period_applies_every_plan_in_turn(experim
 
 def test_a_plan_due_before_an_older_one_supersedes_it(experiment):
     """With a measured delay a later plan can be ready before an earlier one: the newest due plan wins."""
-    e = experiment
-    settings = dataclasses.replace(e.scenario.mpc, latency="fixed", latency_s=0.02)
-    mpc = MPC(e.ddp, e.scenario.cost, settings, Reference(e.scenario.reference, 8))
-    mpc.start(0.0, e.x0)
+    mpc = started_with_latency(experiment, 0.02)
     x = mpc.active.X[1]
     mpc.update(0.005, x)   # due at 0.025
     slow = mpc._pending[-1][1]
-    mpc.settings = dataclasses.replace(settings, latency_s=0.001)
+    mpc.settings = dataclasses.replace(mpc.settings, latency_s=0.001)
     mpc.update(0.010, x)   # due at 0.011
     mpc.control(0.011, x)
     assert mpc.active.t0 == 0.010 and not mpc._pending  # the older plan is dropped, never applied
