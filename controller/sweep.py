@@ -553,6 +553,7 @@ class _Limit:
     def __init__(self, seconds: float):
         self.message = f"time limit: still running after {seconds:g} s"
         self.fired = False
+        self.leaving = False   # the block is ending: an alarm now only records
 
 
 TIME_LIMIT_RETRY_S = 0.1  # the alarm again this soon after firing, should something swallow it
@@ -574,6 +575,8 @@ def _time_limit(seconds: float):
 
     def expired(signum, frame):
         limit.fired = True
+        if limit.leaving:
+            return
         signal.setitimer(signal.ITIMER_REAL, TIME_LIMIT_RETRY_S)
         raise RunTimeLimit(limit.message)
 
@@ -582,8 +585,11 @@ def _time_limit(seconds: float):
     try:
         yield limit
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
+        try:
+            limit.leaving = True   # first: a repeat of the alarm must not skip the restoring below
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, previous)
     if limit.fired:
         raise RunTimeLimit(limit.message)
 

@@ -704,6 +704,7 @@ def _work_that_swallows_errors(until_s: float, swallowed_share: float) -> int:
 def test_a_time_limit_that_something_swallows_still_ends_the_run():
     """rerun catches errors in its calls: the alarm landing there was lost, and the run, past its
     limit, was counted a success. The alarm fires again; a block that ends normally after it raises."""
+    before = signal.getsignal(signal.SIGALRM)
     started = time.monotonic()
     with pytest.raises(sw.RunTimeLimit, match="still running after 0.05 s"):
         with sw._time_limit(0.05):
@@ -713,7 +714,8 @@ def test_a_time_limit_that_something_swallows_still_ends_the_run():
     with pytest.raises(sw.RunTimeLimit):
         with sw._time_limit(0.05):  # every alarm swallowed: the block runs out, then raises
             _work_that_swallows_errors(time.monotonic() + 0.5, swallowed_share=1.0)
-    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+    # nothing of the limit outlives its block: no alarm pending, the handler put back
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0) and signal.getsignal(signal.SIGALRM) is before
 
 
 def test_a_run_whose_alarm_landed_in_another_error_is_a_time_out(monkeypatch):
