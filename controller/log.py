@@ -793,6 +793,8 @@ def read_run(path: str | os.PathLike) -> RunLog:
         raise LogError(f"{path}: corrupt meta/status (no interrupted flag)")
     interrupted = True if status is None else status["interrupted"]
     trace.interrupted = interrupted
+    if status is None:
+        note = _joined(note, _trim_to_common_time(trace))
     if status is not None and isinstance(status.get("diverged"), str):
         trace.diverged = status["diverged"]
     scenario_dict = _last_json(path, batches, "/meta/scenario")
@@ -805,6 +807,29 @@ def read_run(path: str | os.PathLike) -> RunLog:
                   versions=versions,
                   summary=_last_json(path, batches, "/meta/summary"),
                   header=header, complete=status is not None, interrupted=interrupted, note=note)
+
+
+def _trim_to_common_time(trace: Trace) -> str | None:
+    """A log never closed (a killed run) can hold plant rows past the last MPC update's period, or
+    MPC rows past the last plant row: each rate's rows are sent in turn. Keep the time both cover,
+    so the summary's counts agree with its duration; say so when rows are dropped."""
+    if trace.n_plant == 0 or trace.n_mpc == 0:
+        return None
+    eps = 1e-6 * trace.plant_dt
+    # plant rows the last update's plan governed; then the updates up to the next plant step
+    plant_end = int(np.searchsorted(trace.t, trace.mpc_t[-1] + trace.mpc_dt - eps))
+    mpc_end = int(np.searchsorted(trace.mpc_t, trace.t[plant_end - 1] + trace.plant_dt + eps, side="right"))
+    if (plant_end, mpc_end) == (trace.n_plant, trace.n_mpc):
+        return None
+    dropped = f"{trace.n_plant - plant_end} plant rows and {trace.n_mpc - mpc_end} MPC rows"
+    trace.n_plant, trace.n_mpc = plant_end, mpc_end
+    return (f"the log was never closed (the run was killed, or its disk filled): read to t = {plant_end * trace.plant_dt:.3f} s, "
+            f"where its plant and MPC rows both reach ({dropped} beyond it dropped)")
+
+
+def _joined(*notes: str | None) -> str | None:
+    given = [n for n in notes if n]
+    return "; ".join(given) if given else None
 
 
 def _read_batches(path: Path) -> tuple[dict[str, list[pa.RecordBatch]], str | None]:

@@ -213,9 +213,32 @@ def test_killed_run_keeps_its_log_up_to_its_last_flush_but_one(tmp_path):
     # The flush at 1 s is on disk for sure, the one at 2 s likely. A kill can land between a
     # flush's plant and MPC sends, so each table is a whole prefix at a flush, on its own.
     n_plant, n_mpc = run.trace.n_plant, run.trace.n_mpc
-    assert n_plant in (1000, 2000) and n_mpc in (201, 401), (n_plant, n_mpc)
+    # Read to the time both reach: (1000, 201) or (2000, 401) at a flush; with the MPC rows of
+    # the later flush on disk and not yet its plant rows, those two; the other way, the plant
+    # rows the last update governed (1005).
+    assert (n_plant, n_mpc) in ((1000, 201), (2000, 401), (1005, 201)), (n_plant, n_mpc)
     assert_same_trace(full, run.trace, n_plant=n_plant, n_mpc=n_mpc)
     assert not run.complete and run.interrupted and run.summary is None
+
+
+def test_a_log_never_closed_is_read_to_the_time_its_plant_and_mpc_rows_both_reach(tmp_path):
+    """A kill between a flush's plant and MPC sends left rows of one rate beyond the other's: replay
+    counted 601 updates over 4 s of plant steps (800 would be 4 s)."""
+    full = fill(new_trace("hopper"), 1500, seed=3)
+    path = tmp_path / "cut.rrd"
+    logger = RunLogger(path)
+    partial = Trace(full.nx, full.nu, full.horizon, full.plant_dt, full.mpc_dt, n_contacts=full.n_contacts)
+    logger.start(partial, load_scenario("hop_in_place"))
+    for i in range(1500):   # every plant row, but the MPC rows only to t = 0.6 s
+        if i % 5 == 0 and i < 600:
+            partial.append_mpc(*(getattr(full, f)[i // 5] for f in MPC_FIELDS))
+        partial.append_plant(*(getattr(full, f)[i] for f in PLANT_FIELDS))
+    logger.flush(partial)
+    run = read_run(path)
+    assert (run.trace.n_plant, run.trace.n_mpc) == (600, 120)   # the last update (t = 0.595 s) governs to 0.6 s
+    assert_same_trace(full, run.trace, n_plant=600, n_mpc=120)
+    assert run.note == ("the log was never closed (the run was killed, or its disk filled): read to t = 0.600 s, "
+                        "where its plant and MPC rows both reach (900 plant rows and 0 MPC rows beyond it dropped)")
 
 
 def test_ctrl_c_in_the_middle_of_a_send_loses_nothing(tmp_path, monkeypatch):
