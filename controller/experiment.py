@@ -195,7 +195,8 @@ def run_experiment(scenario: Scenario, sinks=(), *, clock=time.perf_counter,
 def _ctrl_c_deferred():
     """A first Ctrl-C inside the block is held back (the run's work is done; its outputs close in a
     moment, bounded by the log's flush timeout); a second one interrupts at once."""
-    if threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread() \
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # e.g. a sweep's worker: Ctrl-C is its parent's
         yield
         return
     pressed = []
