@@ -122,6 +122,14 @@ class CtrlCWhileClosing:
 
 def test_a_ctrl_c_while_the_logs_close_lets_them_finish():
     """Pressed after the last step, Ctrl-C cut the log's close short: no summary, rows lost."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (a runner in the
+    try:                                                                  # background inherits it ignored)
+        ctrl_c_while_closing()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def ctrl_c_while_closing():
     short = load_scenario("hop_in_place", duration=0.05)
     sink = CtrlCWhileClosing(1)
     trace = run_experiment(short, sinks=[sink])
