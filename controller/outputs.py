@@ -87,11 +87,17 @@ def check_distinct(outputs: list[tuple[str, str | os.PathLike]]) -> None:
         seen[key] = (what, path)
 
 
+# The directories a claim made for its file, deepest first: release() removes them again if empty.
+_MADE_FOR: dict[Path, list[Path]] = {}
+
+
 def _make_parent(path: Path, what: str) -> None:
+    missing = [d for d in path.parents if not d.exists()]
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise OutputError(f"{what} {path}: cannot create its directory: {_reason(e, path)}") from None
+    _MADE_FOR[path] = missing
 
 
 def _create_exclusive(path: Path) -> None:
@@ -99,10 +105,13 @@ def _create_exclusive(path: Path) -> None:
 
 
 def release(path: Path | None) -> None:
-    """Remove a claimed file that is still empty (the run never wrote it)."""
+    """Remove a claimed file that is still empty (the run never wrote it), and the directories its
+    claim made for it if they are empty now."""
     try:
         if path is not None and path.is_file() and path.stat().st_size == 0:
             path.unlink()
+            for directory in _MADE_FOR.pop(path, []):
+                directory.rmdir()   # deepest first; one that is not empty stops it (OSError)
     except OSError:
         pass
 

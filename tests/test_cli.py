@@ -410,6 +410,13 @@ def test_a_run_that_fails_leaves_no_empty_outputs_behind(fake_experiment, monkey
     out, summary = tmp_path / "run.rrd", tmp_path / "s.json"
     assert cli.main(["run", "hop_in_place", "--out", str(out), "--json", str(summary)]) == 2
     assert fake_experiment["calls"] == 1 and not out.exists() and not summary.exists()
+    # nor the directories made for them; one that held something before is kept
+    (tmp_path / "kept").mkdir()
+    (tmp_path / "kept" / "mine.txt").write_text("mine")
+    out, summary = tmp_path / "kept" / "new" / "run.rrd", tmp_path / "made" / "deeper" / "s.json"
+    assert cli.main(["run", "hop_in_place", "--out", str(out), "--json", str(summary)]) == 2
+    assert [p.name for p in tmp_path.iterdir()] == ["kept"]
+    assert [p.name for p in (tmp_path / "kept").iterdir()] == ["mine.txt"]
 
 
 def test_a_plant_error_is_a_user_error_but_a_bug_is_loud(fake_experiment, monkeypatch, capsys):
