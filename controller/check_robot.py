@@ -101,6 +101,10 @@ class _Comparison:
         self.mj.mj_jacSite(self.model, self.data, jacp, None, site)
         return jacp[[0, 2]][:, self.map.dof_index] * self.map.signs
 
+    def points_at(self, q) -> dict[str, np.ndarray]:
+        """The robot file's named points at q: {name: (x, z)}."""
+        return dict(zip(self.point_names, np.asarray(self.points(q)).T))
+
     def material_point_jacobian(self, site: int, point_xz: np.ndarray) -> np.ndarray:
         """d(x, z)/dq in planner coordinates, (2, nq), of the material point of the site's body
         that is at point_xz now (for a rolling sphere's lowest point, not the site)."""
@@ -187,8 +191,9 @@ def _collide(model, a: int, b: int) -> bool:
 def _contact_geom_items(cmp, robot: Robot, add) -> None:
     """Each contact's geom can touch the ground, and at the standing pose its lowest point (the
     nearest to the ground) is the contact point: the planner's contact is where the plant's is."""
-    cmp.set(np.asarray(robot.standing[:robot.nq], float), np.zeros(robot.nq))
-    point_at = dict(zip(cmp.point_names, np.asarray(cmp.points(robot.standing[:robot.nq])).T))
+    standing = np.asarray(robot.standing[:robot.nq], float)
+    cmp.set(standing, np.zeros(robot.nq))
+    point_at = cmp.points_at(standing)
     ground = _ground_planes(cmp)
     for k, contact in enumerate(robot.contacts):
         geom = cmp.map.contact_geoms[k]
@@ -258,8 +263,7 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
         M_mj, bias_mj = cmp.mujoco_M_and_bias()
         _keep_worst(errors["M"], where, np.abs(M_mj - np.asarray(cmp.M(q))).max())
         _keep_worst(errors["bias"], where, np.abs(bias_mj - np.asarray(cmp.c(q, qd)).ravel()).max())
-        P = np.asarray(cmp.points(q))
-        point_at = dict(zip(cmp.point_names, P.T))
+        point_at = cmp.points_at(q)
         for body in robot.bodies:
             b = cmp.body_id(body.name)
             _keep_worst(errors["com"], f"body {body.name!r} (com point {body.com!r})",

@@ -263,8 +263,7 @@ class RunLogger:
         header = _header(trace, scenario_dict, self._drawing)
         self._log_json("meta/ciddp", header)
         self._log_json("meta/scenario", scenario_dict)
-        self._log_json("meta/versions", {**software_versions(self._git), **run_inputs(scenario),
-                                          "planner_build": trace.planner_build})
+        self._log_json("meta/versions", run_versions(scenario, trace.planner_build, self._git))
         self._drawing.log_static(self._rec)
         self._rec.send_blueprint(self._drawing.blueprint(), make_active=True, make_default=True)
         # The header on disk at once: even a run that dies at its first step is
@@ -511,13 +510,14 @@ def software_versions(git: GitDescribe | None = None) -> dict:
     return versions
 
 
-def run_inputs(scenario) -> dict:
-    """What a run of the scenario (a Scenario; nothing for a dict) reads besides it, for meta/versions:
-    {"robot_file": "<path> sha256:...", "mjcf": ...} (controller.scenario.read_files)."""
+def run_versions(scenario, planner_build: str | None, git: GitDescribe | None = None) -> dict:
+    """meta/versions of a run of the scenario: software_versions(git), what the run reads besides
+    the scenario ("robot_file", "mjcf": "<path> sha256:...", controller.scenario.read_files; none for
+    a scenario given as a dict) and the planner's build."""
     from controller.scenario import read_files
-    if isinstance(scenario, dict):
-        return {}
-    return {role: f"{path} {digest}" for role, (path, digest) in read_files(scenario).items()}
+    inputs = {} if isinstance(scenario, dict) else {
+        role: f"{path} {digest}" for role, (path, digest) in read_files(scenario).items()}
+    return {**software_versions(git), **inputs, "planner_build": planner_build}
 
 
 @functools.cache
@@ -795,7 +795,7 @@ def read_run(path: str | os.PathLike) -> RunLog:
     trace.interrupted = interrupted
     if status is None:
         note = _joined(note, _trim_to_common_time(trace))
-    if status is not None and isinstance(status.get("diverged"), str):
+    elif isinstance(status.get("diverged"), str):
         trace.diverged = status["diverged"]
     scenario_dict = _last_json(path, batches, "/meta/scenario")
     if scenario_dict is None:
@@ -823,8 +823,9 @@ def _trim_to_common_time(trace: Trace) -> str | None:
         return None
     dropped = f"{trace.n_plant - plant_end} plant rows and {trace.n_mpc - mpc_end} MPC rows"
     trace.n_plant, trace.n_mpc = plant_end, mpc_end
-    return (f"the log was never closed (the run was killed, or its disk filled): read to t = {plant_end * trace.plant_dt:.3f} s, "
-            f"where its plant and MPC rows both reach ({dropped} beyond it dropped)")
+    return (f"the log was never closed (the run was killed, or its disk filled): read to "
+            f"t = {plant_end * trace.plant_dt:.3f} s, where its plant and MPC rows both reach "
+            f"({dropped} beyond it dropped)")
 
 
 def _joined(*notes: str | None) -> str | None:

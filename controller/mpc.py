@@ -181,7 +181,6 @@ class MPC:
         # Not clipped here: the plant clips to its actuator limits and counts saturation.
         return plan.offset[k] - frac * plan.slope[k] + plan.K[k] @ x
 
-
     def _take_effect(self, t: float) -> None:
         """The newest pending plan whose time has come is in force; it supersedes the older ones
         (with a measured delay a later plan can be due before an earlier one)."""

@@ -97,7 +97,8 @@ def _make_parent(path: Path, what: str) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise OutputError(f"{what} {path}: cannot create its directory: {_reason(e, path)}") from None
-    _MADE_FOR[path] = missing
+    if missing:
+        _MADE_FOR[path] = missing
 
 
 def _create_exclusive(path: Path) -> None:

@@ -230,10 +230,10 @@ class _PlantBase:
     def _control_error(self, u: np.ndarray) -> PlantError:
         return PlantError(f"step {self.steps}: control u = {u.tolist()} is not finite")
 
-    def _state_error(self, x: np.ndarray) -> PlantError:
+    def _state_error(self, x: np.ndarray) -> PlantDiverged:
         """The state after step (steps - 1) is not finite."""
         return PlantDiverged(f"step {self.steps - 1}: state is not finite (or beyond {MAX_VALUE:g}) "
-                          f"after the step: x = {x.tolist()}")
+                             f"after the step: x = {x.tolist()}")
 
     def _delayed(self, commanded: np.ndarray) -> np.ndarray:
         if not self._queue:
@@ -503,9 +503,9 @@ class MujocoPlant(_PlantBase):
         if not a.dot(a) < MAX_VALUE ** 2:
             raise self._acceleration_error()
 
-    def _acceleration_error(self) -> PlantError:
+    def _acceleration_error(self) -> PlantDiverged:
         return PlantDiverged(f"step {self.steps}: MuJoCo acceleration diverged: qacc = {self._qacc.tolist()}, "
-                          f"x = {self.state().tolist()}")
+                             f"x = {self.state().tolist()}")
 
     # ----------------------------------------------------------- contact
     def contact(self) -> ContactReading:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.log import LogError, RunLog, read_run, run_inputs, software_versions
+from controller.log import LogError, RunLog, read_run, run_versions
 from controller.outputs import OutputError, check_distinct, claim, claim_directory, release, write_json
 from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
@@ -136,8 +136,7 @@ def verify_run(run: RunLog, scenario) -> int:
                                   run.header.get("control_names"))
     if difference is not None:
         print(f"verify: FAILED: {difference}")
-        here = {**software_versions(), **run_inputs(scenario), "planner_build": fresh.planner_build}
-        changed = changed_versions(run.versions, here)
+        changed = changed_versions(run.versions, run_versions(scenario, fresh.planner_build))
         if changed:
             print(f"note: the log was made with {changed}: other inputs, software or builds give other "
                   f"numbers (a build or a version may differ in the last bits only)")

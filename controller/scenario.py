@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import hashlib
 import importlib.resources
 import math
@@ -140,7 +141,8 @@ def toml_type(value: Any) -> str:
     return f"a {type(value).__name__}"
 
 
-def schema_keys(cls=None, prefix: str = "") -> set[str]:
+@functools.cache
+def schema_keys(cls=None, prefix: str = "") -> frozenset[str]:
     """Every key a scenario file may set, dotted and without indices ("mpc.horizon", "plant.pushes")."""
     cls = cls or Scenario
     hints = typing.get_type_hints(cls)
@@ -150,7 +152,7 @@ def schema_keys(cls=None, prefix: str = "") -> set[str]:
             keys.add(prefix + f.name)
             if dataclasses.is_dataclass(hints[f.name]):
                 keys |= schema_keys(hints[f.name], f"{prefix}{f.name}.")
-    return keys
+    return frozenset(keys)
 
 
 class _Context:

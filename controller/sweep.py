@@ -78,7 +78,7 @@ from controller.conditions import Condition, ConditionError, judge
 from controller.plant import PlantDiverged
 from controller.scenario import (REPO_ROOT, ScenarioError, display_path, load_scenario, looks_like_path,
                                  read_files, scenario_to_dict, toml_type)
-from planner.compiled import cpu_identity
+from planner.compiled import cpu_model
 
 KEEP_LOGS = ("none", "failures", "all")
 RANDOM_KINDS = ("uniform", "log_uniform", "integers", "choice")
@@ -1449,11 +1449,11 @@ def check_recorded_scenarios(sweep: Sweep, runs: list[Run], recorded: list[tuple
             raise SweepError(f"--resume {table.parent}: run {row['run']} ({table} line {line}) was made from "
                              f"scenario {row['scenario_hash']}, but {sweep.source} now makes {now}: its base "
                              f"scenario {sweep.scenario} (or a scenario it extends, its robot file or its MJCF) "
-                             f"changed since, or --seeds gives "
-                             f"other seeds; undo that, or run the sweep into a new --out")
+                             f"changed since, or --seeds gives other seeds; undo that, or run the sweep into a "
+                             f"new --out")
 
 
-def _remove_partial_logs(tasks: list["Task"], stream, name: str) -> None:
+def _remove_partial_logs(tasks: list[Task], stream, name: str) -> None:
     """A log of a run still to do is what an attempt cut short left (a killed sweep): the sweep's own,
     of a run with no row; removed so that the run can log again."""
     partial = [t.log_path for t in tasks if t.log_path is not None and os.path.isfile(t.log_path)]
@@ -1528,32 +1528,18 @@ def run_sweep(path: str, *, out: str | None = None, workers: int | None = None, 
 
     workers: local processes (default: all cores; 1 runs in this process); ray: an address or
     LOCAL_RAY to run as Ray tasks instead."""
-    with contextlib.ExitStack() as held:  # the sweep directory's lock, once there is one
-        began = time.perf_counter()
-        if ray is not None:
-            ray_source_checkout()
-            check_ray_reachable(ray)
-        sweep = read_sweep(path, seeds=seeds)
-        plan = Plan(sweep)
-        runs = plan.runs(stream)
-        workers = workers or available_cores()
+    began = time.perf_counter()
+    if ray is not None:
+        ray_source_checkout()
+        check_ray_reachable(ray)
+    sweep = read_sweep(path, seeds=seeds)
+    plan = Plan(sweep)
+    runs = plan.runs(stream)
+    with contextlib.ExitStack() as held:  # the sweep directory's lock, from when it is known to the end
         if resume:
-            if out is None:
-                raise SweepError("--resume needs --out DIR: the directory of the sweep to continue")
-            directory, meta = prepare_directory(sweep, out, resume=True)
-            held.enter_context(_exclusive(directory))
-            table = RunTable(directory / TABLE_NAME)
-            recorded = table.numbered_rows()
-            check_recorded_scenarios(sweep, runs, recorded, table.path)
-            todo = pending_runs(runs, [row for _, row in recorded])
+            directory, meta, todo = _resumed(sweep, out, runs, held, stream)
             if not todo:
-                print(f"{sweep.name}: nothing to run: all {len(runs)} runs are in {directory / TABLE_NAME}",
-                      file=stream)
                 return SweepResult(directory, len(runs), 0, len(runs), time.perf_counter() - began)
-            check_writable(directory, meta)
-            if table.incomplete_line is not None:
-                print(f"{sweep.name}: {table.path}: line {table.incomplete_line} is incomplete (the sweep was stopped "
-                      f"while writing it): replaced by its run's new row", file=stream)
         else:
             todo = runs
         if sweep.success:
@@ -1561,30 +1547,57 @@ def run_sweep(path: str, *, out: str | None = None, workers: int | None = None, 
         if not resume:
             directory, meta = prepare_directory(sweep, out, resume=False)
             held.enter_context(_exclusive(directory))
-        warm = warm_compiled_cache(plan, todo)
-        print(f"{sweep.name}: {len(todo)} of {len(runs)} runs to do; {warm['libraries']} compiled planner(s) "
-              f"ready ({warm['builds']} builds, {warm['seconds']:.1f} s); results in {directory / TABLE_NAME}",
-              file=stream)
-        logs = (directory / "logs").resolve()
-        tasks = [Task(run, sweep.success, str(logs / f"run-{run.index:05d}.rrd") if sweep.keep_logs != "none" else None,
-                      sweep.keep_logs, sweep.time_limit_s) for run in todo]
-        if resume:
-            _remove_partial_logs(tasks, stream, sweep.name)
-        rows, backend = _rows(tasks, workers, ray, plan, function, stream)
-        session = {"started": _utc_now(), "backend": backend, "workers": workers, "runs": 0, "wall_s": None}
-        meta["sessions"].append(session)
-        progress = SweepProgress(sweep.name, len(runs), len(runs) - len(todo), stream)
-        try:
-            with _terminate_as_interrupt():
-                interrupted = _record(rows, RunTable(directory / TABLE_NAME), session, progress)
-        finally:
-            session.update(wall_s=time.perf_counter() - began, finished=_utc_now())
-            _write_meta(directory, meta)
-        if interrupted:
-            print(f"{sweep.name}: interrupted: {progress.done} of {len(runs)} runs in {directory / TABLE_NAME}; "
-                  f"continue with --resume --out {directory}", file=stream)
-        return SweepResult(directory, len(runs), session["runs"], len(runs) - len(todo),
-                           session["wall_s"], interrupted)
+        return _run_todo(sweep, plan, runs, todo, directory, meta, workers or available_cores(), ray, resume,
+                         function, stream, began)
+
+
+def _resumed(sweep: Sweep, out: str | None, runs: list[Run], held: contextlib.ExitStack,
+             stream: TextIO) -> tuple[Path, dict, list[Run]]:
+    """(directory, record, runs still to do) of a sweep to resume, its directory held; [] when all are in."""
+    if out is None:
+        raise SweepError("--resume needs --out DIR: the directory of the sweep to continue")
+    directory, meta = prepare_directory(sweep, out, resume=True)
+    held.enter_context(_exclusive(directory))
+    table = RunTable(directory / TABLE_NAME)
+    recorded = table.numbered_rows()
+    check_recorded_scenarios(sweep, runs, recorded, table.path)
+    todo = pending_runs(runs, [row for _, row in recorded])
+    if not todo:
+        print(f"{sweep.name}: nothing to run: all {len(runs)} runs are in {table.path}", file=stream)
+        return directory, meta, todo
+    check_writable(directory, meta)
+    if table.incomplete_line is not None:
+        print(f"{sweep.name}: {table.path}: line {table.incomplete_line} is incomplete (the sweep was stopped "
+              f"while writing it): replaced by its run's new row", file=stream)
+    return directory, meta, todo
+
+
+def _run_todo(sweep: Sweep, plan: Plan, runs: list[Run], todo: list[Run], directory: Path, meta: dict,
+              workers: int, ray: str | None, resume: bool, function, stream: TextIO, began: float) -> SweepResult:
+    """Run the runs still to do, appending their rows to the table and a session to the record."""
+    warm = warm_compiled_cache(plan, todo)
+    print(f"{sweep.name}: {len(todo)} of {len(runs)} runs to do; {warm['libraries']} compiled planner(s) "
+          f"ready ({warm['builds']} builds, {warm['seconds']:.1f} s); results in {directory / TABLE_NAME}",
+          file=stream)
+    logs = (directory / "logs").resolve()
+    tasks = [Task(run, sweep.success, str(logs / f"run-{run.index:05d}.rrd") if sweep.keep_logs != "none" else None,
+                  sweep.keep_logs, sweep.time_limit_s) for run in todo]
+    if resume:
+        _remove_partial_logs(tasks, stream, sweep.name)
+    rows, backend = _rows(tasks, workers, ray, plan, function, stream)
+    session = {"started": _utc_now(), "backend": backend, "workers": workers, "runs": 0, "wall_s": None}
+    meta["sessions"].append(session)
+    progress = SweepProgress(sweep.name, len(runs), len(runs) - len(todo), stream)
+    try:
+        with _terminate_as_interrupt():
+            interrupted = _record(rows, RunTable(directory / TABLE_NAME), session, progress)
+    finally:
+        session.update(wall_s=time.perf_counter() - began, finished=_utc_now())
+        _write_meta(directory, meta)
+    if interrupted:
+        print(f"{sweep.name}: interrupted: {progress.done} of {len(runs)} runs in {directory / TABLE_NAME}; "
+              f"continue with --resume --out {directory}", file=stream)
+    return SweepResult(directory, len(runs), session["runs"], len(runs) - len(todo), session["wall_s"], interrupted)
 
 
 # ============================================================================= benchmark
@@ -1630,7 +1643,7 @@ def bench_throughput(runs: int = 100, workers: int = 2, single: int = 5, scenari
         rows = RunTable(result.directory / TABLE_NAME).rows()
     one, one_cpu = statistics.median(alone_wall), statistics.median(alone_cpu)
     ideal = runs * one / workers
-    return {"cpu": cpu_identity().split(" | ")[0], "cores": os.cpu_count(), "scenario": scenario, "runs": runs,
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "scenario": scenario, "runs": runs,
             "workers": workers,
             "one_run_alone_s": {"median": one, "min": min(alone_wall), "max": max(alone_wall), "n": single},
             "sweep_wall_s": result.wall_s, "ideal_s": ideal, "ratio": result.wall_s / ideal, "bar": 1.3,

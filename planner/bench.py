@@ -314,7 +314,7 @@ def time_startup(build_code: str) -> dict:
 
 def machine() -> dict:
     cc = compiled.find_compiler()
-    return {"cpu": compiled.cpu_identity().split(" | ")[0], "cores": os.cpu_count(),
+    return {"cpu": compiled.cpu_model(), "cores": os.cpu_count(),
             "python": platform.python_version(), "casadi": ca.__version__, "numpy": np.__version__,
             "compiler": compiled.compiler_version(cc) if cc else None, "platform": platform.platform()}
 

@@ -112,6 +112,11 @@ def cpu_identity() -> str:
     return f"{model or platform.processor() or platform.machine()} | {flags}"
 
 
+def cpu_model() -> str:
+    """This CPU's model name: cpu_identity() without its flags."""
+    return cpu_identity().partition(" | ")[0]
+
+
 def cache_key(source: str, cc: str, flags: tuple[str, ...]) -> str:
     """The hash naming a library: C source, flags (with the libraries it links), CasADi, CPU and compiler."""
     parts = [source, " ".join(flags), ca.__version__, cpu_identity(), compiler_version(cc)]
@@ -150,12 +155,11 @@ def _new_info() -> dict:
 def build_description(cc: str, flags: tuple[str, ...]) -> str:
     """What made a library, as far as its rounding depends on it: compiler, optimisation flags, CPU."""
     optimisation = " ".join(f for f in flags if f.startswith(("-O", "-march", "-f")) and f != "-fPIC")
-    return f"{compiler_version(cc)} {optimisation} on {cpu_identity().split(' | ')[0]}"
+    return f"{compiler_version(cc)} {optimisation} on {cpu_model()}"
 
 
 def _interpreted(functions, info: dict) -> tuple[dict[str, ca.Function], dict]:
-    return {f.name(): f for f in functions}, {**info, "compiled": False, "cached": False,
-                                              "build": INTERPRETED_BUILD}
+    return {f.name(): f for f in functions}, {**info, "compiled": False, "cached": False}
 
 
 # ---------------------------------------------------------------- temporary build directories

@@ -96,7 +96,7 @@ def test_same_seed_same_run_bit_for_bit(hop_in_place):
     assert np.array_equal(again.X_plan, trace.X_plan[: again.n_mpc])
     # What the bits depend on is named with them (the log records it, --verify compares it).
     assert again.planner_build.startswith(compiled.compiler_version(compiled.find_compiler()))
-    assert again.planner_build.endswith(" on " + compiled.cpu_identity().split(" | ")[0])
+    assert again.planner_build.endswith(" on " + compiled.cpu_model())
     other = run_experiment(load_scenario("hop_in_place", duration=0.5, seed=1))
     assert not np.array_equal(other.x, again.x)
 

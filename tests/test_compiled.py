@@ -97,8 +97,7 @@ def test_another_cpu_or_compiler_never_loads_this_library(cache, monkeypatch):
     _, other_cc = compiled.compile_functions(functions(), "t")
     assert not other_cc["cached"] and other_cc["path"] not in (here["path"], other_cpu["path"])
     # What the numbers' last bits depend on is named: the compiler, its optimisation flags, the CPU.
-    assert other_cc["build"] == "othercc 99.1 -O3 -march=native on Some Other CPU".replace(
-        "Some Other CPU", compiled.cpu_identity().split(" | ")[0])
+    assert other_cc["build"] == f"othercc 99.1 -O3 -march=native on {compiled.cpu_model()}"
     assert other_cpu["build"].endswith(" on Some Other CPU") and here["build"] != other_cc["build"]
     assert compiled.compiler_version(real) == subprocess.run([real, "--version"], capture_output=True,
                                                              text=True).stdout.splitlines()[0].strip()

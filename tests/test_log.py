@@ -14,7 +14,7 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 import controller.log as log
-from controller.log import FLUSH_EVERY_S, PLAN_EVERY_S, LogError, RunLogger, read_run, run_inputs, software_versions
+from controller.log import FLUSH_EVERY_S, PLAN_EVERY_S, LogError, RunLogger, read_run, run_versions
 from controller.scenario import load_scenario, scenario_from_dict, scenario_to_dict
 from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
@@ -102,7 +102,7 @@ def test_round_trip_is_bit_exact(tmp_path, robot):
     assert_same_trace(trace, run.trace)
     assert run.scenario_dict == json.loads(json.dumps(scenario_to_dict(scenario)))
     assert scenario_from_dict(run.scenario_dict) == scenario
-    assert run.versions == {**software_versions(), **run_inputs(scenario), "planner_build": "cc 1.0 -O3 on Some CPU"}
+    assert run.versions == run_versions(scenario, "cc 1.0 -O3 on Some CPU")
     mjcf = REPO / "mjcf" / f"{robot}.xml"
     assert run.versions["mjcf"] == f"{mjcf} sha256:{hashlib.sha256(mjcf.read_bytes()).hexdigest()[:16]}"
     assert run.versions["robot_file"].startswith(str(REPO / "planner" / "robots" / f"{robot}.py") + " sha256:")
