@@ -197,7 +197,7 @@ class LiveViewer:
         """The rerun sink streaming to this viewer (spawning the viewer first if asked)."""
         host, port = self.address()
         if self.mode == "serve":
-            return rr.GrpcServerSink(bind_ip=host, port=port)
+            return _relay_server_sink(bind_ip=host, port=port)
         if self.mode == "spawn":
             # Starts `rerun` (the viewer), or reuses the one already listening on the port.
             rr.spawn(port=port, connect=False, recording=rec)
@@ -460,6 +460,13 @@ class _Recordings:
     def disconnect(self) -> None:
         for rec in self.streams():
             rec.disconnect()
+
+
+def _relay_server_sink(**address) -> rr.RelayServerSink:
+    """rerun's in-process gRPC server: RelayServerSink from rerun-sdk 0.47 on (GrpcServerSink, its old
+    name, is deprecated there), GrpcServerSink before it."""
+    sink = getattr(rr, "RelayServerSink", None) or rr.GrpcServerSink
+    return sink(**address)
 
 
 def _open_recording(path: Path, claimed: bool, live: LiveViewer | None) -> _Recordings:
@@ -835,27 +842,45 @@ def _joined(*notes: str | None) -> str | None:
 
 def _read_batches(path: Path) -> tuple[dict[str, list[pa.RecordBatch]], str | None]:
     """Every chunk of the file's first ciddp recording, as arrow batches by entity path,
-    and a note if only a prefix of the file could be read."""
+    and a note if only a prefix of the file could be read.
+
+    A file whose last message is cut is never handed to rerun whole: rerun (>= 0.46)
+    would read it itself and say so in its own log lines, so its complete prefix is
+    read instead and the note is ours."""
+    cut = _cut_message_start(path)
+    if cut is not None:
+        return _read_prefix(path, cut, "its last message is cut"), _cut_note(path, cut, path.stat().st_size)
     try:
         return _read_chunks(path, path), None
     except (RuntimeError, ValueError, OSError) as err:
         reason = str(err).splitlines()[0] if str(err) else type(err).__name__
-        complete = _complete_prefix(path)
-        if complete is None:
-            raise LogError(f"{path}: truncated or corrupt .rrd file ({reason})") from None
+    complete = _complete_prefix(path)  # a writer (a run still going) may have added to it since
+    if complete is None:
+        raise LogError(f"{path}: truncated or corrupt .rrd file ({reason})")
     size = path.stat().st_size
+    batches = _read_prefix(path, complete, reason)
+    if complete == size:  # the writer finished the message the first read found cut
+        return batches, f"{path}: grew while it was read; read its first {complete} bytes (every complete chunk)"
+    return batches, _cut_note(path, complete, size)
+
+
+def _cut_note(path: Path, complete: int, size: int) -> str:
+    return (f"{path}: truncated in the middle of a chunk; read its first {complete} of {size} bytes "
+            f"(every complete chunk)")
+
+
+def _read_prefix(path: Path, length: int, reason: str) -> dict[str, list[pa.RecordBatch]]:
+    """The chunks of the first `length` bytes of `path`, read from a copy (the file itself is left alone)."""
+    if length <= _RRD_HEADER:
+        raise LogError(f"{path}: truncated or corrupt .rrd file ({reason}; no message is complete)")
     with tempfile.TemporaryDirectory() as directory:
         prefix = Path(directory) / path.name
         shutil.copyfile(path, prefix)
-        os.truncate(prefix, min(complete, prefix.stat().st_size))  # never padded: a file cut since stays cut
+        os.truncate(prefix, min(length, prefix.stat().st_size))  # never padded: a file cut since stays cut
         try:
-            batches = _read_chunks(prefix, path)
+            return _read_chunks(prefix, path)
         except (RuntimeError, ValueError, OSError):
             raise LogError(f"{path}: truncated or corrupt .rrd file ({reason})") from None
-    if complete == size:  # a writer (a run still going) finished the message the first read found cut
-        return batches, f"{path}: grew while it was read; read its first {complete} bytes (every complete chunk)"
-    return batches, (f"{path}: truncated in the middle of a chunk; read its first {complete} of {size} bytes "
-                     f"(every complete chunk)")
 
 
 def _read_chunks(path: Path, shown: Path) -> dict[str, list[pa.RecordBatch]]:
@@ -880,8 +905,9 @@ _RRD_HEADER = 12          # messages of (kind u64, payload length u64, payload);
 _RRD_MESSAGE = struct.Struct("<QQ")  # stream (a footer may follow).
 
 
-def _complete_prefix(path: Path) -> int | None:
-    """Bytes of `path` up to the end of its last complete message, if it is an .rrd cut short."""
+def _scan_messages(path: Path) -> tuple[int, bool] | None:
+    """(end of the last complete message, whether a message after it is cut), if `path` is an .rrd
+    stream; None if it is not one. The scan stops at the end marker (what follows is the footer)."""
     size = path.stat().st_size
     with open(path, "rb") as f:
         if f.read(4) != _RRD_MAGIC:
@@ -891,11 +917,27 @@ def _complete_prefix(path: Path) -> int | None:
             f.seek(end)
             kind, length = _RRD_MESSAGE.unpack(f.read(_RRD_MESSAGE.size))
             if kind == 0:
-                break  # the end marker: what follows is the footer
+                return end, False
             if end + _RRD_MESSAGE.size + length > size:
-                break  # this message was cut
+                return end, True
             end += _RRD_MESSAGE.size + length
-    return end if _RRD_HEADER < end <= size else None  # end == size: the cut message was written since
+    return end, end < size  # a message header itself may be cut
+
+
+def _complete_prefix(path: Path) -> int | None:
+    """Bytes of `path` up to the end of its last complete message, if it is an .rrd with a message."""
+    scan = _scan_messages(path)
+    if scan is None:
+        return None
+    end = scan[0]
+    return end if _RRD_HEADER < end <= path.stat().st_size else None
+
+
+def _cut_message_start(path: Path) -> int | None:
+    """Where the cut last message of an .rrd starts (the length of its complete prefix); None if it
+    is whole or is not an .rrd stream."""
+    scan = _scan_messages(path)
+    return scan[0] if scan is not None and scan[1] else None
 
 
 def _last_json(path: Path, batches, entity: str, label: str | None = None) -> dict | None:

@@ -187,6 +187,7 @@ def test_a_log_that_cannot_be_written_is_one_line_and_the_run_ends(tmp_path):
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]
     # rerun says either that its writer thread shut down or that the flush timed out
     assert len(ours) == 1 and ours[0].startswith("ciddp: error: full.rrd: cannot write the log (")
+    assert "re_log" not in result.stderr and "\x1b[" not in result.stderr, result.stderr  # no raw rerun line
     assert ours[0].endswith("; is the disk full?); it is readable up to its last complete chunk"), ours
     assert not (tmp_path / "s.json").exists()   # the claimed output is not left behind
     from controller.log import read_run

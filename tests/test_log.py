@@ -329,6 +329,7 @@ def test_a_file_that_grows_while_it_is_read_is_read_whole(tmp_path, monkeypatch)
     log_run(path, full, load_scenario("hop_in_place"))
     data = path.read_bytes()[: log._complete_prefix(path)]  # every message, without the end marker and footer
     path.write_bytes(data[: len(data) // 2])
+    path.write_bytes(data[: log._complete_prefix(path)])  # whole messages only: nothing is cut when it is first looked at
     read_chunks = log._read_chunks
 
     def cut_then_grown(file, shown):
@@ -498,3 +499,13 @@ def test_a_malformed_status_is_one_line(tmp_path, monkeypatch):
     logger._log_json("meta/status", ["not", "an", "object"])
     logger._rec.flush()
     assert "meta/status" in one_line_error(path)
+
+
+def test_serving_uses_rerun_sink_names_that_are_not_deprecated():
+    import warnings
+
+    from controller import log
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        sink = log._relay_server_sink(bind_ip="127.0.0.1", port=0)
+    assert type(sink).__name__ in ("RelayServerSink", "GrpcServerSink")

@@ -471,7 +471,8 @@ def test_non_finite_state_raises_instead_of_resetting(monkeypatch, tmp_path, nat
     plant = MujocoPlant(HOPPER, native=native)
     plant.step([0.0, SUPPORTED])
     plant.data.qvel[0] = np.nan     # what a diverging simulation looks like
-    with pytest.raises(PlantDiverged, match=r"step 1: MuJoCo acceleration diverged: qacc = \[nan"):
+    # MuJoCo < 4.2 flags the NaN acceleration; 4.2 skips the step's integration, so the state check sees it
+    with pytest.raises(PlantDiverged, match=r"step 1: (MuJoCo acceleration diverged: qacc = \[nan|state is not finite)"):
         plant.step([0.0, SUPPORTED])
     # MuJoCo's own warning of it is left to the error: no line on stdout, no MUJOCO_LOG.TXT here
     assert "QACC" not in capfd.readouterr().out and not (tmp_path / "MUJOCO_LOG.TXT").exists()

@@ -107,6 +107,23 @@ def test_replay_of_a_broken_file_is_one_line(tmp_path, capsys, hopper_log):
     check_one_line_error(capsys, replay_main(tmp_path), containing="is a directory")
 
 
+def test_a_truncated_log_replayed_from_the_command_line_prints_only_our_note(tmp_path, hopper_log):
+    """rerun >= 0.46 reads a cut file itself and says so in raw, coloured Rust log lines: ciddp hands it
+    only the complete prefix, and rerun's own lines stay off, so the user sees ciddp's one note."""
+    import os
+    import subprocess
+
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(hopper_log.read_bytes()[: int(hopper_log.stat().st_size * 0.7)])
+    env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"}
+    result = subprocess.run([sys.executable, "-m", "controller.cli", "replay", str(cut)], capture_output=True,
+                            text=True, timeout=120, env=env, cwd=Path(__file__).resolve().parent.parent)
+    assert result.returncode == 0, result.stderr
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"note: {cut}: truncated in the middle of a chunk"), lines
+    assert "\x1b[" not in result.stderr + result.stdout and "WARN" not in result.stderr
+
+
 def test_replay_of_a_truncated_log_reports_what_it_salvaged(tmp_path, capsys, hopper_log):
     cut = tmp_path / "cut.rrd"
     cut.write_bytes(hopper_log.read_bytes()[: int(hopper_log.stat().st_size * 0.7)])
