@@ -51,6 +51,11 @@ class Item:
     worst: float        # worst absolute error (SI units)
     where: str          # what to look at: a body, joint, point, or the configuration
     ok: bool
+    allowed: bool = False   # a mismatch the user asked for by name (--allow): the check still passes
+
+
+class CheckRobotError(ValueError):
+    """A bad request of check-robot (an --allow naming no item): one line for the user."""
 
 
 def sample_configurations(robot: Robot, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -197,7 +202,7 @@ def _contact_geom_items(cmp, robot: Robot, add) -> None:
     ground = _ground_planes(cmp)
     for k, contact in enumerate(robot.contacts):
         geom = cmp.map.contact_geoms[k]
-        planes = [g for g in ground if _collide(cmp.model, geom, g)]
+        planes = [g for g in ground if _collidable(cmp, geom, g)]
         where = f"contact {contact.name!r} (geom {contact.geom!r})"
         add(f"contact {contact.name!r} geom meets the ground",
             {f"{where}: its contype / conaffinity meet no plane at z = 0 facing up": math.inf} if not planes else {})
@@ -210,16 +215,206 @@ def _contact_geom_items(cmp, robot: Robot, add) -> None:
                  float(np.abs(lowest - point_at[contact.point]).max())})
 
 
-def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, seed: int = 0) -> list[Item]:
-    """Compare the robot file with its MJCF; the items in the order they are checked."""
+# ----------------------------------------------------------------------------- what the planner does not model
+# The planner's plant is rigid bodies (M, c, armature), ideal motors, hard point contacts with Coulomb
+# friction in the plane (condim 3) against the ground z = 0, and gravity. Each MJCF feature below adds a
+# force or a constraint the planner lacks; each is one named item, so that a perturbed plant is asked for
+# (`check-robot --allow NAME`) rather than found out from a run.
+FEATURE_ITEMS = ("simulation flags", "contact condim", "contact margin and gap", "collision pairs",
+                 "actuators (motors only)", "gravity compensation", "equality constraints", "passive forces",
+                 "fluid forces")
+PLANNER_CONDIM = 3   # normal + sliding friction (elliptic cone; its y row is zero in the plane): the planner's cone
+
+
+def _disabled(cmp, flag: str) -> bool:
+    return bool(cmp.model.opt.disableflags & int(getattr(cmp.mj.mjtDisableBit, f"mjDSBL_{flag}")))
+
+
+def _name(cmp, kind: str, i: int) -> str:
+    return repr(cmp.mj.mj_id2name(cmp.model, getattr(cmp.mj.mjtObj, f"mjOBJ_{kind}"), i) or f"#{i}")
+
+
+def _flag_errors(cmp, robot: Robot) -> dict[str, float]:
+    """Disable flags that switch off something the planner models, and the enable flag that overrides
+    the contact parameters compared here (autoreset, warmstart, ... change no dynamics the planner has)."""
+    limited = any(math.isfinite(j.lower) or math.isfinite(j.upper) for j in robot.joints)
+    needed = {"CONTACT": bool(robot.contacts), "CONSTRAINT": bool(robot.contacts) or limited, "LIMIT": limited,
+              "GRAVITY": robot.gravity != 0, "ACTUATION": bool(robot.actuators)}
+    errors = {f'<flag {flag.lower()}="disable"/>': math.inf
+              for flag, used in needed.items() if used and _disabled(cmp, flag)}
+    if cmp.model.opt.enableflags & int(cmp.mj.mjtEnableBit.mjENBL_OVERRIDE):
+        errors['<flag override="enable"/> (contact margin, solref, friction from <option>)'] = math.inf
+    return errors
+
+
+def _ground_pair(cmp, geom: int, plane: int, field: str) -> float:
+    """A contact parameter of a geom with a plane as MuJoCo mixes it: condim from the geom of higher
+    priority (the larger if equal); margin and gap are always the larger of the two."""
+    m = cmp.model
+    values = getattr(m, f"geom_{field}")
+    if field == "condim" and m.geom_priority[geom] != m.geom_priority[plane]:
+        return float(values[geom] if m.geom_priority[geom] > m.geom_priority[plane] else values[plane])
+    return float(max(values[geom], values[plane]))
+
+
+def _contact_parameter_errors(cmp, robot: Robot, ground: list[int]) -> tuple[dict, dict]:
+    """({where: |condim - 3|}, {where: the larger of margin and gap}) of each contact with each ground plane."""
+    condim, margin = {}, {}
+    for k, contact in enumerate(robot.contacts):
+        geom = cmp.map.contact_geoms[k]
+        for plane in (g for g in ground if _collidable(cmp, geom, g)):
+            where = f"contact {contact.name!r} (geom {contact.geom!r}) on {_name(cmp, 'GEOM', plane)}"
+            c = _ground_pair(cmp, geom, plane, "condim")
+            if c != PLANNER_CONDIM:
+                condim[f"{where}: condim {c:g}, the planner's friction is condim {PLANNER_CONDIM}"] = abs(c - PLANNER_CONDIM)
+            mg, gap = _ground_pair(cmp, geom, plane, "margin"), _ground_pair(cmp, geom, plane, "gap")
+            if mg or gap:
+                margin[f"{where}: margin {mg:g}, gap {gap:g} (the planner's contact is at distance 0)"] = max(abs(mg), abs(gap))
+    return condim, margin
+
+
+def _collidable(cmp, a: int, b: int) -> bool:
+    """Whether MuJoCo's broad phase lets geoms a and b collide: contype / conaffinity, not one body (or
+    bodies welded together), not parent and child (unless filterparent is disabled or one is the world),
+    no <exclude>, and not two planes (MuJoCo has no plane-plane collision)."""
+    m, mj = cmp.model, cmp.mj
+    if not _collide(m, a, b):
+        return False
+    plane = mj.mjtGeom.mjGEOM_PLANE
+    if m.geom_type[a] == plane and m.geom_type[b] == plane:
+        return False
+    body_a, body_b = int(m.geom_bodyid[a]), int(m.geom_bodyid[b])
+    weld_a, weld_b = int(m.body_weldid[body_a]), int(m.body_weldid[body_b])
+    if weld_a == weld_b:
+        return False
+    parent_a, parent_b = (int(m.body_weldid[m.body_parentid[w]]) for w in (weld_a, weld_b))
+    if (not _disabled(cmp, "FILTERPARENT") and weld_a and weld_b
+            and (weld_a == parent_b or weld_b == parent_a)):
+        return False
+    low, high = sorted((body_a, body_b))
+    return ((low << 16) + high) not in set(int(s) for s in m.exclude_signature)
+
+
+def _pair_errors(cmp, robot: Robot, ground: list[int]) -> dict[str, float]:
+    """Every pair of geoms that can touch in the plant other than a contact geom on a ground plane:
+    the planner knows no other collision. An explicit <pair> sets its own condim, friction and margin,
+    which the items here do not read: it is named too."""
+    if _disabled(cmp, "CONTACT") or _disabled(cmp, "CONSTRAINT"):
+        return {}
+    m = cmp.model
+    modelled = {frozenset((int(g), p)) for g in cmp.map.contact_geoms for p in ground}
+    errors = {}
+    for a in range(m.ngeom):
+        for b in range(a + 1, m.ngeom):
+            if frozenset((a, b)) not in modelled and _collidable(cmp, a, b):
+                errors[f"geoms {_name(cmp, 'GEOM', a)} and {_name(cmp, 'GEOM', b)} collide "
+                       f"(contype / conaffinity)"] = math.inf
+    for p in range(m.npair):
+        errors[f"<pair> of geoms {_name(cmp, 'GEOM', m.pair_geom1[p])} and {_name(cmp, 'GEOM', m.pair_geom2[p])}"] = math.inf
+    return errors
+
+
+def _actuator_errors(cmp, robot: Robot) -> dict[str, float]:
+    """Actuators the robot file does not declare (a <position> servo, a second motor) and force limits
+    that clip a declared motor inside its control limit. The declared ones are plain motors on their
+    joints: MujocoMap refuses any other kind (gain, bias and dynamics types) before this runs."""
+    m, errors = cmp.model, {}
+    declared = set(int(a) for a in cmp.map.actuator_ids)
+    for a in range(m.nu):
+        if a not in declared:
+            errors[f"actuator {_name(cmp, 'ACTUATOR', a)} is not in the robot file"] = math.inf
+    for k, actuator in enumerate(robot.actuators):
+        a, limit = int(cmp.map.actuator_ids[k]), max(abs(cmp.map.u_min[k]), abs(cmp.map.u_max[k]))
+        ranges = []
+        if m.actuator_forcelimited[a]:
+            ranges.append(("forcerange", m.actuator_forcerange[a] * cmp.map.signs[robot.joint_index(actuator.joint)]))
+        jid = int(cmp.map.joint_ids[robot.joint_index(actuator.joint)])
+        if m.jnt_actfrclimited[jid]:
+            ranges.append((f"joint {actuator.joint!r} actuatorfrcrange",
+                           m.jnt_actfrcrange[jid] * cmp.map.signs[robot.joint_index(actuator.joint)]))
+        for what, (lo, hi) in ranges:
+            lo, hi = sorted((lo, hi))
+            cut = max(lo - cmp.map.u_min[k], cmp.map.u_max[k] - hi, 0.0)
+            if cut > 0:
+                errors[f"actuator {actuator.name!r} {what} [{lo:g}, {hi:g}] clips its limit "
+                       f"[{cmp.map.u_min[k]:g}, {cmp.map.u_max[k]:g}]"] = min(cut, limit) if math.isfinite(cut) else math.inf
+    return errors
+
+
+def _gravcomp_errors(cmp) -> dict[str, float]:
+    m = cmp.model
+    errors = {f"body {_name(cmp, 'BODY', b)} gravcomp {m.body_gravcomp[b]:g}": abs(float(m.body_gravcomp[b]))
+              for b in range(m.nbody) if m.body_gravcomp[b] != 0}
+    errors.update({f"joint {_name(cmp, 'JOINT', j)} actuatorgravcomp": math.inf
+                   for j in range(m.njnt) if m.jnt_actgravcomp[j]})
+    return errors
+
+
+def _equality_errors(cmp) -> dict[str, float]:
+    if _disabled(cmp, "EQUALITY") or _disabled(cmp, "CONSTRAINT"):
+        return {}
+    m, mj = cmp.model, cmp.mj
+    return {f"<equality> {_name(cmp, 'EQUALITY', e)} ({mj.mjtEq(int(m.eq_type[e])).name.removeprefix('mjEQ_').lower()})":
+            math.inf for e in range(m.neq)}
+
+
+def _passive_errors(cmp) -> dict[str, float]:
+    """Joint and tendon springs, dampers and dry friction (each unless its flag is disabled)."""
+    m, errors = cmp.model, {}
+    springs, dampers = not _disabled(cmp, "SPRING"), not _disabled(cmp, "DAMPER")
+    friction = not (_disabled(cmp, "FRICTIONLOSS") or _disabled(cmp, "CONSTRAINT"))
+    for j in range(m.njnt):
+        joint, dof = f"joint {_name(cmp, 'JOINT', j)}", int(m.jnt_dofadr[j])
+        for used, what, value in ((springs, "stiffness", m.jnt_stiffness[j]), (dampers, "damping", m.dof_damping[dof]),
+                                  (friction, "frictionloss", m.dof_frictionloss[dof])):
+            if used and value != 0:
+                errors[f"{joint} {what} {value:g}"] = abs(float(value))
+    for t in range(m.ntendon):
+        tendon = f"tendon {_name(cmp, 'TENDON', t)}"
+        for used, what, value in ((springs, "stiffness", m.tendon_stiffness[t]), (dampers, "damping", m.tendon_damping[t]),
+                                  (friction, "frictionloss", m.tendon_frictionloss[t])):
+            if used and value != 0:
+                errors[f"{tendon} {what} {value:g}"] = abs(float(value))
+    return errors
+
+
+def _fluid_errors(cmp) -> dict[str, float]:
+    """Fluid drag (density, viscosity); a wind acts only through them."""
+    opt = cmp.model.opt
+    errors = {f"<option> {what} {value:g}": abs(float(value))
+              for what, value in (("density", opt.density), ("viscosity", opt.viscosity)) if value != 0}
+    if errors and np.any(opt.wind != 0):
+        errors[f"<option> wind {opt.wind.tolist()}"] = float(np.abs(opt.wind).max())
+    return errors
+
+
+def _feature_items(cmp, robot: Robot, add) -> None:
+    """The FEATURE_ITEMS, in that order: each lists what in the MJCF the planner does not model."""
+    cmp.set(np.asarray(robot.standing[:robot.nq], float), np.zeros(robot.nq))  # _ground_planes reads geom_xpos
+    ground = _ground_planes(cmp)
+    condim, margin = _contact_parameter_errors(cmp, robot, ground)
+    errors = (_flag_errors(cmp, robot), condim, margin, _pair_errors(cmp, robot, ground),
+              _actuator_errors(cmp, robot), _gravcomp_errors(cmp), _equality_errors(cmp), _passive_errors(cmp),
+              _fluid_errors(cmp))
+    for name, found in zip(FEATURE_ITEMS, errors):
+        add(name, found)
+
+
+def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, seed: int = 0,
+                allow: tuple[str, ...] = ()) -> list[Item]:
+    """Compare the robot file with its MJCF; the items in the order they are checked.
+
+    `allow` names items whose mismatch is meant (a perturbed plant): they are marked allowed, not ok."""
     if samples < 1:
         raise ValueError(f"samples: must be >= 1, got {samples}")
     cmp = _Comparison(robot, Path(mjcf) if mjcf is not None else robot.mjcf_path)
     items: list[Item] = []
+    allow = tuple(allow)
 
     def add(name: str, errors: dict[str, float]) -> None:
         worst, where = _worst(errors)
-        items.append(Item(name, float(worst), where, bool(worst <= TOLERANCE)))
+        ok = bool(worst <= TOLERANCE)
+        items.append(Item(name, float(worst), where, ok, allowed=not ok and name in allow))
 
     # First, so that a NaN is named where it is written rather than only by the items it spoils.
     add("MJCF numbers (no NaN)", _nan_in_mjcf(cmp.mj, cmp.model))
@@ -251,6 +446,7 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
     add("total mass", {"all bodies": abs(float(cmp.model.body_mass.sum()) - robot.total_mass)})
     if robot.contacts:
         _contact_geom_items(cmp, robot, add)
+    _feature_items(cmp, robot, add)
 
     rng = np.random.default_rng(seed)
     Q = sample_configurations(robot, rng, samples)
@@ -292,6 +488,9 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
     add("bias c(q, qd)", errors["bias"])
     add("sites of named points", errors["points"])
     add("contact Jacobians", errors["jacobian"])
+    unknown = [name for name in allow if name not in {i.name for i in items}]
+    if unknown:  # a misspelt --allow would otherwise pass silently as "allowed nothing"
+        raise CheckRobotError(f"--allow {unknown[0]!r}: no such item (the items: {', '.join(i.name for i in items)})")
     return items
 
 
@@ -311,17 +510,24 @@ def format_report(robot: Robot, items: list[Item], mjcf: Path, samples: int) -> 
     lines = [f"{robot.name}: {robot.file} against {mjcf} ({samples} random configurations)"]
     width = max(len(i.name) for i in items)
     for item in items:
-        status = "ok" if item.ok else "MISMATCH"
+        status = "ok" if item.ok else "allowed" if item.allowed else "MISMATCH"
         lines.append(f"  {item.name:<{width}}  worst {item.worst:9.2e}  {status:<8}  {item.where if not item.ok else ''}"
                      .rstrip())
-    failed = [i for i in items if not i.ok]
-    lines.append(f"first mismatch: {failed[0].name} at {failed[0].where} (error {failed[0].worst:.3g})"
-                 if failed else f"all {len(items)} items agree to {TOLERANCE:g}")
+    failed = [i for i in items if not (i.ok or i.allowed)]
+    allowed = [i for i in items if i.allowed]
+    if failed:
+        lines.append(f"first mismatch: {failed[0].name} at {failed[0].where} (error {failed[0].worst:.3g})")
+    elif allowed:
+        lines.append(f"{len(items) - len(allowed)} of {len(items)} items agree to {TOLERANCE:g}; allowed (--allow): "
+                     + "; ".join(f"{i.name} at {i.where}" for i in allowed))
+    else:
+        lines.append(f"all {len(items)} items agree to {TOLERANCE:g}")
     return "\n".join(lines)
 
 
 def report_dict(robot: Robot, items: list[Item], mjcf: Path, samples: int) -> dict:
-    failed = [i for i in items if not i.ok]
+    failed = [i for i in items if not (i.ok or i.allowed)]
     return {"robot": robot.name, "file": str(robot.file), "mjcf": str(mjcf), "samples": samples,
             "tolerance": TOLERANCE, "ok": not failed, "items": [asdict(i) for i in items],
+            "allowed": [i.name for i in items if i.allowed],
             "first_mismatch": asdict(failed[0]) if failed else None}

@@ -45,7 +45,8 @@ DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's own default
 # looked up only if already imported: a module never imported raised nothing.
 USER_ERROR_CLASSES = (("controller.log", "LogError"), ("controller.plant", "PlantError"),
                       ("controller.replay", "ReplayError"), ("controller.render", "RenderError"),
-                      ("controller.experiment", "ExperimentError"), ("planner.robots", "RobotError"))
+                      ("controller.experiment", "ExperimentError"), ("planner.robots", "RobotError"),
+                      ("controller.check_robot", "CheckRobotError"))
 
 
 class CliError(Exception):
@@ -227,12 +228,12 @@ def cmd_check_robot(args) -> int:
     mjcf = Path(args.mjcf) if args.mjcf else robot.mjcf_path
     if args.samples < 1:
         raise CliError(f"--samples {args.samples}: must be >= 1")
-    items = check_robot(robot, mjcf=mjcf, samples=args.samples)
+    items = check_robot(robot, mjcf=mjcf, samples=args.samples, allow=tuple(args.allow or ()))
     if args.json:
         print(strict_json(report_dict(robot, items, mjcf, args.samples)), end="")
     else:
         print(format_report(robot, items, mjcf, args.samples))
-    return 0 if all(item.ok for item in items) else 1
+    return 0 if all(item.ok or item.allowed for item in items) else 1
 
 
 # ----------------------------------------------------------------------------- parser
@@ -289,11 +290,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("check-robot", help="compare a robot file with its MJCF (exit 1 on a mismatch)",
                             description="Compare the planner's robot (a registered name or a robot file) "
                                         "with MuJoCo's compiled MJCF: masses, inertias, ranges, limits, "
-                                        "M(q), bias, sites and contact Jacobians at random configurations.")
+                                        "M(q), bias, sites and contact Jacobians at random configurations, "
+                                        "and every MJCF feature the planner does not model (flags, condim, "
+                                        "margins, other collisions, actuators, gravcomp, equalities, passive "
+                                        "and fluid forces).")
     p.add_argument("robot", metavar="NAME|FILE")
     p.add_argument("--mjcf", metavar="FILE", help="another MJCF than the robot file names")
     p.add_argument("--samples", type=int, default=100, metavar="N", help="random configurations (default 100)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--allow", action="append", metavar="ITEM",
+                   help="accept this item's mismatch, a perturbed plant meant (an item's name as the report "
+                        "prints it, e.g. 'passive forces'; repeatable)")
     p.set_defaults(handler=cmd_check_robot)
 
     p = commands.add_parser("bench", help="planner and closed-loop benchmarks, as one JSON object")
