@@ -463,3 +463,95 @@ def test_check_robot_of_a_broken_registered_robot_is_one_line_and_exit_2(registr
         assert main(["check-robot", name_or_path]) == 2
         out, err = capsys.readouterr()
         assert out == "" and err == f"ciddp: error: {message}\n"
+
+
+# ----------------------------------------------------------------------------- what the planner does not model
+HOPPER_FOOT = '<geom name="foot" class="contact"'
+HOPPER_FLAGS = '<flag autoreset="disable"/>'
+HOPPER_SHANK = '<geom name="shank" class="visual"'
+HOPPER_R = '<joint name="r" type="slide"'
+HOPPER_OPTION = 'solver="Newton"'
+
+# (an edit of the hopper's MJCF that adds a force or constraint the planner lacks, the item that names it,
+#  a part of its `where`): each printed "all 25 items agree" before these items
+UNMODELLED = [
+    (HOPPER_FLAGS, '<flag autoreset="disable" contact="disable"/>', "simulation flags", 'contact="disable"'),
+    (HOPPER_FLAGS, '<flag autoreset="disable" constraint="disable"/>', "simulation flags", 'constraint="disable"'),
+    (HOPPER_FLAGS, '<flag autoreset="disable" gravity="disable"/>', "simulation flags", 'gravity="disable"'),
+    (HOPPER_FLAGS, '<flag autoreset="disable" limit="disable"/>', "simulation flags", 'limit="disable"'),
+    (HOPPER_FLAGS, '<flag autoreset="disable" override="enable"/>', "simulation flags", 'override="enable"'),
+    (HOPPER_FOOT, HOPPER_FOOT + ' condim="1"', "contact condim", "condim 1"),
+    (HOPPER_FOOT, HOPPER_FOOT + ' condim="6"', "contact condim", "condim 6"),
+    (HOPPER_FOOT, HOPPER_FOOT + ' margin="0.01"', "contact margin and gap", "margin 0.01, gap 0"),
+    (HOPPER_FOOT, HOPPER_FOOT + ' margin="0.01" gap="0.01"', "contact margin and gap", "margin 0.01, gap 0.01"),
+    (HOPPER_SHANK, '<geom name="shank" contype="1" conaffinity="1"', "collision pairs", "'floor' and 'shank' collide"),
+    ("</actuator>", '</actuator><contact><pair geom1="foot" geom2="floor"/></contact>', "collision pairs", "<pair>"),
+    ("</actuator>", '<position name="servo" joint="r" kp="100" ctrlrange="0.15 0.45"/></actuator>',
+     "actuators (motors only)", "actuator 'servo' is not in the robot file"),
+    ('<motor name="f" joint="r" ctrlrange="-80 80"/>', '<motor name="f" joint="r" ctrlrange="-80 80" forcerange="-50 50"/>',
+     "actuators (motors only)", "forcerange [-50, 50] clips its limit [-80, 80]"),
+    ('<body name="base" pos="0 0 0">', '<body name="base" pos="0 0 0" gravcomp="1">', "gravity compensation",
+     "body 'base' gravcomp 1"),
+    ("</actuator>", '</actuator><equality><joint joint1="theta"/></equality>', "equality constraints", "(joint)"),
+    (HOPPER_R, HOPPER_R + ' damping="0.5"', "passive forces", "joint 'r' damping 0.5"),
+    (HOPPER_R, HOPPER_R + ' frictionloss="0.5"', "passive forces", "joint 'r' frictionloss 0.5"),
+    (HOPPER_R, HOPPER_R + ' stiffness="10" springref="0.3"', "passive forces", "joint 'r' stiffness 10"),
+    (HOPPER_OPTION, HOPPER_OPTION + ' density="1.2"', "fluid forces", "density 1.2"),
+    (HOPPER_OPTION, HOPPER_OPTION + ' viscosity="1e-5"', "fluid forces", "viscosity 1e-05"),
+]
+
+
+@pytest.mark.parametrize("old, new, item, where", UNMODELLED, ids=[f"{u[2]}: {u[3]}" for u in UNMODELLED])
+def test_an_mjcf_feature_the_planner_does_not_model_is_a_named_mismatch_unless_allowed(old, new, item, where,
+                                                                                       tmp_path, capsys):
+    from controller.cli import main
+    mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
+    assert mjcf.count(old) == 1
+    (tmp_path / "hopper.xml").write_text(mjcf.replace(old, new))
+    command = ["check-robot", "hopper", "--mjcf", str(tmp_path / "hopper.xml"), "--samples", "3"]
+    assert main(command) == 1
+    out = capsys.readouterr().out
+    assert re.search(rf"\n  {re.escape(item)} +worst +\S+ +MISMATCH +.*{re.escape(where)}", out), out
+    assert main([*command, "--json"]) == 1
+    report = json.loads(capsys.readouterr().out)
+    failed = [i for i in report["items"] if not i["ok"]]
+    assert item in [i["name"] for i in failed] and not report["ok"] and report["allowed"] == []
+    # Meant (a perturbed plant): the named items pass, each said to be allowed.
+    allow = [arg for i in failed for arg in ("--allow", i["name"])]
+    assert main([*command, *allow]) == 0
+    out = capsys.readouterr().out
+    assert re.search(rf"\n  {re.escape(item)} +worst +\S+ +allowed +.*{re.escape(where)}", out), out
+    assert "MISMATCH" not in out
+    last = out.strip().splitlines()[-1]
+    assert re.fullmatch(rf"\d+ of \d+ items agree to 1e-09; allowed \(--allow\): .*{re.escape(item)} at .*", last), last
+    assert main([*command, *allow, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["ok"] and item in report["allowed"] and report["first_mismatch"] is None
+
+
+def test_allowing_one_item_leaves_the_others_mismatches(tmp_path, capsys):
+    from controller.cli import main
+    mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
+    edited = mjcf.replace(HOPPER_R, HOPPER_R + ' damping="0.5"').replace(HOPPER_FOOT, HOPPER_FOOT + ' condim="1"')
+    (tmp_path / "hopper.xml").write_text(edited)
+    command = ["check-robot", "hopper", "--mjcf", str(tmp_path / "hopper.xml"), "--samples", "3"]
+    assert main([*command, "--allow", "passive forces"]) == 1
+    out = capsys.readouterr().out
+    assert out.strip().splitlines()[-1].startswith("first mismatch: contact condim at contact 'foot'")
+    assert re.search(r"\n  passive forces +worst +5.00e-01 +allowed", out), out
+
+
+def test_an_allow_naming_no_item_is_one_line_and_exit_2(capsys):
+    from controller.cli import main
+    assert main(["check-robot", "hopper", "--samples", "2", "--allow", "passive force"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.startswith("ciddp: error: --allow 'passive force': no such item (the items: ")
+    assert err.count("\n") == 1 and "passive forces" in err
+
+
+def test_the_shipped_robots_have_no_feature_the_planner_does_not_model():
+    from controller.check_robot import FEATURE_ITEMS
+    for name in robots.names():
+        items = {i.name: i for i in check_robot(robots.load(name), samples=2)}
+        for item in FEATURE_ITEMS:
+            assert items[item].ok and items[item].where == "-", (name, items[item])
