@@ -555,3 +555,48 @@ def test_the_shipped_robots_have_no_feature_the_planner_does_not_model():
         items = {i.name: i for i in check_robot(robots.load(name), samples=2)}
         for item in FEATURE_ITEMS:
             assert items[item].ok and items[item].where == "-", (name, items[item])
+
+
+# ----------------------------------------------------------------------------- a robot that is not a Python file
+NOT_A_ROBOT_FILE = ": not a robot file (expected a robot .py file defining ROBOT, or a registered robot name: "
+
+
+@pytest.mark.parametrize("how", ["check-robot", "scenario", "--set"])
+def test_a_robot_path_that_is_not_a_python_file_is_one_line_and_exit_2(how, tmp_path, monkeypatch, capsys):
+    """importlib has no loader for an .xml: it was an AttributeError on None ('loader') each way."""
+    from controller.cli import main
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(REPO / "mjcf" / "hopper.xml", tmp_path / "myhop.xml")
+    (tmp_path / "s.toml").write_text('extends = "hop_in_place"\nrobot = "./myhop.xml"\n')
+    argv = {"check-robot": ["check-robot", "./myhop.xml"], "scenario": ["run", "s.toml", "--no-log"],
+            "--set": ["run", "hop_in_place", "--set", 'robot="./myhop.xml"', "--no-log"]}[how]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and err.startswith("ciddp: error: "), err
+    assert "myhop.xml" + NOT_A_ROBOT_FILE in err and "hopper" in err.split(NOT_A_ROBOT_FILE)[1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["myhop.xml", "s.toml"]
+
+
+def test_an_edited_robot_file_loads_again_in_the_same_process(user_folder, tmp_path, monkeypatch):
+    import os
+    monkeypatch.setattr(sys, "dont_write_bytecode", False)  # as a user's Python does: a .pyc could be cached
+    path = tmp_path / "heavy_hopper.py"
+    path.write_text(USER_ROBOT)
+    os.utime(path, (1e9, 1e9))
+    first = robots.load(str(path))
+    assert first.params.base_mass == 3.5 and robots.load(str(path)) is first  # unchanged: loaded once
+    # The same length and mtime: neither the path nor the bytecode cache's (mtime, size) tells them apart.
+    path.write_text(USER_ROBOT.replace("base_mass=3.5", "base_mass=3.6"))
+    os.utime(path, (1e9, 1e9))
+    edited = robots.load(str(path))
+    assert edited.params.base_mass == 3.6 and robots.load(str(path)) is edited
+    assert not (tmp_path / "__pycache__").exists(), "loading wrote into the user's folder"
+
+
+def test_an_edited_registered_robot_file_loads_again(registry):
+    folder, _ = registry
+    assert robots.load("good_bot").params.base_mass == 3.0
+    path = folder / "good_bot.py"
+    path.write_text(path.read_text().replace("base_mass: float = 3.0", "base_mass: float = 3.1"))
+    assert robots.load("good_bot").params.base_mass == 3.1
+    assert sys.modules["planner.robots.good_bot"].HopperParams().base_mass == 3.1
