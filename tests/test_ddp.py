@@ -926,3 +926,22 @@ def test_the_expected_change_is_the_cost_change_to_second_order():
         errors.append(abs(step.expected - step.actual))
         print(f"eps {eps:.0e}: expected {step.expected:.6e}, actual {step.actual:.6e}, error {errors[-1]:.2e}")
     assert errors[1] < 0.03 * errors[0] and errors[2] < 0.03 * errors[1]
+
+
+# ------------------------------------------------------------------ convergence only at the schedule's floor
+@pytest.mark.parametrize("reg_init", [1e6, 1e8])
+def test_a_solve_from_a_large_regularisation_converges_only_once_mu_is_back_at_its_floor(reg_init):
+    """At a large mu the predicted reduction is small because mu is: that is no convergence (docs/design.md,
+    "Stop when ..."). A stop test that let it be (mu > reg_max for mu > reg_min) stopped the swing-up's
+    start-up problem after 1 iteration at reg_init = 1e8, cost 5428 instead of 2121."""
+    import dataclasses
+
+    from controller.experiment import startup_problem
+    p = startup_problem("cartpole_swingup")
+    reference = DDP(p.model, p.N, p.settings, ranged_states=()).solve(p.x0, p.U0, p.X_ref, p.weights)
+    settings = dataclasses.replace(p.settings, reg_init=reg_init)
+    result = DDP(p.model, p.N, settings, ranged_states=()).solve(p.x0, p.U0, p.X_ref, p.weights)
+    assert reference.stop_reason == result.stop_reason == StopReason.CONVERGED
+    assert result.regularization[0] == reg_init and result.regularization[-1] <= settings.reg_min
+    assert result.iterations > 10
+    assert result.cost == pytest.approx(reference.cost, rel=1e-6)
