@@ -117,3 +117,25 @@ def test_a_condition_gives_a_verdict_or_a_condition_error_on_any_value(template)
         except ConditionError:
             continue
         assert verdict.passed is True or verdict.passed is False, (template, name)
+
+
+# Kleene's three-valued logic: a missing (null) operand decides nothing that the other operand decides.
+@pytest.mark.parametrize("text, explanation", [
+    ("hops >= 3 or fell", "true"), ("fell or hops >= 3", "true"),        # true or missing: true
+    ("hops >= 9 or fell", "missing"), ("fell or hops >= 9", "missing"),  # false or missing: missing
+    ("fell or fell", "missing"), ("true or false", "true"), ("false or false", "false"),
+    ("hops >= 9 and fell", "false"), ("fell and hops >= 9", "false"),    # false and missing: false
+    ("hops >= 3 and fell", "missing"), ("fell and hops >= 3", "missing"),  # true and missing: missing
+    ("fell and fell", "missing"), ("true and true", "true"), ("true and false", "false"),
+    ("hops >= 9 or fell or hops >= 3", "true"), ("hops >= 3 and fell and hops >= 9", "false"),
+])
+def test_and_or_with_a_missing_operand_follow_three_valued_logic(text, explanation):
+    verdict = Condition(text).evaluate(SUMMARY)
+    assert (verdict.explanation, verdict.passed) == (explanation, explanation == "true")
+
+
+def test_a_condition_met_by_one_side_of_an_or_passes_though_the_other_is_missing():
+    """'hops >= 5 or fell' with 7 hops and no 'fell' (null): true (a planted bug gave missing, a failure)."""
+    verdict = Condition("hops >= 5 or fell").evaluate({**SUMMARY, "hops": 7, "fell": None})
+    assert verdict.passed and verdict.explanation == "true"
+    assert judge([Condition("hops >= 5 or fell")], {**SUMMARY, "hops": 7, "fell": None})["success"] is True
