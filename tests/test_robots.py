@@ -600,3 +600,36 @@ def test_an_edited_registered_robot_file_loads_again(registry):
     path.write_text(path.read_text().replace("base_mass: float = 3.0", "base_mass: float = 3.1"))
     assert robots.load("good_bot").params.base_mass == 3.1
     assert sys.modules["planner.robots.good_bot"].HopperParams().base_mass == 3.1
+
+
+# ----------------------------------------------------------------------------- the tolerance and the first mismatch
+@pytest.mark.parametrize("old, new, item", [
+    ('<inertial pos="0 0 -0.10" mass="0.3"', '<inertial pos="0 0 -0.10" mass="0.3000001"', "body 'thigh' mass"),
+    ('<inertial pos="0 0 -0.10" mass="0.3"', '<inertial pos="0 0 -0.1000001" mass="0.3"', "body centres of mass"),
+    ('<site name="thigh_com" pos="0 0 -0.10"', '<site name="thigh_com" pos="0 0 -0.1000001"', "sites of named points"),
+], ids=["mass", "com", "site"])
+def test_a_mismatch_of_a_ten_millionth_is_a_mismatch(old, new, item, tmp_path, capsys):
+    """The tolerance is 1e-9: every other mismatch test has a large error, so one loosened to 1e-6 passed them."""
+    from controller.cli import main
+    items = check_with_edited_mjcf(robots.load("hopper"), tmp_path, old, new, samples=20)
+    # 1e-7 along the leg: its x or z part, at most 1e-7, at least 1e-7 cos(0.8) (the hip's range)
+    assert not items[item].ok and 0.69e-7 < items[item].worst < 1.001e-7
+    assert main(["check-robot", "hopper", "--mjcf", str(tmp_path / "hopper.xml"), "--samples", "20", "--json"]) == 1
+    report = json.loads(capsys.readouterr().out)
+    assert report["tolerance"] == 1e-9 and not report["ok"] and item in [i["name"] for i in report["items"] if not i["ok"]]
+
+
+def test_the_first_mismatch_is_the_first_failed_item_not_the_last(tmp_path, capsys):
+    from controller.cli import main
+    mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
+    foot = next(line.strip() for line in mjcf.splitlines() if line.strip().startswith("<geom") and 'friction="0.8' in line)
+    edited = mjcf.replace(foot, foot.replace('friction="0.8', 'friction="0.5')).replace(HOPPER_R, HOPPER_R + ' damping="0.5"')
+    (tmp_path / "hopper.xml").write_text(edited)
+    command = ["check-robot", "hopper", "--mjcf", str(tmp_path / "hopper.xml"), "--samples", "3"]
+    assert main([*command, "--json"]) == 1
+    report = json.loads(capsys.readouterr().out)
+    assert [i["name"] for i in report["items"] if not i["ok"]] == ["contact 'foot' friction", "passive forces"]
+    assert report["first_mismatch"]["name"] == "contact 'foot' friction"
+    assert report["first_mismatch"]["worst"] == pytest.approx(0.3)
+    assert main(command) == 1
+    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("first mismatch: contact 'foot' friction at ")
