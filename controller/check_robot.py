@@ -324,20 +324,19 @@ def _actuator_errors(cmp, robot: Robot) -> dict[str, float]:
         if a not in declared:
             errors[f"actuator {_name(cmp, 'ACTUATOR', a)} is not in the robot file"] = math.inf
     for k, actuator in enumerate(robot.actuators):
-        a, limit = int(cmp.map.actuator_ids[k]), max(abs(cmp.map.u_min[k]), abs(cmp.map.u_max[k]))
-        ranges = []
-        if m.actuator_forcelimited[a]:
-            ranges.append(("forcerange", m.actuator_forcerange[a] * cmp.map.signs[robot.joint_index(actuator.joint)]))
-        jid = int(cmp.map.joint_ids[robot.joint_index(actuator.joint)])
+        a, j = int(cmp.map.actuator_ids[k]), robot.joint_index(actuator.joint)
+        sign, jid = cmp.map.signs[j], int(cmp.map.joint_ids[j])
+        ranges = []  # in planner units: forcerange bounds the actuator's force (times gear on the joint),
+        if m.actuator_forcelimited[a]:  # actuatorfrcrange the sum of the actuators' forces on the joint
+            ranges.append(("forcerange", m.actuator_forcerange[a] * m.actuator_gear[a, 0] * sign))
         if m.jnt_actfrclimited[jid]:
-            ranges.append((f"joint {actuator.joint!r} actuatorfrcrange",
-                           m.jnt_actfrcrange[jid] * cmp.map.signs[robot.joint_index(actuator.joint)]))
-        for what, (lo, hi) in ranges:
-            lo, hi = sorted((lo, hi))
-            cut = max(lo - cmp.map.u_min[k], cmp.map.u_max[k] - hi, 0.0)
+            ranges.append((f"joint {actuator.joint!r} actuatorfrcrange", m.jnt_actfrcrange[jid] * sign))
+        for what, bounds in ranges:
+            lo, hi = sorted(bounds)
+            cut = max(lo - cmp.map.u_min[k], cmp.map.u_max[k] - hi, 0.0)  # how far inside the limit it clips
             if cut > 0:
                 errors[f"actuator {actuator.name!r} {what} [{lo:g}, {hi:g}] clips its limit "
-                       f"[{cmp.map.u_min[k]:g}, {cmp.map.u_max[k]:g}]"] = min(cut, limit) if math.isfinite(cut) else math.inf
+                       f"[{cmp.map.u_min[k]:g}, {cmp.map.u_max[k]:g}]"] = float(cut)
     return errors
 
 

@@ -490,6 +490,8 @@ UNMODELLED = [
      "actuators (motors only)", "actuator 'servo' is not in the robot file"),
     ('<motor name="f" joint="r" ctrlrange="-80 80"/>', '<motor name="f" joint="r" ctrlrange="-80 80" forcerange="-50 50"/>',
      "actuators (motors only)", "forcerange [-50, 50] clips its limit [-80, 80]"),
+    (HOPPER_R, HOPPER_R + ' actuatorfrcrange="-60 60"', "actuators (motors only)",
+     "joint 'r' actuatorfrcrange [-60, 60] clips its limit [-80, 80]"),
     ('<body name="base" pos="0 0 0">', '<body name="base" pos="0 0 0" gravcomp="1">', "gravity compensation",
      "body 'base' gravcomp 1"),
     ("</actuator>", '</actuator><equality><joint joint1="theta"/></equality>', "equality constraints", "(joint)"),
