@@ -16,13 +16,17 @@ number is named where it is:
   point that has a same-named site, and each contact's Jacobian (normal and
   tangential rows) against MuJoCo's: ``mj_jacSite`` at the contact's site
   for a point foot, ``mj_jac`` of the site's body's material point at the
-  contact for a rolling sphere foot (``Contact.radius``).
+  contact for a rolling sphere foot (``Contact.radius``);
+- every MJCF feature that changes the plant's dynamics and that the planner does not model
+  (``FEATURE_ITEMS``: flags, condim, contact margins, other collisions, other actuators, gravcomp,
+  equalities, passive and fluid forces), read from the compiled model.
 
 Every item reports its worst absolute error; an item fails above ``tolerance``.
 A NaN error is a mismatch, never a pass: a first item names the first NaN among
 the MJCF's compiled numbers of bodies, joints, actuators, geom frictions and
 sites (MuJoCo accepts ``nan`` in an attribute with only a warning), and every
-item that a NaN reaches reports nan.
+item that a NaN reaches reports nan. A mismatch meant on purpose (a perturbed plant) is accepted by
+the item's name (``allow``, the command line's ``--allow``): it is reported as allowed, not as ok.
 """
 
 from __future__ import annotations
