@@ -270,10 +270,12 @@ def _contact_parameter_errors(cmp, robot: Robot, ground: list[int]) -> tuple[dic
             where = f"contact {contact.name!r} (geom {contact.geom!r}) on {_name(cmp, 'GEOM', plane)}"
             c = _ground_pair(cmp, geom, plane, "condim")
             if c != PLANNER_CONDIM:
-                condim[f"{where}: condim {c:g}, the planner's friction is condim {PLANNER_CONDIM}"] = abs(c - PLANNER_CONDIM)
+                condim[f"{where}: condim {c:g}, the planner's friction is condim {PLANNER_CONDIM}"] = \
+                    abs(c - PLANNER_CONDIM)
             mg, gap = _ground_pair(cmp, geom, plane, "margin"), _ground_pair(cmp, geom, plane, "gap")
             if mg or gap:
-                margin[f"{where}: margin {mg:g}, gap {gap:g} (the planner's contact is at distance 0)"] = max(abs(mg), abs(gap))
+                margin[f"{where}: margin {mg:g}, gap {gap:g} (the planner's contact is at distance 0)"] = \
+                    max(abs(mg), abs(gap))
     return condim, margin
 
 
@@ -314,7 +316,8 @@ def _pair_errors(cmp, robot: Robot, ground: list[int]) -> dict[str, float]:
                 errors[f"geoms {_name(cmp, 'GEOM', a)} and {_name(cmp, 'GEOM', b)} collide "
                        f"(contype / conaffinity)"] = math.inf
     for p in range(m.npair):
-        errors[f"<pair> of geoms {_name(cmp, 'GEOM', m.pair_geom1[p])} and {_name(cmp, 'GEOM', m.pair_geom2[p])}"] = math.inf
+        a, b = (_name(cmp, "GEOM", g) for g in (m.pair_geom1[p], m.pair_geom2[p]))
+        errors[f"<pair> of geoms {a} and {b}"] = math.inf
     return errors
 
 
@@ -357,8 +360,8 @@ def _equality_errors(cmp) -> dict[str, float]:
     if _disabled(cmp, "EQUALITY") or _disabled(cmp, "CONSTRAINT"):
         return {}
     m, mj = cmp.model, cmp.mj
-    return {f"<equality> {_name(cmp, 'EQUALITY', e)} ({mj.mjtEq(int(m.eq_type[e])).name.removeprefix('mjEQ_').lower()})":
-            math.inf for e in range(m.neq)}
+    kind = [mj.mjtEq(int(t)).name.removeprefix("mjEQ_").lower() for t in m.eq_type]  # connect, weld, joint, ...
+    return {f"<equality> {_name(cmp, 'EQUALITY', e)} ({kind[e]})": math.inf for e in range(m.neq)}
 
 
 def _passive_errors(cmp) -> dict[str, float]:
@@ -374,7 +377,8 @@ def _passive_errors(cmp) -> dict[str, float]:
                 errors[f"{joint} {what} {value:g}"] = abs(float(value))
     for t in range(m.ntendon):
         tendon = f"tendon {_name(cmp, 'TENDON', t)}"
-        for used, what, value in ((springs, "stiffness", m.tendon_stiffness[t]), (dampers, "damping", m.tendon_damping[t]),
+        for used, what, value in ((springs, "stiffness", m.tendon_stiffness[t]),
+                                  (dampers, "damping", m.tendon_damping[t]),
                                   (friction, "frictionloss", m.tendon_frictionloss[t])):
             if used and value != 0:
                 errors[f"{tendon} {what} {value:g}"] = abs(float(value))

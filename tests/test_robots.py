@@ -498,6 +498,8 @@ UNMODELLED = [
     (HOPPER_R, HOPPER_R + ' damping="0.5"', "passive forces", "joint 'r' damping 0.5"),
     (HOPPER_R, HOPPER_R + ' frictionloss="0.5"', "passive forces", "joint 'r' frictionloss 0.5"),
     (HOPPER_R, HOPPER_R + ' stiffness="10" springref="0.3"', "passive forces", "joint 'r' stiffness 10"),
+    ("</actuator>", '</actuator><tendon><fixed name="spring" damping="2"><joint joint="r" coef="1"/></fixed></tendon>',
+     "passive forces", "tendon 'spring' damping 2"),
     (HOPPER_OPTION, HOPPER_OPTION + ' density="1.2"', "fluid forces", "density 1.2"),
     (HOPPER_OPTION, HOPPER_OPTION + ' viscosity="1e-5"', "fluid forces", "viscosity 1e-05"),
 ]
