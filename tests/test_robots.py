@@ -463,3 +463,177 @@ def test_check_robot_of_a_broken_registered_robot_is_one_line_and_exit_2(registr
         assert main(["check-robot", name_or_path]) == 2
         out, err = capsys.readouterr()
         assert out == "" and err == f"ciddp: error: {message}\n"
+
+
+# ----------------------------------------------------------------------------- what the planner does not model
+HOPPER_FOOT = '<geom name="foot" class="contact"'
+HOPPER_FLAGS = '<flag autoreset="disable"/>'
+HOPPER_SHANK = '<geom name="shank" class="visual"'
+HOPPER_R = '<joint name="r" type="slide"'
+HOPPER_OPTION = 'solver="Newton"'
+
+# (an edit of the hopper's MJCF that adds a force or constraint the planner lacks, the item that names it,
+#  a part of its `where`): each printed "all 25 items agree" before these items
+UNMODELLED = [
+    (HOPPER_FLAGS, '<flag autoreset="disable" contact="disable"/>', "simulation flags", 'contact="disable"'),
+    (HOPPER_FLAGS, '<flag autoreset="disable" constraint="disable"/>', "simulation flags", 'constraint="disable"'),
+    (HOPPER_FLAGS, '<flag autoreset="disable" gravity="disable"/>', "simulation flags", 'gravity="disable"'),
+    (HOPPER_FLAGS, '<flag autoreset="disable" limit="disable"/>', "simulation flags", 'limit="disable"'),
+    (HOPPER_FLAGS, '<flag autoreset="disable" override="enable"/>', "simulation flags", 'override="enable"'),
+    (HOPPER_FOOT, HOPPER_FOOT + ' condim="1"', "contact condim", "condim 1"),
+    (HOPPER_FOOT, HOPPER_FOOT + ' condim="6"', "contact condim", "condim 6"),
+    (HOPPER_FOOT, HOPPER_FOOT + ' margin="0.01"', "contact margin and gap", "margin 0.01, gap 0"),
+    (HOPPER_FOOT, HOPPER_FOOT + ' margin="0.01" gap="0.01"', "contact margin and gap", "margin 0.01, gap 0.01"),
+    (HOPPER_SHANK, '<geom name="shank" contype="1" conaffinity="1"', "collision pairs", "'floor' and 'shank' collide"),
+    ("</actuator>", '</actuator><contact><pair geom1="foot" geom2="floor"/></contact>', "collision pairs", "<pair>"),
+    ("</actuator>", '<position name="servo" joint="r" kp="100" ctrlrange="0.15 0.45"/></actuator>',
+     "actuators (motors only)", "actuator 'servo' is not in the robot file"),
+    ('<motor name="f" joint="r" ctrlrange="-80 80"/>', '<motor name="f" joint="r" ctrlrange="-80 80" forcerange="-50 50"/>',
+     "actuators (motors only)", "forcerange [-50, 50] clips its limit [-80, 80]"),
+    (HOPPER_R, HOPPER_R + ' actuatorfrcrange="-60 60"', "actuators (motors only)",
+     "joint 'r' actuatorfrcrange [-60, 60] clips its limit [-80, 80]"),
+    ('<body name="base" pos="0 0 0">', '<body name="base" pos="0 0 0" gravcomp="1">', "gravity compensation",
+     "body 'base' gravcomp 1"),
+    ("</actuator>", '</actuator><equality><joint joint1="theta"/></equality>', "equality constraints", "(joint)"),
+    (HOPPER_R, HOPPER_R + ' damping="0.5"', "passive forces", "joint 'r' damping 0.5"),
+    (HOPPER_R, HOPPER_R + ' frictionloss="0.5"', "passive forces", "joint 'r' frictionloss 0.5"),
+    (HOPPER_R, HOPPER_R + ' stiffness="10" springref="0.3"', "passive forces", "joint 'r' stiffness 10"),
+    ("</actuator>", '</actuator><tendon><fixed name="spring" damping="2"><joint joint="r" coef="1"/></fixed></tendon>',
+     "passive forces", "tendon 'spring' damping 2"),
+    (HOPPER_OPTION, HOPPER_OPTION + ' density="1.2"', "fluid forces", "density 1.2"),
+    (HOPPER_OPTION, HOPPER_OPTION + ' viscosity="1e-5"', "fluid forces", "viscosity 1e-05"),
+]
+
+
+@pytest.mark.parametrize("old, new, item, where", UNMODELLED, ids=[f"{u[2]}: {u[3]}" for u in UNMODELLED])
+def test_an_mjcf_feature_the_planner_does_not_model_is_a_named_mismatch_unless_allowed(old, new, item, where,
+                                                                                       tmp_path, capsys):
+    from controller.cli import main
+    mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
+    assert mjcf.count(old) == 1
+    (tmp_path / "hopper.xml").write_text(mjcf.replace(old, new))
+    command = ["check-robot", "hopper", "--mjcf", str(tmp_path / "hopper.xml"), "--samples", "3"]
+    assert main(command) == 1
+    out = capsys.readouterr().out
+    assert re.search(rf"\n  {re.escape(item)} +worst +\S+ +MISMATCH +.*{re.escape(where)}", out), out
+    assert main([*command, "--json"]) == 1
+    report = json.loads(capsys.readouterr().out)
+    failed = [i for i in report["items"] if not i["ok"]]
+    assert item in [i["name"] for i in failed] and not report["ok"] and report["allowed"] == []
+    # Meant (a perturbed plant): the named items pass, each said to be allowed.
+    allow = [arg for i in failed for arg in ("--allow", i["name"])]
+    assert main([*command, *allow]) == 0
+    out = capsys.readouterr().out
+    assert re.search(rf"\n  {re.escape(item)} +worst +\S+ +allowed +.*{re.escape(where)}", out), out
+    assert "MISMATCH" not in out
+    last = out.strip().splitlines()[-1]
+    assert re.fullmatch(rf"\d+ of \d+ items agree to 1e-09; allowed \(--allow\): .*{re.escape(item)} at .*", last), last
+    assert main([*command, *allow, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["ok"] and item in report["allowed"] and report["first_mismatch"] is None
+
+
+def test_allowing_one_item_leaves_the_others_mismatches(tmp_path, capsys):
+    from controller.cli import main
+    mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
+    edited = mjcf.replace(HOPPER_R, HOPPER_R + ' damping="0.5"').replace(HOPPER_FOOT, HOPPER_FOOT + ' condim="1"')
+    (tmp_path / "hopper.xml").write_text(edited)
+    command = ["check-robot", "hopper", "--mjcf", str(tmp_path / "hopper.xml"), "--samples", "3"]
+    assert main([*command, "--allow", "passive forces"]) == 1
+    out = capsys.readouterr().out
+    assert out.strip().splitlines()[-1].startswith("first mismatch: contact condim at contact 'foot'")
+    assert re.search(r"\n  passive forces +worst +5.00e-01 +allowed", out), out
+
+
+def test_an_allow_naming_no_item_is_one_line_and_exit_2(capsys):
+    from controller.cli import main
+    assert main(["check-robot", "hopper", "--samples", "2", "--allow", "passive force"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.startswith("ciddp: error: --allow 'passive force': no such item (the items: ")
+    assert err.count("\n") == 1 and "passive forces" in err
+
+
+def test_the_shipped_robots_have_no_feature_the_planner_does_not_model():
+    from controller.check_robot import FEATURE_ITEMS
+    for name in robots.names():
+        items = {i.name: i for i in check_robot(robots.load(name), samples=2)}
+        for item in FEATURE_ITEMS:
+            assert items[item].ok and items[item].where == "-", (name, items[item])
+
+
+# ----------------------------------------------------------------------------- a robot that is not a Python file
+NOT_A_ROBOT_FILE = ": not a robot file (expected a robot .py file defining ROBOT, or a registered robot name: "
+
+
+@pytest.mark.parametrize("how", ["check-robot", "scenario", "--set"])
+def test_a_robot_path_that_is_not_a_python_file_is_one_line_and_exit_2(how, tmp_path, monkeypatch, capsys):
+    """importlib has no loader for an .xml: it was an AttributeError on None ('loader') each way."""
+    from controller.cli import main
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(REPO / "mjcf" / "hopper.xml", tmp_path / "myhop.xml")
+    (tmp_path / "s.toml").write_text('extends = "hop_in_place"\nrobot = "./myhop.xml"\n')
+    argv = {"check-robot": ["check-robot", "./myhop.xml"], "scenario": ["run", "s.toml", "--no-log"],
+            "--set": ["run", "hop_in_place", "--set", 'robot="./myhop.xml"', "--no-log"]}[how]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and err.startswith("ciddp: error: "), err
+    assert "myhop.xml" + NOT_A_ROBOT_FILE in err and "hopper" in err.split(NOT_A_ROBOT_FILE)[1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["myhop.xml", "s.toml"]
+
+
+def test_an_edited_robot_file_loads_again_in_the_same_process(user_folder, tmp_path, monkeypatch):
+    import os
+    monkeypatch.setattr(sys, "dont_write_bytecode", False)  # as a user's Python does: a .pyc could be cached
+    path = tmp_path / "heavy_hopper.py"
+    path.write_text(USER_ROBOT)
+    os.utime(path, (1e9, 1e9))
+    first = robots.load(str(path))
+    assert first.params.base_mass == 3.5 and robots.load(str(path)) is first  # unchanged: loaded once
+    # The same length and mtime: neither the path nor the bytecode cache's (mtime, size) tells them apart.
+    path.write_text(USER_ROBOT.replace("base_mass=3.5", "base_mass=3.6"))
+    os.utime(path, (1e9, 1e9))
+    edited = robots.load(str(path))
+    assert edited.params.base_mass == 3.6 and robots.load(str(path)) is edited
+    assert not (tmp_path / "__pycache__").exists(), "loading wrote into the user's folder"
+
+
+def test_an_edited_registered_robot_file_loads_again(registry):
+    folder, _ = registry
+    assert robots.load("good_bot").params.base_mass == 3.0
+    path = folder / "good_bot.py"
+    path.write_text(path.read_text().replace("base_mass: float = 3.0", "base_mass: float = 3.1"))
+    assert robots.load("good_bot").params.base_mass == 3.1
+    assert sys.modules["planner.robots.good_bot"].HopperParams().base_mass == 3.1
+
+
+# ----------------------------------------------------------------------------- the tolerance and the first mismatch
+@pytest.mark.parametrize("old, new, item", [
+    ('<inertial pos="0 0 -0.10" mass="0.3"', '<inertial pos="0 0 -0.10" mass="0.3000001"', "body 'thigh' mass"),
+    ('<inertial pos="0 0 -0.10" mass="0.3"', '<inertial pos="0 0 -0.1000001" mass="0.3"', "body centres of mass"),
+    ('<site name="thigh_com" pos="0 0 -0.10"', '<site name="thigh_com" pos="0 0 -0.1000001"', "sites of named points"),
+], ids=["mass", "com", "site"])
+def test_a_mismatch_of_a_ten_millionth_is_a_mismatch(old, new, item, tmp_path, capsys):
+    """The tolerance is 1e-9: every other mismatch test has a large error, so one loosened to 1e-6 passed them."""
+    from controller.cli import main
+    items = check_with_edited_mjcf(robots.load("hopper"), tmp_path, old, new, samples=20)
+    # 1e-7 along the leg: its x or z part, at most 1e-7, at least 1e-7 cos(0.8) (the hip's range)
+    assert not items[item].ok and 0.69e-7 < items[item].worst < 1.001e-7
+    assert main(["check-robot", "hopper", "--mjcf", str(tmp_path / "hopper.xml"), "--samples", "20", "--json"]) == 1
+    report = json.loads(capsys.readouterr().out)
+    assert report["tolerance"] == 1e-9 and not report["ok"] and item in [i["name"] for i in report["items"] if not i["ok"]]
+
+
+def test_the_first_mismatch_is_the_first_failed_item_not_the_last(tmp_path, capsys):
+    from controller.cli import main
+    mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
+    foot = next(line.strip() for line in mjcf.splitlines() if line.strip().startswith("<geom") and 'friction="0.8' in line)
+    edited = mjcf.replace(foot, foot.replace('friction="0.8', 'friction="0.5')).replace(HOPPER_R, HOPPER_R + ' damping="0.5"')
+    (tmp_path / "hopper.xml").write_text(edited)
+    command = ["check-robot", "hopper", "--mjcf", str(tmp_path / "hopper.xml"), "--samples", "3"]
+    assert main([*command, "--json"]) == 1
+    report = json.loads(capsys.readouterr().out)
+    assert [i["name"] for i in report["items"] if not i["ok"]] == ["contact 'foot' friction", "passive forces"]
+    assert report["first_mismatch"]["name"] == "contact 'foot' friction"
+    assert report["first_mismatch"]["worst"] == pytest.approx(0.3)
+    assert main(command) == 1
+    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("first mismatch: contact 'foot' friction at ")
