@@ -300,18 +300,24 @@ def _plot_configuration(plt, run: RunLog, flights: list[dict]):
 
 
 def _plot_gait(plt, run: RunLog, flights: list[dict]):
-    """Stance per contact over time (a bar where the contact is on the ground), as gait papers draw it."""
-    from controller.summary import FLIGHT_CLEARANCE_M, true_runs
+    """Stance per contact over time, as gait papers draw it, from the summary's events: a bar
+    where the plant's normal force loads the contact (>= 1 N), a tick at each touchdown."""
+    from controller.gait import loaded, swings, true_runs
+    from controller.summary import normal_force
     trace, names = run.trace, run.header["contact_names"]
+    normal = normal_force(trace)
     fig, ax = plt.subplots(figsize=(8, 1.4 + 0.4 * len(names)))
+    _shade_flight(ax, flights)
     for k, name in enumerate(names):
-        stance = trace.contact_height[:, k] <= FLIGHT_CLEARANCE_M
-        bars = [(trace.t[a], (b - a) * trace.plant_dt) for a, b in true_runs(stance)]
+        bars = [(trace.t[a], (b - a) * trace.plant_dt) for a, b in true_runs(loaded(normal[:, k]))]
         ax.broken_barh(bars, (k - 0.35, 0.7), color="0.2")
+        touchdowns = [trace.t[b] for _, b in swings(normal[:, k], trace.plant_dt) if b < trace.n_plant]
+        ax.plot(touchdowns, [k - 0.45] * len(touchdowns), "v", color="tab:red", ms=4,
+                label="touchdown" if k == 0 else None)
     ax.set_yticks(range(len(names)), names)
     ax.set_ylim(-0.6, len(names) - 0.4)
     ax.invert_yaxis()
-    return _titled(fig, ax, run, "gait (stance per contact)")
+    return _titled(fig, ax, run, "gait (loaded >= 1 N per contact, touchdowns, flights shaded)")
 
 
 def _plot_controls(plt, run: RunLog, flights: list[dict]):

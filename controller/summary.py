@@ -7,8 +7,15 @@ named points, contacts, pitch joint and goals), so ``ciddp run`` and
 The dict holds full-precision Python floats; only :func:`format_summary`
 rounds.
 
+What the feet do comes from the plant's normal force on each contact, not from
+its height (:mod:`controller.gait` states the thresholds): a contact is loaded
+at >= 1 N; a swing is >= 20 ms below 1 N and ends at its touchdown, the next
+rise above 5 N; a flight (a hop) is >= 20 ms with *every* contact below 1 N.
+The heights give only the clearance of each swing.
+
 Time conventions (see the Trace docstring): ``x[i]`` is the state at ``t[i]``,
-before plant step i; ``contact_height[i]`` is measured after step i, at
+before plant step i; ``force[i]`` acts over step i (an event at step i is at
+``t[i]``); ``contact_height[i]`` is measured after step i, at
 ``t[i] + plant_dt``. Every duration counts plant steps: ``k`` steps last
 ``k * plant_dt``.
 """
@@ -19,27 +26,15 @@ import math
 
 import numpy as np
 
+from controller import gait
+from controller.gait import true_runs
 from controller.scenario import Scenario
 from controller.trace import Trace
 from planner.robot import Goal, Robot
 
-FLIGHT_CLEARANCE_M = 0.01     # a contact point above this height is in the air
-MIN_FLIGHT_S = 0.02           # shorter lifts are contact chatter, not hops or swings
 SATURATION_TOL = 1e-9         # a control this close to its limit is saturated
 LAST_WINDOW_S = 2.0           # the mean x velocity is taken over the run's last 2 s
 _EPS_S = 1e-9                 # k * dt compared with a threshold in seconds
-
-
-def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """Maximal runs of True as half-open index ranges [start, stop)."""
-    padded = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
-    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
-
-
-def _long_runs(mask: np.ndarray, dt: float) -> list[tuple[int, int]]:
-    """The runs of True that last at least MIN_FLIGHT_S."""
-    return [(a, b) for a, b in true_runs(mask) if (b - a) * dt >= MIN_FLIGHT_S - _EPS_S]
 
 
 def base_height(trace: Trace, robot: Robot) -> np.ndarray:
@@ -47,35 +42,54 @@ def base_height(trace: Trace, robot: Robot) -> np.ndarray:
     return robot.points_along(trace.x[:, :robot.nq])[robot.base_point][:, 1]
 
 
-def flights(trace: Trace, robot: Robot, height: np.ndarray | None = None) -> list[dict]:
-    """Each flight: a maximal run of plant steps with every contact above 1 cm, lasting >= 0.02 s.
+def normal_force(trace: Trace) -> np.ndarray:
+    """The plant's normal force on each contact over each plant step, [T, K] (N)."""
+    return trace.force[:, :, 0]
 
-    start_s: when the last contact is first seen above 1 cm; apex_m: the highest
-    base height among the states bracketing the flight's steps. `height`: the
-    base height [T] (m) if the caller has it already (default: base_height).
+
+def flights(trace: Trace, robot: Robot, height: np.ndarray | None = None) -> list[dict]:
+    """Each flight: a maximal run of plant steps with every contact unloaded (< 1 N), lasting >= 0.02 s.
+
+    start_s: t of the flight's first step (the force acts over the step); duration_s;
+    apex_m: the highest base height among the states bracketing the flight's steps.
+    `height`: the base height [T] (m) if the caller has it already (default: base_height).
     """
     if trace.n_contacts == 0 or trace.n_plant == 0:
         return []
     dt, n = trace.plant_dt, trace.n_plant
     height = base_height(trace, robot) if height is None else height
-    airborne = np.all(trace.contact_height > FLIGHT_CLEARANCE_M, axis=1)
-    return [{"start_s": float(trace.t[a] + dt), "duration_s": float((b - a) * dt),
-             "apex_m": float(np.max(height[a:min(b + 1, n)]))} for a, b in _long_runs(airborne, dt)]
+    return [{"start_s": float(trace.t[a]), "duration_s": float((b - a) * dt),
+             "apex_m": float(np.max(height[a:min(b + 1, n)]))}
+            for a, b in gait.flight_runs(normal_force(trace), dt)]
+
+
+def _median_max(values: list[float]) -> dict | None:
+    return {"median": float(np.median(values)), "max": float(np.max(values))} if values else None
 
 
 def contact_figures(trace: Trace, robot: Robot) -> dict[str, dict]:
-    """Per contact: touchdowns (landings after a swing of >= 20 ms), stance fraction, longest swing."""
+    """Per contact, from the plant's normal force (controller.gait): touchdowns, stance_fraction
+    (loaded steps, >= 1 N, of all), longest_swing_s (s), swings, clearance_m {median, max}
+    (the highest contact height of each swing, m; None without swings)."""
     dt, n = trace.plant_dt, trace.n_plant
+    normal = normal_force(trace)
     figures = {}
     for k, contact in enumerate(robot.contacts):
-        swinging = trace.contact_height[:, k] > FLIGHT_CLEARANCE_M
-        swings = _long_runs(swinging, dt)
+        found = gait.swings(normal[:, k], dt)
         figures[contact.name] = {
-            "touchdowns": sum(1 for _, b in swings if b < n),   # a swing still going at the end has not landed
-            "stance_fraction": float(np.mean(~swinging)) if n else None,
-            "longest_swing_s": float(max(((b - a) * dt for a, b in swings), default=0.0)),
+            "touchdowns": sum(1 for _, b in found if b < n),   # a swing still going at the end has not landed
+            "stance_fraction": float(np.mean(gait.loaded(normal[:, k]))) if n else None,
+            "longest_swing_s": float(max(((b - a) * dt for a, b in found), default=0.0)),
+            "swings": len(found),
+            "clearance_m": _median_max(gait.clearance(trace.contact_height[:, k], found)),
         }
     return figures
+
+
+def gait_figures(trace: Trace, robot: Robot) -> dict:
+    """The gait table (controller.gait.gait_table) of the run's contact forces."""
+    return gait.gait_table(normal_force(trace), trace.plant_dt, gait.contact_layout(robot),
+                           [c.name for c in robot.contacts])
 
 
 def _wrapped(error: np.ndarray) -> np.ndarray:
@@ -166,7 +180,7 @@ def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray
                     or (pitch is not None and np.max(np.abs(pitch)) > robot.fall_pitch))
     return {"hops": len(found), "flights": found, "flight_time_s": flight_time,
             "stance_time_s": duration - flight_time, "max_penetration_m": penetration,
-            "contacts": contact_figures(trace, robot), "fell": fell}
+            "contacts": contact_figures(trace, robot), "gait": gait_figures(trace, robot), "fell": fell}
 
 
 def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) -> dict:
@@ -175,8 +189,11 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     Among them: duration_s (simulated s), interrupted, base_height_m {min, max} (m), x_drift_m,
     tracking_rms (RMS of |q - q_ref|), saturation_fraction (of plant steps, 0..1), solve_ms
     {p50, p95, max} (wall ms per MPC update), real_time_factor, failed_updates of updates; with
-    contacts: hops, flights [{start_s, duration_s, apex_m}], max_penetration_m and contacts
-    {name: {touchdowns, stance_fraction, longest_swing_s}}; per goal of the robot, <goal>_at_s
+    contacts (all from the plant's contact forces, see controller.gait): hops (the number of
+    flights), flights [{start_s, duration_s, apex_m}] (every contact unloaded), max_penetration_m,
+    contacts {name: {touchdowns, stance_fraction, longest_swing_s, swings, clearance_m {median, max}}}
+    and gait {stride_s, pattern, contacts {name: {duty_factor, phase, phase_coherence}}};
+    per goal of the robot, <goal>_at_s
     and <goal>_held_s (s). `interrupted` marks a run stopped early (trace.interrupted does too).
     """
     robot = scenario.robot_spec
@@ -189,7 +206,7 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
         "seed": scenario.seed, "duration_s": duration,
         "interrupted": bool(interrupted or trace.interrupted),
         "hops": None, "flights": None, "stance_time_s": None, "flight_time_s": None,
-        "max_penetration_m": None, "contacts": None, "fell": None,
+        "max_penetration_m": None, "contacts": None, "gait": None, "fell": None,
         "base_height_m": _min_max(base[:, 1]),
         "pitch_rad": None if pitch is None else _min_max(pitch),
         "tracking_rms": _tracking_rms(trace, robot.nq),
@@ -236,9 +253,22 @@ def _contact_lines(s: dict) -> list[str]:
     lines = []
     for name, c in (s.get("contacts") or {}).items():
         stance = _maybe(None if c["stance_fraction"] is None else 100 * c["stance_fraction"], ".0f")
+        clear = c.get("clearance_m")
+        clear_text = "" if not clear else (f", clearance {1000 * clear['median']:.0f} mm median, "
+                                           f"{1000 * clear['max']:.0f} max")
         lines.append(f"  contact {name:<9} {c['touchdowns']} touchdowns, stance {stance} %, "
-                     f"longest swing {c['longest_swing_s']:.3f} s")
+                     f"longest swing {c['longest_swing_s']:.3f} s" + clear_text)
     return lines
+
+
+def _gait_lines(s: dict) -> list[str]:
+    g = s.get("gait")
+    if not g:
+        return []
+    stride = "-" if g["stride_s"] is None else f"{g['stride_s']:.3f} s"
+    parts = [f"{name} duty {_maybe(c['duty_factor'], '.2f')} phase {_maybe(c['phase'], '.2f')}"
+             for name, c in g["contacts"].items()]
+    return [f"  gait              {g['pattern']}, stride {stride}" + ("; " + ", ".join(parts) if len(parts) > 1 else "")]
 
 
 def _body_lines(s: dict) -> list[str]:
@@ -273,6 +303,7 @@ def format_summary(summary: dict) -> str:
     lines = [title]
     lines += _hop_lines(s) if s.get("hops") is not None else []
     lines += _contact_lines(s) if (s.get("contacts") or {}) and len(s["contacts"]) > 1 else []
+    lines += _gait_lines(s)
     lines += _body_lines(s)
     lines += _goal_lines(s)
     drift = _maybe(s["x_drift_m"], "+.4f")

@@ -15,19 +15,25 @@ CARTPOLE = load_scenario("cartpole_swingup")
 PLAN_N = 3
 
 
-def make_trace(x, plant_dt, *, u=None, foot_height=None, x_ref=None, mpc=None) -> Trace:
-    """A Trace with the given plant-rate arrays; MPC arrays from `mpc` (dict) or five dummy updates."""
+def make_trace(x, plant_dt, *, u=None, foot_height=None, force=None, x_ref=None, mpc=None) -> Trace:
+    """A Trace with the given plant-rate arrays; MPC arrays from `mpc` (dict) or five dummy updates.
+
+    force: the normal force [T, K] (N) on each contact (default: 20 N, loaded throughout);
+    foot_height [T, K] (m; default 0).
+    """
     x = np.asarray(x, dtype=float)
     n, nx = x.shape
-    nu, K = (2, 1) if nx == 8 else (1, 0)
+    nu, K = {8: (2, 1), 14: (4, 2)}.get(nx, (1, 0))
     mpc = mpc or {"solve_ms": [1.0] * 5, "mpc_t": [0.0] * 5, "wall_s": [0.0] * 5, "failed": [False] * 5}
     m = len(mpc["solve_ms"])
+    contact_force = np.zeros((n, K, 2))
+    contact_force[:, :, 0] = 20.0 if force is None else np.asarray(force, dtype=float).reshape(n, K)
     return Trace.from_arrays(
         plant_dt, 5 * plant_dt,
         t=np.arange(n) * plant_dt, x=x,
         u=np.zeros((n, nu)) if u is None else np.asarray(u, dtype=float),
-        force=np.zeros((n, K, 2)),
-        contact_height=(np.full((n, K), np.inf) if foot_height is None
+        force=contact_force,
+        contact_height=(np.zeros((n, K)) if foot_height is None
                         else np.asarray(foot_height, dtype=float).reshape(n, K)),
         x_ref=x.copy() if x_ref is None else np.asarray(x_ref, dtype=float),
         mpc_t=mpc["mpc_t"], cost=np.zeros(m), iterations=np.ones(m, dtype=np.int64), alpha=np.ones(m),
@@ -43,11 +49,16 @@ def standing(n):
 
 
 # ----------------------------------------------------------------------------- hopper, 20 steps of 10 ms
-# step:        0-3    4-7    8    9      10-11   12-13   14-16  17-19
-# foot height: 0      0.05   0    0.02   -0.003  0.011   0.01   0.2
-# flight?      -      4 st.  -    1 st.  -       2 st.   = 1cm  3 st. (to the end)
-#                     yes         short          yes     no     yes
-FOOT = [0.0] * 4 + [0.05] * 4 + [0.0, 0.02] + [-0.003] * 2 + [0.011] * 2 + [0.01] * 3 + [0.2] * 3
+# step:          0-3   4-7   8    9      10-11   12-13   14-16      17-19
+# normal force:  50    0     50   0      50      0.5     3          0      (N)
+# loaded (>=1N): yes   -     yes  -      yes     -       yes        -
+# flight?        -     4 st. -    1 st.  -       2 st.   -          3 st. (to the end)
+#                      yes        short          yes                yes
+# the foot's swings: 4-7, touching down at 8 (> 5 N); 12-19, never touching down:
+# 3 N (loaded, but not above 5 N) at 14-16 does not end it.
+FORCE = [50.0] * 4 + [0.0] * 4 + [50.0, 0.0] + [50.0] * 2 + [0.5] * 2 + [3.0] * 3 + [0.0] * 3
+FOOT = ([0.0] * 4 + [0.02, 0.05, 0.04, 0.01] + [0.0, 0.005] + [-0.003] * 2 + [0.01, 0.03]
+        + [0.0] * 3 + [0.1, 0.2, 0.15])
 
 
 @pytest.fixture
@@ -64,14 +75,14 @@ def hopping():
     u[3] = (9.99, 79.9)               # close, but not saturated
     mpc = {"solve_ms": [5.0, 1.0, 4.0, 2.0, 3.0], "mpc_t": [0.0, 0.04, 0.08, 0.12, 0.16],
            "wall_s": [0.0, 0.02, 0.04, 0.06, 0.08], "failed": [False, True, False, True, False]}
-    return make_trace(x, 0.01, u=u, foot_height=FOOT, mpc=mpc)
+    return make_trace(x, 0.01, u=u, foot_height=FOOT, force=FORCE, mpc=mpc)
 
 
 def test_flights_hops_and_times(hopping):
     s = summarize(hopping, HOPPER)
     assert s["hops"] == 3
     starts = [f["start_s"] for f in s["flights"]]
-    assert starts == pytest.approx([0.05, 0.13, 0.18])  # t[first step] + dt: first seen in the air
+    assert starts == pytest.approx([0.04, 0.12, 0.17])  # t of the first unloaded step
     assert [f["duration_s"] for f in s["flights"]] == pytest.approx([0.04, 0.02, 0.03])
     assert [f["apex_m"] for f in s["flights"]] == pytest.approx([0.55, 0.42, 0.61])
     assert s["duration_s"] == pytest.approx(0.20)
@@ -98,10 +109,12 @@ def test_identity_keys_and_json(hopping):
     assert (s["scenario"], s["robot"], s["plant"], s["seed"], s["interrupted"]) == (
         "hop_in_place", "hopper", "mujoco", 0, True)
     assert "upright_at_s" not in s  # the hopper has no goal
-    # Swings of >= 20 ms at steps 4-7 and 12-13 end in a landing; 17-19 runs to the end.
-    # Stance (height <= 1 cm): steps 0-3, 8, 10-11, 14-16: 10 of 20.
-    assert s["contacts"] == {"foot": {"touchdowns": 2, "stance_fraction": 0.5,
-                                      "longest_swing_s": pytest.approx(0.04)}}
+    # Swings: steps 4-7 (touching down at 8) and 12-19 (the 3 N at 14-16 is not a touchdown).
+    # Stance (loaded, >= 1 N): steps 0-3, 8, 10-11, 14-16: 10 of 20.
+    # Clearance: the highest foot of each swing, 0.05 and 0.2 m.
+    assert s["contacts"] == {"foot": {"touchdowns": 1, "stance_fraction": 0.5, "swings": 2,
+                                      "longest_swing_s": pytest.approx(0.08),
+                                      "clearance_m": {"median": pytest.approx(0.125), "max": 0.2}}}
     assert s["base_height_m"] == {"min": 0.3, "max": 0.61} and s["fell"] is False and s["pitch_rad"] is None
     again = json.loads(json.dumps(s, allow_nan=False))
     assert again == s
@@ -113,19 +126,21 @@ def test_the_trace_can_say_it_was_interrupted(hopping):
     assert summarize(hopping, HOPPER)["interrupted"] is True
 
 
-def test_no_foot_clearance_means_no_hops():
-    trace = make_trace(standing(50), 0.001, foot_height=np.zeros(50))
+def test_a_loaded_foot_means_no_hops_whatever_its_height():
+    trace = make_trace(standing(50), 0.001, foot_height=np.full(50, 0.05), force=np.full(50, 1.0))
     s = summarize(trace, HOPPER)
     assert s["hops"] == 0 and s["flights"] == [] and s["flight_time_s"] == 0.0
     assert s["stance_time_s"] == pytest.approx(0.05) and s["max_penetration_m"] == 0.0
+    assert s["contacts"]["foot"]["touchdowns"] == 0 and s["gait"]["pattern"] == "stand"
 
 
 def test_a_flight_just_shorter_than_20_ms_is_not_a_hop():
-    foot = np.zeros(100)
-    foot[10:29] = 0.1   # 19 steps of 1 ms
-    foot[50:70] = 0.1   # 20 steps: a hop
-    s = summarize(make_trace(standing(100), 0.001, foot_height=foot), HOPPER)
+    force = np.full(100, 30.0)
+    force[10:29] = 0.99   # 19 steps of 1 ms below 1 N
+    force[50:70] = 0.0    # 20 steps: a hop
+    s = summarize(make_trace(standing(100), 0.001, force=force), HOPPER)
     assert s["hops"] == 1 and s["flights"][0]["duration_s"] == pytest.approx(0.02)
+    assert s["contacts"]["foot"]["touchdowns"] == 1 and s["contacts"]["foot"]["swings"] == 1
 
 
 def test_tracking_rms_uses_the_configuration_only():
@@ -197,7 +212,7 @@ def test_cartpole_saturation_uses_its_force_limit():
 # ----------------------------------------------------------------------------- text
 def test_format_summary_shows_the_numbers(hopping):
     text = format_summary(summarize(hopping, HOPPER))
-    for expected in ("hop_in_place", "hops              3", "0.550 0.420 0.610", "0.090 s / 0.110 s",
+    for expected in ("hop_in_place", "hops              3", "0.550 0.420 0.610", "0.090 s / 0.110 s", "gait              hop",
                      "3.0 mm", "15.0 %", "p50 3.00", "p95 4.80", "max 5.00", "2.0x", "2 of 5",
                      "+0.2500 m"):
         assert expected in text, (expected, text)
@@ -213,10 +228,10 @@ def test_format_summary_cartpole():
 
 
 def test_format_summary_abbreviates_many_apexes():
-    foot = np.tile(np.r_[np.zeros(30), np.full(30, 0.1)], 10)
+    force = np.tile(np.r_[np.full(30, 40.0), np.zeros(30)], 10)
     x = standing(600)
     x[-10, 1] = 0.7
-    text = format_summary(summarize(make_trace(x, 0.001, foot_height=foot), HOPPER))
+    text = format_summary(summarize(make_trace(x, 0.001, force=force), HOPPER))
     assert "hops              10" in text and "... (max 0.700)" in text
 
 
@@ -251,3 +266,126 @@ def test_final_x_and_mean_velocity_over_the_last_two_seconds():
     assert shorter["x_velocity_last_2s_mps"] == pytest.approx(0.5 * 0.99 / 1.49)
     assert "mean x velocity +0.500 m/s over the last 2 s)" in format_summary(s)
     assert "mean x velocity +0.332 m/s over the whole run (1.50 s))" in format_summary(shorter)
+
+
+# ----------------------------------------------------------------------------- quadruped: two contacts
+QUADRUPED = load_scenario("quadruped_stand")
+FRONT, HIND = 0, 1  # the quadruped's contact order
+
+
+def quadruped_states(n, pitch=None):
+    x = np.tile(np.asarray(QUADRUPED.robot_spec.standing, dtype=float), (n, 1))
+    if pitch is not None:
+        x[:, QUADRUPED.robot_spec.joint_index("pitch")] = pitch
+    return x
+
+
+def two_feet(n, front_off=(), hind_off=(), loaded=20.0):
+    """Normal forces [n, 2]: `loaded` N except in the given (start, stop) step ranges, 0 there."""
+    force = np.full((n, 2), loaded)
+    for k, ranges in ((FRONT, front_off), (HIND, hind_off)):
+        for a, b in ranges:
+            force[a:b, k] = 0.0
+    return force
+
+
+def test_one_foot_in_the_air_is_not_a_flight():
+    # The front foot is off for 50 ms, the hind for 50 ms, overlapping by exactly 20 ms (steps 40-59).
+    force = two_feet(100, front_off=[(10, 60)], hind_off=[(40, 90)])
+    s = summarize(make_trace(quadruped_states(100), 0.001, force=force), QUADRUPED)
+    assert s["hops"] == 1
+    assert s["flights"][0]["start_s"] == pytest.approx(0.040)
+    assert s["flights"][0]["duration_s"] == pytest.approx(0.020)
+    assert s["flight_time_s"] == pytest.approx(0.020)
+    front_only = two_feet(100, front_off=[(10, 90)])
+    s = summarize(make_trace(quadruped_states(100), 0.001, force=front_only), QUADRUPED)
+    assert s["hops"] == 0 and s["flights"] == []
+    assert s["contacts"]["front"]["touchdowns"] == 1 and s["contacts"]["hind"]["touchdowns"] == 0
+    assert s["contacts"]["front"]["stance_fraction"] == pytest.approx(0.2)
+    assert s["contacts"]["hind"]["stance_fraction"] == 1.0
+
+
+@pytest.mark.parametrize("pitch, fell", [(-1.2, True), (1.2, True), (-0.5, False), (0.5, False)])
+def test_falling_nose_down_is_a_fall(pitch, fell):
+    # The pitch ramps from 0 to `pitch`; the quadruped's fall_pitch is 1 rad either way.
+    n = 50
+    x = quadruped_states(n, pitch=np.linspace(0.0, pitch, n))
+    s = summarize(make_trace(x, 0.01), QUADRUPED)
+    assert s["pitch_rad"]["min"] == pytest.approx(min(0.0, pitch))
+    assert s["fell"] is fell
+
+
+def periodic_forces(n, dt, stride_s, stance_s, offsets_s, loaded=30.0):
+    """Normal forces [n, K]: contact k loaded for stance_s from each offsets_s[k] + i * stride_s."""
+    steps = np.arange(n)
+    stride, stance = round(stride_s / dt), round(stance_s / dt)  # whole steps: no rounding at the edges
+    return np.stack([np.where(np.mod(steps - round(o / dt), stride) < stance, loaded, 0.0)
+                     for o in offsets_s], axis=1)
+
+
+@pytest.mark.parametrize("hind_offset_s, pattern, phase", [
+    (0.100, "bound", 0.5),    # the hind foot lands half a stride after the front
+    (0.005, "pronk", 0.025),  # together, front-led by 5 ms
+    (0.040, "other", 0.2),    # neither together nor alternating
+])
+def test_gait_table_names_what_the_forces_show(hind_offset_s, pattern, phase):
+    n, dt = 1200, 0.001
+    force = periodic_forces(n, dt, 0.2, 0.08, (0.0, hind_offset_s))
+    s = summarize(make_trace(quadruped_states(n), dt, force=force), QUADRUPED)
+    g = s["gait"]
+    assert g["stride_s"] == pytest.approx(0.2)
+    assert g["pattern"] == pattern
+    assert g["contacts"]["front"]["phase"] == pytest.approx(0.0, abs=1e-9)
+    assert g["contacts"]["hind"]["phase"] == pytest.approx(phase)
+    assert g["contacts"]["hind"]["phase_coherence"] == pytest.approx(1.0)
+    for name in ("front", "hind"):
+        assert g["contacts"][name]["duty_factor"] == pytest.approx(0.4, abs=0.02)
+        # 6 strides: the first stance of each foot starts the run or follows its first swing
+        assert s["contacts"][name]["touchdowns"] in (5, 6)
+    assert json.loads(json.dumps(g)) == g
+
+
+def test_a_phase_near_one_is_near_zero():
+    # The hind foot lands 5 ms before the front: phase 0.975, in phase with 0 on the circle.
+    force = periodic_forces(1200, 0.001, 0.2, 0.08, (0.0, 0.195))
+    s = summarize(make_trace(quadruped_states(1200), 0.001, force=force), QUADRUPED)
+    assert s["gait"]["contacts"]["hind"]["phase"] == pytest.approx(0.975)
+    assert s["gait"]["pattern"] == "pronk"
+
+
+def test_a_standing_quadruped_is_a_stand():
+    s = summarize(make_trace(quadruped_states(300), 0.001), QUADRUPED)
+    assert s["gait"]["pattern"] == "stand" and s["gait"]["stride_s"] is None
+    assert all(c["touchdowns"] == 0 and c["stance_fraction"] == 1.0 and c["clearance_m"] is None
+               for c in s["contacts"].values())
+    assert "gait              stand" in format_summary(s)
+
+
+def test_the_layout_comes_from_the_standing_pose():
+    from controller.gait import contact_layout
+    layout = contact_layout(QUADRUPED.robot_spec)
+    assert layout["front"] == [True, False] and layout["left"] is None
+    assert layout["x"][FRONT] > layout["x"][HIND]
+    assert contact_layout(HOPPER.robot_spec)["front"] == [False]
+
+
+def test_trot_and_pace_need_sides():
+    from controller.gait import gait_pattern
+    # Four contacts: front-left, front-right, hind-left, hind-right.
+    layout = {"front": [True, True, False, False], "left": [True, False, True, False]}
+    swings, one = [3] * 4, [1.0] * 4
+    assert gait_pattern([0.0, 0.5, 0.5, 0.0], one, swings, 0, layout) == "trot"
+    assert gait_pattern([0.0, 0.5, 0.0, 0.5], one, swings, 0, layout) == "pace"
+    assert gait_pattern([0.0, 0.0, 0.5, 0.5], one, swings, 0, layout) == "bound"
+    assert gait_pattern([0.0, 0.05, 0.02, 0.97], one, swings, 2, layout) == "pronk"
+    assert gait_pattern([0.0, 0.25, 0.5, 0.75], one, swings, 0, layout) == "other"
+    assert gait_pattern([0.0, 0.5, 0.5, 0.0], [1.0, 1.0, 1.0, 0.2], swings, 0, layout) == "other"
+    planar = {"front": [True, True, False, False], "left": None}
+    assert gait_pattern([0.0, 0.5, 0.5, 0.0], one, swings, 0, planar) == "other"
+
+
+def test_a_single_contact_hops_only_with_flights():
+    from controller.gait import gait_pattern
+    layout = {"front": [False], "left": None}
+    assert gait_pattern([0.0], [1.0], [4], 4, layout) == "hop"
+    assert gait_pattern([None], [None], [0], 0, layout) == "stand"

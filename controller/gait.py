@@ -1,0 +1,213 @@
+"""Contact events from the plant's normal force, and the gait they make.
+
+The plant's normal force on each contact (``trace.force[:, k, 0]``, N, over plant
+step i) says what a foot does; its height does not (a foot can leave the ground
+by less than a centimetre, or rest on it while the height reads 1 cm). So:
+
+- a contact is **loaded** in a step when its normal force is >= LOADED_N (1 N);
+- a **swing** is a run of unloaded steps lasting >= MIN_UNLOADED_S (20 ms); it
+  ends at the **touchdown**, the first later step whose force exceeds
+  TOUCHDOWN_N (5 N). The gap between the two thresholds is hysteresis: a force
+  that creeps back to 1-5 N (a toe dragging) does not end the swing. A swing
+  still open at the end of the run has no touchdown;
+- a **flight** is a run of >= MIN_UNLOADED_S in which *every* contact is unloaded.
+
+The gait table (:func:`gait_table`) is built from the touchdowns: the stride
+(median time between successive touchdowns of a contact, pooled over the
+contacts), per contact the duty factor (loaded fraction over the strides) and
+the touchdown phase relative to the first contact (a circular mean, in [0, 1)),
+and a pattern name decided from them (:func:`gait_pattern`).
+
+Which contacts are front or hind comes from the robot's data, never its name:
+:func:`contact_layout` places each contact's point at the robot's standing
+pose; contacts ahead of the contacts' mean x are the front. The robots are
+planar (points are x, z), so left and right are unknown and trot and pace are
+never named for them; :func:`gait_pattern` takes a layout with sides for a
+robot that has them.
+
+Time conventions: event indices are plant steps (force[i] acts over step i,
+from t[i] to t[i] + dt), so an event at step i happens at t[i].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+LOADED_N = 1.0          # N: a contact with at least this normal force carries load
+TOUCHDOWN_N = 5.0       # N: a swing ends when the force rises above this (hysteresis above LOADED_N)
+MIN_UNLOADED_S = 0.02   # s: shorter unloading is contact chatter, not a swing or a flight
+PHASE_TOL = 0.1         # strides: in phase within 0.1 (circular); half a stride apart within 0.1 of 0.5
+MIN_COHERENCE = 0.5     # a contact's touchdown phases with a mean resultant length below this
+                        # are too scattered to name a gait ("other")
+_EPS_S = 1e-9           # k * dt compared with a threshold in seconds
+
+PATTERNS = ("stand", "hop", "pronk", "bound", "trot", "pace", "other")
+
+
+def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal runs of True as half-open index ranges [start, stop)."""
+    padded = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def long_runs(mask: np.ndarray, dt: float) -> list[tuple[int, int]]:
+    """The runs of True that last at least MIN_UNLOADED_S (k steps last k * dt)."""
+    return [(a, b) for a, b in true_runs(mask) if (b - a) * dt >= MIN_UNLOADED_S - _EPS_S]
+
+
+def loaded(normal: np.ndarray) -> np.ndarray:
+    """normal[T, K] (N) -> bool [T, K]: the contact carries load in the step."""
+    return np.asarray(normal) >= LOADED_N
+
+
+def swings(normal: np.ndarray, dt: float) -> list[tuple[int, int]]:
+    """One contact's swings, normal[T] (N) -> [(start, touchdown)], step indices.
+
+    A swing starts an unloaded run of >= MIN_UNLOADED_S and lasts to the first later
+    step with force > TOUCHDOWN_N (its touchdown), or to T when none comes.
+    """
+    normal = np.asarray(normal)
+    above = np.flatnonzero(normal > TOUCHDOWN_N)
+    found: list[tuple[int, int]] = []
+    for a, b in long_runs(normal < LOADED_N, dt):
+        if found and a < found[-1][1]:
+            continue  # this unloading is inside a swing that has not touched down yet
+        later = above[above >= b]
+        found.append((a, int(later[0]) if len(later) else len(normal)))
+    return found
+
+
+def flight_runs(normal: np.ndarray, dt: float) -> list[tuple[int, int]]:
+    """normal[T, K] (N) -> the flights [(start, stop)]: every contact unloaded for >= MIN_UNLOADED_S."""
+    normal = np.asarray(normal)
+    if normal.shape[1] == 0:
+        return []
+    return long_runs(np.all(normal < LOADED_N, axis=1), dt)
+
+
+def clearance(height: np.ndarray, contact_swings: list[tuple[int, int]]) -> list[float]:
+    """The highest point of each swing: height[T] (m, after each step) -> [max per swing] (m)."""
+    return [float(np.max(height[a:b])) for a, b in contact_swings if b > a]
+
+
+# ----------------------------------------------------------------------------- gait
+def contact_layout(robot) -> dict:
+    """Where the robot's contacts sit at its standing pose: {"x": [K] m, "front": [K] bool, "left": None}.
+
+    front: ahead of the contacts' mean x (a single contact, or contacts level in x,
+    have no front). left: None, the robots being planar (no lateral coordinate).
+    """
+    q = np.asarray(robot.standing[:robot.nq], dtype=float)[None, :]
+    points = robot.points_along(q)
+    x = np.array([points[c.point][0, 0] for c in robot.contacts])
+    front = x > np.mean(x) + 1e-9 if len(x) else np.zeros(0, dtype=bool)
+    return {"x": x.tolist(), "front": front.tolist(), "left": None}
+
+
+def _circular_mean(phases: np.ndarray) -> tuple[float, float]:
+    """(mean phase in [0, 1), mean resultant length in [0, 1]) of phases in strides."""
+    z = np.mean(np.exp(2j * np.pi * np.asarray(phases)))
+    return float(np.mod(np.angle(z) / (2 * np.pi), 1.0)), float(np.abs(z))
+
+
+def _stride(touchdowns: list[np.ndarray]) -> float | None:
+    """Median interval (s) between successive touchdowns of a contact, pooled over the contacts."""
+    gaps = np.concatenate([np.diff(t) for t in touchdowns] + [np.zeros(0)])
+    return float(np.median(gaps)) if len(gaps) else None
+
+
+def _phase(times: np.ndarray, reference: np.ndarray, stride: float) -> tuple[float | None, float | None]:
+    """Touchdown phase of one contact after the reference contact's nearest touchdown, in strides."""
+    if stride is None or len(times) == 0 or len(reference) == 0:
+        return None, None
+    nearest = reference[np.argmin(np.abs(times[:, None] - reference[None, :]), axis=1)]
+    return _circular_mean(np.mod((times - nearest) / stride, 1.0))
+
+
+def _duty_factor(is_loaded: np.ndarray, span: tuple[int, int]) -> float | None:
+    a, b = span
+    return float(np.mean(is_loaded[a:b])) if b > a else None
+
+
+def _apart(p: float, q: float) -> float:
+    """Circular distance of two phases (strides), in [0, 0.5]."""
+    d = abs(p - q) % 1.0
+    return min(d, 1.0 - d)
+
+
+def _in_phase(phases, group) -> bool:
+    return all(_apart(phases[i], phases[j]) <= PHASE_TOL for i in group for j in group)
+
+
+def _half_apart(phases, group_a, group_b) -> bool:
+    return bool(group_a) and bool(group_b) and all(
+        abs(_apart(phases[i], phases[j]) - 0.5) <= PHASE_TOL for i in group_a for j in group_b)
+
+
+def _pairs_alternate(phases, group_a, group_b) -> bool:
+    """Each group in phase within itself, the two groups half a stride apart."""
+    return _in_phase(phases, group_a) and _in_phase(phases, group_b) and _half_apart(phases, group_a, group_b)
+
+
+def gait_pattern(phases: list, coherence: list, n_swings: list[int], n_flights: int, layout: dict) -> str:
+    """Name the gait, one of PATTERNS.
+
+    phases, coherence: per contact (None without touchdowns); n_swings per contact;
+    n_flights: flights of the run; layout: contact_layout's front [K] and left ([K] or None).
+    One contact: hop if it has flights, stand if it never swings, else other. Several:
+    stand if none swings; pronk if all touch down in phase (within PHASE_TOL); bound if
+    the front contacts are in phase, the hind ones too, the two half a stride apart;
+    with sides, trot (diagonal pairs) and pace (left and right pairs) likewise; else other.
+    """
+    K = len(phases)
+    if K == 1:
+        return "hop" if n_flights else ("stand" if n_swings[0] == 0 else "other")
+    if not any(n_swings):
+        return "stand"
+    if any(p is None for p in phases) or min(coherence) < MIN_COHERENCE:
+        return "other"
+    everyone = list(range(K))
+    if _in_phase(phases, everyone):
+        return "pronk"
+    front = [k for k in everyone if layout["front"][k]]
+    hind = [k for k in everyone if not layout["front"][k]]
+    if _pairs_alternate(phases, front, hind):
+        return "bound"
+    if layout.get("left") is not None:
+        left = [k for k in everyone if layout["left"][k]]
+        right = [k for k in everyone if not layout["left"][k]]
+        diagonal = [k for k in everyone if layout["front"][k] == layout["left"][k]]
+        other_diagonal = [k for k in everyone if k not in diagonal]
+        if _pairs_alternate(phases, diagonal, other_diagonal):
+            return "trot"
+        if _pairs_alternate(phases, left, right):
+            return "pace"
+    return "other"
+
+
+def gait_table(normal: np.ndarray, dt: float, layout: dict, names: list[str]) -> dict:
+    """The gait of a run: normal[T, K] (N) -> {stride_s, pattern, contacts: {name: {duty_factor, phase,
+    phase_coherence}}}.
+
+    stride_s: median touchdown interval (s, None with no contact touching down twice);
+    duty_factor: loaded fraction of the steps from the run's first touchdown to its last
+    (the whole run with fewer than two touchdowns); phase: the contact's touchdowns after
+    the first contact's nearest one, in strides, circular mean in [0, 1) (None without
+    touchdowns); phase_coherence: that mean's resultant length (1: every stride alike).
+    """
+    normal = np.asarray(normal)
+    T, K = normal.shape
+    contact_swings = [swings(normal[:, k], dt) for k in range(K)]
+    steps = [np.array([b for _, b in s if b < T], dtype=int) for s in contact_swings]
+    times = [s * dt for s in steps]
+    stride = _stride(times)
+    every = np.concatenate(steps + [np.zeros(0, dtype=int)])
+    span = (int(every.min()), int(every.max())) if len(every) >= 2 and every.max() > every.min() else (0, T)
+    is_loaded = loaded(normal)
+    phases, coherence = zip(*[_phase(times[k], times[0], stride) for k in range(K)]) if K else ((), ())
+    pattern = gait_pattern(list(phases), list(coherence), [len(s) for s in contact_swings],
+                           len(flight_runs(normal, dt)), layout)
+    return {"stride_s": stride, "pattern": pattern,
+            "contacts": {names[k]: {"duty_factor": _duty_factor(is_loaded[:, k], span), "phase": phases[k],
+                                    "phase_coherence": coherence[k]} for k in range(K)}}
