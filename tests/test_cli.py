@@ -228,9 +228,11 @@ def synthetic_trace(scenario, n_plant=100, n_mpc=20) -> Trace:
     nx, nu, N = scenario.nx, scenario.nu, 4
     x = np.tile(np.asarray(scenario.initial_state), (n_plant, 1))
     foot = np.zeros(n_plant)
-    foot[30:60] = 0.05  # one 30 ms flight
+    foot[30:60] = 0.05  # one 30 ms flight: the foot up and unloaded
+    force = np.zeros((n_plant, 1, 2))
+    force[:, 0, 0] = np.where(foot > 0, 0.0, 40.0)
     return Trace.from_arrays(
-        0.001, 0.005, t=np.arange(n_plant) * 0.001, x=x, u=np.zeros((n_plant, nu)), force=np.zeros((n_plant, 1, 2)),
+        0.001, 0.005, t=np.arange(n_plant) * 0.001, x=x, u=np.zeros((n_plant, nu)), force=force,
         contact_height=np.reshape(foot, (n_plant, 1)), x_ref=x.copy(), mpc_t=np.arange(n_mpc) * 0.005, cost=np.zeros(n_mpc),
         iterations=np.ones(n_mpc, dtype=np.int64), alpha=np.ones(n_mpc), regularization=np.zeros(n_mpc),
         solve_ms=np.full(n_mpc, 2.0), failed=np.zeros(n_mpc, dtype=bool), wall_s=np.arange(n_mpc) * 0.001,
