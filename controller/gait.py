@@ -39,6 +39,8 @@ MIN_UNLOADED_S = 0.02   # s: shorter unloading is contact chatter, not a swing o
 PHASE_TOL = 0.1         # strides: in phase within 0.1 (circular); half a stride apart within 0.1 of 0.5
 MIN_COHERENCE = 0.5     # a contact's touchdown phases with a mean resultant length below this
                         # are too scattered to name a gait ("other")
+MIN_TOUCHDOWNS = 3      # a periodic gait needs this many touchdowns of every contact (two strides);
+                        # fewer (a rear's one landing of the front foot) name no pattern
 _EPS_S = 1e-9           # k * dt compared with a threshold in seconds
 
 PATTERNS = ("stand", "hop", "pronk", "bound", "trot", "pace", "other")
@@ -150,13 +152,16 @@ def _pairs_alternate(phases, group_a, group_b) -> bool:
     return _in_phase(phases, group_a) and _in_phase(phases, group_b) and _half_apart(phases, group_a, group_b)
 
 
-def gait_pattern(phases: list, coherence: list, n_swings: list[int], n_flights: int, layout: dict) -> str:
+def gait_pattern(phases: list, coherence: list, n_swings: list[int], n_flights: int, layout: dict,
+                 n_touchdowns: list[int] | None = None) -> str:
     """Name the gait, one of PATTERNS.
 
-    phases, coherence: per contact (None without touchdowns); n_swings per contact;
-    n_flights: flights of the run; layout: contact_layout's front [K] and left ([K] or None).
+    phases, coherence: per contact (None without touchdowns); n_swings, n_touchdowns per
+    contact (default: as many touchdowns as swings); n_flights: flights of the run; layout:
+    contact_layout's front [K] and left ([K] or None).
     One contact: hop if it has flights, stand if it never swings, else other. Several:
-    stand if none swings; pronk if all touch down in phase (within PHASE_TOL); bound if
+    stand if none swings; other if a contact touches down fewer than MIN_TOUCHDOWNS times
+    or its phases scatter (MIN_COHERENCE); pronk if all touch down in phase (within PHASE_TOL); bound if
     the front contacts are in phase, the hind ones too, the two half a stride apart;
     with sides, trot (diagonal pairs) and pace (left and right pairs) likewise; else other.
     """
@@ -165,7 +170,8 @@ def gait_pattern(phases: list, coherence: list, n_swings: list[int], n_flights: 
         return "hop" if n_flights else ("stand" if n_swings[0] == 0 else "other")
     if not any(n_swings):
         return "stand"
-    if any(p is None for p in phases) or min(coherence) < MIN_COHERENCE:
+    n_touchdowns = n_swings if n_touchdowns is None else n_touchdowns
+    if min(n_touchdowns) < MIN_TOUCHDOWNS or any(p is None for p in phases) or min(coherence) < MIN_COHERENCE:
         return "other"
     everyone = list(range(K))
     if _in_phase(phases, everyone):
@@ -207,7 +213,7 @@ def gait_table(normal: np.ndarray, dt: float, layout: dict, names: list[str]) ->
     is_loaded = loaded(normal)
     phases, coherence = zip(*[_phase(times[k], times[0], stride) for k in range(K)]) if K else ((), ())
     pattern = gait_pattern(list(phases), list(coherence), [len(s) for s in contact_swings],
-                           len(flight_runs(normal, dt)), layout)
+                           len(flight_runs(normal, dt)), layout, [len(s) for s in steps])
     return {"stride_s": stride, "pattern": pattern,
             "contacts": {names[k]: {"duty_factor": _duty_factor(is_loaded[:, k], span), "phase": phases[k],
                                     "phase_coherence": coherence[k]} for k in range(K)}}

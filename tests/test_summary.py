@@ -345,6 +345,15 @@ def test_gait_table_names_what_the_forces_show(hind_offset_s, pattern, phase):
     assert json.loads(json.dumps(g)) == g
 
 
+def test_a_foot_that_lands_once_makes_no_pattern():
+    # A rear: the front foot lifts once and lands in phase with one of the hind foot's hops.
+    force = periodic_forces(1200, 0.001, 0.2, 0.08, (0.0, 0.0))
+    force[100:1000, FRONT] = 0.0
+    s = summarize(make_trace(quadruped_states(1200), 0.001, force=force), QUADRUPED)
+    assert s["contacts"]["front"]["touchdowns"] == 1 and s["gait"]["contacts"]["front"]["phase"] is not None
+    assert s["gait"]["pattern"] == "other"
+
+
 def test_a_phase_near_one_is_near_zero():
     # The hind foot lands 5 ms before the front: phase 0.975, in phase with 0 on the circle.
     force = periodic_forces(1200, 0.001, 0.2, 0.08, (0.0, 0.195))
@@ -380,6 +389,8 @@ def test_trot_and_pace_need_sides():
     assert gait_pattern([0.0, 0.05, 0.02, 0.97], one, swings, 2, layout) == "pronk"
     assert gait_pattern([0.0, 0.25, 0.5, 0.75], one, swings, 0, layout) == "other"
     assert gait_pattern([0.0, 0.5, 0.5, 0.0], [1.0, 1.0, 1.0, 0.2], swings, 0, layout) == "other"
+    # Two touchdowns of one contact are too few to call a stride pattern.
+    assert gait_pattern([0.0, 0.5, 0.5, 0.0], one, swings, 0, layout, [3, 3, 3, 2]) == "other"
     planar = {"front": [True, True, False, False], "left": None}
     assert gait_pattern([0.0, 0.5, 0.5, 0.0], one, swings, 0, planar) == "other"
 
