@@ -146,7 +146,9 @@ def test_stand_holds_against_the_two_pushes():
     s = run_scenario("quadruped_stand")
     print(f"stand: pitch {s['pitch_rad']}, x drift {s['x_drift_m']:+.4f} m, contacts {s['contacts']}, "
           f"solve ms {s['solve_ms']}, failed updates {s['failed_updates']}")
-    assert all(c["stance_fraction"] == 1.0 and c["touchdowns"] == 0 for c in s["contacts"].values())
+    # Both feet loaded throughout, but for the first plant step (0 N on both: the perturbed
+    # start's contacts carry load from the second step on): 2999 of 3000 steps, and no swing.
+    assert all(c["stance_fraction"] >= 0.999 and c["swings"] == 0 for c in s["contacts"].values())
     assert longest_pitch(s) < 0.1
     assert abs(s["x_drift_m"]) < 0.05
     # One of 300 updates (with the legs' rotor inertia) accepts no step; the next recovers.
@@ -154,7 +156,7 @@ def test_stand_holds_against_the_two_pushes():
 
 
 def check_pronk(s):
-    """The pronk's criteria: 5 flights (each >= 20 ms, both feet above 1 cm), one starting after
+    """The pronk's criteria: 5 flights (each >= 20 ms with both feet unloaded), one starting after
     2.5 s, |pitch| < 0.3 rad throughout, |x drift| < 5 cm, no fall."""
     print(f"pronk seed {s['seed']}: flights {[(round(f['start_s'], 2), round(f['duration_s'], 3)) for f in s['flights']]}, "
           f"pitch {s['pitch_rad']}, x drift {s['x_drift_m']:+.3f} m, failed updates {s['failed_updates']}")
@@ -198,9 +200,12 @@ def test_on_straight_legs_only_the_relaxed_gradient_leaves_the_ground(tmp_path):
     (runs/sweeps/quadruped_pronk_straight_legs_gradient.toml: 5 flights is its success)."""
     rows = sweep_rows("quadruped_pronk_straight_legs_gradient", tmp_path)
     relaxed_flies = seeds_where(rows, lambda r: not exact(r) and r["success"] is True)
-    # Standing: no flight, no touchdown, and the trunk risen onto straight legs (not a stall).
+    # Standing: no flight, both feet loaded at least 95 % of the time, and the trunk risen onto
+    # straight legs (not a stall). Not "no touchdown": rising, the hind foot unloads once or twice
+    # for 20-34 ms, under a millimetre up (seeds 0-8: loaded 97 %, the front 98-99 %).
     exact_stands = seeds_where(rows, lambda r: exact(r) and r["flights.n"] == 0 and r["base_height_m.max"] > 0.41
-                               and r["contacts.front.touchdowns"] == 0 and r["contacts.hind.touchdowns"] == 0)
+                               and r["contacts.front.stance_fraction"] >= 0.95
+                               and r["contacts.hind.stance_fraction"] >= 0.95)
     print(f"straight legs: the relaxed gradient flies on seeds {relaxed_flies}, the exact one stands on {exact_stands}")
     assert len(relaxed_flies) >= 6 and len(exact_stands) >= 7
 
@@ -248,6 +253,7 @@ def longest_stretch_above(heights: np.ndarray, clearance: float, dt: float) -> f
 def test_rear_lifts_the_front_foot_above_2_cm_for_half_a_second():
     from controller.experiment import run_experiment
     from controller.scenario import load_scenario
+    from controller.gait import LOADED_N
     from controller.summary import summarize
 
     scenario = load_scenario("quadruped_rear")
@@ -259,10 +265,10 @@ def test_rear_lifts_the_front_foot_above_2_cm_for_half_a_second():
           f"height {s['base_height_m']}, failed updates {s['failed_updates']}")
     assert up >= 0.5 and s["pitch_rad"]["max"] >= 0.3
     assert not s["fell"]
-    # It rears on the hind foot (seeds 0-9: on the ground 95-100 % of the run) and comes back
-    # down on both feet (all ten).
-    assert s["contacts"]["hind"]["stance_fraction"] >= 0.9
-    assert np.all(trace.contact_height[-1] < 0.01), trace.contact_height[-1]
+    # It rears on the hind foot (seeds 0-9: loaded 80-93 % of the run, between 2 and 7 short
+    # hops of it) and comes back down on both feet, loaded at the end (all ten).
+    assert s["contacts"]["hind"]["stance_fraction"] >= 0.75
+    assert np.all(trace.force[-1, :, 0] >= LOADED_N), trace.force[-1]
 
 
 @pytest.mark.slow
