@@ -189,10 +189,11 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     Among them: duration_s (simulated s), interrupted, base_height_m {min, max} (m), x_drift_m,
     tracking_rms (RMS of |q - q_ref|), saturation_fraction (of plant steps, 0..1), solve_ms
     {p50, p95, max} (wall ms per MPC update), real_time_factor, failed_updates of updates; with
-    contacts (all from the plant's contact forces, see controller.gait): hops (the number of
-    flights), flights [{start_s, duration_s, apex_m}] (every contact unloaded), max_penetration_m,
-    contacts {name: {touchdowns, stance_fraction, longest_swing_s, swings, clearance_m {median, max}}}
-    and gait {stride_s, pattern, contacts {name: {duty_factor, phase, phase_coherence}}};
+    contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m}] (every
+    contact unloaded), max_penetration_m (from the heights), contacts {name: {touchdowns,
+    stance_fraction, longest_swing_s, swings, clearance_m {median, max}}} and gait {stride_s,
+    pattern, contacts {name: {duty_factor, phase, phase_coherence}}}, the events from the
+    plant's contact forces (controller.gait);
     per goal of the robot, <goal>_at_s
     and <goal>_held_s (s). `interrupted` marks a run stopped early (trace.interrupted does too).
     """
