@@ -328,8 +328,9 @@ def test_the_table_widens_for_new_columns_and_reads_back_exactly(tmp_path):
     assert rows[0] == record(0, error="ValueError: x, y", success=False, x=None, v=None)
     assert rows[1]["x"] == 0.1 + 0.2 and rows[1]["success"] is True and rows[1]["v"] == "[0.3, 4.0]"
     pd = pytest.importorskip("pandas")
-    # round_trip: pandas' default float parser before 3.1 may round the last bit
-    frame = pd.read_csv(tmp_path / "runs.csv", float_precision="round_trip")
+    # pandas' default float parser before 3.1 may round the last bit; from 3.1 it is exact (and the option deprecated)
+    exact = {} if tuple(int(p) for p in pd.__version__.split(".")[:2]) >= (3, 1) else {"float_precision": "round_trip"}
+    frame = pd.read_csv(tmp_path / "runs.csv", **exact)
     assert frame["x"][1] == 0.1 + 0.2 and frame["success"].tolist() == [False, True]
 
 
