@@ -13,7 +13,7 @@
 
 - ``logging``: {rtf_logged, rtf_unlogged, ratio}: the closed loop hop in
   place through the whole ``ciddp run`` path (progress, log, flushes) against
-  the bare loop (controller.experiment.bench_logging).
+  the bare loop (controller.bench.bench_logging).
 
 Medians of ``repetitions`` timings; this module imports MuJoCo, the planner never does.
 """
@@ -64,7 +64,7 @@ def transition_fd(m, d, x, u, A, B) -> None:
 
 def fd_linearize(repetitions: int = 50) -> dict:
     """Finite differences on the MJCF against the compiled linearisation, one planner horizon."""
-    from controller.experiment import startup_problem
+    from controller.bench import startup_problem
     from controller.scenario import load_scenario
 
     p = startup_problem(FD_SCENARIO)
@@ -110,12 +110,12 @@ def swingup_problem():
     """The swing-up OCP of the IPOPT baseline: the scenario's start-up problem with U0 = 0.1 N."""
     import dataclasses
 
-    from controller.experiment import startup_problem
+    from controller.bench import startup_problem
     p = startup_problem(SWINGUP_SCENARIO)
     return dataclasses.replace(p, U0=np.full_like(p.U0, SWINGUP_U0))
 
 
 def logging_baseline(quick: bool) -> dict:
     """The closed loop through the whole `ciddp run` path (progress, log) against the bare loop."""
-    from controller.experiment import bench_logging
+    from controller.bench import bench_logging
     return bench_logging(quick=quick)

@@ -300,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
     p.set_defaults(handler=cmd_bench)
 
-    from controller.sweep_cli import add_sweep_parser
+    from controller.sweep.cli import add_sweep_parser
     add_sweep_parser(commands)
     return parser
 

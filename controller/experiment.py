@@ -17,13 +17,7 @@ it starts (:func:`check_fits`).
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import os
-import signal
-import statistics
-import tempfile
-import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -34,10 +28,10 @@ import numpy as np
 from controller.mpc import MPC, UpdateInfo
 from controller.plant import Plant, PlantDiverged, make_plant
 from controller.reference import Reference
-from controller.scenario import Scenario, load_scenario
+from controller.scenario import Scenario
+from controller.signals import ctrl_c_deferred
 from controller.trace import Trace
 from planner import compiled, cost
-from planner.bench import Problem
 from planner.ddp import DDP
 
 
@@ -185,144 +179,13 @@ def run_experiment(scenario: Scenario, sinks=(), *, clock=time.perf_counter,
     except PlantDiverged as e:  # the run ends here; what ran is its result (a push too hard, a gain too high)
         trace.diverged = str(e)
     finally:
-        with _ctrl_c_deferred():  # a Ctrl-C while the logs close would cut them short: the close finishes first
+        with ctrl_c_deferred():  # a Ctrl-C while the logs close would cut them short: the close finishes first
             for sink in sinks:
                 sink.close(trace)
     return trace
-
-
-@contextlib.contextmanager
-def _ctrl_c_deferred():
-    """A first Ctrl-C inside the block is held back (the run's work is done; its outputs close in a
-    moment, bounded by the log's flush timeout); a second one interrupts at once."""
-    if threading.current_thread() is not threading.main_thread() \
-            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # e.g. a sweep's worker: Ctrl-C is its parent's
-        yield
-        return
-    pressed = []
-
-    def hold_back(signum, frame):
-        if pressed:
-            raise KeyboardInterrupt
-        pressed.append(signum)
-
-    previous = signal.signal(signal.SIGINT, hold_back)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def _record_update(trace: Trace, t: float, info: UpdateInfo, wall_s: float) -> None:
     p = info.plan
     trace.append_mpc(t, info.cost, info.iterations, info.alpha, info.regularization, info.solve_ms,
                      info.failed, wall_s, p.X, p.U, p.impulses)
-
-
-def bench_closed_loop(quick: bool = False, scenario_name: str = "hop_in_place") -> dict:
-    """A scenario closed loop on its plant, no logging: update times (against the MPC period) and
-    the real-time factor, with the MuJoCo plant's step in C; and the same loop with the plant's
-    Python step (the same numbers), the two alternating on fresh experiments.
-
-    closed_loop_rtf, mpc_update_ms: medians over the C-step runs (the update times pooled);
-    python_plant_step: the real-time factor with the Python step; c_plant_step_speedup: the
-    median of each C-step run's real-time factor over the Python-step run just before it."""
-    scenario = load_scenario(scenario_name, duration=1.0 if quick else 3.0)
-    pairs = 1 if quick else 3
-
-    def one_run(native: bool) -> tuple[float, Trace]:
-        exp = build(scenario, native_plant=native)
-        began = time.perf_counter()
-        trace = run_experiment(scenario, experiment=exp)
-        return scenario.duration / (time.perf_counter() - began), trace
-
-    runs = {True: [], False: []}
-    for _ in range(pairs):
-        for native in (False, True):
-            runs[native].append(one_run(native))
-    c_rtf = [rtf for rtf, _ in runs[True]]
-    python_rtf = [rtf for rtf, _ in runs[False]]
-    updates = np.concatenate([trace.solve_ms[1:] for _, trace in runs[True]])  # [0]: the start-up solve
-    trace = runs[True][0][1]
-    return {
-        "scenario": scenario.name,
-        "plant": scenario.plant.kind,
-        "duration_s": scenario.duration,
-        "repetitions": pairs,
-        "mpc_update_ms": {"median": float(np.median(updates)), "p95": float(np.percentile(updates, 95))},
-        "mpc_period_ms": 1e3 / scenario.mpc.rate_hz,
-        "startup_ms": float(trace.solve_ms[0]),
-        "closed_loop_rtf": statistics.median(c_rtf),
-        "failed_updates": int(trace.failed.sum()),
-        "python_plant_step": {"closed_loop_rtf": statistics.median(python_rtf)},
-        "c_plant_step_speedup": statistics.median(c / p for c, p in zip(c_rtf, python_rtf)),
-    }
-
-
-def bench_logging(quick: bool = False, repetitions: int | None = None) -> dict:
-    """The cost of `ciddp run`'s logging: hop in place on the MuJoCo plant, in this process.
-
-    rtf_logged: simulated / wall time of the whole `ciddp run` path around
-    the loop: the progress printer (to a file: a plain line every 2 s) and
-    the rerun log (start with its metadata and blueprint, the flushes, close,
-    the summary, the footer); rtf_unlogged: the bare loop, no sinks. As in
-    `ciddp run`, the logger is made before the experiment is built (which is
-    timed in neither). The two alternate, each on a fresh experiment:
-    rtf_logged and rtf_unlogged are medians over the repetitions, ratio the
-    median of rtf_logged / rtf_unlogged over each logged run and the bare run
-    before it, cpu_ratio the same in process CPU time (all threads).
-    One logged run comes first and is not counted: the first log of a process
-    imports what rerun needs (pyarrow may pull in pandas, when installed).
-    """
-    from controller.log import RunLogger
-    from controller.progress import ProgressPrinter
-    from controller.summary import summarize
-
-    scenario = load_scenario("hop_in_place", duration=1.0 if quick else 3.0)
-    repetitions = repetitions or (3 if quick else 7)
-
-    def one_run(directory: Path | None) -> tuple[float, float]:
-        logger = RunLogger(directory / f"run-{time.perf_counter_ns()}.rrd") if directory else None
-        exp = build(scenario)
-        if logger is None:
-            wall, cpu = time.perf_counter(), time.process_time()
-            run_experiment(scenario, experiment=exp)
-            return scenario.duration / (time.perf_counter() - wall), scenario.duration / (time.process_time() - cpu)
-        with open(os.devnull, "w") as progress_stream:
-            wall, cpu = time.perf_counter(), time.process_time()
-            trace = run_experiment(scenario, sinks=[ProgressPrinter(progress_stream), logger], experiment=exp)
-            wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-            summary = summarize(trace, scenario)   # the same work with or without a log: not timed
-            more_wall, more_cpu = time.perf_counter(), time.process_time()
-            logger.write_summary(summary)
-            logger.finish()
-            wall += time.perf_counter() - more_wall
-            cpu += time.process_time() - more_cpu
-        return scenario.duration / wall, scenario.duration / cpu
-
-    logged, unlogged = [], []
-    with tempfile.TemporaryDirectory() as d:
-        one_run(Path(d))
-        for _ in range(repetitions):
-            unlogged.append(one_run(None))
-            logged.append(one_run(Path(d)))
-    # Each logged run against the bare run just before it: neighbours in time see the same
-    # load from the rest of a shared machine, so the median of these ratios is the steady figure.
-    paired = [a[0] / b[0] for a, b in zip(logged, unlogged)]
-    paired_cpu = [a[1] / b[1] for a, b in zip(logged, unlogged)]
-    return {"scenario": scenario.name, "duration_s": scenario.duration, "repetitions": repetitions,
-            "rtf_logged": statistics.median(wall for wall, _ in logged),
-            "rtf_unlogged": statistics.median(wall for wall, _ in unlogged),
-            "ratio": statistics.median(paired), "cpu_ratio": statistics.median(paired_cpu)}
-
-
-def startup_problem(name: str, **ddp_changes) -> Problem:
-    """The start-up planning problem of a scenario (its model, horizon, cost and DDP settings): from its
-    initial state, the robot's nominal control held, the reference at t = 0. What ``ciddp bench`` times."""
-    scenario: Scenario = load_scenario(name)
-    model, N = scenario.robot_spec.model(scenario.model), scenario.mpc.horizon  # as build() makes them
-    X_ref = Reference(scenario.reference, model.nx).horizon(0.0, N, model.dt, np.zeros((N + 1, model.nx)),
-                                                            static=True)
-    return Problem(model, N, scenario.cost, np.asarray(scenario.initial_state, float),
-                   np.tile(model.nominal_control(), (N, 1)), X_ref,
-                   dataclasses.replace(scenario.ddp, **ddp_changes))

@@ -487,14 +487,15 @@ def display_path(path: Path) -> str:
     return str(path) if rel.startswith("..") else rel
 
 
-def looks_like_path(name_or_path: str) -> bool:
-    """A file path rather than the name of a scenario in runs/."""
+def is_scenario_path(name_or_path: str) -> bool:
+    """A scenario file's path (it ends in .toml or has a directory in it) rather than the name of
+    a scenario in runs/."""
     return name_or_path.endswith(".toml") or "/" in name_or_path or os.sep in name_or_path
 
 
 def scenario_path(name_or_path: str) -> Path:
     """runs/<name>.toml for a bare name; the path itself otherwise."""
-    if looks_like_path(name_or_path):
+    if is_scenario_path(name_or_path):
         return Path(name_or_path)
     return RUNS_DIR / f"{name_or_path}.toml"
 
@@ -508,13 +509,13 @@ def _read_toml(name_or_path: str, relative_to: Path | None = None) -> tuple[dict
         raise ScenarioError(f"{name_or_path}: is a robot file, not a scenario; a scenario (a name in runs/ or a "
                             f".toml file) names it with robot = \"{name_or_path}\"")
     path = scenario_path(name_or_path)
-    if relative_to is not None and looks_like_path(name_or_path) and not path.is_absolute():
+    if relative_to is not None and is_scenario_path(name_or_path) and not path.is_absolute():
         path = relative_to / path
-    source = name_or_path if looks_like_path(name_or_path) else display_path(path)
+    source = name_or_path if is_scenario_path(name_or_path) else display_path(path)
     if path.is_dir():
         raise ScenarioError(f"{source}: is a directory, not a scenario file")
     if not path.is_file():
-        if looks_like_path(name_or_path):
+        if is_scenario_path(name_or_path):
             raise ScenarioError(f"{source}: no such file")
         known = ", ".join(name for name, _ in list_scenarios()) or "none"
         raise ScenarioError(f"no scenario named {name_or_path!r} ({source} not found; known: {known})")
@@ -535,7 +536,7 @@ def _read_toml(name_or_path: str, relative_to: Path | None = None) -> tuple[dict
 
 def _absolute_paths(raw: dict, directory: Path) -> None:
     robot = raw.get("robot")
-    if isinstance(robot, str) and robots.looks_like_path(robot) and not Path(robot).is_absolute():
+    if isinstance(robot, str) and robots.is_robot_path(robot) and not Path(robot).is_absolute():
         raw["robot"] = str((directory / robot).resolve())
     plant = raw.get("plant")
     if isinstance(plant, dict) and isinstance(plant.get("mjcf"), str) and not Path(plant["mjcf"]).is_absolute():
@@ -641,7 +642,7 @@ def scenarios_by_robot() -> dict[str, list[str]]:
             continue
         robot = raw.get("robot")
         if isinstance(robot, str):
-            users.setdefault(Path(robot).stem if robots.looks_like_path(robot) else robot, []).append(path.stem)
+            users.setdefault(Path(robot).stem if robots.is_robot_path(robot) else robot, []).append(path.stem)
     return users
 
 

@@ -5,7 +5,7 @@ import pytest
 
 from controller import baselines
 from controller.bench import BENCH_SCENARIOS
-from controller.experiment import startup_problem
+from controller.bench import startup_problem
 from planner import bench
 from planner.ddp import DDPSettings, StopReason
 
@@ -67,7 +67,7 @@ def test_the_bench_problems_are_scenarios_start_up_problems():
 
 
 def test_the_closed_loop_figures_name_the_mpc_period_they_must_beat():
-    from controller.experiment import bench_closed_loop
+    from controller.bench import bench_closed_loop
 
     loop = bench_closed_loop(quick=True, scenario_name="quadruped_stand")
     assert loop["scenario"] == "quadruped_stand" and loop["mpc_period_ms"] == 10.0 and loop["duration_s"] == 1.0

@@ -23,6 +23,12 @@ import pytest
 from controller import cli
 from controller import sweep as sw
 from controller.conditions import judge
+from controller.signals import time_limit
+from controller.sweep import plan as sweep_plan
+from controller.sweep import preflight
+from controller.sweep import ray as sweep_ray
+from controller.sweep import run as sweep_run
+from controller.sweep.meta import exclusive
 from controller.scenario import REPO_ROOT, load_scenario
 from samples import assert_one_line_error, default_sigint
 
@@ -208,7 +214,7 @@ def test_a_condition_dividing_by_zero_on_the_probe_run_is_checked_without_an_err
     path = write(tmp_path / "s.toml", SHORT_SWEEP.replace("count(flights.start_s > 0.5) >= 1",
                                                           "hops / failed_updates > 1"))
     sweep = sw.read_sweep(path)
-    monkeypatch.setattr(sw, "probe_summary", lambda run: {"hops": 3, "failed_updates": 0})
+    monkeypatch.setattr(preflight, "probe_summary", lambda run: {"hops": 3, "failed_updates": 0})
     stream = io.StringIO()
     sw.check_conditions(sweep, sw.Plan(sweep).runs()[0], stream)   # the run fails the condition: no error
     assert stream.getvalue() == ""
@@ -216,7 +222,7 @@ def test_a_condition_dividing_by_zero_on_the_probe_run_is_checked_without_an_err
 
 def test_ray_from_an_installation_without_a_checkout_stops_before_anything_starts(tmp_path, monkeypatch, capsys):
     assert sw.ray_source_checkout() == REPO_ROOT
-    monkeypatch.setattr(sw, "REPO_ROOT", tmp_path / "site-packages")
+    monkeypatch.setattr(sweep_ray, "REPO_ROOT", tmp_path / "site-packages")
     path = write(tmp_path / "s.toml", SHORT_SWEEP)
     code = cli.main(["sweep", str(path), "--ray", "--out", str(tmp_path / "out")])
     assert_one_line_error(code, capsys.readouterr().err, "--ray needs a source checkout", "site-packages")
@@ -282,7 +288,7 @@ def test_a_run_whose_plant_diverges_is_an_error_row(tmp_path):
 
 def test_a_large_sweep_says_it_is_resolving_its_runs(tmp_path, monkeypatch):
     """Resolving takes ~10 ms a run, with nothing else printed: 10 000 runs were 85 s of silence."""
-    monkeypatch.setattr(sw, "NOTE_RUNS", 3)
+    monkeypatch.setattr(sweep_plan, "NOTE_RUNS", 3)
     plan = sw.Plan(sw.read_sweep(write(tmp_path / "s.toml", SHORT_SWEEP)))
     stream = io.StringIO()
     assert len(plan.runs(stream)) == plan.count() == 4
@@ -527,7 +533,7 @@ def test_a_second_sweep_into_a_directory_a_sweep_is_running_in_is_refused(tmp_pa
     table = out / sw.TABLE_NAME
     table.write_bytes(b"".join(table.read_bytes().splitlines(keepends=True)[:2]))  # run 1 still to do
     before = table.read_bytes()
-    with sw._exclusive(out):   # as the first sweep, still running, holds it
+    with exclusive(out):   # as the first sweep, still running, holds it
         with pytest.raises(sw.SweepError, match=f"--out {out}: another sweep is running in it"):
             sw.run_sweep(str(path), out=str(out), resume=True, workers=1, function=never_run,
                          stream=io.StringIO())
@@ -568,7 +574,7 @@ def test_the_plots_directory_is_checked_before_any_run(tmp_path, monkeypatch, ca
     monkeypatch.chdir(tmp_path)
     write(tmp_path / "afile", "mine")
     path = write(tmp_path / "quick.toml", QUICK_SWEEP)
-    monkeypatch.setattr(sw, "serial_rows", lambda tasks, function: map(never_run, tasks))
+    monkeypatch.setattr(sweep_run, "serial_rows", lambda tasks, function: map(never_run, tasks))
     code = cli.main(["sweep", str(path), "--workers", "1", *flags])
     assert_one_line_error(code, capsys.readouterr().err, *words)
     assert not (tmp_path / "out").exists() and not (tmp_path / "runs").exists()
@@ -580,7 +586,7 @@ def test_a_sweep_stopped_before_any_run_finished_exits_130_without_a_report(tmp_
         raise KeyboardInterrupt
         yield
 
-    monkeypatch.setattr(sw, "serial_rows", stopped)
+    monkeypatch.setattr(sweep_run, "serial_rows", stopped)
     path = write(tmp_path / "quick.toml", QUICK_SWEEP)
     assert cli.main(["sweep", str(path), "--workers", "1", "--out", str(tmp_path / "out")]) == 130
     captured = capsys.readouterr()
@@ -707,12 +713,12 @@ def test_a_time_limit_that_something_swallows_still_ends_the_run():
     before = signal.getsignal(signal.SIGALRM)
     started = time.monotonic()
     with pytest.raises(sw.RunTimeLimit, match="still running after 0.05 s"):
-        with sw._time_limit(0.05):
+        with time_limit(0.05):
             _work_that_swallows_errors(time.monotonic() + 5.0, swallowed_share=0.5)
     assert time.monotonic() - started < 2.0  # a repeat of the alarm lands outside the swallowing part
     started = time.monotonic()
     with pytest.raises(sw.RunTimeLimit):
-        with sw._time_limit(0.05):  # every alarm swallowed: the block runs out, then raises
+        with time_limit(0.05):  # every alarm swallowed: the block runs out, then raises
             _work_that_swallows_errors(time.monotonic() + 0.5, swallowed_share=1.0)
     # nothing of the limit outlives its block: no alarm pending, the handler put back
     assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0) and signal.getsignal(signal.SIGALRM) is before

@@ -8,7 +8,7 @@ import pytest
 
 from controller import cli
 from controller import sweep as sw
-from controller import sweep_report as report
+from controller.sweep import report
 from samples import assert_one_line_error
 
 SWEEP = """

@@ -28,13 +28,14 @@ def names() -> tuple[str, ...]:
     return tuple(sorted(m.name for m in pkgutil.iter_modules([str(PACKAGE_DIR)]) if not m.name.startswith("_")))
 
 
-def looks_like_path(name_or_path: str) -> bool:
+def is_robot_path(name_or_path: str) -> bool:
+    """A robot file's path (it ends in .py or has a directory in it) rather than a registered robot's name."""
     return name_or_path.endswith(".py") or "/" in name_or_path
 
 
 def load(name_or_path: str, relative_to: Path | None = None) -> Robot:
     """A registered robot by name, or the robot of a Python file (relative to `relative_to`)."""
-    if looks_like_path(name_or_path):
+    if is_robot_path(name_or_path):
         path = Path(name_or_path)
         if not path.is_absolute() and relative_to is not None:
             path = relative_to / path

@@ -1,14 +1,17 @@
-"""`ciddp sweep SWEEP.toml | report DIR | bench`: the command line of controller.sweep and
-controller.sweep_report (kept apart so that neither of the two imports the other's caller)."""
+"""`ciddp sweep SWEEP.toml | report DIR | bench`: the command line of the sweep (controller.sweep.run),
+its report (controller.sweep.report) and its throughput bench (controller.bench), apart from
+all three so that none of them imports its caller."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from controller import sweep_report
 from controller.outputs import check_distinct
-from controller.sweep import LOCAL_RAY, SweepError, bench_throughput, run_sweep
+from controller.sweep import report as sweep_report
+from controller.sweep.errors import SweepError
+from controller.sweep.ray import LOCAL_RAY
+from controller.sweep.run import run_sweep
 
 
 def add_sweep_parser(commands) -> None:
@@ -57,6 +60,7 @@ def cmd_sweep(args) -> int:
         workers, runs = args.workers or 2, args.runs or 100
         _at_least_one(workers, "--workers")
         _at_least_one(runs, "--runs")
+        from controller.bench import bench_throughput
         print(json.dumps(bench_throughput(runs=runs, workers=workers), indent=2))
         return 0
     if args.directory is not None:

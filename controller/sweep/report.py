@@ -34,8 +34,10 @@ from typing import Callable
 import numpy as np
 
 from controller.outputs import OutputError, claim, claim_directory, strict_json
-from controller.sweep import (META_NAME, TABLE_NAME, RunTable, SweepError, format_cell, read_meta, rerun_command,
-                              scenario_for_here)
+from controller.sweep.errors import SweepError
+from controller.sweep.meta import META_NAME, read_meta, scenario_for_here
+from controller.sweep.plan import rerun_command
+from controller.sweep.table import TABLE_NAME, RunTable, format_cell
 
 Z_95 = 1.959963984540054          # the standard normal's 97.5 % quantile
 BINS = 5
