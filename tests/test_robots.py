@@ -21,7 +21,7 @@ from planner.model import rigid_body_system
 from planner.robot import Robot
 
 REPO = Path(__file__).resolve().parent.parent
-GENERIC_CODE = sorted([*REPO.glob("controller/*.py"), *REPO.glob("planner/*.py")])
+GENERIC_CODE = sorted([*REPO.glob("controller/*.py"), *REPO.glob("controller/*/*.py"), *REPO.glob("planner/*.py")])
 
 USER_ROBOT = '''
 """A hopper with a heavier base, kept in the user's own folder."""
