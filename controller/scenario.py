@@ -27,21 +27,24 @@ Defaults come from the dataclasses, except those the robot file overrides
 (``Robot.scenario_defaults``); the robot's joint limits are the default soft
 state ranges. A scenario that ``extends`` another inherits every key it does
 not set (tables merge key by key; arrays, like ``plant.pushes``, are replaced).
+
+The conversion itself (type hints, rules, unknown and missing keys, merging, dotted keys) is
+generic, in :mod:`controller.typed_toml`; this module is what is particular to a scenario: its
+schema (the Scenario dataclass, its required keys), the robot's part of it (lengths nx, nq, nu
+and the robot file's defaults), the checks across fields, its files (runs/, paths relative to
+the file, ``extends``) and ``--set``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
-import functools
 import hashlib
 import importlib.resources
 import math
 import os
 import re
 import tomllib
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,12 +52,14 @@ from typing import Any
 from controller.mpc import MPCSettings
 from controller.plant import PlantSettings
 from controller.reference import ReferenceSettings
+from controller.typed_toml import (Invalid, Schema, build, merged, schema_key, schema_keys, set_dotted, to_string,
+                                   toml_type)
 from planner import robots
 from planner.cost import NO_BOUND, CostWeights
 from planner.ddp import DDPSettings
 from planner.model import ModelSettings
 from planner.robot import Robot
-from planner.settings import length_of, problem, setting
+from planner.settings import length_of, setting
 
 # The data directories runs/ (scenarios) and mjcf/ sit beside the packages: at the
 # repository's root in a checkout, in site-packages when installed from a wheel.
@@ -103,82 +108,36 @@ class Scenario:
 
 # ----------------------------------------------------------------------------- schema
 # Fields whose dataclass default is a placeholder, not a usable value.
-REQUIRED = {"robot", "duration", "reference.target"}
+REQUIRED = frozenset({"robot", "duration", "reference.target"})
 # Not keys of the file: set by the loader.
-NOT_KEYS = {"source"}
+NOT_KEYS = frozenset({"source"})
 
 
-# ----------------------------------------------------------------------------- conversion
-class _Invalid(Exception):
-    """A problem at one key; turned into a ScenarioError once the file name is known."""
-
-    def __init__(self, key: str, problem: str):
-        super().__init__(f"{key}: {problem}")
-        self.key, self.problem = key, problem
-
-
-def _schema_key(key: str) -> str:
-    """'plant.pushes[1].time' -> 'plant.pushes.time'; 'cost.state[2]' -> 'cost.state'."""
-    return re.sub(r"\[\d+\]", "", key)
-
-
-def toml_type(value: Any) -> str:
-    """A value's type as an error message says it: "an integer", "a string 'abc'", "a table"."""
-    if value is None:  # only from a dict (JSON null); TOML has no null
-        return "null"
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, int):
-        return "an integer"
-    if isinstance(value, float):
-        return "a float"
-    if isinstance(value, str):
-        return f"a string {value!r}"
-    if isinstance(value, (list, tuple)):
-        return "an array"
-    if isinstance(value, dict):
-        return "a table"
-    return f"a {type(value).__name__}"
-
-
-@functools.cache
-def schema_keys(cls=None, prefix: str = "") -> frozenset[str]:
-    """Every key a scenario file may set, dotted and without indices ("mpc.horizon", "plant.pushes")."""
-    cls = cls or Scenario
-    hints = typing.get_type_hints(cls)
-    keys = set()
-    for f in dataclasses.fields(cls):
-        if f.init and f.name not in NOT_KEYS:
-            keys.add(prefix + f.name)
-            if dataclasses.is_dataclass(hints[f.name]):
-                keys |= schema_keys(hints[f.name], f"{prefix}{f.name}.")
-    return frozenset(keys)
-
-
-class _Context:
+# ----------------------------------------------------------------------------- the robot's part of the schema
+class _Context(Schema):
     """The robot's dimensions and defaults while one scenario is being converted."""
 
     def __init__(self, robot: Robot):
         self.robot = robot
-        keys = schema_keys()
+        keys = schema_keys(Scenario, skip=NOT_KEYS)
         unknown = sorted(set(robot.scenario_defaults) - keys)
         if unknown:
             close = difflib.get_close_matches(str(unknown[0]), keys, n=1)
-            raise _Invalid("robot", f"{robot.file or robot.name}: scenario_defaults: {unknown[0]!r} is not a "
-                                    f"scenario key{f' (did you mean {close[0]!r}?)' if close else ''}")
-        self.defaults = dict(robot.scenario_defaults)
+            raise Invalid("robot", f"{robot.file or robot.name}: scenario_defaults: {unknown[0]!r} is not a "
+                                   f"scenario key{f' (did you mean {close[0]!r}?)' if close else ''}")
+        super().__init__(REQUIRED, NOT_KEYS, robot.scenario_defaults)
         self.defaults.setdefault("initial_state", tuple(float(v) for v in robot.standing))
         self.defaults.setdefault("start_noise", (0.0,) * robot.nx)
 
     def default(self, key: str, hint, field_):
         """The robot's default for `key`, converted; a bad one is blamed on the robot file."""
         try:
-            return _convert(self.defaults[_schema_key(key)], hint, key, self, field_)
-        except _Invalid as e:
-            if _schema_key(key) not in self.robot.scenario_defaults:
+            return super().default(key, hint, field_)
+        except Invalid as e:
+            if schema_key(key) not in self.robot.scenario_defaults:
                 raise
-            raise _Invalid(e.key, f"{e.problem} (the default of the robot file "
-                                  f"{self.robot.file or self.robot.name}, scenario_defaults)") from None
+            raise Invalid(e.key, f"{e.problem} (the default of the robot file "
+                                 f"{self.robot.file or self.robot.name}, scenario_defaults)") from None
 
     def length(self, field_: dataclasses.Field) -> int | None:
         attribute = length_of(field_)
@@ -186,105 +145,13 @@ class _Context:
                                                 "nu": self.robot.nu}[attribute]
 
 
-def _check_rule(value, key: str, field_: dataclasses.Field | None) -> None:
-    why = None if field_ is None else problem(field_, value)
-    if why is not None:
-        raise _Invalid(key, why)
-
-
-def _to_number(value, key: str, kind: type, field_) -> float | int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise _Invalid(key, f"expected {'an integer' if kind is int else 'a number'}, got {toml_type(value)}")
-    if kind is int:
-        if not isinstance(value, int):
-            raise _Invalid(key, f"expected an integer, got {toml_type(value)} {value!r}")
-        number = int(value)
-    else:
-        number = float(value)
-        if math.isnan(number):
-            raise _Invalid(key, f"expected a finite number, got {value!r}")
-    _check_rule(number, key, field_)
-    return number
-
-
-def _to_string(value, key: str, field_) -> str:
-    if not isinstance(value, str):
-        raise _Invalid(key, f"expected a string, got {toml_type(value)}")
-    _check_rule(value, key, field_)
-    return value
-
-
-def _to_tuple(value, key: str, args: tuple, ctx: _Context, field_) -> tuple:
-    if args[-1] is Ellipsis:  # tuple[X, ...]: the robot's length if the field has one
-        element, n = args[0], None if field_ is None else ctx.length(field_)
-    else:                     # tuple[X, X]: fixed length
-        element, n = args[0], len(args)
-    noun = "numbers" if element in (int, float) else "entries"
-    if not isinstance(value, (list, tuple)):
-        raise _Invalid(key, f"expected an array of {n or 'any number of'} {noun}, got {toml_type(value)}")
-    if n is not None and len(value) != n:
-        raise _Invalid(key, f"expected {n} {noun}, got {len(value)}")
-    # An element's rule is its list's rule ("cost.state[2]" uses the field cost.state).
-    return tuple(_convert(v, element, f"{key}[{i}]", ctx, field_) for i, v in enumerate(value))
-
-
-def _convert(value, hint, key: str, ctx: _Context, field_=None):
-    """The value at `key` as the type `hint` says (checked against field_'s rule), or _Invalid."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin in (types.UnionType, typing.Union):  # "X | None": None means absent
-        if value is None:
-            return None
-        (hint,) = [a for a in args if a is not type(None)]
-        return _convert(value, hint, key, ctx, field_)
-    if dataclasses.is_dataclass(hint):
-        return _build(hint, value, key, ctx)
-    if origin is tuple:
-        return _to_tuple(value, key, args, ctx, field_)
-    if hint in (int, float):
-        return _to_number(value, key, hint, field_)
-    if hint is str:
-        return _to_string(value, key, field_)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise _Invalid(key, f"expected true or false, got {toml_type(value)}")
-        return value
-    raise TypeError(f"scenario schema: no conversion for {hint!r} at {key}")  # a program bug
-
-
-def _build(cls, raw, key: str, ctx: _Context):
-    """An instance of the settings dataclass `cls` from the table `raw` at `key`."""
-    if not isinstance(raw, dict):
-        raise _Invalid(key, f"expected a table, got {toml_type(raw)}")
-    prefix = f"{key}." if key else ""
-    hints = typing.get_type_hints(cls)
-    fields = [f for f in dataclasses.fields(cls) if f.init and f.name not in NOT_KEYS]
-    names = [f.name for f in fields]
-    for name in raw:
-        if name not in names:
-            raise _Invalid(prefix + str(name), f"unknown key (known: {', '.join(names)})")
-    values = {}
-    for f in fields:
-        path = prefix + f.name
-        if f.name in raw:
-            values[f.name] = _convert(raw[f.name], hints[f.name], path, ctx, f)
-        elif path in REQUIRED:
-            raise _Invalid(path, "missing required key")
-        elif _schema_key(path) in ctx.defaults:
-            values[f.name] = ctx.default(path, hints[f.name], f)
-        elif dataclasses.is_dataclass(hints[f.name]):
-            values[f.name] = _build(hints[f.name], {}, path, ctx)  # an absent table: all defaults
-        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise _Invalid(path, "missing required key")
-    return cls(**values)
-
-
 # ----------------------------------------------------------------------------- cross-field checks
 def _check_mpc_period(s: Scenario) -> None:
     # The loop applies a policy for a whole number of plant steps between updates.
     steps = 1.0 / (s.mpc.rate_hz * s.plant.dt)
     if round(steps) < 1 or abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
-        raise _Invalid("mpc.rate_hz", f"the MPC period 1/{s.mpc.rate_hz:g} s must be a whole number "
-                                      f"of plant steps (plant.dt = {s.plant.dt:g} s), got {steps:.6g}")
+        raise Invalid("mpc.rate_hz", f"the MPC period 1/{s.mpc.rate_hz:g} s must be a whole number "
+                                     f"of plant steps (plant.dt = {s.plant.dt:g} s), got {steps:.6g}")
 
 
 def _check_cost(s: Scenario) -> None:
@@ -292,30 +159,30 @@ def _check_cost(s: Scenario) -> None:
     if c.state_lower is not None and c.state_upper is not None:
         for i, (lo, hi) in enumerate(zip(c.state_lower, c.state_upper)):
             if lo > hi:
-                raise _Invalid(f"cost.state_lower[{i}]", f"must be <= cost.state_upper[{i}], got {lo!r} > {hi!r}")
+                raise Invalid(f"cost.state_lower[{i}]", f"must be <= cost.state_upper[{i}], got {lo!r} > {hi!r}")
     try:  # the cost's own rules, as a backstop to the ones above
         c.check(s.nx, s.nu)
     except ValueError as e:
-        raise _Invalid("cost", str(e)) from None
+        raise Invalid("cost", str(e)) from None
 
 
 def _check_reference(s: Scenario) -> None:
     r = s.reference
     if r.kind == "velocity" and r.velocity is None:
-        raise _Invalid("reference.velocity", 'missing required key (kind = "velocity")')
+        raise Invalid("reference.velocity", 'missing required key (kind = "velocity")')
     if r.kind != "velocity" and r.velocity is not None:
-        raise _Invalid("reference.velocity", f'only used with kind = "velocity", not {r.kind!r}')
+        raise Invalid("reference.velocity", f'only used with kind = "velocity", not {r.kind!r}')
     if r.kind != "step" and r.initial is not None:
-        raise _Invalid("reference.initial", f'only used with kind = "step", not {r.kind!r}')
+        raise Invalid("reference.initial", f'only used with kind = "step", not {r.kind!r}')
     if r.kind != "step" and r.step_time != 0:
-        raise _Invalid("reference.step_time", f'only used with kind = "step", not {r.kind!r}')
+        raise Invalid("reference.step_time", f'only used with kind = "step", not {r.kind!r}')
     if r.kind != "waypoints" and r.waypoints:
-        raise _Invalid("reference.waypoints", f'only used with kind = "waypoints", not {r.kind!r}')
+        raise Invalid("reference.waypoints", f'only used with kind = "waypoints", not {r.kind!r}')
     if r.kind == "waypoints" and not r.waypoints:
-        raise _Invalid("reference.waypoints", 'missing required key (kind = "waypoints")')
+        raise Invalid("reference.waypoints", 'missing required key (kind = "waypoints")')
     times = [w.time for w in r.waypoints]
     if times != sorted(times):
-        raise _Invalid("reference.waypoints", f"must be in time order, got times {times}")
+        raise Invalid("reference.waypoints", f"must be in time order, got times {times}")
 
 
 def _check_initial_state(s: Scenario) -> None:
@@ -327,35 +194,35 @@ def _check_initial_state(s: Scenario) -> None:
     for i, (value, noise) in enumerate(zip(s.initial_state, s.start_noise)):
         if not abs(value) + noise < MAX_VALUE:
             key = f"initial_state[{i}]" if abs(value) >= MAX_VALUE else f"start_noise[{i}]"
-            raise _Invalid(key, f"initial_state[{i}] +- start_noise[{i}] reaches {abs(value) + noise:g}, "
-                                f"beyond the plant's bound {MAX_VALUE:g}")
+            raise Invalid(key, f"initial_state[{i}] +- start_noise[{i}] reaches {abs(value) + noise:g}, "
+                               f"beyond the plant's bound {MAX_VALUE:g}")
     for i, joint in enumerate(robot.joints):
         value, noise = s.initial_state[i], s.start_noise[i]
         if not joint.lower - 1e-12 <= value <= joint.upper + 1e-12:
-            raise _Invalid(f"initial_state[{i}]", f"{joint.name} must be in [{joint.lower:g}, {joint.upper:g}], "
-                                                  f"got {value!r}")
+            raise Invalid(f"initial_state[{i}]", f"{joint.name} must be in [{joint.lower:g}, {joint.upper:g}], "
+                                                 f"got {value!r}")
         if not joint.lower - 1e-12 <= value - noise <= value + noise <= joint.upper + 1e-12:
-            raise _Invalid(f"start_noise[{i}]", f"{joint.name} starts at {value:g} +- {noise:g}, outside its range "
-                                                f"[{joint.lower:g}, {joint.upper:g}]")
+            raise Invalid(f"start_noise[{i}]", f"{joint.name} starts at {value:g} +- {noise:g}, outside its range "
+                                               f"[{joint.lower:g}, {joint.upper:g}]")
     if robot.contacts:
         from controller.plant import Kinematics
         heights = Kinematics(robot).contact_heights(s.initial_state[:robot.nq])
         for contact, height in zip(robot.contacts, heights):
             if height < -1e-9:
-                raise _Invalid("initial_state", f"contact {contact.name!r} starts {-height:.3g} m below the ground")
+                raise Invalid("initial_state", f"contact {contact.name!r} starts {-height:.3g} m below the ground")
 
 
 def _check_duration(s: Scenario) -> None:
     if s.duration < s.plant.dt or s.duration < 1.0 / s.mpc.rate_hz:
-        raise _Invalid("duration", f"must be at least one plant step ({s.plant.dt:g} s) and one MPC period "
-                                   f"({1.0 / s.mpc.rate_hz:g} s), got {s.duration!r}")
+        raise Invalid("duration", f"must be at least one plant step ({s.plant.dt:g} s) and one MPC period "
+                                  f"({1.0 / s.mpc.rate_hz:g} s), got {s.duration!r}")
 
 
 def _check_ddp(s: Scenario) -> None:
     if s.ddp.reg_min > s.ddp.reg_max:
-        raise _Invalid("ddp.reg_min", f"must be <= ddp.reg_max, got {s.ddp.reg_min!r} > {s.ddp.reg_max!r}")
+        raise Invalid("ddp.reg_min", f"must be <= ddp.reg_max, got {s.ddp.reg_min!r} > {s.ddp.reg_max!r}")
     if s.ddp.reg_init > s.ddp.reg_max:
-        raise _Invalid("ddp.reg_init", f"must be <= ddp.reg_max, got {s.ddp.reg_init!r} > {s.ddp.reg_max!r}")
+        raise Invalid("ddp.reg_init", f"must be <= ddp.reg_max, got {s.ddp.reg_init!r} > {s.ddp.reg_max!r}")
 
 
 def _check_plant_latency(s: Scenario) -> None:
@@ -363,20 +230,20 @@ def _check_plant_latency(s: Scenario) -> None:
     # queue would take memory in proportion: a typo of a few digits could fill it).
     plant_steps = int(round(s.duration / s.plant.dt))
     if s.plant.latency_steps >= plant_steps:
-        raise _Invalid("plant.latency_steps", f"must be less than the run's {plant_steps} plant steps "
-                                              f"(duration / plant.dt), got {s.plant.latency_steps}")
+        raise Invalid("plant.latency_steps", f"must be less than the run's {plant_steps} plant steps "
+                                             f"(duration / plant.dt), got {s.plant.latency_steps}")
 
 
 def _check_plant_mjcf(s: Scenario) -> None:
     # Checked here so that the message names the key; the plant only knows the path.
     if s.plant.mjcf is not None and not Path(s.plant.mjcf).is_file():
         problem = "is a directory" if Path(s.plant.mjcf).is_dir() else "no such file"
-        raise _Invalid("plant.mjcf", f"{s.plant.mjcf}: {problem}")
+        raise Invalid("plant.mjcf", f"{s.plant.mjcf}: {problem}")
 
 
 def _check_mpc_latency(s: Scenario) -> None:
     if s.mpc.latency != "fixed" and s.mpc.latency_s != 0:
-        raise _Invalid("mpc.latency_s", f'only used with latency = "fixed", not {s.mpc.latency!r}')
+        raise Invalid("mpc.latency_s", f'only used with latency = "fixed", not {s.mpc.latency!r}')
 
 
 CROSS_CHECKS = (_check_duration, _check_mpc_period, _check_cost, _check_reference, _check_ddp,
@@ -407,28 +274,28 @@ def joint_ranges(robot: Robot) -> tuple[tuple[float, ...], tuple[float, ...]]:
 
 def _robot_for(raw: dict, base_dir: Path | None) -> Robot:
     """The robot a raw scenario names: a registered name, or a robot file relative to the scenario."""
-    name = _to_string(raw["robot"], "robot", None)
+    name = to_string(raw["robot"], "robot", None)
     try:
         return robots.load(name, relative_to=base_dir)
     except robots.RobotError as e:
-        raise _Invalid("robot", str(e)) from None
+        raise Invalid("robot", str(e)) from None
 
 
 def _scenario_from_raw(raw: dict, source: str, overridden: dict[str, str] | None = None,
                        base_dir: Path | None = None, checks=CROSS_CHECKS) -> Scenario:
     try:
         if "robot" not in raw:
-            raise _Invalid("robot", "missing required key")
+            raise Invalid("robot", "missing required key")
         robot = _robot_for(raw, base_dir)
         raw = dict(raw, robot=robot.name if robot.file and robot.file.parent == robots.PACKAGE_DIR
                    else str(robot.file))
         ctx = _Context(robot)
-        scenario = _resolve(dataclasses.replace(_build(Scenario, raw, "", ctx), source=source))
+        scenario = _resolve(dataclasses.replace(build(Scenario, raw, "", ctx), source=source))
         for check in checks:
             check(scenario)
         return scenario
-    except _Invalid as e:
-        key = _schema_key(e.key)
+    except Invalid as e:
+        key = schema_key(e.key)
         origin = next((flag for k, flag in (overridden or {}).items() if key == k or key.startswith(k + ".")),
                       None)
         raise ScenarioError(f"{source}: {e.key}: {e.problem}{f' (from {origin})' if origin else ''}") from None
@@ -543,17 +410,6 @@ def _absolute_paths(raw: dict, directory: Path) -> None:
         plant["mjcf"] = str((directory / plant["mjcf"]).resolve())
 
 
-def _merged(base: dict, child: dict) -> dict:
-    """child over base: tables merge key by key, everything else (arrays too) is replaced."""
-    out = dict(base)
-    for key, value in child.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merged(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
 def _read_extended(name_or_path: str, relative_to: Path | None = None,
                    chain: tuple[Path, ...] = ()) -> tuple[dict, str]:
     """A scenario file with everything it extends merged in (its own keys win)."""
@@ -572,7 +428,7 @@ def _read_extended(name_or_path: str, relative_to: Path | None = None,
     except ScenarioError as e:
         raise ScenarioError(f"{source}: extends: {e}") from None
     base.pop("name", None)  # a scenario is named after its own file
-    return _merged(base, raw), source
+    return merged(base, raw), source
 
 
 _BARE_WORD = re.compile(r"^[A-Za-z_][A-Za-z0-9_./-]*$")
@@ -599,13 +455,10 @@ def parse_override(text: str, source: str = "--set") -> tuple[str, Any]:
 def apply_override(raw: dict, key: str, value: Any, source: str, origin: str = "--set") -> None:
     """Set the dotted `key` of the raw scenario table `raw` to `value` (in place); `origin`
     (e.g. "--set") is named in the error."""
-    parts = key.split(".")
-    table = raw
-    for part in parts[:-1]:
-        table = table.setdefault(part, {})
-        if not isinstance(table, dict):
-            raise ScenarioError(f"{source}: {part}: expected a table, got {toml_type(table)} (from {origin})")
-    table[parts[-1]] = value
+    try:
+        set_dotted(raw, key, value)
+    except Invalid as e:
+        raise ScenarioError(f"{source}: {e.key}: {e.problem} (from {origin})") from None
 
 
 def load_scenario(name_or_path: str, *, overrides: list[str] | tuple[str, ...] = (),

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from controller.conditions import Condition, ConditionError
-from controller.scenario import display_path, is_scenario_path, toml_type
+from controller.scenario import display_path, is_scenario_path
 from controller.sweep.errors import SweepError
+from controller.typed_toml import toml_type
 
 KEEP_LOGS = ("none", "failures", "all")
 RANDOM_KINDS = ("uniform", "log_uniform", "integers", "choice")
