@@ -120,6 +120,12 @@ def test_only_the_plant_steps_mujoco():
     assert not found, f"MuJoCo is stepped outside controller/plant/: {found}"
 
 
+def test_the_generic_converter_knows_no_robot_and_no_scenario():
+    path = REPO / "controller/typed_toml.py"
+    ours = {name for name in imports(path) if name.split(".")[0] in ("controller", "planner")}
+    assert ours <= {"planner.settings", "planner.settings.problem"}, f"controller/typed_toml.py imports {sorted(ours)}"
+
+
 def test_the_command_lines_are_imported_only_by_the_command_line():
     for cli, importers in CLI_IMPORTERS.items():
         found = sorted(relative(p) for p in MODULES if cli in imports(p) and relative(p) not in importers)
