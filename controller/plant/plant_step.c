@@ -1,5 +1,5 @@
 /* One plant step of controller.plant.MujocoPlant in C: the Python step
- * (_PlantBase.step, MujocoPlant._advance and MujocoPlant.contact) made one
+ * (PlantBase.step, MujocoPlant._advance and MujocoPlant.contact) made one
  * call, because at 1 kHz its twenty-odd small numpy operations cost several
  * times MuJoCo's own step.
  *

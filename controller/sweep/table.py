@@ -15,8 +15,6 @@ from typing import Any, Callable
 from controller.sweep.errors import SweepError
 
 TABLE_NAME = "runs.csv"
-
-
 RECORD_COLUMNS = ("run", "scenario_hash", "seed", "success")     # every row of a sweep has them
 TEXT_COLUMNS = ("scenario_hash", "failed", "error", "log", "overrides")   # read back as text, never as numbers
 _HASH = re.compile(r"sha256:[0-9a-f]{16}")
