@@ -936,7 +936,7 @@ def test_a_solve_from_a_large_regularisation_converges_only_once_mu_is_back_at_i
     start-up problem after 1 iteration at reg_init = 1e8, cost 5428 instead of 2121."""
     import dataclasses
 
-    from controller.experiment import startup_problem
+    from controller.bench import startup_problem
     p = startup_problem("cartpole_swingup")
     reference = DDP(p.model, p.N, p.settings, ranged_states=()).solve(p.x0, p.U0, p.X_ref, p.weights)
     settings = dataclasses.replace(p.settings, reg_init=reg_init)
