@@ -34,7 +34,7 @@ import numpy as np
 from controller.mpc import MPC, UpdateInfo
 from controller.plant import Plant, PlantDiverged, make_plant
 from controller.reference import Reference
-from controller.scenario import Scenario, load_scenario
+from controller.scenario import Scenario, build_identity, load_scenario
 from controller.trace import Trace
 from planner import compiled, cost
 from planner.bench import Problem
@@ -82,10 +82,10 @@ def planner(scenario: Scenario) -> DDP:
     """A new solver for the scenario (DDP.fresh() of one built before in this process, if any)."""
     robot = scenario.robot_spec
     ranged = cost.bounded_states(scenario.cost, robot.nx)
-    key = (id(robot), scenario.model, scenario.mpc.horizon, scenario.ddp, ranged, compiled.build_environment())
+    key = (build_identity(scenario), compiled.build_environment())
     if key in _planners:
         _planners.move_to_end(key)
-        return _planners[key][1].fresh()
+        return _planners[key][1].fresh(scenario.model, scenario.ddp)
     ddp = DDP(robot.model(scenario.model), scenario.mpc.horizon, scenario.ddp, ranged_states=ranged)
     _planners[key] = (robot, ddp)  # fresh() reads only what no run changes: model, settings, functions
     while len(_planners) > PLANNERS_KEPT:
@@ -130,8 +130,7 @@ def check_fits(scenario: Scenario, available: int | None = None) -> None:
     `available`: bytes of memory to allow MEMORY_SHARE of (default: this machine's)."""
     robot = scenario.robot_spec
     n_steps, steps_per_update = loop_counts(scenario)
-    shape = Trace(robot.nx, robot.nu, scenario.mpc.horizon, scenario.plant.dt, 1.0 / scenario.mpc.rate_hz,
-                  n_contacts=len(robot.contacts), capacity_plant=1, capacity_mpc=1)
+    shape = Trace.for_run(scenario, capacity_plant=1, capacity_mpc=1)
     needed = shape.bytes_for(n_steps + 1, n_steps // steps_per_update + 2)
     available = memory_bytes() if available is None else available
     if needed > MEMORY_SHARE * available:
@@ -160,9 +159,8 @@ def run_experiment(scenario: Scenario, sinks=(), *, clock=time.perf_counter,
     plant, mpc = exp.plant, exp.mpc
     plant_dt = plant.dt
     n_steps, steps_per_update = loop_counts(scenario)
-    trace = Trace(plant.nx, plant.nu, exp.ddp.N, plant_dt, mpc.period, n_contacts=plant.n_contacts,
-                  capacity_plant=min(n_steps + 1, INITIAL_PLANT_ROWS),
-                  capacity_mpc=min(n_steps // steps_per_update + 2, INITIAL_PLANT_ROWS // steps_per_update + 2))
+    trace = Trace.for_run(scenario, capacity_plant=min(n_steps + 1, INITIAL_PLANT_ROWS),
+                          capacity_mpc=min(n_steps // steps_per_update + 2, INITIAL_PLANT_ROWS // steps_per_update + 2))
     trace.planner_build = exp.ddp.compile_info["build"]
     plant.reset(exp.x0)
     for sink in sinks:

@@ -36,22 +36,29 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.reference import Reference
-from planner.ddp import DDP
-from planner.settings import setting
+from planner.ddp import DDP, horizon_setting
+from planner.settings import run_time
 
 LATENCIES = ("none", "fixed", "measured")
 
 
 @dataclass(frozen=True)
 class MPCSettings:
-    """Scenario table: [mpc]."""
+    """Scenario table: [mpc]. Compile-time: decides the planner's generated C. Run-time: the loop's."""
 
-    horizon: int = setting(50, "in [1, 1000]")          # N planner steps (the generated C grows with N)
-    rate_hz: float = setting(200.0, "> 0")               # MPC updates per second
-    max_iter_per_update: int = setting(2, ">= 1")        # DDP iterations per update after start-up
-    startup_max_iter: int = setting(200, ">= 1")         # iterations of each start-up solve
-    latency: str = setting("none", choices=LATENCIES)    # "none" | "fixed" | "measured"
-    latency_s: float = setting(0.0, ">= 0")              # the fixed compute delay, s (latency = "fixed")
+    # compile-time: N planner steps, unrolled in the backward pass (the generated C grows with N);
+    # its rule is planner.ddp.HORIZON_RULE, which DDP checks too
+    horizon: int = horizon_setting(50)
+    # run-time: MPC updates per second
+    rate_hz: float = run_time(200.0, "> 0")
+    # run-time: DDP iterations per update after start-up
+    max_iter_per_update: int = run_time(2, ">= 1")
+    # run-time: iterations of each start-up solve
+    startup_max_iter: int = run_time(200, ">= 1")
+    # run-time: "none" | "fixed" | "measured"
+    latency: str = run_time("none", choices=LATENCIES)
+    # run-time: the fixed compute delay, s (latency = "fixed")
+    latency_s: float = run_time(0.0, ">= 0")
 
 
 @dataclass

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.settings import setting
+from planner.settings import run_time
 
 KINDS = ("constant", "step", "waypoints", "velocity")
 
@@ -15,8 +15,8 @@ KINDS = ("constant", "step", "waypoints", "velocity")
 class Waypoint:
     """From `time` on (s), the reference is `target` (until the next waypoint)."""
 
-    time: float = setting(rule=">= 0")
-    target: tuple[float, ...] = setting(length="nx")
+    time: float = run_time(rule=">= 0")          # run-time (the reference is an input of the planner)
+    target: tuple[float, ...] = run_time(length="nx")  # run-time
 
 
 @dataclass(frozen=True)
@@ -32,12 +32,13 @@ class ReferenceSettings:
                        (the paper's integrated desired coordinate velocity).
     """
 
-    kind: str = setting("constant", choices=KINDS)
-    target: tuple[float, ...] = setting((), length="nx")
-    initial: tuple[float, ...] | None = setting(None, length="nx")   # step only
-    step_time: float = setting(0.0, ">= 0")                          # step only, s
-    velocity: tuple[float, ...] | None = setting(None, length="nq")  # velocity only: desired qd
-    waypoints: tuple[Waypoint, ...] = setting(default_factory=tuple)  # waypoints only, in time order
+    # Every field is run-time: the reference reaches the planner as its X_ref argument.
+    kind: str = run_time("constant", choices=KINDS)                  # run-time
+    target: tuple[float, ...] = run_time((), length="nx")            # run-time
+    initial: tuple[float, ...] | None = run_time(None, length="nx")  # run-time; step only
+    step_time: float = run_time(0.0, ">= 0")                         # run-time; step only, s
+    velocity: tuple[float, ...] | None = run_time(None, length="nq")  # run-time; velocity only: desired qd
+    waypoints: tuple[Waypoint, ...] = run_time(default_factory=tuple)  # run-time; waypoints only, in time order
 
 
 class Reference:

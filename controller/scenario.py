@@ -52,9 +52,9 @@ from controller.reference import ReferenceSettings
 from planner import robots
 from planner.cost import NO_BOUND, CostWeights
 from planner.ddp import DDPSettings
-from planner.model import ModelSettings
+from planner.model import ModelSettings, robot_fingerprint
 from planner.robot import Robot
-from planner.settings import length_of, problem, setting
+from planner.settings import compile_key, compile_time, length_of, problem, run_time
 
 # The data directories runs/ (scenarios) and mjcf/ sit beside the packages: at the
 # repository's root in a checkout, in site-packages when installed from a wheel.
@@ -69,23 +69,30 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True, kw_only=True)
 class Scenario:
-    """One closed-loop experiment, fully resolved (every default filled in)."""
+    """One closed-loop experiment, fully resolved (every default filled in).
 
-    name: str
-    description: str = ""
-    robot: str                            # a registered name, or the absolute path of a robot file
-    duration: float = setting(rule="> 0")
-    seed: int = setting(0, ">= 0")
-    initial_state: tuple[float, ...] = setting(length="nx")
-    start_noise: tuple[float, ...] = setting((), ">= 0", length="nx")
+    Compile-time or run-time as planner.settings marks them: the tables model, ddp, cost, mpc
+    and reference mark their own fields; build_identity() is what decides the planner's build."""
+
+    name: str = run_time()                 # run-time
+    description: str = run_time("")        # run-time
+    # compile-time: a registered name, or the absolute path of a robot file (build_identity
+    # takes the robot's content, planner.model.robot_fingerprint, beside it)
+    robot: str = compile_time()
+    duration: float = run_time(rule="> 0")                          # run-time
+    seed: int = run_time(0, ">= 0")                                 # run-time
+    initial_state: tuple[float, ...] = run_time(length="nx")        # run-time
+    start_noise: tuple[float, ...] = run_time((), ">= 0", length="nx")  # run-time
     model: ModelSettings
     ddp: DDPSettings
     cost: CostWeights
     mpc: MPCSettings
     reference: ReferenceSettings
-    plant: PlantSettings
+    # run-time for the planner, which never reads it (the MuJoCo plant's own compiled step
+    # depends on the robot alone); PlantSettings' fields are not marked one by one
+    plant: PlantSettings = run_time()
     # Where it came from; not part of the scenario's content, so not compared.
-    source: str = field(default="<memory>", compare=False)
+    source: str = run_time("<memory>", compare=False)
 
     @property
     def robot_spec(self) -> Robot:
@@ -99,6 +106,19 @@ class Scenario:
     @property
     def nu(self) -> int:
         return self.robot_spec.nu
+
+
+def build_identity(scenario: Scenario) -> tuple:
+    """What decides a scenario's compiled planner, hashable: the robot's content
+    (planner.model.robot_fingerprint) and every compile-time setting of the scenario
+    (planner.settings.compile_key: model.dt and integrator, mpc.horizon, the solver's
+    compiled choices, which states have soft bounds). Scenarios with equal identities share
+    one build; run-time values (rho, the weights, the plant, the seed ...) are not in it.
+    Nothing is built or generated (a few ms per robot, once per process), so a sweep can
+    tell the distinct builds it needs from its runs' scenarios alone. The build environment
+    (compiled.build_environment) is not in it either: it is one per process."""
+    key = tuple(part for part in compile_key(scenario) if part[0] != "robot")  # its content instead
+    return (robot_fingerprint(scenario.robot_spec), key)
 
 
 # ----------------------------------------------------------------------------- schema

@@ -47,6 +47,15 @@ class Trace:
         self._plant = self._allocate_plant(capacity_plant)
         self._mpc = self._allocate_mpc(capacity_mpc)
 
+    @classmethod
+    def for_run(cls, scenario, *, capacity_plant: int = 1024, capacity_mpc: int = 256) -> "Trace":
+        """The Trace of a scenario's run, the one place its shape comes from: the robot's nx, nu and
+        contacts, the horizon (scenario.mpc.horizon, which the planner's N is built from), the
+        plant step and the MPC period."""
+        robot = scenario.robot_spec
+        return cls(robot.nx, robot.nu, scenario.mpc.horizon, scenario.plant.dt, 1.0 / scenario.mpc.rate_hz,
+                   n_contacts=len(robot.contacts), capacity_plant=capacity_plant, capacity_mpc=capacity_mpc)
+
     def _allocate_plant(self, n):
         nx, nu, K = self.nx, self.nu, self.n_contacts
         return {"t": np.zeros(n), "x": np.zeros((n, nx)), "u": np.zeros((n, nu)),

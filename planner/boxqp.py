@@ -41,8 +41,17 @@ import casadi as ca
 import numpy as np
 
 ARMIJO = 0.1            # sufficient-decrease fraction of the QP line search
-PD_FLOOR = 1e-12        # a pivot below this is "not positive definite"
+# A Cholesky pivot below this is "not positive definite" (and is floored to it before its square
+# root). Q~_uu's entries are O(1e-3 .. 1e3) in the scenarios' units, so a pivot of 1e-12 is
+# numerically singular, beyond which the step would be meaningless.
+PD_FLOOR = 1e-12
+# A control within this of a bound counts as on it (N m or N): projected Newton's steps land
+# on a bound only to round-off, and a variable a rounding error inside its bound must be
+# clamped, or the iteration stalls there. Far below any control resolution (1e-10 N m).
 BOUND_TOLERANCE = 1e-10
+# solve_by_enumeration (the numpy reference): a KKT point outside its bounds by at most this
+# is feasible (round-off of the free block's solve; clipped to the bounds afterwards).
+REFERENCE_FEASIBILITY = 1e-12
 # Up to this size the QP is solved by enumerating its 3^n active sets: for
 # n = 2 (9 sets) about a third of the instructions of three unrolled
 # iterations; at n = 4 the 81 sets cost twice as many as the iterations.
@@ -234,7 +243,7 @@ def solve_by_enumeration(H, g, lo, hi):
         if free:
             rhs = -g[free] - H[np.ix_(free, fixed)] @ x[fixed]
             x[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
-        if np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12):
+        if np.all(x >= lo - REFERENCE_FEASIBILITY) and np.all(x <= hi + REFERENCE_FEASIBILITY):
             value = 0.5 * x @ H @ x + g @ x
             if best is None or value < best[0]:
                 best = (value, np.clip(x, lo, hi))

@@ -104,6 +104,11 @@ _RELAXED_PIVOT_FLOOR = 1e-30
 # impulse is then ~1e-20 N s, and the gradient exact to that order.
 _MIN_RELAXATION = 1e-20
 _MIN_IMPULSE = 1e-12  # N s, the warm start's floor
+# Floor of a reduced system's diagonal (A_nn + s mu A_nt for a slip, A_ii of the coupled
+# system; 1/kg) before it divides: a non-positive one (slip near Painleve's paradox) would
+# divide by zero or flip the impulse's sign. The robots' are 1/mass-like, 1e-1 .. 1e2 1/kg, so
+# 1e-12 only guards the degenerate case and never moves a regular impulse.
+_CURVATURE_FLOOR = 1e-12
 _TO_BOUNDARY = 0.9    # interior-point steps stop 10 % short of lam_n = 0 or v_n = 0
 
 
@@ -143,7 +148,7 @@ def _hard_impulse_single(A, b, mu):
 
     s = ca.sign(lam_t_stick)
     a_sl, beta_sl = _slip_reduction(A, b, s, mu)
-    lam_n_slip = -beta_sl / ca.fmax(a_sl, 1e-12)
+    lam_n_slip = -beta_sl / ca.fmax(a_sl, _CURVATURE_FLOOR)
     lam_t_slip = s * mu * lam_n_slip
 
     is_open = b[0] >= 0
@@ -170,7 +175,7 @@ def _relaxed_impulse_single(A, b, mu, mode, s, rho, rho_sep):
     lt_stick = -(A[1, 0] * ln_stick + b[1]) / A[1, 1]
 
     a_sl, beta_sl = _slip_reduction(A, b, s, mu)
-    ln_slip = relaxed_root(ca.fmax(a_sl, 1e-12), beta_sl, rho)
+    ln_slip = relaxed_root(ca.fmax(a_sl, _CURVATURE_FLOOR), beta_sl, rho)
     lt_slip = s * mu * ln_slip
 
     ln_open = relaxed_root(A[0, 0], b[0], rho_sep)
@@ -434,7 +439,7 @@ def _relaxed_normal_impulse(At, bt, closed, relaxation):
     # impulse, kept positive.
     for i in range(K):
         beta = bt[i] + sum(At[i][j] * lam_n[j] for j in range(K) if j != i)
-        own_root = relaxed_root(ca.fmax(At[i][i], 1e-12), beta, relaxation[i])
+        own_root = relaxed_root(ca.fmax(At[i][i], _CURVATURE_FLOOR), beta, relaxation[i])
         painleve = ca.logic_and(closed[i], At[i][i] <= 0)
         lam_n[i] = ca.if_else(painleve, ca.fmax(lam_n[i], _MIN_IMPULSE), own_root)
     v_n = [relaxation[i] / lam_n[i] for i in range(K)]

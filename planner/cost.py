@@ -18,22 +18,36 @@ import casadi as ca
 import numpy as np
 
 from planner.settings import check as check_settings
-from planner.settings import length_of, setting
+from planner.settings import length_of, run_time
 
 # Bounds beyond this are "no bound"; kept finite so 0 * bound is never NaN.
 NO_BOUND = 1e9
 
 
+def _ranged(weights: "CostWeights") -> tuple[int, ...]:
+    """The compiled part of the soft bounds: the states that have one (bounded_states)."""
+    return bounded_states(weights, len(weights.state))
+
+
 @dataclass(frozen=True)
 class CostWeights:
-    """Diagonal weights and soft state ranges. Scenario table: [cost]."""
+    """Diagonal weights and soft state ranges. Scenario table: [cost].
 
-    state: tuple[float, ...] = setting(rule=">= 0", length="nx")          # diag(P)
-    control: tuple[float, ...] = setting(rule="> 0", length="nu")         # diag(R): positive definite
-    terminal: tuple[float, ...] | None = setting(None, ">= 0", length="nx")  # diag(P_N); None: as state
-    state_lower: tuple[float, ...] | None = setting(None, finite=False, length="nx")  # soft bounds; None: none
-    state_upper: tuple[float, ...] | None = setting(None, finite=False, length="nx")
-    range_weight: float = setting(1000.0, ">= 0")                         # w of the soft range penalty
+    Every value is run-time (the "w" argument of the compiled functions); which states have a
+    soft bound is compiled (the penalty's code covers those states only)."""
+
+    # run-time: diag(P)
+    state: tuple[float, ...] = run_time(rule=">= 0", length="nx")
+    # run-time: diag(R): positive definite
+    control: tuple[float, ...] = run_time(rule="> 0", length="nu")
+    # run-time: diag(P_N); None: as state
+    terminal: tuple[float, ...] | None = run_time(None, ">= 0", length="nx")
+    # run-time values, soft bounds (None: none); compiled part: which states are bounded
+    state_lower: tuple[float, ...] | None = run_time(None, finite=False, length="nx", compiled=_ranged)
+    # run-time values; compiled part: which states are bounded
+    state_upper: tuple[float, ...] | None = run_time(None, finite=False, length="nx", compiled=_ranged)
+    # run-time: w of the soft range penalty
+    range_weight: float = run_time(1000.0, ">= 0")
 
     def check(self, nx: int, nu: int) -> None:
         """Raise ValueError naming the field when a length or a rule is broken."""

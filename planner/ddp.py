@@ -47,7 +47,7 @@ from __future__ import annotations
 import enum
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -56,7 +56,7 @@ from planner import boxqp, cost
 from planner.compiled import FastCall, compile_functions
 from planner.model import CSE, Model
 from planner.settings import check as check_settings
-from planner.settings import setting
+from planner.settings import check_rule, compile_time, run_time, same_compiled_code
 
 # The six derivative arrays of linearize, in this order everywhere (function
 # arguments, DDP attributes): dynamics velocity rows, then the cost's.
@@ -67,6 +67,25 @@ SHOOTINGS = ("single", "multiple")
 # (closing gaps can cost) is accepted while the actual increase is below this
 # multiple of the predicted one (Crocoddyl's th_acceptnegstep).
 NEGATIVE_STEP_FACTOR = 2.0
+# The horizon N's rule, its one definition: MPCSettings.horizon (the scenario's key) is
+# horizon_setting(), and DDP checks its N against the same rule. The generated C grows with N
+# (the backward pass is unrolled over it).
+HORIZON_RULE = "in [1, 1000]"
+# Floor of |J| in the relative stopping tests (reduction < tolerance * max(|J|, this)): a cost
+# of exactly 0 (a problem solved at its reference) stops on a reduction below tolerance * 1e-12
+# instead of never; far below any cost the scenarios' weights produce.
+COST_SCALE_FLOOR = 1e-12
+# A backward pass whose steps d sum to this or more in absolute value has overflowed: it fails
+# (the comparison is false for NaN and Inf too). Just below the largest double, 1.8e308.
+STEP_OVERFLOW = 1e300
+# A trajectory with an entry beyond this is "diverged" (the plant's divergence bound, MAX_VALUE
+# in controller/plant.py): never accepted as a plan.
+DIVERGED_STATE = 1e10
+
+
+def horizon_setting(default: int = 50):
+    """The horizon N as a settings field (MPCSettings.horizon): compile-time, HORIZON_RULE."""
+    return compile_time(default, HORIZON_RULE)
 
 
 class StopReason(enum.StrEnum):
@@ -85,26 +104,42 @@ GIVE_UPS = frozenset({StopReason.REGULARIZATION_MAX, StopReason.NO_DESCENT, Stop
 
 @dataclass(frozen=True)
 class DDPSettings:
-    """Solver settings. Scenario table: [ddp]."""
+    """Solver settings. Scenario table: [ddp].
 
-    max_iter: int = setting(100, ">= 1")            # iterations per solve() unless the caller says otherwise
-    tolerance: float = setting(1e-6, ">= 0")        # stop when the relative cost reduction falls below this
-    armijo_gamma: float = setting(0.01, "in (0, 1)")  # accept J' < J - gamma * expected reduction
-    n_alphas: int = setting(8, "in [1, 64]")        # line-search step sizes, 1 .. min_alpha geometrically
-    min_alpha: float = setting(1e-3, "in (0, 1]")
-    first_batch: int = setting(1, ">= 1")           # step sizes tried in the line search's first call (the
-                                                    # largest); the others only if none passes
-    later_batch: int = setting(0, ">= 0")           # step sizes per later call, largest first, until one
-                                                    # passes (0: all the others in one call)
-    reg_init: float = setting(1e-6, ">= 0")         # Levenberg-Marquardt mu at the first solve and after a give-up
-    reg_min: float = setting(1e-6, ">= 0")          # Tassa's schedule: mu below this is set to 0
-    reg_max: float = setting(1e10, "> 0")           # give up above this
-    reg_factor: float = setting(1.6, "> 1")         # Tassa's dmu step
-    boxqp_enumeration_max: int = setting(boxqp.ENUMERATION_MAX, "in [0, 3]")  # box QPs of at most this
-                                                    # many controls are solved exactly by enumerating their
-                                                    # 3^nu active sets (0: never); larger ones by projected Newton
-    boxqp_iterations: int = setting(3, "in [1, 20]")  # projected-Newton iterations (unrolled; 3 solve 92 % of
-                                                    # random 4-D QPs exactly, the rest approximately: boxqp.py)
+    Compile-time: decides the generated C (DDP.fresh() needs it unchanged). Run-time: read by
+    the Python iteration, or an argument of the compiled functions."""
+
+    # run-time (Python): iterations per solve() unless the caller says otherwise
+    max_iter: int = run_time(100, ">= 1")
+    # run-time (Python): stop when the relative cost reduction falls below this
+    tolerance: float = run_time(1e-6, ">= 0")
+    # run-time (the line search's "armijo" argument): accept J' < J - gamma * expected reduction
+    armijo_gamma: float = run_time(0.01, "in (0, 1)")
+    # compile-time: line-search step sizes, 1 .. min_alpha geometrically (with the two batches below,
+    # the line-search functions' batch sizes)
+    n_alphas: int = compile_time(8, "in [1, 64]")
+    # run-time (the "alphas" argument): the smallest step size
+    min_alpha: float = run_time(1e-3, "in (0, 1]")
+    # compile-time: step sizes tried in the line search's first call (the largest); the others only
+    # if none passes
+    first_batch: int = compile_time(1, ">= 1")
+    # compile-time: step sizes per later call, largest first, until one passes (0: all the others
+    # in one call)
+    later_batch: int = compile_time(0, ">= 0")
+    # run-time (Python): Levenberg-Marquardt mu at the first solve and after a give-up
+    reg_init: float = run_time(1e-6, ">= 0")
+    # run-time (Python): Tassa's schedule: mu below this is set to 0
+    reg_min: float = run_time(1e-6, ">= 0")
+    # run-time (Python): give up above this
+    reg_max: float = run_time(1e10, "> 0")
+    # run-time (Python): Tassa's dmu step
+    reg_factor: float = run_time(1.6, "> 1")
+    # compile-time: box QPs of at most this many controls are solved exactly by enumerating their
+    # 3^nu active sets (0: never); larger ones by projected Newton
+    boxqp_enumeration_max: int = compile_time(boxqp.ENUMERATION_MAX, "in [0, 3]")
+    # compile-time: projected-Newton iterations (unrolled; 3 solve 92 % of random 4-D QPs exactly,
+    # the rest approximately: boxqp.py)
+    boxqp_iterations: int = compile_time(3, "in [1, 20]")
     # The value gradient V_x the backward pass hands to the previous step:
     # "model": Q_x + K^T Q_uu d + K^T Q_u + Q_ux^T d (Tassa et al.), the
     #   gradient of the quadratic model's value under the new policy: the
@@ -115,14 +150,16 @@ class DDPSettings:
     #   a descent direction; it takes far fewer iterations when controls jump
     #   between their limits (a swing-up from rest). The two agree
     #   without clamped controls and regularisation.
-    value_gradient: str = setting("model", choices=VALUE_GRADIENTS)
+    # compile-time: the backward pass's (B1)
+    value_gradient: str = compile_time("model", choices=VALUE_GRADIENTS)
     # "single": every iterate is a rollout of its controls from x0 (feasible);
     # "multiple": feasibility-driven DDP (Mastalli et al. 2020, Crocoddyl's
     #   SolverFDDP): the states are decision variables too, a warm start may
     #   carry defects f(x_k, u_k) - x_k+1 (and x0 - X_0), and a step of size
     #   alpha closes a fraction alpha of every defect; see (M1)-(M6) in
     #   docs/design.md. Iterates without defects are single-shooting ones.
-    shooting: str = setting("single", choices=SHOOTINGS)
+    # compile-time: "multiple" builds the gapped functions too
+    shooting: str = compile_time("single", choices=SHOOTINGS)
 
 
 @dataclass
@@ -209,8 +246,7 @@ def backward_step(model: Model, settings: DDPSettings) -> ca.Function:
     (nx x nq, nu x nq, nx x nu), so that their C-order numpy views are
     Gx[nq, nx], Gu[nq, nu], K[nu, nx].
     """
-    if settings.value_gradient not in VALUE_GRADIENTS:
-        raise ValueError(f"value_gradient must be one of {VALUE_GRADIENTS}, got {settings.value_gradient!r}")
+    check_settings(settings, "ddp")  # value_gradient among VALUE_GRADIENTS, as every field's rule
     nx, nu, nq = model.nx, model.nu, model.nq
     Vx, Vxx = ca.SX.sym("Vx_next", nx), ca.SX.sym("Vxx_next", nx, nx)
     GxT, GuT = ca.SX.sym("GxT", nx, nq), ca.SX.sym("GuT", nu, nq)
@@ -495,7 +531,7 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False) ->
             Vx = close_gap(k, Vx, ca.mtimes(Vxx, gaps[:, k]))
         dV1, dV2, pd_all = dV1 + out["dV1"], dV2 + out["dV2"], pd_all * out["pd"]
     d_all = ca.horzcat(*d_cols)
-    ok = pd_all * (ca.sum1(ca.sum2(ca.fabs(d_all))) < 1e300)  # false for NaN and Inf too
+    ok = pd_all * (ca.sum1(ca.sum2(ca.fabs(d_all))) < STEP_OVERFLOW)  # false for NaN and Inf too
     inputs = [bGx, bGu, blx, blu, blxx, bluu, U, d_warm, mu]
     names = [*DERIVATIVES, "U", "d_warm", "mu"]
     if not gapped:
@@ -526,8 +562,8 @@ def _defects_function(model: Model, N: int, roll_step, terminal) -> ca.Function:
 
 
 def _bounded(X: np.ndarray) -> bool:
-    """A trajectory every entry of which is finite and below 1e10 (the plant's divergence bound)."""
-    return bool(X.max() < 1e10 and X.min() > -1e10)  # False for NaN too
+    """A trajectory every entry of which is finite and below DIVERGED_STATE (the plant's divergence bound)."""
+    return bool(X.max() < DIVERGED_STATE and X.min() > -DIVERGED_STATE)  # False for NaN too
 
 
 def impulse_shape(model: Model, N: int) -> tuple[int, int, int]:
@@ -551,9 +587,9 @@ class DDP:
                  ranged_states: tuple[int, ...] | None = None):
         """ranged_states: the states whose soft range penalty the weights may
         use (cost.bounded_states(weights, nx)); None allows all, at some cost."""
-        if N < 1:
-            raise ValueError(f"horizon must be >= 1, got {N}")
+        check_rule("horizon", N, HORIZON_RULE)  # MPCSettings.horizon's rule
         check_settings(settings, "ddp")  # each field's rule, as the scenario loader applies them
+        self._built_model = model  # what fresh() starts from (set_relaxation changes self.model only)
         self._configure(model, N, settings, tuple(range(model.nx)) if ranged_states is None else ranged_states)
         functions = build_functions(model, N, settings, self.ranged_states)
         t0 = time.perf_counter()
@@ -561,11 +597,25 @@ class DDP:
         self.compile_info["load_s"] = time.perf_counter() - t0
         self._bind(f)
 
-    def fresh(self) -> "DDP":
-        """A new solver on this one's compiled functions, in the state a new DDP of the same model,
-        horizon, settings and ranged states starts in (nothing is built, generated or loaded)."""
+    def fresh(self, model_settings=None, settings: DDPSettings | None = None) -> "DDP":
+        """A new solver on this one's compiled functions, in the state a new DDP of the same model
+        (as this one was built with), horizon, settings and ranged states starts in (nothing is
+        built, generated or loaded).
+
+        model_settings (ModelSettings), settings: other run-time values (rho, the iteration
+        limits, ...); ValueError if they change a compile-time one (planner.settings.compile_key).
+        """
+        model, settings = self._built_model, settings or self.settings
+        if model_settings is not None:
+            if not same_compiled_code(model_settings, model.settings):
+                raise ValueError(f"fresh(): {model_settings} needs other compiled code than {model.settings}")
+            model = model.with_settings(**asdict(model_settings))
+        if not same_compiled_code(settings, self.settings):
+            raise ValueError(f"fresh(): {settings} needs other compiled code than {self.settings}")
+        check_settings(settings, "ddp")
         other = object.__new__(DDP)
-        other._configure(self.model, self.N, self.settings, self.ranged_states)
+        other._built_model = model
+        other._configure(model, self.N, settings, self.ranged_states)
         # The same library, nothing compiled or loaded for it ("reused": in this process).
         other.compile_info = {**self.compile_info, "cached": self.compile_info["compiled"], "seconds": 0.0,
                               "load_s": 0.0, "reused": True}
@@ -596,6 +646,8 @@ class DDP:
         self.U0 = self._problem_inputs[nx:nx + N * nu].reshape(N, nu)
         self.X_ref = self._problem_inputs[nx + N * nu:].reshape(N + 1, nx)
         self.U, self.X = z((N, nu)), z((N + 1, nx))
+        # The relaxation's buffer: a copy of model.settings' (rho, rho_sep), the one owner, written
+        # only here and by set_relaxation (which replaces the model with one of the new settings).
         self.w, self.rho = z(cost.parameter_count(nx, nu)), np.array([model.rho, model.rho_sep])
         self.J = z(1)
         self.Gx, self.Gu = z((N, nq, nx)), z((N, nq, nu))
@@ -687,10 +739,13 @@ class DDP:
         self._linearized = False
 
     def set_relaxation(self, rho: float, rho_sep: float) -> None:
-        """Change the contact relaxation without recompiling (ablation: 0, 0)."""
-        if rho < 0 or rho_sep < 0:
-            raise ValueError("rho and rho_sep must be >= 0")
-        self.rho[:] = (rho, rho_sep)
+        """Change the contact relaxation without recompiling (ablation: 0, 0).
+
+        The model becomes ``model.with_settings(rho=rho, rho_sep=rho_sep)`` (the same compiled
+        functions; the rules of ModelSettings checked there), so ``self.model.linearize`` and this
+        solver's gradient agree. fresh() still starts from the model the solver was built with."""
+        self.model = self.model.with_settings(rho=float(rho), rho_sep=float(rho_sep))
+        self.rho[:] = (self.model.rho, self.model.rho_sep)
         self._linearized = False
 
     # ------------------------------------------------------------ regularisation (Tassa 2012)
@@ -832,7 +887,7 @@ class DDP:
         if not solved:
             return Iteration(J, None, 0.0, 0.0, mu, StopReason.REGULARIZATION_MAX)
         # With defects the full step still closes them: never converged then.
-        if not self._gapped and -(self.dV[0] + self.dV[1]) < s.tolerance * max(abs(J), 1e-12):
+        if not self._gapped and -(self.dV[0] + self.dV[1]) < s.tolerance * max(abs(J), COST_SCALE_FLOOR):
             if mu > s.reg_min:
                 # A heavily regularised step predicts little only because mu is
                 # large (carried over from earlier solves): relax mu and try again
@@ -851,7 +906,7 @@ class DDP:
         J_new, alpha, expected = accepted
         self._decrease_mu()
         reduction = J - J_new
-        converged = not self._gapped and reduction < s.tolerance * max(abs(J_new), 1e-12)
+        converged = not self._gapped and reduction < s.tolerance * max(abs(J_new), COST_SCALE_FLOOR)
         stop = StopReason.CONVERGED if converged else None
         return Iteration(J_new, alpha, expected, reduction, mu, stop)
 

@@ -16,7 +16,9 @@ Arrays are time-major: ``X[N+1, nx]``, ``U[N, nu]``, ``Fx[N, nx, nx]``,
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import hashlib
 import re
 from dataclasses import dataclass
 
@@ -25,7 +27,7 @@ import numpy as np
 
 from planner import contact
 from planner.settings import check as check_settings
-from planner.settings import setting
+from planner.settings import compile_time, run_time, same_compiled_code
 
 INTEGRATORS = ("semi_implicit", "explicit")
 # Common-subexpression elimination when building SX functions: the derived
@@ -79,6 +81,32 @@ def rigid_body_system(robot) -> RigidBodySystem:
                 for c, p in zip(robot.contacts, feet)]
         contact = ContactGeometry(phi=phi, jacobian=ca.vertcat(*rows), mu=tuple(c.mu for c in robot.contacts))
     return RigidBodySystem(q, qd, M, bias, robot.actuation(), contact)
+
+
+# robot -> its fingerprint, with the robot kept so that its id stays its own
+_fingerprints: dict[int, tuple[object, str]] = {}
+
+
+def robot_fingerprint(robot) -> str:
+    """A hash of what of a Robot enters the planner's compiled code: its name (the libraries'
+    names), M(q), c(q, qd), B, the contact heights, Jacobian rows and friction, and the control
+    limits, exactly (CasADi's serialisation; not its rounded printing). Drawings, goals, the
+    standing state, the nominal control and the MJCF do not enter. Computed once per robot
+    (a few ms: the symbolic system, no code generated)."""
+    known = _fingerprints.get(id(robot))
+    if known is not None and known[0] is robot:
+        return known[1]
+    s = rigid_body_system(robot)
+    outputs = [s.mass_matrix, s.bias]
+    if s.contact is not None:
+        outputs += [s.contact.phi, s.contact.jacobian]
+    function = ca.Function("robot", [s.q, s.qd], outputs)
+    parts = [robot.name, function.serialize(), repr(s.actuation.tolist()),
+             repr(s.contact.mu if s.contact is not None else ()),
+             repr(tuple(map(float, robot.u_min))), repr(tuple(map(float, robot.u_max)))]
+    fingerprint = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+    _fingerprints[id(robot)] = (robot, fingerprint)
+    return fingerprint
 
 
 def _tangential_row(contact, point, angles, q):
@@ -151,6 +179,9 @@ class Model:
 
     ``step_function``: (x, u) -> x_next with the hard impulse.
     ``jacobian_function``: (x, u, rho, rho_sep) -> (Fx, Fu), relaxed gradient.
+    The relaxation (rho, rho_sep) is an argument of every function, never baked in: it
+    has one owner, ``settings`` (``Model.rho`` reads it), and ``with_settings(rho=...)``
+    is a copy on the same functions.
     ``velocity_jacobian_function``: the same as (Gx, Gu), the velocity rows only.
     ``impulse_function``: (x, u) -> (lam[2K], modes[K]), lam = (normal, tangential) per
     contact in N s, ordered (n_0, t_0, n_1, t_1, ...).
@@ -163,10 +194,8 @@ class Model:
         self.name = name
         self.system = system
         self.settings = settings
-        self.dt = float(settings.dt)
-        self.rho = float(settings.rho)
-        self.rho_sep = float(settings.rho_sep)
-        self.integrator = settings.integrator
+        self.dt = float(settings.dt)           # compile-time, baked into every function
+        self.integrator = settings.integrator  # compile-time
         self.nq = system.q.numel()
         self.nx = 2 * self.nq
         self.nu = system.actuation.shape[1]
@@ -182,7 +211,17 @@ class Model:
         self._build()
         self._fast_step = None
         self._mass_matrix_function = self._bias_function = None
-        self._per_horizon: dict[int, tuple[ca.Function, ca.Function]] = {}
+        self._per_horizon: dict[int, tuple[ca.Function, ca.Function]] = {}  # shared by with_settings' copies
+
+    @property
+    def rho(self) -> float:
+        """The relaxation in contact (run-time): this model's settings' (their one owner)."""
+        return float(self.settings.rho)
+
+    @property
+    def rho_sep(self) -> float:
+        """The relaxation when separating (run-time): this model's settings'."""
+        return float(self.settings.rho_sep)
 
     # ------------------------------------------------------------------ symbolic
     def _build(self) -> None:
@@ -271,20 +310,22 @@ class Model:
 
     def _horizon_functions(self, N: int):
         """(rollout, linearize) over N steps, made once per horizon: the rollout a CasADi
-        mapaccum of the step (interpreted), the linearisation compiled C (cached on disk)."""
+        mapaccum of the step (interpreted), the linearisation compiled C (cached on disk), which
+        takes (rho, rho_sep) as an argument: one library for every relaxation."""
         if N not in self._per_horizon:
             from planner.compiled import FastCall, compile_functions
-            x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
-            Fx, Fu = self.jacobian_function(x, u, self.rho, self.rho_sep)
+            x, u, rho = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("rho", 2)
+            Fx, Fu = self.jacobian_function(x, u, rho[0], rho[1])
             # Transposed blocks: the numpy views come out as [N, nx, nx] and [N, nx, nu].
-            step = ca.Function("model_jacobian_T", [x, u], [Fx.T, Fu.T], ["x", "u"], ["FxT", "FuT"], CSE)
-            mapped = step.map(f"model_linearize_{N}", "serial", N, [], [])
-            X, U = ca.MX.sym("X", self.nx, N), ca.MX.sym("U", self.nu, N)
-            FxT, FuT = mapped(X, U)
-            lin = ca.Function(f"model_linearize_{N}", [X, U], [FxT, FuT], ["X", "U"], ["Fx", "Fu"])
-            tag = re.sub(r"\W", "_", f"ciddp_{self.name}_model_N{N}")  # the library's name: its hash keys rho too
+            step = ca.Function("model_jacobian_T", [x, u, rho], [Fx.T, Fu.T], ["x", "u", "rho"], ["FxT", "FuT"],
+                               CSE)
+            mapped = step.map(f"model_linearize_{N}", "serial", N, [2], [])
+            X, U, R = ca.MX.sym("X", self.nx, N), ca.MX.sym("U", self.nu, N), ca.MX.sym("rho", 2)
+            FxT, FuT = mapped(X, U, R)
+            lin = ca.Function(f"model_linearize_{N}", [X, U, R], [FxT, FuT], ["X", "U", "rho"], ["Fx", "Fu"])
+            tag = re.sub(r"\W", "_", f"ciddp_{self.name}_model_N{N}")
             compiled, _ = compile_functions([lin], tag)
-            fast = FastCall(compiled[lin.name()], {"X": (N, self.nx), "U": (N, self.nu)},
+            fast = FastCall(compiled[lin.name()], {"X": (N, self.nx), "U": (N, self.nu), "rho": (2,)},
                             {"Fx": (N, self.nx, self.nx), "Fu": (N, self.nx, self.nu)})
             self._per_horizon[N] = (self.step_function.mapaccum("rollout", N), fast)
         return self._per_horizon[N]
@@ -303,6 +344,7 @@ class Model:
         _, fast = self._horizon_functions(N)
         fast.inputs[0][:] = np.asarray(X, dtype=float)[:N]
         fast.inputs[1][:] = U
+        fast.inputs[2][:] = (self.rho, self.rho_sep)
         Fx, Fu = fast()
         return Fx.copy(), Fu.copy()
 
@@ -319,10 +361,17 @@ class Model:
         return self._nominal.copy()
 
     def with_settings(self, **changes) -> "Model":
-        """A copy of this model with other dt / rho / rho_sep / integrator."""
-        return Model(self.name, self.system, dataclasses.replace(self.settings, **changes),
-                     u_min=self.u_min, u_max=self.u_max, nominal_control=self._nominal,
-                     contact_names=self.contact_names)
+        """A copy of this model with other dt / rho / rho_sep / integrator (each checked against its
+        rule). Changing run-time settings only (rho, rho_sep) builds nothing: the copy shares this
+        model's functions and compiled code; a compile-time one builds a new model."""
+        settings = dataclasses.replace(self.settings, **changes)
+        check_settings(settings, "model")
+        if same_compiled_code(settings, self.settings):
+            other = copy.copy(self)
+            other.settings = settings
+            return other
+        return Model(self.name, self.system, settings, u_min=self.u_min, u_max=self.u_max,
+                     nominal_control=self._nominal, contact_names=self.contact_names)
 
     def mass_matrix(self, q) -> np.ndarray:
         """M(q) [nq, nq] at q (nq,)."""
@@ -340,9 +389,15 @@ class Model:
 
 @dataclass(frozen=True)
 class ModelSettings:
-    """The planner model's discretisation and relaxation. Scenario table: [model]."""
+    """The planner model's discretisation and relaxation. Scenario table: [model].
 
-    dt: float = setting(0.005, "> 0")         # s, planner step
-    rho: float = setting(0.1, ">= 0")         # relaxation in contact, lam_n v_n = rho (N s * m/s); 0 = exact
-    rho_sep: float = setting(0.01, ">= 0")    # relaxation when separating
-    integrator: str = setting("semi_implicit", choices=INTEGRATORS)  # or "explicit" (the paper's eq. 6)
+    Compile-time: baked into the generated C. Run-time: an argument of the compiled functions."""
+
+    # compile-time: s, planner step (in every step, Jacobian and E, T of the integrator)
+    dt: float = compile_time(0.005, "> 0")
+    # run-time: relaxation in contact, lam_n v_n = rho (N s * m/s); 0 = exact; the "rho" argument
+    rho: float = run_time(0.1, ">= 0")
+    # run-time: relaxation when separating; the "rho" argument's second entry
+    rho_sep: float = run_time(0.01, ">= 0")
+    # compile-time: "semi_implicit" or "explicit" (the paper's eq. 6): q' = q + dt qd' or + dt qd
+    integrator: str = compile_time("semi_implicit", choices=INTEGRATORS)

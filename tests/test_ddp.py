@@ -7,8 +7,10 @@ Each compiled DDP is built once per module (compiled libraries are cached in
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import re
 
 import casadi as ca
 import numpy as np
@@ -342,10 +344,11 @@ def longest_flight(X, clearance=0.01):
 
 def hopper_plan(hopper_ddp, rho, rho_sep):
     ddp, weights, x0, U0, X_ref = hopper_ddp
+    before = (ddp.model.rho, ddp.model.rho_sep)
     ddp.set_relaxation(rho, rho_sep)
     ddp.reset_regularization()
     result = ddp.solve(x0, U0, X_ref, weights, max_iter=100)
-    ddp.set_relaxation(ddp.model.rho, ddp.model.rho_sep)
+    ddp.set_relaxation(*before)
     return result
 
 
@@ -388,6 +391,72 @@ def test_hopper_plan_with_exact_gradient(plans, hopper_ddp):
     assert steps < relaxed_steps
     assert exact.cost > relaxed.cost
     assert feet.min() >= -1e-3
+
+
+def test_after_set_relaxation_the_solver_and_its_model_linearize_as_a_model_built_with_it(hopper_ddp, plans):
+    """rho has one owner, the model's settings: set_relaxation changes the solver's gradient and
+    ddp.model.linearize alike, to what a model built with the new rho gives (to round-off)."""
+    ddp, weights, x0, _, X_ref = hopper_ddp
+    U = plans["relaxed"].U
+    built = ddp.model
+    try:
+        ddp.set_relaxation(0.3, 0.05)
+        assert (ddp.model.rho, ddp.model.rho_sep) == (0.3, 0.05) and list(ddp.rho) == [0.3, 0.05]
+        assert ddp.model.step_function is built.step_function  # the same functions, nothing rebuilt
+        solver = _solver_jacobians(ddp, x0, U, X_ref, weights)
+        X = ddp.X.copy()  # the rollout the solver linearised along
+        other = HOPPER.model(ModelSettings(dt=0.005, rho=0.3, rho_sep=0.05))
+        Fx_new, Fu_new = other.linearize(X, U)
+        Fx_old, _ = built.linearize(X, U)
+        assert np.abs(Fx_new - Fx_old).max() > 1e-3  # the relaxation matters along this plan
+        for Fx, Fu in (ddp.model.linearize(X, U), solver):
+            np.testing.assert_allclose(Fx, Fx_new, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(Fu, Fu_new, rtol=1e-12, atol=1e-12)
+        # a fresh solver starts from the model the solver was built with
+        assert ddp.fresh().model.rho == built.rho
+        with pytest.raises(ValueError, match=r"model\.rho: must be >= 0, got -1"):  # ModelSettings' rule
+            ddp.set_relaxation(-1.0, 0.0)
+        assert ddp.model.rho == 0.3
+    finally:
+        ddp.set_relaxation(built.rho, built.rho_sep)
+
+
+def _solver_jacobians(ddp, x0, U, X_ref, weights):
+    """(Fx, Fu) of the solver's own linearize along the rollout of U: E + T Gx, T Gu."""
+    ddp.load(x0, U, X_ref, weights)
+    ddp.linearize()
+    E, T = ddp.model.integrator_structure()
+    return E + T @ ddp.Gx, T @ ddp.Gu
+
+
+def test_fresh_takes_other_run_time_settings_and_refuses_compile_time_ones(hopper_ddp):
+    ddp, weights, x0, U0, X_ref = hopper_ddp
+    model_settings = dataclasses.replace(ddp.model.settings, rho=0.0, rho_sep=0.0)
+    settings = dataclasses.replace(ddp.settings, max_iter=7, armijo_gamma=0.1, min_alpha=0.01)
+    fresh = ddp.fresh(model_settings, settings)
+    assert fresh.model.settings == model_settings and fresh.settings == settings
+    assert fresh.compile_info["reused"]
+    new = DDP(ddp.model.with_settings(rho=0.0, rho_sep=0.0), ddp.N, settings, ranged_states=ddp.ranged_states)
+    a, b = fresh.solve(x0, U0, X_ref, weights, max_iter=10), new.solve(x0, U0, X_ref, weights, max_iter=10)
+    assert a.costs == b.costs and a.alphas == b.alphas
+    np.testing.assert_array_equal(a.U, b.U)
+    with pytest.raises(ValueError, match="other compiled code"):
+        ddp.fresh(dataclasses.replace(ddp.model.settings, dt=0.01))
+    with pytest.raises(ValueError, match="other compiled code"):
+        ddp.fresh(None, dataclasses.replace(ddp.settings, boxqp_iterations=4))
+
+
+def test_the_horizon_rule_is_mpc_horizons():
+    from controller.mpc import MPCSettings
+    from planner.ddp import HORIZON_RULE
+    from planner.settings import rule_of
+
+    horizon = next(f for f in dataclasses.fields(MPCSettings) if f.name == "horizon")
+    assert rule_of(horizon) == HORIZON_RULE
+    model = HOPPER.model()
+    for N in (0, 1001):
+        with pytest.raises(ValueError, match=rf"horizon: must be {re.escape(HORIZON_RULE)}, got {N}"):
+            DDP(model, N)
 
 
 def test_set_relaxation_changes_the_gradient_not_the_dynamics(hopper_ddp, plans):

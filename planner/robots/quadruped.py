@@ -37,6 +37,12 @@ import numpy as np
 from planner.robot import Actuator, Body, Contact, Drawing, Joint, Robot
 
 LEGS = ("front", "hind")
+# standing_control: a Jacobian entry below this (m per unit of q) is a structural zero, not a
+# row the normal forces act on (the x row's, exactly 0 up to the round-off of sin/cos).
+_NO_ROW = 1e-12
+# ... and a residual of the unactuated rows above this (N, N m; the weight is ~60 N) means the
+# posture needs friction forces to be held: 1e-9 is round-off of the 2x2 solve, with margin.
+_HELD_RESIDUAL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -109,10 +115,10 @@ def standing_control(robot: Robot) -> np.ndarray:
     B = robot.actuation()
     unactuated = np.flatnonzero(~B.any(axis=1))
     # Unactuated rows: normal_rows^T f_n = g there; z and pitch determine the two f_n (x has no normal part).
-    rows = [i for i in unactuated if np.abs(normal_rows[:, i]).max() > 1e-12]
+    rows = [i for i in unactuated if np.abs(normal_rows[:, i]).max() > _NO_ROW]
     f_n = np.linalg.solve(normal_rows[:, rows].T, gravity[rows])
     residual = normal_rows.T @ f_n - gravity
-    if np.abs(residual[unactuated]).max() > 1e-9:
+    if np.abs(residual[unactuated]).max() > _HELD_RESIDUAL:
         raise ValueError("the standing posture cannot be held without friction forces")
     # Actuated rows: B u = g - J^T f.
     return np.linalg.lstsq(B, -residual, rcond=None)[0]
