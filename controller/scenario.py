@@ -121,6 +121,16 @@ def build_identity(scenario: Scenario) -> tuple:
     return (robot_fingerprint(scenario.robot_spec), key)
 
 
+def distinct_builds(scenarios) -> list[Scenario]:
+    """One scenario for each distinct planner build among `scenarios` (the first of each, in
+    their order), by build_identity: building these builds every compiled planner the others
+    need (e.g. a sweep's runs, before its workers start). Nothing is built here."""
+    first: dict[tuple, Scenario] = {}
+    for scenario in scenarios:
+        first.setdefault(build_identity(scenario), scenario)
+    return list(first.values())
+
+
 # ----------------------------------------------------------------------------- schema
 # Fields whose dataclass default is a placeholder, not a usable value.
 REQUIRED = {"robot", "duration", "reference.target"}

@@ -10,7 +10,7 @@ import pytest
 
 from controller.mpc import MPCSettings
 from controller.reference import ReferenceSettings, Waypoint
-from controller.scenario import RUNS_DIR, Scenario, build_identity, load_scenario
+from controller.scenario import RUNS_DIR, Scenario, build_identity, distinct_builds, load_scenario
 from planner import compiled, cost, robots
 from planner.cost import CostWeights
 from planner.ddp import DDPSettings, build_functions
@@ -106,3 +106,19 @@ def test_a_robot_fingerprint_is_its_content():
     assert robot_fingerprint(hopper.with_friction(0.5)) != robot_fingerprint(hopper)
     assert robot_fingerprint(hopper.with_mass_scale(1.0)) == robot_fingerprint(hopper)
     assert robot_fingerprint(hopper.with_mass_scale(1.0 + 1e-15)) != robot_fingerprint(hopper)  # exact
+
+
+def test_a_sweeps_distinct_builds_are_known_from_its_runs_scenarios(tmp_path):
+    """What the sweep's cache warming needs: an axis that changes the compiled code (the horizon)
+    and one that does not (the plant's friction), 2 x 2 runs x 2 seeds: two builds."""
+    from controller import sweep as sw
+
+    path = tmp_path / "h.toml"
+    path.write_text('scenario = "hop_in_place"\nseeds = 2\n[set]\nduration = 0.1\n'
+                    '[[axis]]\nkey = "mpc.horizon"\nvalues = [4, 5]\n'
+                    '[[axis]]\nkey = "plant.friction"\nvalues = [0.5, 1.0]\n'
+                    '[[axis]]\nkey = "model.rho"\nvalues = [0.0, 0.1]\n')
+    runs = sw.Plan(sw.read_sweep(path)).runs()
+    builds = distinct_builds([run.scenario for run in runs])
+    assert len(runs) == 16 and [s.mpc.horizon for s in builds] == [4, 5]
+    assert builds[0] is runs[0].scenario
