@@ -320,6 +320,8 @@ def machine() -> dict:
 
 
 # ------------------------------------------------------------------ baseline: IPOPT on a swing-up
+# DDP's relative stopping tolerance on the swing-up baseline: tight enough that DDP runs to its
+# local optimum (the cost then agrees with IPOPT's to ~1e-8), not the closed loop's 1e-6.
 SWINGUP_TOLERANCE = 1e-10
 SWINGUP_VALUE_GRADIENT = "first_order"
 

@@ -18,6 +18,9 @@ import numpy as np
 from planner import cost
 from planner.model import Model
 
+# IPOPT's own default ``tol`` (its scaled NLP error): the baseline runs IPOPT as shipped.
+IPOPT_TOLERANCE = 1e-8
+
 
 @dataclass(frozen=True)
 class NLPResult:
@@ -39,8 +42,8 @@ class MultipleShooting:
     called again without rebuilding it (as DDP's are runtime inputs).
     """
 
-    def __init__(self, model: Model, N: int, ranged=None, tolerance: float = 1e-8):
-        """tolerance: IPOPT's ``tol`` (its default is 1e-8); ranged as for DDP (None: all states)."""
+    def __init__(self, model: Model, N: int, ranged=None, tolerance: float = IPOPT_TOLERANCE):
+        """tolerance: IPOPT's ``tol`` (default IPOPT_TOLERANCE, its own); ranged as for DDP (None: all states)."""
         self.model, self.N = model, N
         nx, nu = model.nx, model.nu
         n_w = cost.parameter_count(nx, nu)
