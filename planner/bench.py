@@ -320,8 +320,8 @@ def machine() -> dict:
 
 
 # ------------------------------------------------------------------ baseline: IPOPT on a swing-up
-# DDP's relative stopping tolerance on the swing-up baseline: tight enough that DDP runs to its
-# local optimum (the cost then agrees with IPOPT's to ~1e-8), not the closed loop's 1e-6.
+# DDP's relative stopping tolerance on the swing-up baseline: tight, so that DDP's cost is a
+# converged optimum's, comparable with IPOPT's converged one (the default 1e-6 stops earlier).
 SWINGUP_TOLERANCE = 1e-10
 SWINGUP_VALUE_GRADIENT = "first_order"
 
