@@ -320,6 +320,8 @@ def machine() -> dict:
 
 
 # ------------------------------------------------------------------ baseline: IPOPT on a swing-up
+# DDP's relative stopping tolerance on the swing-up baseline: tight, so that DDP's cost is a
+# converged optimum's, comparable with IPOPT's converged one (the default 1e-6 stops earlier).
 SWINGUP_TOLERANCE = 1e-10
 SWINGUP_VALUE_GRADIENT = "first_order"
 
