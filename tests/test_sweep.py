@@ -663,8 +663,8 @@ def test_the_compiled_planners_are_built_once_before_the_pool(tmp_path, monkeypa
                                       '[[axis]]\nkey = "mpc.horizon"\nvalues = [4, 5]\n'
                                       '[[axis]]\nkey = "plant.friction"\nvalues = [0.5, 1.0]\n')
     plan = sw.Plan(sw.read_sweep(path))
-    warm = sw.warm_compiled_cache(plan, plan.runs())
-    assert warm["libraries"] == 2
+    warm = sw.warm_compiled_cache(plan.runs())
+    assert warm["libraries"] == 2 and warm["builds"] == 2   # found from the settings' marks, not by building
     # the two planners, and the plant's step in C (the same for every run: built once here too)
     assert len(list((tmp_path / "cache").glob("ciddp_hopper_*.so"))) == 2
     assert len(list((tmp_path / "cache").glob("ciddp_plant_hopper-*.so"))) == 1

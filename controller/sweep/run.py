@@ -158,7 +158,7 @@ def _resumed(sweep: Sweep, out: str | None, runs: list[Run], held: contextlib.Ex
 def _run_todo(sweep: Sweep, plan: Plan, runs: list[Run], todo: list[Run], directory: Path, meta: dict,
               workers: int, ray: str | None, resume: bool, function, stream: TextIO, began: float) -> SweepResult:
     """Run the runs still to do, appending their rows to the table and a session to the record."""
-    warm = warm_compiled_cache(plan, todo)
+    warm = warm_compiled_cache(todo)
     print(f"{sweep.name}: {len(todo)} of {len(runs)} runs to do; {warm['libraries']} compiled planner(s) "
           f"ready ({warm['builds']} builds, {warm['seconds']:.1f} s); results in {directory / TABLE_NAME}",
           file=stream)
