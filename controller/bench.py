@@ -148,6 +148,7 @@ def run(quick: bool = False) -> dict:
     from controller import baselines
     from controller.experiment import bench_closed_loop
 
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())  # docs/speed.md dates its tables by it
     load_before = os.getloadavg()  # the machine may be shared: what else ran shows here
     result = planner_figures(quick)
     loops = {name: bench_closed_loop(quick=quick, scenario_name=name) | {"per_plant_step": plant_step_figures(name, quick)}
@@ -157,6 +158,7 @@ def run(quick: bool = False) -> dict:
     result.update({key: closed_loop[key] for key in ("mpc_update_ms", "closed_loop_rtf")})
     result["closed_loops"] = loops
     result["baselines"] = baselines.run(quick=quick)
-    result["machine"] = {**machine(), "load_average_1min": {"start": load_before[0], "end": os.getloadavg()[0]}}
+    result["machine"] = {**machine(), "started_utc": started,
+                         "load_average_1min": {"start": load_before[0], "end": os.getloadavg()[0]}}
     result["quick"] = quick
     return result
