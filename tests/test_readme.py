@@ -1,4 +1,5 @@
-"""README.md's Python API example runs as written and prints what the README says it prints."""
+"""The Python API page's example (docs/api.md, linked from README.md) runs as written and prints what
+the page says it prints; its table names functions that exist."""
 
 import re
 import subprocess
@@ -7,14 +8,11 @@ from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+API_PAGE = Path(__file__).resolve().parent.parent / "docs" / "api.md"
 
 
-def section(title: str) -> str:
-    text = README.read_text()
-    start = text.index(f"\n## {title}\n")
-    end = text.find("\n## ", start + 1)
-    return text[start:end if end >= 0 else None]
+def api_page() -> str:
+    return API_PAGE.read_text()
 
 
 def fenced(text: str, language: str) -> list[str]:
@@ -23,7 +21,7 @@ def fenced(text: str, language: str) -> list[str]:
 
 @pytest.mark.slow
 def test_the_python_api_example_runs_as_written(tmp_path):
-    api = section("Python API")
+    api = api_page()
     (code,), (expected,) = fenced(api, "python"), fenced(api, "text")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
                             cwd=tmp_path)   # from elsewhere: the scenarios come with the package
@@ -36,7 +34,7 @@ def test_the_python_api_table_names_what_exists():
     """Every function in the table exists with the parameters the table shows."""
     import importlib
     import inspect
-    rows = re.findall(r"^\| `(controller\.[\w.]+)\((.*)\) -> \w+` \|", section("Python API"), flags=re.M)
+    rows = re.findall(r"^\| `(controller\.[\w.]+)\((.*)\) -> \w+` \|", api_page(), flags=re.M)
     assert len(rows) == 3
     for dotted, params in rows:
         module, name = dotted.rsplit(".", 1)
@@ -46,7 +44,7 @@ def test_the_python_api_table_names_what_exists():
         for param in shown:
             assert param in signature, f"{dotted} has no parameter {param!r}"
         required = [n for n, p in signature.items() if p.default is inspect.Parameter.empty]
-        assert set(required) <= set(shown), f"{dotted}: the README leaves out {required}"
+        assert set(required) <= set(shown), f"{dotted}: docs/api.md leaves out {required}"
     from controller.trace import MPC_FIELDS, PLANT_FIELDS
     for field in PLANT_FIELDS + MPC_FIELDS:
-        assert f"`{field}[" in section("Python API"), f"the Trace field {field} is not described"
+        assert f"`{field}[" in api_page(), f"the Trace field {field} is not described"
