@@ -64,8 +64,8 @@ def transition_fd(m, d, x, u, A, B) -> None:
 
 def fd_linearize(repetitions: int = 50) -> dict:
     """Finite differences on the MJCF against the compiled linearisation, one planner horizon."""
-    from controller.bench import startup_problem
-    from controller.scenario import load_scenario
+    from ciddp.controller.bench import startup_problem
+    from ciddp.controller.scenario import load_scenario
 
     p = startup_problem(FD_SCENARIO)
     ddp = p.solver()
@@ -96,7 +96,7 @@ def fd_linearize(repetitions: int = 50) -> dict:
 
 def run(quick: bool = False) -> dict:
     """Every baseline, as one dict."""
-    from planner.bench import ipopt_swingup
+    from ciddp.planner.bench import ipopt_swingup
 
     return {
         "fd_linearize": fd_linearize(repetitions=20 if quick else 100),
@@ -110,12 +110,12 @@ def swingup_problem():
     """The swing-up OCP of the IPOPT baseline: the scenario's start-up problem with U0 = 0.1 N."""
     import dataclasses
 
-    from controller.bench import startup_problem
+    from ciddp.controller.bench import startup_problem
     p = startup_problem(SWINGUP_SCENARIO)
     return dataclasses.replace(p, U0=np.full_like(p.U0, SWINGUP_U0))
 
 
 def logging_baseline(quick: bool) -> dict:
     """The closed loop through the whole `ciddp run` path (progress, log) against the bare loop."""
-    from controller.bench import bench_logging
+    from ciddp.controller.bench import bench_logging
     return bench_logging(quick=quick)

@@ -24,14 +24,14 @@ from typing import TextIO
 
 import numpy as np
 
-from controller.mpc import Plan
-from controller.reference import Reference
-from controller.scenario import Scenario, load_scenario
-from controller.trace import Trace
-from planner.bench import (Problem, machine, problem_entry, time_solves_from_states, time_startup,
+from ciddp.controller.mpc import Plan
+from ciddp.controller.reference import Reference
+from ciddp.controller.scenario import Scenario, load_scenario
+from ciddp.controller.trace import Trace
+from ciddp.planner.bench import (Problem, machine, problem_entry, time_solves_from_states, time_startup,
                            time_variants_from_states)
-from planner.compiled import cpu_model
-from planner.ddp import DDP
+from ciddp.planner.compiled import cpu_model
+from ciddp.planner.ddp import DDP
 
 BENCH_SCENARIOS = ("hop_in_place", "cartpole_swingup", "quadruped_stand")
 VARIANTS_SCENARIO = "hop_in_place"   # the line-search and box-QP variants are compared on this one
@@ -56,7 +56,7 @@ def planner_figures(quick: bool) -> dict:
     for name in BENCH_SCENARIOS:
         p = startup_problem(name)
         entry = problem_entry(p, repetitions, compare_line_searches=(name == VARIANTS_SCENARIO))
-        startup = time_startup(f"from controller.bench import startup_problem; "
+        startup = time_startup(f"from ciddp.controller.bench import startup_problem; "
                                f"ddp = startup_problem({name!r}).solver()")
         out[p.model.name] = {"scenario": name, **entry, **startup}
         if name in CLOSED_LOOP_SCENARIOS:
@@ -72,7 +72,7 @@ def in_mpc_figures(name: str, quick: bool, compare_boxqp: bool = False) -> dict:
     compare_boxqp: also time, interleaved with it on the same states, the solver with its box
     QP solved by projected Newton where the default enumerates the active sets (key
     ``boxqp_variants``, with the enumeration's speed-ups)."""
-    from controller.experiment import build, run_experiment
+    from ciddp.controller.experiment import build, run_experiment
 
     scenario = load_scenario(name, duration=0.5 if quick else 2.0)
     experiment = build(scenario)
@@ -140,7 +140,7 @@ def plant_step_figures(name: str, quick: bool) -> dict:
     policy, the plant's step, the reference. ``rest_us``: the loop's wall time per plant step
     less the updates (the start-up solve included) and those: the loop itself, the trace's rows
     and the timers."""
-    from controller.experiment import build, run_experiment
+    from ciddp.controller.experiment import build, run_experiment
 
     scenario = load_scenario(name, duration=1.0 if quick else 3.0)
     experiment = build(scenario)
@@ -169,7 +169,7 @@ def _timed(method, samples: list):
 
 def run(quick: bool = False) -> dict:
     """The whole benchmark as one dict (``ciddp bench`` prints it as JSON)."""
-    from controller import baselines
+    from ciddp.controller import baselines
 
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())  # docs/speed.md dates its tables by it
     load_before = os.getloadavg()  # the machine may be shared: what else ran shows here
@@ -196,7 +196,7 @@ def bench_closed_loop(quick: bool = False, scenario_name: str = "hop_in_place") 
     closed_loop_rtf, mpc_update_ms: medians over the C-step runs (the update times pooled);
     python_plant_step: the real-time factor with the Python step; c_plant_step_speedup: the
     median of each C-step run's real-time factor over the Python-step run just before it."""
-    from controller.experiment import build, run_experiment
+    from ciddp.controller.experiment import build, run_experiment
 
     scenario = load_scenario(scenario_name, duration=1.0 if quick else 3.0)
     pairs = 1 if quick else 3
@@ -245,10 +245,10 @@ def bench_logging(quick: bool = False, repetitions: int | None = None) -> dict:
     One logged run comes first and is not counted: the first log of a process
     imports what rerun needs (pyarrow may pull in pandas, when installed).
     """
-    from controller.experiment import build, run_experiment
-    from controller.log import RunLogger
-    from controller.progress import ProgressPrinter
-    from controller.summary import summarize
+    from ciddp.controller.experiment import build, run_experiment
+    from ciddp.controller.log import RunLogger
+    from ciddp.controller.progress import ProgressPrinter
+    from ciddp.controller.summary import summarize
 
     scenario = load_scenario("hop_in_place", duration=1.0 if quick else 3.0)
     repetitions = repetitions or (3 if quick else 7)
@@ -304,11 +304,11 @@ def bench_throughput(runs: int = 100, workers: int = 2, single: int = 5, scenari
     The same in CPU time (the sweep's: this process and its workers; one run's alone) is
     reported beside it: on a machine shared with other work, the wall-clock ratio also measures
     how many cores the others took (the load averages say how busy it was)."""
-    from controller.sweep.execute import Task, execute
-    from controller.sweep.plan import Plan as SweepPlan
-    from controller.sweep.run import run_sweep
-    from controller.sweep.spec import DEFAULT_TIME_LIMIT_S, read_sweep
-    from controller.sweep.table import TABLE_NAME, RunTable
+    from ciddp.controller.sweep.execute import Task, execute
+    from ciddp.controller.sweep.plan import Plan as SweepPlan
+    from ciddp.controller.sweep.run import run_sweep
+    from ciddp.controller.sweep.spec import DEFAULT_TIME_LIMIT_S, read_sweep
+    from ciddp.controller.sweep.table import TABLE_NAME, RunTable
 
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="ciddp-sweep-bench-") as tmp:

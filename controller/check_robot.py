@@ -38,9 +38,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from controller.plant import MujocoMap, load_mjcf
-from planner.model import rigid_body_system
-from planner.robot import Robot
+from ciddp.controller.plant import MujocoMap, load_mjcf
+from ciddp.planner.model import rigid_body_system
+from ciddp.planner.robot import Robot
 
 TOLERANCE = 1e-9
 UNLIMITED_SLIDE_M = 1.0      # samples of an unlimited slide joint: +-1 m

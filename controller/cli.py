@@ -29,11 +29,11 @@ import warnings
 from datetime import datetime, timezone
 from pathlib import Path
 
-from controller.outputs import (OutputError, check_distinct, claim, claim_next_free, release, safe_stem, strict_json,
+from ciddp.controller.outputs import (OutputError, check_distinct, claim, claim_next_free, release, safe_stem, strict_json,
                                write_json)
-from controller.progress import ProgressPrinter
-from controller.scenario import ScenarioError, display_path, list_scenarios, load_scenario
-from controller.summary import format_summary, summarize
+from ciddp.controller.progress import ProgressPrinter
+from ciddp.controller.scenario import ScenarioError, display_path, list_scenarios, load_scenario
+from ciddp.controller.summary import format_summary, summarize
 
 EXIT_RUN_FAILED = 1            # the run ran but did not finish: its plant diverged
 EXIT_USER_ERROR = 2
@@ -43,10 +43,10 @@ DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # rerun's own default
 
 # Modules that define exceptions meaning "the user's input is bad". They are
 # looked up only if already imported: a module never imported raised nothing.
-USER_ERROR_CLASSES = (("controller.log", "LogError"), ("controller.plant", "PlantError"),
-                      ("controller.replay", "ReplayError"), ("controller.render", "RenderError"),
-                      ("controller.experiment", "ExperimentError"), ("planner.robots", "RobotError"),
-                      ("controller.check_robot", "CheckRobotError"))
+USER_ERROR_CLASSES = (("ciddp.controller.log", "LogError"), ("ciddp.controller.plant", "PlantError"),
+                      ("ciddp.controller.replay", "ReplayError"), ("ciddp.controller.render", "RenderError"),
+                      ("ciddp.controller.experiment", "ExperimentError"), ("ciddp.planner.robots", "RobotError"),
+                      ("ciddp.controller.check_robot", "CheckRobotError"))
 
 
 class CliError(Exception):
@@ -116,7 +116,7 @@ def _live_viewer(args):
         return None
     if args.no_log:
         raise CliError(f"--{chosen[0]} and --no-log: a live run streams its log; drop --no-log")
-    from controller.log import LiveViewer
+    from ciddp.controller.log import LiveViewer
     live = LiveViewer(chosen[0], args.url or DEFAULT_VIEWER_URL)
     live.check_ready()
     return live
@@ -125,7 +125,7 @@ def _live_viewer(args):
 def cmd_run(args) -> int:
     scenario = load_scenario(args.scenario, overrides=args.set or [], plant=args.plant,
                              duration=args.duration, seed=args.seed)
-    from controller.experiment import ExperimentError, check_fits, run_experiment
+    from ciddp.controller.experiment import ExperimentError, check_fits, run_experiment
     try:
         check_fits(scenario)
     except ExperimentError as e:
@@ -142,7 +142,7 @@ def cmd_run(args) -> int:
         log_path = _claim_log(args, scenario.name)
         logger = None
         if log_path:
-            from controller.log import RunLogger  # imported here: rerun loads only when a run logs
+            from ciddp.controller.log import RunLogger  # imported here: rerun loads only when a run logs
             logger = RunLogger(log_path, claimed=True, live=live)
         sinks = [ProgressPrinter(sys.stderr)] + ([logger] if logger else [])
         trace = run_experiment(scenario, sinks=sinks)
@@ -181,12 +181,12 @@ def _serve_until_interrupted(url: str) -> None:
 
 def cmd_replay(args) -> int:
     # replay_main checks the log and every output before any work.
-    from controller.replay import replay_main
+    from ciddp.controller.replay import replay_main
     return replay_main(args.file, args.json, args.plots, args.video, args.verify)
 
 
 def cmd_bench(args) -> int:
-    from controller import bench
+    from ciddp.controller import bench
     print(strict_json(bench.run(quick=args.quick)), end="")
     return 0
 
@@ -196,8 +196,8 @@ def cmd_robots(args) -> int:
 
     The robots that load are listed all the same (stdout, or --json's list), so one broken file hides
     none of the others; any broken one makes the exit 2, as any bad input does."""
-    from controller.scenario import scenarios_by_robot
-    from planner import robots
+    from ciddp.controller.scenario import scenarios_by_robot
+    from ciddp.planner import robots
     users = scenarios_by_robot()
     rows, broken = [], []
     for name in robots.names():
@@ -222,8 +222,8 @@ def cmd_robots(args) -> int:
 
 
 def cmd_check_robot(args) -> int:
-    from controller.check_robot import check_robot, format_report, report_dict
-    from planner import robots
+    from ciddp.controller.check_robot import check_robot, format_report, report_dict
+    from ciddp.planner import robots
     robot = robots.load(args.robot, relative_to=Path.cwd())
     mjcf = Path(args.mjcf) if args.mjcf else robot.mjcf_path
     if args.samples < 1:
@@ -307,7 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
     p.set_defaults(handler=cmd_bench)
 
-    from controller.sweep.cli import add_sweep_parser
+    from ciddp.controller.sweep.cli import add_sweep_parser
     add_sweep_parser(commands)
     return parser
 
@@ -353,7 +353,7 @@ def entry() -> None:
         # The reader of our output went away (`ciddp ... | head`): nothing to say, and no one to say it to.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         code = EXIT_BROKEN_PIPE
-    log = sys.modules.get("controller.log")  # imported only by the commands that log
+    log = sys.modules.get("ciddp.controller.log")  # imported only by the commands that log
     if log is not None and log.abandoned_streams():
         # rerun would wait at exit, without end, for a live viewer that stopped reading or a
         # log file it could not write; the other logs are closed, so leave without that wait.

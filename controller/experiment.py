@@ -25,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.mpc import MPC, UpdateInfo
-from controller.plant import Plant, PlantDiverged, make_plant
-from controller.reference import Reference
-from controller.scenario import Scenario, build_identity
-from controller.signals import ctrl_c_deferred
-from controller.trace import Trace
-from planner import compiled, cost
-from planner.ddp import DDP
+from ciddp.controller.mpc import MPC, UpdateInfo
+from ciddp.controller.plant import Plant, PlantDiverged, make_plant
+from ciddp.controller.reference import Reference
+from ciddp.controller.scenario import Scenario, build_identity
+from ciddp.controller.signals import ctrl_c_deferred
+from ciddp.controller.trace import Trace
+from ciddp.planner import compiled, cost
+from ciddp.planner.ddp import DDP
 
 
 INITIAL_PLANT_ROWS = 1 << 14   # 16 s at 1 kHz; the trace doubles when full

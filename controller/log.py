@@ -72,7 +72,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
+from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
 APPLICATION_ID = "ciddp"
 FORMAT = "ciddp-log"
@@ -122,7 +122,7 @@ class RunLog:
     @property
     def robot_spec(self):
         """The Robot the log was made with (loaded from the registry or its file)."""
-        from planner import robots
+        from ciddp.planner import robots
         try:
             return robots.load(self.robot)
         except robots.RobotError as e:
@@ -257,7 +257,7 @@ class RunLogger:
         if self._rec is not None:
             raise RuntimeError("RunLogger.start called twice")
         scenario_dict = _scenario_dict(scenario)
-        from planner import robots
+        from ciddp.planner import robots
         self._drawing = Drawing(robots.load(scenario_dict["robot"]))
         self._rec = _open_recording(self.path, self.claimed, self.live)
         header = _header(trace, scenario_dict, self._drawing)
@@ -474,7 +474,7 @@ def _open_recording(path: Path, claimed: bool, live: LiveViewer | None) -> _Reco
         if not path.is_file() or path.stat().st_size:
             raise RuntimeError(f"{path}: not an empty file claimed for this run")
     else:
-        from controller.outputs import OutputError, claim
+        from ciddp.controller.outputs import OutputError, claim
         try:
             claim(path, "log")
         except OutputError as e:
@@ -492,7 +492,7 @@ def _open_recording(path: Path, claimed: bool, live: LiveViewer | None) -> _Reco
 def _scenario_dict(scenario) -> dict:
     if isinstance(scenario, dict):
         return scenario
-    from controller.scenario import scenario_to_dict
+    from ciddp.controller.scenario import scenario_to_dict
     return scenario_to_dict(scenario)
 
 
@@ -521,7 +521,7 @@ def run_versions(scenario, planner_build: str | None, git: GitDescribe | None = 
     """meta/versions of a run of the scenario: software_versions(git), what the run reads besides
     the scenario ("robot_file", "mjcf": "<path> sha256:...", controller.scenario.read_files; none for
     a scenario given as a dict) and the planner's build."""
-    from controller.scenario import read_files
+    from ciddp.controller.scenario import read_files
     inputs = {} if isinstance(scenario, dict) else {
         role: f"{path} {digest}" for role, (path, digest) in read_files(scenario).items()}
     return {**software_versions(git), **inputs, "planner_build": planner_build}

@@ -35,9 +35,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.reference import Reference
-from planner.ddp import DDP, horizon_setting
-from planner.settings import run_time
+from ciddp.controller.reference import Reference
+from ciddp.planner.ddp import DDP, horizon_setting
+from ciddp.planner.settings import run_time
 
 LATENCIES = ("none", "fixed", "measured")
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.settings import run_time
+from ciddp.planner.settings import run_time
 
 KINDS = ("constant", "step", "waypoints", "velocity")
 

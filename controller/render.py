@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.trace import Trace
+from ciddp.controller.trace import Trace
 
 HEADLESS_BACKENDS = ("egl", "osmesa")
 
@@ -33,7 +33,7 @@ def _probe_scene() -> None:
 
 # _probe_scene in a fresh interpreter, from the same copy of this package.
 _PROBE = (f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent.parent)!r}); "
-          f"from controller.render import _probe_scene; _probe_scene()")
+          f"from ciddp.controller.render import _probe_scene; _probe_scene()")
 
 _gl_status: tuple[bool, str] | None = None
 
@@ -111,7 +111,7 @@ def frame_indices(t: np.ndarray, fps: float) -> np.ndarray:
 
 
 def _default_plant(robot):
-    from controller.plant import MujocoPlant, PlantSettings
+    from ciddp.controller.plant import MujocoPlant, PlantSettings
     return MujocoPlant(robot, PlantSettings(), seed=0)
 
 

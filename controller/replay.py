@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.log import LogError, RunLog, read_run, run_versions
-from controller.outputs import OutputError, check_distinct, claim, claim_directory, release, write_json
-from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
+from ciddp.controller.log import LogError, RunLog, read_run, run_versions
+from ciddp.controller.outputs import OutputError, check_distinct, claim, claim_directory, release, write_json
+from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
 PLOT_NAMES = ("configuration", "controls", "impulse", "gait", "solve_time")
 CONTACT_PLOTS = ("impulse", "gait")  # only for robots with contacts
@@ -26,9 +26,9 @@ class ReplayError(Exception):
 
 def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=False) -> int:
     """`ciddp replay`: 0 on success, 1 if --verify found a difference, 2 on a user error."""
-    from controller.render import RenderError
-    from controller.scenario import ScenarioError
-    from controller.summary import format_summary
+    from ciddp.controller.render import RenderError
+    from ciddp.controller.scenario import ScenarioError
+    from ciddp.controller.summary import format_summary
     claimed: list[Path] = []
     try:
         _check_video_name(video_path)
@@ -51,7 +51,7 @@ def replay_main(path, json_path=None, plots_dir=None, video_path=None, verify=Fa
             for written in write_plots(run, Path(plots_dir), claimed=True):
                 print(f"wrote {written}")
         if video_path is not None:
-            from controller.render import render_video
+            from ciddp.controller.render import render_video
             frames = render_video(run.trace, run.robot_spec, video_path, claimed=True)
             print(f"wrote {video_path} ({frames} frames)")
         if verify:
@@ -94,12 +94,12 @@ def _claim_outputs(claimed: list[Path], run: RunLog, json_path, plots_dir, video
 
 
 def _scenario(run: RunLog, path):
-    from controller.scenario import scenario_from_dict
+    from ciddp.controller.scenario import scenario_from_dict
     return scenario_from_dict(run.scenario_dict, source=f"{path}: meta/scenario")
 
 
 def _summary(run: RunLog, scenario) -> dict:
-    from controller.summary import summarize
+    from ciddp.controller.summary import summarize
     summary = summarize(run.trace, scenario, interrupted=run.interrupted)
     if run.summary is not None and _canonical(run.summary) != _canonical(summary):
         # The same trace and scenario should give the same numbers; say so if not.
@@ -129,7 +129,7 @@ def verify_run(run: RunLog, scenario) -> int:
     Compared: the plant series (t, x, u, force, contact_height, x_ref) and the
     MPC series but NOT_VERIFIED (mpc_t, cost, iterations, alpha,
     regularization, failed, X_plan, U_plan, impulse_plan)."""
-    from controller.experiment import run_experiment
+    from ciddp.controller.experiment import run_experiment
     check_verifiable(scenario)
     fresh = run_experiment(scenario)
     difference = first_difference(run.trace, fresh, run.header.get("state_names"),
@@ -157,7 +157,7 @@ def changed_versions(logged: dict, here: dict) -> str:
 
 def check_verifiable(scenario) -> None:
     """ReplayError when the logged scenario cannot be re-simulated here to the bit."""
-    from controller.plant import mjcf_path
+    from ciddp.controller.plant import mjcf_path
     if scenario.mpc.latency == "measured":
         raise ReplayError('cannot verify: with mpc.latency = "measured" a run depends on the '
                           "wall clock (each plan takes effect after its measured solve time)")
@@ -257,7 +257,7 @@ def _flights(run: RunLog) -> list[dict]:
     """The flights the summary counts (summary.flights), shaded in the plots over time."""
     if run.trace.n_contacts == 0 or run.trace.n_plant == 0:
         return []
-    from controller.summary import flights
+    from ciddp.controller.summary import flights
     return flights(run.trace, run.robot_spec)
 
 
@@ -302,8 +302,8 @@ def _plot_configuration(plt, run: RunLog, flights: list[dict]):
 def _plot_gait(plt, run: RunLog, flights: list[dict]):
     """Stance per contact over time, as gait papers draw it, from the summary's events: a bar
     where the plant's normal force loads the contact (>= 1 N), a tick at each touchdown."""
-    from controller.gait import loaded, swings, true_runs
-    from controller.summary import normal_force
+    from ciddp.controller.gait import loaded, swings, true_runs
+    from ciddp.controller.summary import normal_force
     trace, names = run.trace, run.header["contact_names"]
     normal = normal_force(trace)
     fig, ax = plt.subplots(figsize=(8, 1.4 + 0.4 * len(names)))

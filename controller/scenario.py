@@ -29,7 +29,7 @@ state ranges. A scenario that ``extends`` another inherits every key it does
 not set (tables merge key by key; arrays, like ``plant.pushes``, are replaced).
 
 The conversion itself (type hints, rules, unknown and missing keys, merging, dotted keys) is
-generic, in :mod:`controller.typed_toml`; this module is what is particular to a scenario: its
+generic, in :mod:`ciddp.controller.typed_toml`; this module is what is particular to a scenario: its
 schema (the Scenario dataclass, its required keys), the robot's part of it (lengths nx, nq, nu
 and the robot file's defaults), the checks across fields, its files (runs/, paths relative to
 the file, ``extends``) and ``--set``.
@@ -49,22 +49,23 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from controller.mpc import MPCSettings
-from controller.plant import PlantSettings
-from controller.reference import ReferenceSettings
-from controller.typed_toml import (Invalid, Schema, build, merged, schema_key, schema_keys, set_dotted, to_string,
+from ciddp.controller.mpc import MPCSettings
+from ciddp.controller.plant import PlantSettings
+from ciddp.controller.reference import ReferenceSettings
+from ciddp.controller.typed_toml import (Invalid, Schema, build, merged, schema_key, schema_keys, set_dotted, to_string,
                                    toml_type)
-from planner import robots
-from planner.cost import NO_BOUND, CostWeights
-from planner.ddp import DDPSettings
-from planner.model import ModelSettings, robot_fingerprint
-from planner.robot import Robot
-from planner.settings import compile_key, compile_time, length_of, run_time
+from ciddp.planner import robots
+from ciddp.planner.cost import NO_BOUND, CostWeights
+from ciddp.planner.ddp import DDPSettings
+from ciddp.planner.model import ModelSettings, robot_fingerprint
+from ciddp.planner.robot import Robot
+from ciddp.planner.settings import compile_key, compile_time, length_of, run_time
 
-# The data directories runs/ (scenarios) and mjcf/ sit beside the packages: at the
-# repository's root in a checkout, in site-packages when installed from a wheel.
-REPO_ROOT = Path(str(importlib.resources.files("controller"))).resolve().parent
-RUNS_DIR = REPO_ROOT / "runs"
+# The package's root (the repository's root in a checkout, site-packages/ciddp from a wheel) and
+# its data package of scenarios, with the shipped sweep files in sweeps/.
+REPO_ROOT = Path(str(importlib.resources.files("ciddp"))).resolve()
+RUNS_DIR = Path(str(importlib.resources.files("ciddp.runs"))).resolve()
+SWEEPS_DIR = RUNS_DIR / "sweeps"
 MAX_EXTENDS_DEPTH = 16
 
 
@@ -219,7 +220,7 @@ def _check_initial_state(s: Scenario) -> None:
     # A robot started outside its joint range, beyond the plant's divergence
     # bound or with a contact point in the ground makes the plant explode on its
     # first step: say so here instead, for every start the noise can draw.
-    from controller.plant import MAX_VALUE
+    from ciddp.controller.plant import MAX_VALUE
     robot = s.robot_spec
     for i, (value, noise) in enumerate(zip(s.initial_state, s.start_noise)):
         if not abs(value) + noise < MAX_VALUE:
@@ -235,7 +236,7 @@ def _check_initial_state(s: Scenario) -> None:
             raise Invalid(f"start_noise[{i}]", f"{joint.name} starts at {value:g} +- {noise:g}, outside its range "
                                                f"[{joint.lower:g}, {joint.upper:g}]")
     if robot.contacts:
-        from controller.plant import Kinematics
+        from ciddp.controller.plant import Kinematics
         heights = Kinematics(robot).contact_heights(s.initial_state[:robot.nq])
         for contact, height in zip(robot.contacts, heights):
             if height < -1e-9:
@@ -360,7 +361,7 @@ def read_files(s: Scenario) -> dict[str, tuple[Path, str]]:
     content's "sha256:<16 hex>", or "missing" if it cannot be read): "robot_file" (the robot's
     Python file) and, for a MuJoCo plant, "mjcf". A run's numbers depend on what is in them as much
     as on the scenario's values."""
-    from controller.plant import mjcf_path
+    from ciddp.controller.plant import mjcf_path
     files = {"robot_file": s.robot_spec.file}
     if s.plant.kind == "mujoco":
         files["mjcf"] = mjcf_path(s.robot_spec, s.plant)

@@ -8,7 +8,7 @@ The dict holds full-precision Python floats; only :func:`format_summary`
 rounds.
 
 What the feet do comes from the plant's normal force on each contact, not from
-its height (:mod:`controller.gait` states the thresholds): a contact is loaded
+its height (:mod:`ciddp.controller.gait` states the thresholds): a contact is loaded
 at >= 1 N; a swing is >= 20 ms below 1 N and ends at its touchdown, the next
 rise above 5 N; a flight (a hop) is >= 20 ms with *every* contact below 1 N.
 The heights give only the clearance of each swing.
@@ -26,11 +26,11 @@ import math
 
 import numpy as np
 
-from controller import gait
-from controller.gait import true_runs
-from controller.scenario import Scenario
-from controller.trace import Trace
-from planner.robot import Goal, Robot
+from ciddp.controller import gait
+from ciddp.controller.gait import true_runs
+from ciddp.controller.scenario import Scenario
+from ciddp.controller.trace import Trace
+from ciddp.planner.robot import Goal, Robot
 
 SATURATION_TOL = 1e-9         # a control this close to its limit is saturated
 LAST_WINDOW_S = 2.0           # the mean x velocity is taken over the run's last 2 s

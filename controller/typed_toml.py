@@ -19,7 +19,7 @@ import types
 import typing
 from typing import Any
 
-from planner.settings import problem
+from ciddp.planner.settings import problem
 
 
 class Invalid(Exception):

@@ -44,10 +44,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from planner import compiled, cost
-from planner.cost import CostWeights
-from planner.ddp import DDP, DDPSettings, line_search_batches
-from planner.model import Model
+from ciddp.planner import compiled, cost
+from ciddp.planner.cost import CostWeights
+from ciddp.planner.ddp import DDP, DDPSettings, line_search_batches
+from ciddp.planner.model import Model
 
 LINE_SEARCH_VARIANTS = (None, 1, 2)  # first_batch values compared (None: n_alphas, one batch)
 
@@ -338,7 +338,7 @@ def ipopt_swingup(problem: Problem, repetitions: int = 5) -> dict:
     started at DDP's solution, which stays there when DDP's point is a local
     optimum of the NLP too.
     """
-    from planner.nlp import MultipleShooting
+    from ciddp.planner.nlp import MultipleShooting
 
     model, N = problem.model, problem.N
     weights, x0, U0, X_ref = problem.inputs()

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from planner.settings import check as check_settings
-from planner.settings import length_of, run_time
+from ciddp.planner.settings import check as check_settings
+from ciddp.planner.settings import length_of, run_time
 
 # Bounds beyond this are "no bound"; kept finite so 0 * bound is never NaN.
 NO_BOUND = 1e9

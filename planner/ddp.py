@@ -52,11 +52,11 @@ from dataclasses import asdict, dataclass, field
 import casadi as ca
 import numpy as np
 
-from planner import boxqp, cost
-from planner.compiled import FastCall, compile_functions
-from planner.model import CSE, Model
-from planner.settings import check as check_settings
-from planner.settings import check_rule, compile_time, run_time, same_compiled_code
+from ciddp.planner import boxqp, cost
+from ciddp.planner.compiled import FastCall, compile_functions
+from ciddp.planner.model import CSE, Model
+from ciddp.planner.settings import check as check_settings
+from ciddp.planner.settings import check_rule, compile_time, run_time, same_compiled_code
 
 # The six derivative arrays of linearize, in this order everywhere (function
 # arguments, DDP attributes): dynamics velocity rows, then the cost's.

@@ -1,13 +1,13 @@
 """The Model every robot satisfies: discrete dynamics with K point contacts (K >= 0).
 
-A :class:`planner.robot.Robot` becomes a :class:`RigidBodySystem` of CasADi
+A :class:`ciddp.planner.robot.Robot` becomes a :class:`RigidBodySystem` of CasADi
 SX expressions (:func:`rigid_body_system`: M(q), c(q, qd), B and, for its
 contacts, the heights phi(q) and the contact Jacobian). :class:`Model` turns
 that into the discrete step, semi-implicit Euler by default (docs/design.md, (6')):
 
     qd' = qd + dt M^-1 (B u - c) + M^-1 J^T lam,     q' = q + dt qd'
 
-with the hard impulse ``lam`` of :mod:`planner.contact` (C1, C2), and into
+with the hard impulse ``lam`` of :mod:`ciddp.planner.contact` (C1, C2), and into
 the Jacobians (Fx, Fu) built from the *relaxed* impulse (Kim et al.; (17), G1, G2).
 
 Arrays are time-major: ``X[N+1, nx]``, ``U[N, nu]``, ``Fx[N, nx, nx]``,
@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from planner import contact
-from planner.settings import check as check_settings
-from planner.settings import compile_time, run_time, same_compiled_code
+from ciddp.planner import contact
+from ciddp.planner.settings import check as check_settings
+from ciddp.planner.settings import compile_time, run_time, same_compiled_code
 
 INTEGRATORS = ("semi_implicit", "explicit")
 # Common-subexpression elimination when building SX functions: the derived
@@ -61,7 +61,7 @@ class RigidBodySystem:
 
 
 def rigid_body_system(robot) -> RigidBodySystem:
-    """M, c, B and the contact geometry of a :class:`planner.robot.Robot`, derived from its data."""
+    """M, c, B and the contact geometry of a :class:`ciddp.planner.robot.Robot`, derived from its data."""
     q, qd = robot.symbols()
     points, angles = robot.points(q), robot.angles(q)
     bodies = [(b.mass, points[b.com], b.inertia, None if b.angle is None else ca.jacobian(angles[b.angle], q))
@@ -301,7 +301,7 @@ class Model:
     def step(self, x, u) -> np.ndarray:
         """One step with the hard impulse from x (nx,) under u (nu,): x_next (nx,)."""
         if self._fast_step is None:
-            from planner.compiled import FastCall
+            from ciddp.planner.compiled import FastCall
             self._fast_step = FastCall(self.step_function, [self.nx, self.nu], [self.nx])
         f = self._fast_step
         f.inputs[0][:] = x
@@ -313,7 +313,7 @@ class Model:
         mapaccum of the step (interpreted), the linearisation compiled C (cached on disk), which
         takes (rho, rho_sep) as an argument: one library for every relaxation."""
         if N not in self._per_horizon:
-            from planner.compiled import FastCall, compile_functions
+            from ciddp.planner.compiled import FastCall, compile_functions
             x, u, rho = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("rho", 2)
             Fx, Fu = self.jacobian_function(x, u, rho[0], rho[1])
             # Transposed blocks: the numpy views come out as [N, nx, nx] and [N, nx, nu].

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from planner import cost
-from planner.model import Model
+from ciddp.planner import cost
+from ciddp.planner.model import Model
 
 # IPOPT's own default ``tol`` (its scaled NLP error): the baseline runs IPOPT as shipped.
 IPOPT_TOLERANCE = 1e-8

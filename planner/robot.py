@@ -13,7 +13,7 @@ module-level ``ROBOT = Robot(...)``. Everything robot-specific is in it:
   heights and Jacobians, pushes, drawings, summaries and the MuJoCo checks;
 - ``bodies``: mass, rotational inertia (about y, at the COM), the point that is
   the COM and the angle the body turns with: M(q) and c(q, qd) follow from
-  Lagrange's equations (:func:`planner.model.planar_bodies`);
+  Lagrange's equations (:func:`ciddp.planner.model.planar_bodies`);
 - ``contacts``: point contacts with the ground z = 0, by point name, with the
   MJCF geom that touches the floor and the friction coefficient;
 - the MJCF file (relative to the robot file), the body that ``mass_scale``
@@ -273,7 +273,7 @@ class Robot:
 
     def energy_function(self) -> ca.Function:
         """x -> kinetic plus potential energy (J), for conservation checks."""
-        from planner.model import rigid_body_system
+        from ciddp.planner.model import rigid_body_system
         system = rigid_body_system(self)
         q, qd = system.q, system.qd
         points = self.points(q)
@@ -283,7 +283,7 @@ class Robot:
 
     def model(self, settings=None):
         """The planner's Model of this robot (hard contact in the step, relaxed gradient)."""
-        from planner.model import Model, ModelSettings, rigid_body_system
+        from ciddp.planner.model import Model, ModelSettings, rigid_body_system
         return Model(self.name, rigid_body_system(self), settings or ModelSettings(),
                      u_min=self.u_min, u_max=self.u_max, nominal_control=self.nominal_control,
                      contact_names=self.contact_names)

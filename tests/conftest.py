@@ -1,2 +1,2 @@
 # The controller package first: it sets what rerun reads when it is first imported (see its __init__).
-import controller  # noqa: F401
+import ciddp.controller  # noqa: F401

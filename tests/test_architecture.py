@@ -44,7 +44,12 @@ def module_name(path: Path) -> str:
 
 def imports(path: Path) -> set[str]:
     """Every module name the file imports (for `from a.b import c`: a.b and a.b.c, since c may be
-    a module), relative imports resolved."""
+    a module), relative imports resolved, the project's own without their ciddp. prefix (as
+    module_name names them: planner..., controller...)."""
+    return {name.removeprefix("ciddp.") for name in _imports(path)}
+
+
+def _imports(path: Path) -> set[str]:
     tree = ast.parse(path.read_text(), str(path))
     package = module_name(path) if path.name == "__init__.py" else module_name(path).rpartition(".")[0]
     found = set()
@@ -141,8 +146,8 @@ def test_the_sweep_modules_import_each_other_not_the_package_face():
         if path.name == "__init__.py":
             continue
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module == "controller.sweep":
+            if isinstance(node, ast.ImportFrom) and node.module == "ciddp.controller.sweep":
                 found += [f"{relative(path)}:{node.lineno} {a.name}" for a in node.names if a.name not in submodules]
             elif isinstance(node, ast.Import):
-                found += [f"{relative(path)}:{node.lineno}" for a in node.names if a.name == "controller.sweep"]
+                found += [f"{relative(path)}:{node.lineno}" for a in node.names if a.name == "ciddp.controller.sweep"]
     assert not found, f"{found}: import the module that does the job (controller.sweep.table, ...), not the face"

@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from controller import baselines
-from planner.model import ModelSettings
-from planner.robots import load
+from ciddp.controller import baselines
+from ciddp.planner.model import ModelSettings
+from ciddp.planner.robots import load
 
 HOPPER = load("hopper")
 

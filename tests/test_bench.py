@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from controller import baselines
-from controller.bench import BENCH_SCENARIOS
-from controller.bench import startup_problem
-from planner import bench
-from planner.ddp import DDPSettings, StopReason
+from ciddp.controller import baselines
+from ciddp.controller.bench import BENCH_SCENARIOS
+from ciddp.controller.bench import startup_problem
+from ciddp.planner import bench
+from ciddp.planner.ddp import DDPSettings, StopReason
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +67,7 @@ def test_the_bench_problems_are_scenarios_start_up_problems():
 
 
 def test_the_closed_loop_figures_name_the_mpc_period_they_must_beat():
-    from controller.bench import bench_closed_loop
+    from ciddp.controller.bench import bench_closed_loop
 
     loop = bench_closed_loop(quick=True, scenario_name="quadruped_stand")
     assert loop["scenario"] == "quadruped_stand" and loop["mpc_period_ms"] == 10.0 and loop["duration_s"] == 1.0
@@ -79,9 +79,9 @@ def test_the_closed_loop_figures_name_the_mpc_period_they_must_beat():
 
 
 def test_the_per_plant_step_figures_time_each_call_of_the_loop_and_leave_the_run_unchanged(monkeypatch):
-    from controller import bench as controller_bench
-    from controller import experiment
-    from controller.scenario import load_scenario
+    from ciddp.controller import bench as controller_bench
+    from ciddp.controller import experiment
+    from ciddp.controller.scenario import load_scenario
 
     traces = []
     run = experiment.run_experiment
@@ -95,8 +95,8 @@ def test_the_per_plant_step_figures_time_each_call_of_the_loop_and_leave_the_run
 
 
 def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
-    from controller.bench import in_mpc_figures
-    from planner.bench import time_from_states
+    from ciddp.controller.bench import in_mpc_figures
+    from ciddp.planner.bench import time_from_states
 
     figures = in_mpc_figures("hop_in_place", quick=True, compare_boxqp=True)
     # 0.5 s at 200 Hz: 100 updates, the first of them the start-up (two solves, not counted)
@@ -119,7 +119,7 @@ def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
 
     # The fraction's count: a rejected line search (alpha 0.0) is a search, an iteration without one
     # (None: converged, or the backward pass gave up) is not.
-    from planner.bench import _step_figures
+    from ciddp.planner.bench import _step_figures
     samples = {"iteration": [1, 1, 1, 1], "linearize": [1], "backward": [1], "line_search": [1],
                "alpha": [1.0, 0.0, None, 0.25]}
     assert _step_figures(samples)["alpha_one_fraction"] == 1 / 3
@@ -141,7 +141,7 @@ def test_the_in_mpc_figures_time_every_update_problem_of_a_closed_loop():
     assert time_from_states(ddp, states, 2)["alpha_one_fraction"] == expected
 
     # The replay's split at the compiled calls: both parts timed, the timers gone afterwards.
-    from planner.bench import time_solves_from_states
+    from ciddp.planner.bench import time_solves_from_states
 
     evaluations = [call._evaluate for call in ddp.compiled_calls()]
     assert len(evaluations) >= 4  # rollout, linearize, backward, the line search's batches

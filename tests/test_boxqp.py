@@ -7,8 +7,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner import boxqp
-from planner.ddp import DDPSettings
+from ciddp.planner import boxqp
+from ciddp.planner.ddp import DDPSettings
 
 ITERATIONS = DDPSettings().boxqp_iterations
 

@@ -1,6 +1,6 @@
 """The `ciddp` command line: user errors are one line and exit 2; run drives the sinks.
 
-Subprocess tests run `python -m controller.cli` with this interpreter (the
+Subprocess tests run `python -m ciddp.controller.cli` with this interpreter (the
 venv's). `run` itself is tested in-process against a fake experiment and a
 fake logger, so it does not depend on the planner or rerun.
 """
@@ -16,19 +16,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller import cli
-from controller.experiment import ExperimentError
-from controller.progress import ProgressPrinter
-from controller.scenario import REPO_ROOT, load_scenario
-from controller.summary import summarize
-from controller.trace import Trace
+from ciddp.controller import cli
+from ciddp.controller.experiment import ExperimentError
+from ciddp.controller.progress import ProgressPrinter
+from ciddp.controller.scenario import REPO_ROOT, load_scenario
+from ciddp.controller.summary import summarize
+from ciddp.controller.trace import Trace
 from samples import MINIMAL_HOPPER, default_sigint
 
 DEFAULT = cli.default_log_path  # before any test monkeypatches it
 
 
 def ciddp(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "ciddp.controller.cli", *args], capture_output=True, text=True,
                           cwd=cwd or REPO_ROOT, timeout=120)
 
 
@@ -142,7 +142,7 @@ def unwritable_dir(tmp_path):
 
 def test_output_to_a_reader_that_went_away_is_no_traceback():
     """`ciddp sweep report DIR | head` ended in a BrokenPipeError traceback."""
-    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "list"], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "ciddp.controller.cli", "list"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, cwd=REPO_ROOT)
     proc.stdout.close()   # the reader is gone before anything is written
     err = proc.stderr.read().decode()
@@ -169,10 +169,10 @@ def test_a_plant_that_diverges_ends_the_run_with_its_summary_its_log_and_exit_1(
 
 FULL_DISK_RUN = """
 import resource, sys
-import controller.log as log
+import ciddp.controller.log as log
 log.FILE_FLUSH_TIMEOUT_S = 2.0   # the wait before a failed file writer is given up: short, for the test
 resource.setrlimit(resource.RLIMIT_FSIZE, (1_500_000, 1_500_000))   # as a full disk: writes fail past 1.5 MB
-from controller.cli import entry
+from ciddp.controller.cli import entry
 sys.argv = ["ciddp", "run", "hop_in_place", "--duration", "10", "--out", "full.rrd", "--json", "s.json"]
 entry()
 """
@@ -190,7 +190,7 @@ def test_a_log_that_cannot_be_written_is_one_line_and_the_run_ends(tmp_path):
     assert "re_log" not in result.stderr and "\x1b[" not in result.stderr, result.stderr  # no raw rerun line
     assert ours[0].endswith("; is the disk full?); it is readable up to its last complete chunk"), ours
     assert not (tmp_path / "s.json").exists()   # the claimed output is not left behind
-    from controller.log import read_run
+    from ciddp.controller.log import read_run
     run = read_run(tmp_path / "full.rrd")
     assert run.trace.n_plant > 1000 and run.interrupted
 
@@ -286,15 +286,15 @@ def fake_experiment(monkeypatch):
             sink.close(trace)
         return trace
 
-    module = types.ModuleType("controller.experiment")
+    module = types.ModuleType("ciddp.controller.experiment")
     module.run_experiment = run_experiment
     module.check_fits = lambda scenario: None
     module.ExperimentError = ExperimentError
     module.bench_closed_loop = lambda quick=False: {"closed_loop_rtf": 12.5}
-    monkeypatch.setitem(sys.modules, "controller.experiment", module)
-    log_module = types.ModuleType("controller.log")
+    monkeypatch.setitem(sys.modules, "ciddp.controller.experiment", module)
+    log_module = types.ModuleType("ciddp.controller.log")
     log_module.RunLogger = FakeLogger
-    monkeypatch.setitem(sys.modules, "controller.log", log_module)
+    monkeypatch.setitem(sys.modules, "ciddp.controller.log", log_module)
     FakeLogger.instances = []
     return state
 
@@ -403,12 +403,12 @@ def test_out_and_json_naming_the_same_file_are_one_line_before_the_run(fake_expe
 
 
 def test_a_run_that_fails_leaves_no_empty_outputs_behind(fake_experiment, monkeypatch, tmp_path, capsys):
-    import controller.plant
+    import ciddp.controller.plant as plant
 
     class PlantError(Exception):
         pass
 
-    monkeypatch.setattr(controller.plant, "PlantError", PlantError, raising=False)
+    monkeypatch.setattr(plant, "PlantError", PlantError, raising=False)
     fake_experiment["raise"] = PlantError("the plant cannot start")
     out, summary = tmp_path / "run.rrd", tmp_path / "s.json"
     assert cli.main(["run", "hop_in_place", "--out", str(out), "--json", str(summary)]) == 2
@@ -423,12 +423,12 @@ def test_a_run_that_fails_leaves_no_empty_outputs_behind(fake_experiment, monkey
 
 
 def test_a_plant_error_is_a_user_error_but_a_bug_is_loud(fake_experiment, monkeypatch, capsys):
-    import controller.plant
+    import ciddp.controller.plant as plant
 
     class PlantError(Exception):
         pass
 
-    monkeypatch.setattr(controller.plant, "PlantError", PlantError, raising=False)
+    monkeypatch.setattr(plant, "PlantError", PlantError, raising=False)
     fake_experiment["raise"] = PlantError("mjcf/hopper.xml: no such file")
     assert cli.main(["run", "hop_in_place", "--no-log"]) == 2
     err = capsys.readouterr().err
@@ -448,9 +448,9 @@ def test_replay_delegates_to_replay_main(monkeypatch, tmp_path):
     log = tmp_path / "run.rrd"
     log.write_bytes(b"rrd")
     seen = {}
-    module = types.ModuleType("controller.replay")
+    module = types.ModuleType("ciddp.controller.replay")
     module.replay_main = lambda *args: seen.setdefault("args", args) and 0
-    monkeypatch.setitem(sys.modules, "controller.replay", module)
+    monkeypatch.setitem(sys.modules, "ciddp.controller.replay", module)
     code = cli.main(["replay", str(log), "--json", str(tmp_path / "s.json"), "--plots", str(tmp_path / "p"),
                      "--video", str(tmp_path / "v.gif"), "--verify"])
     assert code == 0
@@ -467,20 +467,20 @@ def test_replay_reports_a_corrupt_log_in_one_line(monkeypatch, tmp_path, capsys)
     def replay_main(*args):
         raise LogError(f"{log}: truncated or corrupt .rrd file")
 
-    replay = types.ModuleType("controller.replay")
+    replay = types.ModuleType("ciddp.controller.replay")
     replay.replay_main = replay_main
-    log_module = types.ModuleType("controller.log")
+    log_module = types.ModuleType("ciddp.controller.log")
     log_module.LogError = LogError
-    monkeypatch.setitem(sys.modules, "controller.replay", replay)
-    monkeypatch.setitem(sys.modules, "controller.log", log_module)
+    monkeypatch.setitem(sys.modules, "ciddp.controller.replay", replay)
+    monkeypatch.setitem(sys.modules, "ciddp.controller.log", log_module)
     assert cli.main(["replay", str(log)]) == 2
     assert capsys.readouterr().err == f"ciddp: error: {log}: truncated or corrupt .rrd file\n"
 
 
 def test_run_and_replay_write_the_same_strict_json(tmp_path, capsys):
     """One writer for both: NaN and infinities become null, and a strict parser reads the file."""
-    from controller.outputs import strict_json
-    from controller.replay import replay_main
+    from ciddp.controller.outputs import strict_json
+    from ciddp.controller.replay import replay_main
     scenario = load_scenario("hop_in_place")
     trace = synthetic_trace(scenario)
     trace.solve_ms[:] = np.nan          # a summary with NaN in it (its solve-time percentiles)
@@ -488,7 +488,7 @@ def test_run_and_replay_write_the_same_strict_json(tmp_path, capsys):
     assert any(isinstance(v, float) and v != v for v in json.loads(json.dumps(summary["solve_ms"])).values())
     run_json, replay_json = tmp_path / "run.json", tmp_path / "replay.json"
     cli.write_json(run_json, summary)
-    from controller.log import RunLogger
+    from ciddp.controller.log import RunLogger
     logger = RunLogger(tmp_path / "run.rrd")
     logger.start(trace, scenario)
     logger.close(trace)
@@ -509,11 +509,11 @@ def test_replay_refuses_a_bad_video_name(tmp_path, capsys):
 
 
 def test_bench_prints_one_json_object(monkeypatch, capsys):
-    bench = types.ModuleType("controller.bench")
+    bench = types.ModuleType("ciddp.controller.bench")
     bench.run = lambda quick=False: {"hopper": {"iteration_ms": {"median": 0.1}}, "quick": quick,
                                      "baselines": {"fd_linearize": {"ratio": float("nan")}}}
-    monkeypatch.setitem(sys.modules, "controller.bench", bench)
-    import controller
+    monkeypatch.setitem(sys.modules, "ciddp.controller.bench", bench)
+    import ciddp.controller as controller
     monkeypatch.setattr(controller, "bench", bench, raising=False)
     assert cli.main(["bench", "--quick"]) == 0
     result = json.loads(capsys.readouterr().out)
@@ -604,7 +604,7 @@ def test_ctrl_c_during_a_real_run_keeps_the_log_and_exits_130(tmp_path):
     import signal
 
     log, ran, replayed = tmp_path / "run.rrd", tmp_path / "run.json", tmp_path / "replay.json"
-    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "run", "hop_in_place", "--duration", "60",
+    proc = subprocess.Popen([sys.executable, "-m", "ciddp.controller.cli", "run", "hop_in_place", "--duration", "60",
                              "--out", str(log), "--json", str(ran)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT,
                             preexec_fn=default_sigint)

@@ -11,11 +11,11 @@ import time
 import numpy as np
 import pytest
 
-from controller.experiment import run_experiment
-from controller.scenario import load_scenario
-from controller.summary import summarize
-from controller.sweep import reproducible
-from planner import compiled
+from ciddp.controller.experiment import run_experiment
+from ciddp.controller.scenario import load_scenario
+from ciddp.controller.summary import summarize
+from ciddp.controller.sweep import reproducible
+from ciddp.planner import compiled
 
 pytestmark = pytest.mark.slow
 
@@ -139,7 +139,7 @@ def ctrl_c_while_closing():
 
 
 def test_a_planner_built_again_in_a_process_is_reused_and_runs_the_same(monkeypatch, tmp_path):
-    from controller import experiment
+    from ciddp.controller import experiment
 
     short = load_scenario("hop_in_place", duration=0.3)
     first, again = experiment.build(short), experiment.build(short)

@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner import compiled
+from ciddp.planner import compiled
 from samples import default_sigint
 
 REPO = Path(__file__).resolve().parent.parent
@@ -237,7 +237,7 @@ def test_the_private_cache_is_removed_at_exit(tmp_path):
     code = textwrap.dedent("""
         import warnings; warnings.simplefilter("ignore")
         import casadi as ca
-        from planner import compiled
+        from ciddp.planner import compiled
         x = ca.SX.sym("x")
         built, info = compiled.compile_functions([ca.Function("f", [x], [2 * x], ["x"], ["y"])], "t")
         assert not info["persistent"]
@@ -280,7 +280,7 @@ def test_a_quick_build_is_quiet(cache, capsys, monkeypatch):
 
 BUILD_IN_CHILD = textwrap.dedent("""
     import sys, casadi as ca
-    from planner import compiled
+    from ciddp.planner import compiled
     x = ca.SX.sym("x", 3)
     compiled.compile_functions([ca.Function("f", [x], [2 * ca.sin(x)], ["x"], ["y"])], "child")
     print("finished")

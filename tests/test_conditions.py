@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from controller.conditions import Condition, ConditionError, judge
+from ciddp.controller.conditions import Condition, ConditionError, judge
 
 SUMMARY = {"hops": 4, "interrupted": False, "x_drift_m": -0.03, "fell": None,
            "flights": [{"start_s": 0.2, "apex_m": 0.5}, {"start_s": 1.1, "apex_m": 0.48},

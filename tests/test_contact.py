@@ -14,8 +14,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner.model import ModelSettings
-from planner.robots import hopper, load
+from ciddp.planner.model import ModelSettings
+from ciddp.planner.robots import hopper, load
 
 DT = 0.005
 HP = hopper.HopperParams()
@@ -249,7 +249,7 @@ def test_relaxed_gradient_is_kims_formula(relaxed, samples, mode):
 def test_one_contacts_implicit_gradient_is_the_closed_forms_derivative(relaxed, samples, mode):
     """For one contact, relaxed_jacobian (the implicit formula at the relaxed root, as for K >= 2)
     equals the algorithmic derivative of relaxed_impulse's closed-form root."""
-    from planner import contact
+    from ciddp.planner import contact
 
     mu = relaxed.system.contact.mu
     x, u, A, b = contact_problem_sx(relaxed)

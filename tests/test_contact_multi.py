@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner import contact
+from ciddp.planner import contact
 
 DT = 0.005
 GRAVITY = 9.81

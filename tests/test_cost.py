@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner import cost
+from ciddp.planner import cost
 
 NX, NU = 4, 2
 WEIGHTS = cost.CostWeights(state=(1.0, 2.0, 0.5, 0.1), control=(0.1, 0.01), terminal=(10.0, 3.0, 1.0, 0.5),

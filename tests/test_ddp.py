@@ -16,10 +16,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner import boxqp, cost
-from planner.ddp import DDP, DDPSettings, StopReason
-from planner.model import Model, ModelSettings, RigidBodySystem
-from planner.robots import hopper, load
+from ciddp.planner import boxqp, cost
+from ciddp.planner.ddp import DDP, DDPSettings, StopReason
+from ciddp.planner.model import Model, ModelSettings, RigidBodySystem
+from ciddp.planner.robots import hopper, load
 
 HOPPER = load("hopper")
 HP = hopper.HopperParams()
@@ -447,9 +447,9 @@ def test_fresh_takes_other_run_time_settings_and_refuses_compile_time_ones(hoppe
 
 
 def test_the_horizon_rule_is_mpc_horizons():
-    from controller.mpc import MPCSettings
-    from planner.ddp import HORIZON_RULE
-    from planner.settings import rule_of
+    from ciddp.controller.mpc import MPCSettings
+    from ciddp.planner.ddp import HORIZON_RULE
+    from ciddp.planner.settings import rule_of
 
     horizon = next(f for f in dataclasses.fields(MPCSettings) if f.name == "horizon")
     assert rule_of(horizon) == HORIZON_RULE
@@ -519,8 +519,8 @@ def random_step_inputs(rng, model):
 @pytest.mark.parametrize("value_gradient", ["model", "first_order"])
 @pytest.mark.parametrize("integrator", ["semi_implicit", "explicit"])
 def test_the_compiled_backward_step_is_the_papers_equations(integrator, value_gradient, boxqp, tmp_path_factory):
-    from planner.compiled import compile_functions
-    from planner.ddp import backward_step
+    from ciddp.planner.compiled import compile_functions
+    from ciddp.planner.ddp import backward_step
 
     model = HOPPER.model(ModelSettings(integrator=integrator))
     settings = DDPSettings(value_gradient=value_gradient, boxqp_enumeration_max=2 if boxqp == "enumerated" else 0)
@@ -607,7 +607,7 @@ def test_the_backward_pass_is_the_reference_recursion_along_a_plan(regularised_h
 @pytest.fixture(scope="module")
 def line_search_8():
     """The line search over all 8 step sizes in one call, as a CasADi function (arguments by name)."""
-    from planner.ddp import build_functions
+    from ciddp.planner.ddp import build_functions
 
     model = linear_model("linear_box", 1.0)
     functions = {f.name(): f for f in build_functions(model, N_LIN, DDPSettings(first_batch=8), ranged=())}
@@ -662,7 +662,7 @@ def test_armijo_rejects_a_step_that_gains_less_than_predicted(line_search_8):
 def test_a_give_up_resets_the_regularisation_for_the_next_solve():
     """Only alpha = 1 and a low reg_max: the swing-up's first full steps all
     fail, so the solve gives up; the next one starts at reg_init again."""
-    from controller.baselines import swingup_problem
+    from ciddp.controller.baselines import swingup_problem
 
     problem = swingup_problem()
     model, (weights, x0, U0, X_ref) = problem.model, problem.inputs()
@@ -792,7 +792,7 @@ def test_a_fresh_solver_is_a_new_one_on_the_same_compiled_code(hopper_ddp):
 
 
 def test_line_search_batches_cover_the_step_sizes_once_in_order():
-    from planner.ddp import line_search_batches
+    from ciddp.planner.ddp import line_search_batches
 
     assert line_search_batches(DDPSettings()) == [1, 7]
     assert line_search_batches(DDPSettings(later_batch=1)) == [1] * 8
@@ -802,7 +802,7 @@ def test_line_search_batches_cover_the_step_sizes_once_in_order():
 
 
 def test_the_impulses_are_per_contact():
-    from planner.ddp import impulse_shape
+    from ciddp.planner.ddp import impulse_shape
 
     assert impulse_shape(HOPPER.model(), 7) == (7, 1, 2)
     assert impulse_shape(load("cartpole").model(), 7) == (7, 0, 2)
@@ -903,7 +903,7 @@ def test_the_setting_needs_multiple_shooting_for_a_state_guess(linear_unlimited)
 
 
 def test_bad_shooting_values_give_one_line():
-    from controller.scenario import ScenarioError, load_scenario
+    from ciddp.controller.scenario import ScenarioError, load_scenario
 
     for bad, says in (('"both"', "'single', 'multiple'"), ('"Single"', "'single', 'multiple'"),
                       ("1", "expected a string")):
@@ -1005,7 +1005,7 @@ def test_a_solve_from_a_large_regularisation_converges_only_once_mu_is_back_at_i
     start-up problem after 1 iteration at reg_init = 1e8, cost 5428 instead of 2121."""
     import dataclasses
 
-    from controller.bench import startup_problem
+    from ciddp.controller.bench import startup_problem
     p = startup_problem("cartpole_swingup")
     reference = DDP(p.model, p.N, p.settings, ranged_states=()).solve(p.x0, p.U0, p.X_ref, p.weights)
     settings = dataclasses.replace(p.settings, reg_init=reg_init)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.cli import build_parser
+from ciddp.controller.cli import build_parser
 
 REPO = Path(__file__).resolve().parent.parent
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-PACKAGES = ("planner", "controller")
+PACKAGES = ("planner", "controller")   # the folders of the ciddp package
 
 
 def imported_top_level_modules() -> set[str]:
@@ -31,7 +31,7 @@ def imported_top_level_modules() -> set[str]:
                     names |= {alias.name.split(".")[0] for alias in node.names}
                 elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                     names.add(node.module.split(".")[0])
-    return names - set(sys.stdlib_module_names) - set(PACKAGES) - {"__future__"}
+    return names - set(sys.stdlib_module_names) - {"ciddp", "__future__"}
 
 
 def declared_distributions() -> set[str]:
@@ -62,12 +62,30 @@ def test_every_imported_package_is_declared():
 def copy_source(to: Path) -> Path:
     """The files a source checkout ships, without outputs or caches."""
     to.mkdir()
-    for name in ("pyproject.toml", "README.md"):
+    for name in ("pyproject.toml", "README.md", "__init__.py", "__main__.py"):
         shutil.copy2(REPO / name, to / name)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "out", "*.rrd", "*.egg-info")
     for name in ("planner", "controller", "mjcf", "runs"):
         shutil.copytree(REPO / name, to / name, ignore=ignore)
     return to
+
+
+def test_the_wheel_holds_ciddp_alone_with_its_data(tmp_path):
+    """One import name in site-packages (planner, controller and runs are names other projects on
+    the package index use), and the scenarios, sweep files, MJCF and the plant's C inside it."""
+    import zipfile
+
+    source = copy_source(tmp_path / "src")
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
+                            "-w", str(tmp_path / "dist"), str(source)], capture_output=True, text=True, timeout=600)
+    assert built.returncode == 0, built.stderr[-3000:]
+    wheel, = (tmp_path / "dist").glob("ciddp-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
+    assert top == {"ciddp"}, top
+    for shipped in ("ciddp/runs/hop_in_place.toml", "ciddp/runs/sweeps/rho_ablation.toml", "ciddp/mjcf/hopper.xml",
+                    "ciddp/controller/plant/plant_step.c", "ciddp/planner/robots/hopper.py", "ciddp/__main__.py"):
+        assert shipped in names, shipped
 
 
 @pytest.mark.slow
@@ -89,13 +107,22 @@ def test_a_wheel_installed_in_a_fresh_venv_runs_from_an_empty_directory(tmp_path
         return subprocess.run([str(ciddp), *args], capture_output=True, text=True, timeout=600, cwd=empty,
                               env=env)
 
-    where = subprocess.run([str(python), "-c", "import controller, planner.robots; print(controller.__file__)"],
+    where = subprocess.run([str(python), "-c", "import ciddp, ciddp.planner.robots; print(ciddp.__file__)"],
                            capture_output=True, text=True, cwd=empty, env=env)
     assert where.returncode == 0 and Path(where.stdout.strip()).is_relative_to(venv), where.stdout + where.stderr
 
+    # Beside the package index's own `runs` (a workflow library): both import, neither shadows the other.
+    beside = subprocess.run([str(python), "-m", "pip", "install", "-q", "runs"], capture_output=True, text=True,
+                            timeout=600, env=env)
+    assert beside.returncode == 0, beside.stderr[-3000:]
+    both = subprocess.run([str(python), "-c", "import runs, ciddp.runs; print(runs.__file__); print(ciddp.runs.__file__)"],
+                          capture_output=True, text=True, cwd=empty, env=env)
+    theirs, ours = both.stdout.split()
+    assert both.returncode == 0 and Path(theirs).parent.name == "runs" and Path(ours).parent.parent.name == "ciddp"
+
     version = run("--version")
-    expected = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["version"]
-    assert version.returncode == 0 and version.stdout.strip() == f"ciddp {expected}", version.stdout
+    from ciddp import __version__
+    assert version.returncode == 0 and version.stdout.strip() == f"ciddp {__version__}", version.stdout
     listed = run("list")
     assert listed.returncode == 0 and "hop_in_place" in listed.stdout, listed.stderr
 

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from controller.log import read_run
-from controller.scenario import REPO_ROOT
+from ciddp.controller.log import read_run
+from ciddp.controller.scenario import REPO_ROOT
 
 def rerun_executable() -> Path:
     """The rerun binary that ships with rerun-sdk (not its Python launcher, so signals reach it)."""
@@ -80,7 +80,7 @@ def stop(pid: int) -> None:
 
 
 def ciddp(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "ciddp.controller.cli", *args], capture_output=True, text=True,
                           cwd=REPO_ROOT, timeout=300, env=env)
 
 
@@ -133,7 +133,7 @@ def test_serve_hosts_the_run_for_a_viewer_that_connects_later(tmp_path, monkeypa
     a viewer connecting after the run still gets all of it."""
     import rerun as rr
 
-    from controller import cli
+    from ciddp.controller import cli
     port, received, log = free_port(), tmp_path / "received.rrd", tmp_path / "run.rrd"
     web_viewer = {}
     monkeypatch.setattr(rr, "serve_web_viewer", lambda **kwargs: web_viewer.update(kwargs))
@@ -166,7 +166,7 @@ def test_a_viewer_that_goes_away_does_not_stop_the_run(tmp_path):
     server = subprocess.Popen([str(RERUN), "--bind", "127.0.0.1", "--port", str(port), "--save", str(received)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_for_port(port, server)
-    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "run", "hop_in_place", "--plant", "model",
+    proc = subprocess.Popen([sys.executable, "-m", "ciddp.controller.cli", "run", "hop_in_place", "--plant", "model",
                              "--duration", "3", "--connect", "--url", url(port), "--out", str(log)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT)
     try:
@@ -230,7 +230,7 @@ def test_serve_on_an_address_in_use_is_one_line_before_the_run(tmp_path):
 def test_serve_when_the_web_viewers_port_is_taken_is_one_line_before_the_run(tmp_path):
     """The web viewer rerun serves beside the data listens on 9090 whatever --url says: taken, the run
     ended in a traceback after its start, leaving a log of nothing."""
-    from controller.log import WEB_VIEWER_PORT
+    from ciddp.controller.log import WEB_VIEWER_PORT
     with socket.socket() as taken:
         try:
             taken.bind(("0.0.0.0", WEB_VIEWER_PORT))

@@ -1,4 +1,4 @@
-"""controller.log: a run written to .rrd reads back bit for bit; broken files fail in one line."""
+"""ciddp.controller.log: a run written to .rrd reads back bit for bit; broken files fail in one line."""
 
 import collections
 import hashlib
@@ -13,10 +13,10 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-import controller.log as log
-from controller.log import FLUSH_EVERY_S, PLAN_EVERY_S, LogError, RunLogger, read_run, run_versions
-from controller.scenario import load_scenario, scenario_from_dict, scenario_to_dict
-from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
+import ciddp.controller.log as log
+from ciddp.controller.log import FLUSH_EVERY_S, PLAN_EVERY_S, LogError, RunLogger, read_run, run_versions
+from ciddp.controller.scenario import load_scenario, scenario_from_dict, scenario_to_dict
+from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
 REPO = Path(__file__).resolve().parent.parent
 SCENARIOS = {"hopper": "hop_in_place", "cartpole": "cartpole_swingup", "quadruped": "quadruped_stand"}
@@ -184,9 +184,9 @@ import os, signal, sys
 sys.path.insert(0, {repo!r})
 sys.path.insert(0, {tests!r})
 from test_log import fill, new_trace
-from controller.log import RunLogger
-from controller.scenario import load_scenario
-from controller.trace import MPC_FIELDS, PLANT_FIELDS
+from ciddp.controller.log import RunLogger
+from ciddp.controller.scenario import load_scenario
+from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS
 full = fill(new_trace("hopper"), 2500, seed=7)
 live = new_trace("hopper")
 logger = RunLogger({path!r})
@@ -243,7 +243,7 @@ def test_a_log_never_closed_is_read_to_the_time_its_plant_and_mpc_rows_both_reac
 
 def test_ctrl_c_in_the_middle_of_a_send_loses_nothing(tmp_path, monkeypatch):
     """Ctrl-C lands inside update(); the run then calls close(), which must neither lose nor repeat rows."""
-    import controller.log as log
+    import ciddp.controller.log as log
     trace = fill(new_trace("hopper"), 800)
     path = tmp_path / "run.rrd"
     logger = RunLogger(path)
@@ -322,7 +322,7 @@ def test_a_file_cut_mid_chunk_is_read_up_to_its_last_complete_chunk(tmp_path, ke
 def test_a_file_that_grows_while_it_is_read_is_read_whole(tmp_path, monkeypatch):
     """A run still writing its log: the first read meets a message cut at the end of the file, and by the
     time the reader looks for the last complete message the writer has finished it."""
-    from controller import log
+    from ciddp.controller import log
 
     path = tmp_path / "run.rrd"
     full = fill(new_trace("hopper"), 1500)
@@ -504,7 +504,7 @@ def test_a_malformed_status_is_one_line(tmp_path, monkeypatch):
 def test_serving_uses_rerun_sink_names_that_are_not_deprecated():
     import warnings
 
-    from controller import log
+    from ciddp.controller import log
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)
         sink = log._relay_server_sink(bind_ip="127.0.0.1", port=0)

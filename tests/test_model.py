@@ -8,8 +8,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner.model import ModelSettings, planar_bodies, symmetric_solve
-from planner.robots import cartpole, hopper, load
+from ciddp.planner.model import ModelSettings, planar_bodies, symmetric_solve
+from ciddp.planner.robots import cartpole, hopper, load
 
 HOPPER, CARTPOLE = load("hopper"), load("cartpole")
 HP, CP = hopper.HopperParams(), cartpole.CartPoleParams()

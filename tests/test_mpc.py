@@ -5,11 +5,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from controller.experiment import build, run_experiment
-from controller.mpc import MPC, MPCSettings
-from controller.reference import Reference, ReferenceSettings
-from controller.scenario import load_scenario
-from planner.ddp import DDPResult
+from ciddp.controller.experiment import build, run_experiment
+from ciddp.controller.mpc import MPC, MPCSettings
+from ciddp.controller.reference import Reference, ReferenceSettings
+from ciddp.controller.scenario import load_scenario
+from ciddp.planner.ddp import DDPResult
 
 
 @pytest.fixture(scope="module")

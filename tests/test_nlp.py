@@ -9,11 +9,11 @@ independent, general-purpose solver.
 import numpy as np
 import pytest
 
-from planner import cost
-from planner.model import ModelSettings
-from planner.robots import cartpole
-from planner.ddp import DDP, DDPSettings
-from planner.nlp import MultipleShooting
+from ciddp.planner import cost
+from ciddp.planner.model import ModelSettings
+from ciddp.planner.robots import cartpole
+from ciddp.planner.ddp import DDP, DDPSettings
+from ciddp.planner.nlp import MultipleShooting
 
 N = 40
 WEIGHTS = cost.CostWeights(state=(1.0, 10.0, 0.1, 0.1), control=(1e-2,), terminal=(10.0, 100.0, 1.0, 1.0))
@@ -48,8 +48,8 @@ def test_the_swingup_baseline_ddp_stops_at_an_optimum_of_the_nlp():
     """The bench's swing-up (ciddp bench, baselines.ipopt_swingup): DDP's answer is
     a local optimum of the NLP, IPOPT started there stays there (the problem has
     several, so DDP and IPOPT from the same start may end at different ones)."""
-    from controller.baselines import swingup_problem
-    from planner.bench import SWINGUP_TOLERANCE, SWINGUP_VALUE_GRADIENT
+    from ciddp.controller.baselines import swingup_problem
+    from ciddp.planner.bench import SWINGUP_TOLERANCE, SWINGUP_VALUE_GRADIENT
 
     problem = swingup_problem()
     model, N, (weights, x0, U0, X_ref) = problem.model, problem.N, problem.inputs()

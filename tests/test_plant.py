@@ -9,12 +9,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from controller.check_robot import check_robot
-from controller.plant import (ContactReading, ModelPlant, MujocoPlant, Plant, PlantDiverged, PlantError, PlantSettings,
+from ciddp.controller.check_robot import check_robot
+from ciddp.controller.plant import (ContactReading, ModelPlant, MujocoPlant, Plant, PlantDiverged, PlantError, PlantSettings,
                               Push, make_plant)
-from planner import compiled
-from planner.model import ModelSettings
-from planner.robots import cartpole, hopper, load
+from ciddp.planner import compiled
+from ciddp.planner.model import ModelSettings
+from ciddp.planner.robots import cartpole, hopper, load
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 HOPPER, CARTPOLE = load("hopper"), load("cartpole")
@@ -504,7 +504,7 @@ def test_missing_and_malformed_mjcf_raise_naming_the_file(tmp_path):
 
 
 def test_bad_names_and_settings_raise_value_error():
-    from planner.robots import RobotError
+    from ciddp.planner.robots import RobotError
     with pytest.raises(RobotError, match="unknown robot 'walker'"):
         load("walker")
     with pytest.raises(ValueError, match="'real'"):

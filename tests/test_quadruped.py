@@ -9,11 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from controller.check_robot import check_robot
-from controller.plant import MujocoPlant, PlantSettings
-from controller.scenario import REPO_ROOT
-from planner.robots import load
-from planner.robots.quadruped import QuadrupedParams, make_robot
+from ciddp.controller.check_robot import check_robot
+from ciddp.controller.plant import MujocoPlant, PlantSettings
+from ciddp.controller.scenario import REPO_ROOT
+from ciddp.planner.robots import load
+from ciddp.planner.robots.quadruped import QuadrupedParams, make_robot
 
 QP = QuadrupedParams()
 ROBOT = load("quadruped")
@@ -129,9 +129,9 @@ def test_touchdown_penetrates_under_a_centimetre():
 # ---------------------------------------------------------------------- closed loop: the scenarios' criteria
 def run_scenario(name: str):
     """The summary of one scenario file run closed loop, as it is (no log)."""
-    from controller.experiment import run_experiment
-    from controller.scenario import load_scenario
-    from controller.summary import summarize
+    from ciddp.controller.experiment import run_experiment
+    from ciddp.controller.scenario import load_scenario
+    from ciddp.controller.summary import summarize
 
     scenario = load_scenario(name)
     return summarize(run_experiment(scenario), scenario)
@@ -176,7 +176,7 @@ SEEDS = 10
 
 def sweep_rows(name: str, tmp_path: Path) -> list[dict]:
     """The rows of runs/sweeps/<name>.toml on seeds 0-9 (two local workers), none of them an error."""
-    from controller import sweep as sw
+    from ciddp.controller import sweep as sw
 
     path = REPO_ROOT / f"runs/sweeps/{name}.toml"
     result = sw.run_sweep(str(path), out=str(tmp_path / name), workers=2, seeds=SEEDS, stream=io.StringIO())
@@ -251,10 +251,10 @@ def longest_stretch_above(heights: np.ndarray, clearance: float, dt: float) -> f
 
 @pytest.mark.slow
 def test_rear_lifts_the_front_foot_above_2_cm_for_half_a_second():
-    from controller.experiment import run_experiment
-    from controller.scenario import load_scenario
-    from controller.gait import LOADED_N
-    from controller.summary import summarize
+    from ciddp.controller.experiment import run_experiment
+    from ciddp.controller.scenario import load_scenario
+    from ciddp.controller.gait import LOADED_N
+    from ciddp.controller.summary import summarize
 
     scenario = load_scenario("quadruped_rear")
     trace = run_experiment(scenario)

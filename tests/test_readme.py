@@ -34,7 +34,7 @@ def test_the_python_api_table_names_what_exists():
     """Every function in the table exists with the parameters the table shows."""
     import importlib
     import inspect
-    rows = re.findall(r"^\| `(controller\.[\w.]+)\((.*)\) -> \w+` \|", api_page(), flags=re.M)
+    rows = re.findall(r"^\| `(ciddp\.controller\.[\w.]+)\((.*)\) -> \w+` \|", api_page(), flags=re.M)
     assert len(rows) == 3
     for dotted, params in rows:
         module, name = dotted.rsplit(".", 1)
@@ -45,6 +45,6 @@ def test_the_python_api_table_names_what_exists():
             assert param in signature, f"{dotted} has no parameter {param!r}"
         required = [n for n, p in signature.items() if p.default is inspect.Parameter.empty]
         assert set(required) <= set(shown), f"{dotted}: docs/api.md leaves out {required}"
-    from controller.trace import MPC_FIELDS, PLANT_FIELDS
+    from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS
     for field in PLANT_FIELDS + MPC_FIELDS:
         assert f"`{field}[" in api_page(), f"the Trace field {field} is not described"

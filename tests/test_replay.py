@@ -1,4 +1,4 @@
-"""controller.replay and controller.render on synthetic logged runs (no planner needed)."""
+"""ciddp.controller.replay and controller.render on synthetic logged runs (no planner needed)."""
 
 import json
 import sys
@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.log import RunLogger, read_run
-from controller.replay import changed_versions, first_difference, replay_main
-from controller.scenario import load_scenario
-from controller.summary import format_summary, summarize
-from controller.trace import Trace
+from ciddp.controller.log import RunLogger, read_run
+from ciddp.controller.replay import changed_versions, first_difference, replay_main
+from ciddp.controller.scenario import load_scenario
+from ciddp.controller.summary import format_summary, summarize
+from ciddp.controller.trace import Trace
 
 HOPPER = load_scenario("hop_in_place")
 CARTPOLE = load_scenario("cartpole_swingup")
@@ -116,7 +116,7 @@ def test_a_truncated_log_replayed_from_the_command_line_prints_only_our_note(tmp
     cut = tmp_path / "cut.rrd"
     cut.write_bytes(hopper_log.read_bytes()[: int(hopper_log.stat().st_size * 0.7)])
     env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"}
-    result = subprocess.run([sys.executable, "-m", "controller.cli", "replay", str(cut)], capture_output=True,
+    result = subprocess.run([sys.executable, "-m", "ciddp.controller.cli", "replay", str(cut)], capture_output=True,
                             text=True, timeout=120, env=env, cwd=Path(__file__).resolve().parent.parent)
     assert result.returncode == 0, result.stderr
     lines = result.stderr.splitlines()
@@ -138,8 +138,8 @@ def test_replay_of_a_truncated_log_reports_what_it_salvaged(tmp_path, capsys, ho
 
 @pytest.fixture
 def fake_render(monkeypatch):
-    """controller.render.render_video writing a stand-in GIF; records each call."""
-    import controller.render
+    """ciddp.controller.render.render_video writing a stand-in GIF; records each call."""
+    import ciddp.controller.render as render
     calls = []
 
     def render_video(trace, robot, path, *, claimed=False):
@@ -148,7 +148,7 @@ def fake_render(monkeypatch):
         with open(path, "wb" if claimed else "xb") as f:
             f.write(b"GIF89a")
         return 1
-    monkeypatch.setattr(controller.render, "render_video", render_video)
+    monkeypatch.setattr(render, "render_video", render_video)
     return calls
 
 
@@ -217,7 +217,7 @@ def test_the_impulse_plot_draws_the_plant_and_the_plan_over_one_planner_step(hop
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from controller.replay import _plot_impulse
+    from ciddp.controller.replay import _plot_impulse
     run = read_run(hopper_log)
     fig = _plot_impulse(plt, run, [])
     plant_line, planned = fig.axes[0].get_lines()[:2]
@@ -248,7 +248,7 @@ def fake_experiment(monkeypatch):
         def run_experiment(scenario):
             calls.append(scenario)
             return make_trace()
-        import controller.experiment as module
+        import ciddp.controller.experiment as module
         monkeypatch.setattr(module, "run_experiment", run_experiment)
         return calls
     return install
@@ -295,7 +295,7 @@ def test_a_video_of_a_robot_whose_mjcf_is_gone_is_one_line_before_any_work(tmp_p
     mjcf = tmp_path / "copy.xml"
     mjcf.write_text((Path(HOPPER.robot_spec.mjcf_path)).read_text())
     (tmp_path / "my_hopper.py").write_text(
-        "import dataclasses\nfrom planner.robots.hopper import make_robot\n"
+        "import dataclasses\nfrom ciddp.planner.robots.hopper import make_robot\n"
         f"ROBOT = dataclasses.replace(make_robot(), name='my_hopper', mjcf={str(mjcf)!r})\n")
     scenario_file = tmp_path / "hop.toml"
     scenario_file.write_text('extends = "hop_in_place"\nrobot = "my_hopper.py"\n')
@@ -421,7 +421,7 @@ def test_verify_fails_when_the_resimulation_is_shorter(hopper_log, fake_experime
 
 # ----------------------------------------------------------------------------- --video
 def gl_or_skip():
-    from controller.render import gl_available
+    from ciddp.controller.render import gl_available
     ok, reason = gl_available()
     if not ok:
         pytest.skip(reason)
@@ -471,7 +471,7 @@ def test_render_writes_an_animated_gif(tmp_path):
     gl_or_skip()
     from PIL import Image
 
-    from controller.render import render_video
+    from ciddp.controller.render import render_video
     path = tmp_path / "hop.gif"
     frames = render_video(hopping_trace(seconds=0.5), HOPPER.robot_spec, path, fps=20, width=160,
                           height=120, plant=StandInPlant())
@@ -499,21 +499,21 @@ def test_gl_works_even_when_mujoco_was_imported_first(tmp_path):
     import os
     import subprocess
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
-    code = "import mujoco\nfrom controller.render import gl_available\nprint(gl_available())"
+    code = "import mujoco\nfrom ciddp.controller.render import gl_available\nprint(gl_available())"
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           timeout=120, cwd=str(tmp_path))
     assert proc.returncode == 0 and proc.stdout.startswith("(True"), proc.stdout + proc.stderr
 
 
 def test_frame_indices_pick_the_state_shown_at_each_frame_time():
-    from controller.render import frame_indices
+    from ciddp.controller.render import frame_indices
     t = np.arange(100) * 0.001
     assert list(frame_indices(t, 50)) == [0, 20, 40, 60, 80]
     assert list(frame_indices(t[:1], 30)) == [0]
 
 
 def test_mp4_without_imageio_ffmpeg_says_how_to_get_it(tmp_path, monkeypatch):
-    from controller.render import RenderError, render_video
+    from ciddp.controller.render import RenderError, render_video
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import fails as if not installed
     with pytest.raises(RenderError, match="pip install imageio-ffmpeg"):
         render_video(hopping_trace(seconds=0.1), HOPPER.robot_spec, tmp_path / "v.mp4", plant=object())
@@ -535,7 +535,7 @@ def test_mp4_frames_go_to_imageio_ffmpeg(tmp_path, monkeypatch):
     fake = types.ModuleType("imageio_ffmpeg")
     fake.write_frames = write_frames
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", fake)
-    from controller.render import render_video
+    from ciddp.controller.render import render_video
     n = render_video(hopping_trace(seconds=0.2), HOPPER.robot_spec, tmp_path / "v.mp4", fps=25, width=96,
                      height=64, plant=StandInPlant())
     assert n == 5 and received == {"path": str(tmp_path / "v.mp4"), "size": (96, 64), "fps": 25,
@@ -547,7 +547,7 @@ def test_a_real_mp4_when_imageio_ffmpeg_is_installed(tmp_path):
     imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="the optional [video] extra is not installed")
     gl_or_skip()
     import subprocess
-    from controller.render import render_video
+    from ciddp.controller.render import render_video
     path = tmp_path / "v.mp4"
     n = render_video(hopping_trace(seconds=0.2), HOPPER.robot_spec, path, fps=25, width=96, height=64, plant=StandInPlant())
     probe = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-i", str(path), "-map", "0:v:0", "-f", "null", "-"],

@@ -15,10 +15,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controller.check_robot import check_robot
-from planner import robots
-from planner.model import rigid_body_system
-from planner.robot import Robot
+from ciddp.controller.check_robot import check_robot
+from ciddp.planner import robots
+from ciddp.planner.model import rigid_body_system
+from ciddp.planner.robot import Robot
 
 REPO = Path(__file__).resolve().parent.parent
 GENERIC_CODE = sorted([*REPO.glob("controller/*.py"), *REPO.glob("controller/*/*.py"), *REPO.glob("planner/*.py")])
@@ -27,7 +27,7 @@ USER_ROBOT = '''
 """A hopper with a heavier base, kept in the user's own folder."""
 import dataclasses
 
-from planner.robots.hopper import HopperParams, make_robot
+from ciddp.planner.robots.hopper import HopperParams, make_robot
 
 ROBOT = dataclasses.replace(make_robot(HopperParams(base_mass=3.5)), name="heavy_hopper", mjcf="heavy_hopper.xml")
 '''
@@ -41,7 +41,7 @@ duration = 0.6
 
 
 def ciddp(*args, cwd) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "ciddp.controller.cli", *args], capture_output=True, text=True,
                           cwd=cwd, timeout=300, env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin",
                                                      **{k: v for k, v in __import__("os").environ.items()
                                                         if k in ("HOME", "CIDDP_CACHE_DIR", "CC")}})
@@ -206,8 +206,8 @@ def test_a_user_robot_from_its_own_folder_checks_and_runs(user_folder, tmp_path)
 
 def test_what_is_in_the_robot_file_and_the_mjcf_is_part_of_a_runs_identity(user_folder, tmp_path):
     """A sweep's resume compares this identity: an edited robot file or MJCF makes another study."""
-    from controller.scenario import load_scenario
-    from controller.sweep import scenario_hash
+    from ciddp.controller.scenario import load_scenario
+    from ciddp.controller.sweep import scenario_hash
 
     def identity(folder):
         return scenario_hash(load_scenario(str(folder / "hop.toml")))
@@ -312,7 +312,7 @@ def test_a_contact_geom_elsewhere_than_the_contact_point_fails_check_robot(old, 
 
 
 def test_a_joint_the_robot_file_lacks_is_named(tmp_path):
-    from controller.plant import PlantError
+    from ciddp.controller.plant import PlantError
     floor = '<geom name="floor" class="contact" type="plane" size="0 0 0.05" material="grid"/>'
     extra = floor + ('<body name="flag" pos="1 0 1"><joint name="ankle" type="hinge" axis="0 1 0"/>'
                      '<inertial pos="0 0 0" mass="0.1" diaginertia="1e-4 1e-4 1e-4"/></body>')
@@ -429,7 +429,7 @@ def registry(request, tmp_path, monkeypatch):
     monkeypatch.setattr(robots, "PACKAGE_DIR", folder)
     monkeypatch.setattr(robots, "_loaded", {})
     yield folder, f"{folder / 'broken_bot.py'} {message}"
-    sys.modules.pop("planner.robots.good_bot", None)  # registered files are modules of the package
+    sys.modules.pop("ciddp.planner.robots.good_bot", None)  # registered files are modules of the package
     vars(robots).pop("good_bot", None)
 
 
@@ -441,11 +441,11 @@ def test_a_broken_registered_robot_file_is_one_line_naming_file_and_line(registr
             robots.load(name_or_path)
         assert str(info.value) == message
     assert robots.load("good_bot").name == "good_bot"
-    assert sys.modules["planner.robots.good_bot"].__file__ == str(folder / "good_bot.py")
+    assert sys.modules["ciddp.planner.robots.good_bot"].__file__ == str(folder / "good_bot.py")
 
 
 def test_robots_lists_the_good_robots_and_names_each_broken_one(registry, capsys):
-    from controller.cli import main
+    from ciddp.controller.cli import main
     _, message = registry
     assert main(["robots"]) == 2
     out, err = capsys.readouterr()
@@ -457,7 +457,7 @@ def test_robots_lists_the_good_robots_and_names_each_broken_one(registry, capsys
 
 
 def test_check_robot_of_a_broken_registered_robot_is_one_line_and_exit_2(registry, capsys):
-    from controller.cli import main
+    from ciddp.controller.cli import main
     folder, message = registry
     for name_or_path in ("broken_bot", str(folder / "broken_bot.py")):
         assert main(["check-robot", name_or_path]) == 2
@@ -508,7 +508,7 @@ UNMODELLED = [
 @pytest.mark.parametrize("old, new, item, where", UNMODELLED, ids=[f"{u[2]}: {u[3]}" for u in UNMODELLED])
 def test_an_mjcf_feature_the_planner_does_not_model_is_a_named_mismatch_unless_allowed(old, new, item, where,
                                                                                        tmp_path, capsys):
-    from controller.cli import main
+    from ciddp.controller.cli import main
     mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
     assert mjcf.count(old) == 1
     (tmp_path / "hopper.xml").write_text(mjcf.replace(old, new))
@@ -534,7 +534,7 @@ def test_an_mjcf_feature_the_planner_does_not_model_is_a_named_mismatch_unless_a
 
 
 def test_allowing_one_item_leaves_the_others_mismatches(tmp_path, capsys):
-    from controller.cli import main
+    from ciddp.controller.cli import main
     mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
     edited = mjcf.replace(HOPPER_R, HOPPER_R + ' damping="0.5"').replace(HOPPER_FOOT, HOPPER_FOOT + ' condim="1"')
     (tmp_path / "hopper.xml").write_text(edited)
@@ -546,7 +546,7 @@ def test_allowing_one_item_leaves_the_others_mismatches(tmp_path, capsys):
 
 
 def test_an_allow_naming_no_item_is_one_line_and_exit_2(capsys):
-    from controller.cli import main
+    from ciddp.controller.cli import main
     assert main(["check-robot", "hopper", "--samples", "2", "--allow", "passive force"]) == 2
     out, err = capsys.readouterr()
     assert out == "" and err.startswith("ciddp: error: --allow 'passive force': no such item (the items: ")
@@ -554,7 +554,7 @@ def test_an_allow_naming_no_item_is_one_line_and_exit_2(capsys):
 
 
 def test_the_shipped_robots_have_no_feature_the_planner_does_not_model():
-    from controller.check_robot import FEATURE_ITEMS
+    from ciddp.controller.check_robot import FEATURE_ITEMS
     for name in robots.names():
         items = {i.name: i for i in check_robot(robots.load(name), samples=2)}
         for item in FEATURE_ITEMS:
@@ -568,7 +568,7 @@ NOT_A_ROBOT_FILE = ": not a robot file (expected a robot .py file defining ROBOT
 @pytest.mark.parametrize("how", ["check-robot", "scenario", "--set"])
 def test_a_robot_path_that_is_not_a_python_file_is_one_line_and_exit_2(how, tmp_path, monkeypatch, capsys):
     """importlib has no loader for an .xml: it was an AttributeError on None ('loader') each way."""
-    from controller.cli import main
+    from ciddp.controller.cli import main
     monkeypatch.chdir(tmp_path)
     shutil.copy(REPO / "mjcf" / "hopper.xml", tmp_path / "myhop.xml")
     (tmp_path / "s.toml").write_text('extends = "hop_in_place"\nrobot = "./myhop.xml"\n')
@@ -603,7 +603,7 @@ def test_an_edited_registered_robot_file_loads_again(registry):
     path = folder / "good_bot.py"
     path.write_text(path.read_text().replace("base_mass: float = 3.0", "base_mass: float = 3.1"))
     assert robots.load("good_bot").params.base_mass == 3.1
-    assert sys.modules["planner.robots.good_bot"].HopperParams().base_mass == 3.1
+    assert sys.modules["ciddp.planner.robots.good_bot"].HopperParams().base_mass == 3.1
 
 
 # ----------------------------------------------------------------------------- the tolerance and the first mismatch
@@ -614,7 +614,7 @@ def test_an_edited_registered_robot_file_loads_again(registry):
 ], ids=["mass", "com", "site"])
 def test_a_mismatch_of_a_ten_millionth_is_a_mismatch(old, new, item, tmp_path, capsys):
     """The tolerance is 1e-9: every other mismatch test has a large error, so one loosened to 1e-6 passed them."""
-    from controller.cli import main
+    from ciddp.controller.cli import main
     items = check_with_edited_mjcf(robots.load("hopper"), tmp_path, old, new, samples=20)
     # 1e-7 along the leg: its x or z part, at most 1e-7, at least 1e-7 cos(0.8) (the hip's range)
     assert not items[item].ok and 0.69e-7 < items[item].worst < 1.001e-7
@@ -624,7 +624,7 @@ def test_a_mismatch_of_a_ten_millionth_is_a_mismatch(old, new, item, tmp_path, c
 
 
 def test_the_first_mismatch_is_the_first_failed_item_not_the_last(tmp_path, capsys):
-    from controller.cli import main
+    from ciddp.controller.cli import main
     mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
     foot = next(line.strip() for line in mjcf.splitlines() if line.strip().startswith("<geom") and 'friction="0.8' in line)
     edited = mjcf.replace(foot, foot.replace('friction="0.8', 'friction="0.5')).replace(HOPPER_R, HOPPER_R + ' damping="0.5"')

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.scenario import (RUNS_DIR, Scenario, ScenarioError, list_scenarios, load_scenario,
+from ciddp.controller.scenario import (RUNS_DIR, Scenario, ScenarioError, list_scenarios, load_scenario,
                                  parse_override, scenario_from_dict, scenario_to_dict)
 from samples import MINIMAL_HOPPER
 
@@ -418,7 +418,7 @@ def test_a_directory_is_not_a_scenario(tmp_path):
 
 ROBOT_WITH_DEFAULTS = """
 import dataclasses
-from planner.robots.hopper import make_robot
+from ciddp.planner.robots.hopper import make_robot
 ROBOT = dataclasses.replace(make_robot(), name="defaulted", mjcf={mjcf!r}, scenario_defaults={defaults})
 """
 
@@ -448,7 +448,7 @@ def test_a_robot_files_scenario_default_applies_where_the_scenario_is_silent(tmp
 
 
 def test_extends_takes_max_extends_depth_levels_and_no_more(tmp_path):
-    from controller.scenario import MAX_EXTENDS_DEPTH
+    from ciddp.controller.scenario import MAX_EXTENDS_DEPTH
     (tmp_path / "s0.toml").write_text('extends = "hop_in_place"\n')
     for i in range(1, MAX_EXTENDS_DEPTH + 1):
         (tmp_path / f"s{i}.toml").write_text(f'extends = "s{i - 1}.toml"\n')
@@ -463,7 +463,7 @@ def test_a_robot_file_given_as_a_scenario_says_what_it_is():
 
 
 def test_a_waypoint_reference(tmp_path):
-    from controller.reference import Reference
+    from ciddp.controller.reference import Reference
     text = MINIMAL_HOPPER.replace("[reference]\n", '[reference]\nkind = "waypoints"\n') + (
         "[[reference.waypoints]]\ntime = 0.5\ntarget = [0.0, 0.7, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]\n"
         "[[reference.waypoints]]\ntime = 2.0\ntarget = [0.0, 0.4, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]\n")

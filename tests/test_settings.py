@@ -1,4 +1,4 @@
-"""planner.settings: every setting says whether it changes the compiled code, and the key of a
+"""ciddp.planner.settings: every setting says whether it changes the compiled code, and the key of a
 build is derived from those marks (compile_key, controller.scenario.build_identity)."""
 
 from __future__ import annotations
@@ -8,14 +8,14 @@ import hashlib
 
 import pytest
 
-from controller.mpc import MPCSettings
-from controller.reference import ReferenceSettings, Waypoint
-from controller.scenario import RUNS_DIR, Scenario, build_identity, distinct_builds, load_scenario
-from planner import compiled, cost, robots
-from planner.cost import CostWeights
-from planner.ddp import DDPSettings, build_functions
-from planner.model import ModelSettings, robot_fingerprint
-from planner.settings import compile_key, compile_mark, compile_time, run_time, same_compiled_code
+from ciddp.controller.mpc import MPCSettings
+from ciddp.controller.reference import ReferenceSettings, Waypoint
+from ciddp.controller.scenario import RUNS_DIR, Scenario, build_identity, distinct_builds, load_scenario
+from ciddp.planner import compiled, cost, robots
+from ciddp.planner.cost import CostWeights
+from ciddp.planner.ddp import DDPSettings, build_functions
+from ciddp.planner.model import ModelSettings, robot_fingerprint
+from ciddp.planner.settings import compile_key, compile_mark, compile_time, run_time, same_compiled_code
 
 # Every settings dataclass a scenario holds, but PlantSettings and Push (controller/plant.py):
 # the planner never reads them, and Scenario marks its `plant` table run-time as a whole.
@@ -111,7 +111,7 @@ def test_a_robot_fingerprint_is_its_content():
 def test_a_sweeps_distinct_builds_are_known_from_its_runs_scenarios(tmp_path):
     """What the sweep's cache warming needs: an axis that changes the compiled code (the horizon)
     and one that does not (the plant's friction), 2 x 2 runs x 2 seeds: two builds."""
-    from controller import sweep as sw
+    from ciddp.controller import sweep as sw
 
     path = tmp_path / "h.toml"
     path.write_text('scenario = "hop_in_place"\nseeds = 2\n[set]\nduration = 0.1\n'

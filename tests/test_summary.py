@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from controller.scenario import load_scenario
-from controller.summary import format_summary, summarize
-from controller.trace import Trace
+from ciddp.controller.scenario import load_scenario
+from ciddp.controller.summary import format_summary, summarize
+from ciddp.controller.trace import Trace
 
 HOPPER = load_scenario("hop_in_place")
 CARTPOLE = load_scenario("cartpole_swingup")
@@ -238,8 +238,8 @@ def test_format_summary_abbreviates_many_apexes():
 # ----------------------------------------------------------------------------- through a log
 def test_replay_from_a_log_gives_the_same_summary(hopping, tmp_path):
     """The promise of this module: the log carries enough to recompute the summary exactly."""
-    from controller import log
-    from controller.scenario import scenario_from_dict
+    from ciddp.controller import log
+    from ciddp.controller.scenario import scenario_from_dict
     path = tmp_path / "run.rrd"
     logger = log.RunLogger(path)
     logger.start(hopping, HOPPER)
@@ -371,7 +371,7 @@ def test_a_standing_quadruped_is_a_stand():
 
 
 def test_the_layout_comes_from_the_standing_pose():
-    from controller.gait import contact_layout
+    from ciddp.controller.gait import contact_layout
     layout = contact_layout(QUADRUPED.robot_spec)
     assert layout["front"] == [True, False] and layout["left"] is None
     assert layout["x"][FRONT] > layout["x"][HIND]
@@ -379,7 +379,7 @@ def test_the_layout_comes_from_the_standing_pose():
 
 
 def test_trot_and_pace_need_sides():
-    from controller.gait import gait_pattern
+    from ciddp.controller.gait import gait_pattern
     # Four contacts: front-left, front-right, hind-left, hind-right.
     layout = {"front": [True, True, False, False], "left": [True, False, True, False]}
     swings, one = [3] * 4, [1.0] * 4
@@ -396,7 +396,7 @@ def test_trot_and_pace_need_sides():
 
 
 def test_a_single_contact_hops_only_with_flights():
-    from controller.gait import gait_pattern
+    from ciddp.controller.gait import gait_pattern
     layout = {"front": [False], "left": None}
     assert gait_pattern([0.0], [1.0], [4], 4, layout) == "hop"
     assert gait_pattern([None], [None], [0], 0, layout) == "stand"

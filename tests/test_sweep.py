@@ -20,16 +20,16 @@ from pathlib import Path
 
 import pytest
 
-from controller import cli
-from controller import sweep as sw
-from controller.conditions import judge
-from controller.signals import time_limit
-from controller.sweep import plan as sweep_plan
-from controller.sweep import preflight
-from controller.sweep import ray as sweep_ray
-from controller.sweep import run as sweep_run
-from controller.sweep.meta import exclusive
-from controller.scenario import REPO_ROOT, load_scenario
+from ciddp.controller import cli
+from ciddp.controller import sweep as sw
+from ciddp.controller.conditions import judge
+from ciddp.controller.signals import time_limit
+from ciddp.controller.sweep import plan as sweep_plan
+from ciddp.controller.sweep import preflight
+from ciddp.controller.sweep import ray as sweep_ray
+from ciddp.controller.sweep import run as sweep_run
+from ciddp.controller.sweep.meta import exclusive
+from ciddp.controller.scenario import REPO_ROOT, load_scenario
 from samples import assert_one_line_error, default_sigint
 
 SHORT_SWEEP = """
@@ -297,7 +297,7 @@ def test_a_large_sweep_says_it_is_resolving_its_runs(tmp_path, monkeypatch):
 
 def test_a_bad_sweep_file_from_the_shell_is_one_line_and_exit_2(tmp_path):
     path = write(tmp_path / "bad.toml", 'scenario = "hop_in_place"\nkeep_logs = 1\n')
-    result = subprocess.run([sys.executable, "-m", "controller.cli", "sweep", str(path)], capture_output=True,
+    result = subprocess.run([sys.executable, "-m", "ciddp.controller.cli", "sweep", str(path)], capture_output=True,
                             text=True, cwd=REPO_ROOT, timeout=120)
     assert_one_line_error(result.returncode, result.stderr, "bad.toml: keep_logs: expected a string")
 
@@ -524,7 +524,7 @@ def test_resume_after_a_kill_runs_again_a_run_that_left_a_partial_log(tmp_path):
     assert "removed 1 partial log(s) of runs cut short, which run again: run-00001.rrd" in stream.getvalue()
     row = rows_of(out)[1]
     assert row["run"] == 1 and row["error"] is None and Path(row["log"]) == partial.resolve()
-    from controller.log import read_run
+    from ciddp.controller.log import read_run
     assert read_run(partial).complete
 
 
@@ -735,7 +735,7 @@ def test_a_run_whose_alarm_landed_in_another_error_is_a_time_out(monkeypatch):
             time.sleep(0.2)   # the alarm lands here, in an import, say, which fails in its own way
         except sw.RunTimeLimit:
             raise ImportError("initialization failed") from None
-    import controller.experiment as experiment
+    import ciddp.controller.experiment as experiment
     monkeypatch.setattr(experiment, "build", build_that_fails_once_timed_out)
     row = sw.execute(task)
     assert row["error"] == "time limit: still running after 0.05 s" and row["success"] is False
@@ -778,7 +778,7 @@ def test_logs_kept_for_failures_only(tmp_path):
     kept = Path(rows[0.0]["log"])
     assert kept.is_file() and kept.parent == (result.directory / "logs").resolve()
     assert [p.name for p in kept.parent.iterdir()] == [kept.name]
-    from controller.log import read_run
+    from ciddp.controller.log import read_run
     assert read_run(kept).summary["hops"] == rows[0.0]["hops"]
 
 
@@ -803,7 +803,7 @@ def pool_sweep_with_rows(tmp_path, lines: int, output) -> tuple:
     """(process, path, out) of a 10-run pool sweep in a subprocess, once its table has `lines` lines."""
     path = write(tmp_path / "short.toml", SHORT_SWEEP.replace("seeds = 2", "seeds = 5"))
     out = tmp_path / "out"
-    process = subprocess.Popen([sys.executable, "-m", "controller.cli", "sweep", str(path), "--workers", "2",
+    process = subprocess.Popen([sys.executable, "-m", "ciddp.controller.cli", "sweep", str(path), "--workers", "2",
                                 "--out", str(out)], cwd=REPO_ROOT, stdout=output, stderr=output,
                                text=True, preexec_fn=default_sigint)
     table = out / sw.TABLE_NAME
@@ -849,3 +849,13 @@ def test_ctrl_c_stops_a_pool_sweep_with_exit_130_and_keeps_its_rows(tmp_path):
     kept = rows_of(out)
     assert 2 <= len(kept) < 10 and all(r["interrupted"] is False for r in kept)
     assert f"passed {sum(r['success'] for r in kept)} of {len(kept)}" in stdout   # the report of what ran
+
+
+def test_a_shipped_sweep_is_found_by_its_name_as_a_scenario_is():
+    by_name = sw.read_sweep("rho_ablation")
+    by_path = sw.read_sweep(str(REPO_ROOT / "runs" / "sweeps" / "rho_ablation.toml"))
+    assert by_name.name == by_path.name == "rho_ablation" and by_name.axes == by_path.axes
+    with pytest.raises(sw.SweepError, match=r"^nowhere: no such sweep file, nor a shipped sweep of that name \(.*rho_ablation"):
+        sw.read_sweep("nowhere")
+    with pytest.raises(sw.SweepError, match=r"^nowhere\.toml: no such file$"):
+        sw.read_sweep("nowhere.toml")

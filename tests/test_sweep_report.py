@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from controller import cli
-from controller import sweep as sw
-from controller.sweep import report
+from ciddp.controller import cli
+from ciddp.controller import sweep as sw
+from ciddp.controller.sweep import report
 from samples import assert_one_line_error
 
 SWEEP = """

@@ -1,12 +1,12 @@
-"""controller.trace: the arrays grow as a run goes; a run too long for memory is refused before it starts."""
+"""ciddp.controller.trace: the arrays grow as a run goes; a run too long for memory is refused before it starts."""
 
 import numpy as np
 import pytest
 
-from controller import experiment
-from controller.experiment import ExperimentError, check_fits, run_experiment
-from controller.scenario import load_scenario
-from controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
+from ciddp.controller import experiment
+from ciddp.controller.experiment import ExperimentError, check_fits, run_experiment
+from ciddp.controller.scenario import load_scenario
+from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
 
 def append_rows(trace: Trace, n_plant: int, every: int = 5) -> None:

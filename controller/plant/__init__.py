@@ -1,18 +1,18 @@
-"""The plant: the robot the MPC drives. MujocoPlant (the "real robot", :mod:`controller.plant.mujoco`,
-its step in C in :mod:`controller.plant.native`) and ModelPlant (the planner's own model: the
-no-mismatch twin, :mod:`controller.plant.twin`), both on :mod:`controller.plant.base` (the Plant
+"""The plant: the robot the MPC drives. MujocoPlant (the "real robot", :mod:`ciddp.controller.plant.mujoco`,
+its step in C in :mod:`ciddp.controller.plant.native`) and ModelPlant (the planner's own model: the
+no-mismatch twin, :mod:`ciddp.controller.plant.twin`), both on :mod:`ciddp.controller.plant.base` (the Plant
 interface, its errors and settings, the shared step). This module re-exports their public names and
 chooses between the two (:func:`make_plant`).
 """
 
 from __future__ import annotations
 
-from controller.plant.base import (KINDS, MAX_VALUE, ContactReading, Kinematics, Plant, PlantDiverged, PlantError,
+from ciddp.controller.plant.base import (KINDS, MAX_VALUE, ContactReading, Kinematics, Plant, PlantDiverged, PlantError,
                                    PlantSettings, Push, plant_robot)
-from controller.plant.mujoco import MujocoMap, MujocoPlant, load_mjcf, mjcf_path
-from controller.plant.native import NativeStep
-from controller.plant.twin import ModelPlant
-from planner.robot import Robot
+from ciddp.controller.plant.mujoco import MujocoMap, MujocoPlant, load_mjcf, mjcf_path
+from ciddp.controller.plant.native import NativeStep
+from ciddp.controller.plant.twin import ModelPlant
+from ciddp.planner.robot import Robot
 
 __all__ = ["KINDS", "MAX_VALUE", "ContactReading", "Kinematics", "ModelPlant", "MujocoMap", "MujocoPlant",
            "NativeStep", "Plant", "PlantDiverged", "PlantError", "PlantSettings", "Push", "load_mjcf", "make_plant",

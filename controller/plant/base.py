@@ -3,7 +3,7 @@
 (clipping, latency, noise, pushes, counters, the finiteness checks) that each plant completes
 with its own state and its own advance.
 
-Both plants take a :class:`planner.robot.Robot` and speak the planner's coordinates
+Both plants take a :class:`ciddp.planner.robot.Robot` and speak the planner's coordinates
 and signs: ``x = [q; qd]`` in the robot's joint order, ``u`` in its actuator
 order (N m / N). One step of either plant is one ``settings.dt`` (1 ms):
 
@@ -24,10 +24,10 @@ from typing import NamedTuple, Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
-from planner.compiled import FastCall
-from planner.robot import Robot
-from planner.settings import check as check_settings
-from planner.settings import setting
+from ciddp.planner.compiled import FastCall
+from ciddp.planner.robot import Robot
+from ciddp.planner.settings import check as check_settings
+from ciddp.planner.settings import setting
 
 
 KINDS = ("mujoco", "model")

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.plant.base import MAX_VALUE, ContactReading, PlantBase, PlantDiverged, PlantError, PlantSettings
-from controller.plant.native import NativeStep
-from planner.robot import Robot
+from ciddp.controller.plant.base import MAX_VALUE, ContactReading, PlantBase, PlantDiverged, PlantError, PlantSettings
+from ciddp.controller.plant.native import NativeStep
+from ciddp.planner.robot import Robot
 
 
 # MuJoCo's warnings for what PlantDiverged reports itself, with the step and the state

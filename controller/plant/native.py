@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 
 if TYPE_CHECKING:
-    from controller.plant.mujoco import MujocoPlant
+    from ciddp.controller.plant.mujoco import MujocoPlant
 
 
 class _Context(ctypes.Structure):
@@ -48,7 +48,7 @@ class NativeStep:
         """Compile (or find in the cache) the C step for this plant's robot; None (with one warning)
         where it cannot be built."""
         import mujoco
-        from planner.compiled import compile_library, generate_source
+        from ciddp.planner.compiled import compile_library, generate_source
 
         package = Path(mujoco.__file__).parent
         libraries = sorted(package.glob("libmujoco.so*")) + sorted(package.glob("libmujoco*.dylib"))

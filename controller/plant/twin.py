@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.plant.base import ContactReading, PlantBase, PlantSettings, plant_robot
-from planner.compiled import FastCall
-from planner.robot import Robot
+from ciddp.controller.plant.base import ContactReading, PlantBase, PlantSettings, plant_robot
+from ciddp.planner.compiled import FastCall
+from ciddp.planner.robot import Robot
 
 
 class ModelPlant(PlantBase):
@@ -14,7 +14,7 @@ class ModelPlant(PlantBase):
     (apart from the perturbations in the settings, applied to the robot's table)."""
 
     def __init__(self, robot: Robot, settings: PlantSettings = PlantSettings(), seed: int = 0):
-        from planner.model import ModelSettings
+        from ciddp.planner.model import ModelSettings
         self.model = plant_robot(robot, settings).model(ModelSettings(dt=settings.dt))
         super().__init__(robot, settings, seed, self.model.u_min, self.model.u_max)
         # model.impulse() through Python CasADi costs ~100 us; bound buffers cost ~1 us.

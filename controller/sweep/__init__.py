@@ -36,7 +36,7 @@ run is short and exact.
 
 Success conditions are small expressions over the run's summary
 (``ciddp run --json`` shows its keys), all of which must hold; their syntax is
-in :mod:`controller.conditions`.
+in :mod:`ciddp.controller.conditions`.
 
 Execution: the compiled planners are built once here before any worker starts
 (the workers load them from the disk cache); then a pool of worker processes
@@ -47,18 +47,18 @@ in flight and ``--resume`` finishes it (a row cut short by the kill is left
 out, and its run done again).
 """
 
-from controller.signals import RunTimeLimit
-from controller.sweep.errors import SweepError
-from controller.sweep.execute import WALL_CLOCK_KEYS, Task, execute, failure_row, flatten_summary, reproducible
-from controller.sweep.meta import DEFAULT_OUT_DIR, META_NAME, prepare_directory, read_meta, scenario_for_here
-from controller.sweep.plan import Plan, Run, rerun_command, scenario_hash, toml_value
-from controller.sweep.pool import pool_rows
-from controller.sweep.preflight import check_conditions, warm_compiled_cache
-from controller.sweep.progress import SweepProgress
-from controller.sweep.ray import LOCAL_RAY, ray_rows, ray_source_checkout
-from controller.sweep.run import SweepResult, available_cores, pending_runs, run_sweep
-from controller.sweep.spec import DEFAULT_TIME_LIMIT_S, Axis, Sweep, read_sweep
-from controller.sweep.table import TABLE_NAME, RunTable, format_cell, parse_cell
+from ciddp.controller.signals import RunTimeLimit
+from ciddp.controller.sweep.errors import SweepError
+from ciddp.controller.sweep.execute import WALL_CLOCK_KEYS, Task, execute, failure_row, flatten_summary, reproducible
+from ciddp.controller.sweep.meta import DEFAULT_OUT_DIR, META_NAME, prepare_directory, read_meta, scenario_for_here
+from ciddp.controller.sweep.plan import Plan, Run, rerun_command, scenario_hash, toml_value
+from ciddp.controller.sweep.pool import pool_rows
+from ciddp.controller.sweep.preflight import check_conditions, warm_compiled_cache
+from ciddp.controller.sweep.progress import SweepProgress
+from ciddp.controller.sweep.ray import LOCAL_RAY, ray_rows, ray_source_checkout
+from ciddp.controller.sweep.run import SweepResult, available_cores, pending_runs, run_sweep
+from ciddp.controller.sweep.spec import DEFAULT_TIME_LIMIT_S, Axis, Sweep, read_sweep
+from ciddp.controller.sweep.table import TABLE_NAME, RunTable, format_cell, parse_cell
 
 __all__ = ["DEFAULT_OUT_DIR", "DEFAULT_TIME_LIMIT_S", "LOCAL_RAY", "META_NAME", "TABLE_NAME", "WALL_CLOCK_KEYS",
            "Axis", "Plan", "Run", "RunTable", "RunTimeLimit", "Sweep", "SweepError", "SweepProgress", "SweepResult",

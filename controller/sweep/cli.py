@@ -7,11 +7,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from controller.outputs import check_distinct
-from controller.sweep import report as sweep_report
-from controller.sweep.errors import SweepError
-from controller.sweep.ray import LOCAL_RAY
-from controller.sweep.run import run_sweep
+from ciddp.controller.outputs import check_distinct
+from ciddp.controller.sweep import report as sweep_report
+from ciddp.controller.sweep.errors import SweepError
+from ciddp.controller.sweep.ray import LOCAL_RAY
+from ciddp.controller.sweep.run import run_sweep
 
 
 def add_sweep_parser(commands) -> None:
@@ -60,7 +60,7 @@ def cmd_sweep(args) -> int:
         workers, runs = args.workers or 2, args.runs or 100
         _at_least_one(workers, "--workers")
         _at_least_one(runs, "--runs")
-        from controller.bench import bench_throughput
+        from ciddp.controller.bench import bench_throughput
         print(json.dumps(bench_throughput(runs=runs, workers=workers), indent=2))
         return 0
     if args.directory is not None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from controller.scenario import ScenarioError
+from ciddp.controller.scenario import ScenarioError
 
 
 class SweepError(ScenarioError):

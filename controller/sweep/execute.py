@@ -11,11 +11,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from controller.conditions import Condition, judge
-from controller.plant import PlantDiverged
-from controller.signals import RunTimeLimit, time_limit
-from controller.sweep.errors import one_line
-from controller.sweep.plan import Run
+from ciddp.controller.conditions import Condition, judge
+from ciddp.controller.plant import PlantDiverged
+from ciddp.controller.signals import RunTimeLimit, time_limit
+from ciddp.controller.sweep.errors import one_line
+from ciddp.controller.sweep.plan import Run
 
 # Columns measured on the wall clock (summary figures and the row's own): the same run never
 # repeats them, so they are left out when runs are compared.
@@ -88,8 +88,8 @@ def _kept_log(task: Task, success: bool) -> str | None:
 def execute(task: Task) -> dict:
     """Run one task and return its row. Never raises for the run's own failure (its error is in
     the row); a Ctrl-C of the sweep (in this process) raises KeyboardInterrupt."""
-    from controller.experiment import build, run_experiment
-    from controller.summary import summarize
+    from ciddp.controller.experiment import build, run_experiment
+    from ciddp.controller.summary import summarize
 
     started = time.perf_counter()
     limit = None
@@ -99,7 +99,7 @@ def execute(task: Task) -> dict:
             compile_s = _compile_seconds(experiment)
             sinks = []
             if task.log_path:
-                from controller.log import RunLogger
+                from ciddp.controller.log import RunLogger
                 Path(task.log_path).parent.mkdir(parents=True, exist_ok=True)
                 sinks.append(RunLogger(task.log_path))
             trace = run_experiment(task.run.scenario, sinks=sinks, experiment=experiment)

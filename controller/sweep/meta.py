@@ -12,11 +12,11 @@ import os
 from datetime import datetime, timezone
 from pathlib import Path
 
-from controller.scenario import display_path, is_scenario_path
-from controller.sweep.errors import SweepError, one_line
-from controller.sweep.execute import WALL_CLOCK_KEYS
-from controller.sweep.spec import GRID_KIND, RANDOM_KINDS, Sweep
-from controller.sweep.table import TABLE_NAME
+from ciddp.controller.scenario import display_path, is_scenario_path
+from ciddp.controller.sweep.errors import SweepError, one_line
+from ciddp.controller.sweep.execute import WALL_CLOCK_KEYS
+from ciddp.controller.sweep.spec import GRID_KIND, RANDOM_KINDS, Sweep
+from ciddp.controller.sweep.table import TABLE_NAME
 
 META_NAME = "sweep.json"
 META_VERSION = 1                # of sweep.json: a reader refuses any other

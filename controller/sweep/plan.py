@@ -15,9 +15,9 @@ from typing import Any, Iterable, TextIO
 
 import numpy as np
 
-from controller.scenario import ScenarioError, load_scenario, read_files, scenario_to_dict
-from controller.sweep.errors import SweepError
-from controller.sweep.spec import Sweep
+from ciddp.controller.scenario import ScenarioError, load_scenario, read_files, scenario_to_dict
+from ciddp.controller.sweep.errors import SweepError
+from ciddp.controller.sweep.spec import Sweep
 
 MAX_RUNS = 100_000   # runs in one sweep: beyond, resolving them alone takes many minutes (~10 ms each)
 NOTE_RUNS = 2_000    # a sweep of more runs says it is resolving them (it prints nothing else meanwhile)

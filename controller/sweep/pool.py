@@ -11,7 +11,7 @@ import signal
 import time
 from typing import Callable, Iterator
 
-from controller.sweep.execute import Task, execute, failure_row
+from ciddp.controller.sweep.execute import Task, execute, failure_row
 
 
 class _Worker:

@@ -10,12 +10,12 @@ import time
 from typing import TextIO
 
 
-from controller.conditions import ConditionError
-from controller.sweep.errors import SweepError
-from controller.sweep.execute import error_text
-from controller.sweep.plan import Run
-from controller.scenario import distinct_builds
-from controller.sweep.spec import Sweep
+from ciddp.controller.conditions import ConditionError
+from ciddp.controller.sweep.errors import SweepError
+from ciddp.controller.sweep.execute import error_text
+from ciddp.controller.sweep.plan import Run
+from ciddp.controller.scenario import distinct_builds
+from ciddp.controller.sweep.spec import Sweep
 
 PROBE_DURATION_S = 0.05         # the short run whose summary checks the success conditions
 
@@ -33,7 +33,7 @@ def warm_compiled_cache(runs: list[Run]) -> dict:
     Which runs share a build is read from the settings' compile-time marks
     (controller.scenario.distinct_builds), not found out by building. A build that fails is
     skipped: its run will fail in a worker and be recorded."""
-    from controller.experiment import build
+    from ciddp.controller.experiment import build
 
     began = time.perf_counter()
     scenarios = distinct_builds([run.scenario for run in runs])
@@ -49,8 +49,8 @@ def warm_compiled_cache(runs: list[Run]) -> dict:
 
 def probe_summary(run: Run) -> dict:
     """The summary of a few ms of the run: its keys are what success conditions can name."""
-    from controller.experiment import build, run_experiment
-    from controller.summary import summarize
+    from ciddp.controller.experiment import build, run_experiment
+    from ciddp.controller.summary import summarize
 
     short = dataclasses.replace(run.scenario, duration=min(run.scenario.duration, PROBE_DURATION_S))
     return summarize(run_experiment(short, experiment=build(short)), short)

@@ -5,18 +5,20 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import socket
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Iterator, TextIO
 from urllib.parse import urlsplit
 
-from controller.scenario import REPO_ROOT
-from controller.sweep.errors import SweepError, one_line
-from controller.sweep.execute import Task, execute, failure_row
-from controller.sweep.plan import Plan, Run
-from controller.sweep.preflight import warm_compiled_cache
+from ciddp.controller.scenario import REPO_ROOT
+from ciddp.controller.sweep.errors import SweepError, one_line
+from ciddp.controller.sweep.execute import Task, execute, failure_row
+from ciddp.controller.sweep.plan import Plan, Run
+from ciddp.controller.sweep.preflight import warm_compiled_cache
 
 LOCAL_RAY = "local"             # --ray without an address: a Ray instance started for the command
 
@@ -38,15 +40,31 @@ def ray_source_checkout() -> Path:
     return REPO_ROOT
 
 
-def _ray_runtime_env(local: bool) -> dict:
-    # The workers run this checkout's code (and its mjcf/), shipped by Ray, so the driver and
-    # the cluster never run two versions. A local instance also shares this machine's cache.
-    env = {"working_dir": str(ray_source_checkout()),
-           "excludes": [".venv", "runs/out", "docs", "*.rrd", "__pycache__", ".pytest_cache",
-                        "build", "*.egg-info"]}
+PACKAGE_PARTS = ("__init__.py", "__main__.py", "planner", "controller", "mjcf", "runs")
+NOT_SHIPPED = ("out", "__pycache__", "*.pyc", "*.rrd")
+
+
+def _ray_runtime_env(local: bool, staging: Path) -> dict:
+    # The workers import this checkout's ciddp (and its mjcf/), shipped by Ray as a module, so
+    # the driver and the cluster never run two versions. A local instance also shares this
+    # machine's cache.
+    env = {"py_modules": [str(_staged_package(staging))]}
     if local:
         env["env_vars"] = {k: v for k, v in os.environ.items() if k.startswith("CIDDP_")}
     return env
+
+
+def _staged_package(staging: Path) -> Path:
+    """A copy of the checkout's package as a folder named ciddp (the name Ray imports it by):
+    the repository root is the package, but its folder may have any name."""
+    source, package = ray_source_checkout(), staging / "ciddp"
+    package.mkdir()
+    for part in PACKAGE_PARTS:
+        if (source / part).is_dir():
+            shutil.copytree(source / part, package / part, ignore=shutil.ignore_patterns(*NOT_SHIPPED))
+        elif (source / part).is_file():
+            shutil.copy2(source / part, package / part)
+    return package
 
 
 RAY_REACH_TIMEOUT_S = 5.0  # a cluster address must accept a connection within this (Ray's own retries take minutes)
@@ -80,8 +98,9 @@ def ray_rows(tasks: list[Task], address: str, workers: int, plan: Plan, runs: li
     local = address == LOCAL_RAY
     options = {"num_cpus": workers, "include_dashboard": False} if local else {}
     try:
-        ray.init(address=address, log_to_driver=False, runtime_env=_ray_runtime_env(local),
-                 logging_level=logging.WARNING, **options)
+        with tempfile.TemporaryDirectory() as staging:   # Ray uploads the package at init
+            ray.init(address=address, log_to_driver=False, runtime_env=_ray_runtime_env(local, Path(staging)),
+                     logging_level=logging.WARNING, **options)
     except Exception as e:  # Ray raises ConnectionError, ValueError, RuntimeError, TimeoutError...
         raise SweepError(f"--ray {address}: cannot start or reach the cluster: {one_line(e)}") from None
     queue, pending = list(reversed(tasks)), {}
@@ -122,7 +141,7 @@ def _warm_ray_nodes(ray, plan: Plan, runs: list[Run], stream: TextIO) -> None:
     nodes = [n for n in ray.nodes() if n.get("Alive") and n.get("Resources", {}).get("CPU", 0) > 0]
     warm = ray.remote(num_cpus=1, max_retries=0)(warm_compiled_cache)
     refs = [warm.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
-            .remote(plan, runs) for n in nodes]
+            .remote(runs) for n in nodes]
     for node, info in zip(nodes, ray.get(refs)):
         print(f"{plan.sweep.name}: node {node.get('NodeManagerAddress')}: {info['libraries']} compiled "
               f"planner(s) ready in {info['seconds']:.1f} s", file=stream)

@@ -33,11 +33,11 @@ from typing import Callable
 
 import numpy as np
 
-from controller.outputs import OutputError, claim, claim_directory, strict_json
-from controller.sweep.errors import SweepError
-from controller.sweep.meta import META_NAME, read_meta, scenario_for_here
-from controller.sweep.plan import rerun_command
-from controller.sweep.table import TABLE_NAME, RunTable, format_cell
+from ciddp.controller.outputs import OutputError, claim, claim_directory, strict_json
+from ciddp.controller.sweep.errors import SweepError
+from ciddp.controller.sweep.meta import META_NAME, read_meta, scenario_for_here
+from ciddp.controller.sweep.plan import rerun_command
+from ciddp.controller.sweep.table import TABLE_NAME, RunTable, format_cell
 
 Z_95 = 1.959963984540054          # the standard normal's 97.5 % quantile
 BINS = 5

@@ -13,17 +13,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, TextIO
 
-from controller.signals import sigterm_as_interrupt
-from controller.sweep.errors import SweepError
-from controller.sweep.execute import Task, execute
-from controller.sweep.meta import check_writable, exclusive, prepare_directory, utc_now, write_meta
-from controller.sweep.plan import Plan, Run
-from controller.sweep.pool import pool_rows, serial_rows
-from controller.sweep.preflight import check_conditions, warm_compiled_cache
-from controller.sweep.progress import SweepProgress
-from controller.sweep.ray import check_ray_reachable, ray_rows, ray_source_checkout
-from controller.sweep.spec import Sweep, read_sweep
-from controller.sweep.table import TABLE_NAME, RunTable
+from ciddp.controller.signals import sigterm_as_interrupt
+from ciddp.controller.sweep.errors import SweepError
+from ciddp.controller.sweep.execute import Task, execute
+from ciddp.controller.sweep.meta import check_writable, exclusive, prepare_directory, utc_now, write_meta
+from ciddp.controller.sweep.plan import Plan, Run
+from ciddp.controller.sweep.pool import pool_rows, serial_rows
+from ciddp.controller.sweep.preflight import check_conditions, warm_compiled_cache
+from ciddp.controller.sweep.progress import SweepProgress
+from ciddp.controller.sweep.ray import check_ray_reachable, ray_rows, ray_source_checkout
+from ciddp.controller.sweep.spec import Sweep, read_sweep
+from ciddp.controller.sweep.table import TABLE_NAME, RunTable
 
 HARD_LIMIT_GRACE_S = 30.0       # past its limit, a run that did not stop by itself is killed
 

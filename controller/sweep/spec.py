@@ -1,6 +1,6 @@
 """Reading a sweep file: ``runs/sweeps/*.toml`` parsed and checked into a :class:`Sweep`
 (SweepError naming the file and the key of any problem). The format is in
-:mod:`controller.sweep`'s docstring."""
+:mod:`ciddp.controller.sweep`'s docstring."""
 
 from __future__ import annotations
 
@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.conditions import Condition, ConditionError
-from controller.scenario import display_path, is_scenario_path
-from controller.sweep.errors import SweepError
-from controller.typed_toml import toml_type
+from ciddp.controller.conditions import Condition, ConditionError
+from ciddp.controller.scenario import SWEEPS_DIR, display_path, is_scenario_path
+from ciddp.controller.sweep.errors import SweepError
+from ciddp.controller.typed_toml import toml_type
 
 KEEP_LOGS = ("none", "failures", "all")
 RANDOM_KINDS = ("uniform", "log_uniform", "integers", "choice")
@@ -211,12 +211,25 @@ def _dotted_keys(table: dict, prefix: str = "") -> list[str]:
     return keys
 
 
+def sweep_path(name_or_path: str) -> Path:
+    """The shipped runs/sweeps/<name>.toml for a bare name (as `ciddp run NAME` finds a scenario);
+    the path itself otherwise."""
+    return Path(name_or_path) if is_scenario_path(name_or_path) else SWEEPS_DIR / f"{name_or_path}.toml"
+
+
+def shipped_sweeps() -> list[str]:
+    """The names of the sweep files that come with ciddp."""
+    return sorted(p.stem for p in SWEEPS_DIR.glob("*.toml"))
+
+
 def read_sweep(path: str | os.PathLike, *, seeds: int | None = None) -> Sweep:
     """Parse and check a sweep file (SweepError on any problem). `seeds`: --seeds N, replaces the file's."""
-    source, path = str(path), Path(path)
+    source, path = str(path), sweep_path(str(path))
     reader = _Reader(source)
     if not path.is_file():
-        raise SweepError(f"{source}: no such file")
+        shipped = ", ".join(shipped_sweeps())
+        raise SweepError(f"{source}: no such file" if is_scenario_path(source)
+                         else f"{source}: no such sweep file, nor a shipped sweep of that name ({shipped})")
     try:
         text = path.read_text()
         raw = tomllib.loads(text)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from controller.sweep.errors import SweepError
+from ciddp.controller.sweep.errors import SweepError
 
 TABLE_NAME = "runs.csv"
 RECORD_COLUMNS = ("run", "scenario_hash", "seed", "success")     # every row of a sweep has them

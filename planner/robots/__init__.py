@@ -14,7 +14,7 @@ import pkgutil
 import sys
 from pathlib import Path
 
-from planner.robot import Robot
+from ciddp.planner.robot import Robot
 
 PACKAGE_DIR = Path(__file__).resolve().parent  # the registered robots' folder
 _loaded: dict[str, tuple[str, Robot]] = {}   # path -> (sha256 of the file's content, its robot)
@@ -71,7 +71,7 @@ def _load_file(path: Path) -> Robot:
 def _import_file(path: Path, source: bytes, digest: str):
     """The module of a robot file; any error (or exit) in it is the file's to fix: one RobotError line.
 
-    A registered file is the module ``planner.robots.NAME``, the one that ``import`` gives, so that it
+    A registered file is the module ``ciddp.planner.robots.NAME``, the one that ``import`` gives, so that it
     runs once per content however it is reached (a user's file may build on it); a user's file gets a
     name of its own. `digest` is the content's: a module executed from other content runs again. It runs
     from `source`, the bytes hashed, not through the bytecode cache (whose check is the file's mtime in
@@ -95,7 +95,7 @@ def _import_file(path: Path, source: bytes, digest: str):
         _executed.pop(name, None)
         raise RobotError(_load_error(path, exc)) from None
     _executed[name] = digest
-    if registered:  # as the import system does, so that `planner.robots.NAME` is an attribute too
+    if registered:  # as the import system does, so that `ciddp.planner.robots.NAME` is an attribute too
         setattr(sys.modules[__name__], path.stem, module)
     return module
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from planner.robot import Actuator, Body, Drawing, Goal, Joint, Robot
+from ciddp.planner.robot import Actuator, Body, Drawing, Goal, Joint, Robot
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from planner.robot import Actuator, Body, Contact, Drawing, Joint, Robot
+from ciddp.planner.robot import Actuator, Body, Contact, Drawing, Joint, Robot
 
 
 @dataclass(frozen=True)

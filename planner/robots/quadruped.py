@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from planner.robot import Actuator, Body, Contact, Drawing, Joint, Robot
+from ciddp.planner.robot import Actuator, Body, Contact, Drawing, Joint, Robot
 
 LEGS = ("front", "hind")
 # standing_control: a Jacobian entry below this (m per unit of q) is a structural zero, not a
@@ -105,7 +105,7 @@ def standing_control(robot: Robot) -> np.ndarray:
     masses sit ahead of the hips, so the front foot carries a little more
     than half. The joint rows then give u.
     """
-    from planner.model import rigid_body_system
+    from ciddp.planner.model import rigid_body_system
 
     system = rigid_body_system(robot)
     q = np.asarray(robot.standing[:robot.nq], float)

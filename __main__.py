@@ -1,0 +1,4 @@
+"""python -m ciddp: the ciddp command line."""
+from ciddp.controller.cli import entry
+
+entry()
