@@ -1,0 +1,242 @@
+"""planner.tree against MuJoCo: M, c, site positions and Jacobians, body poses, at 100 random states.
+
+The models: the shipped planar MJCFs, the 3-D hopper (a floating base as six
+1-DoF joints, a universal hip, a slide leg) and SKEW, written here to reach
+every path of the reader and the algorithms: rotated body frames, a
+fullinertia, inertia from geoms, a hinge about a skew axis through an
+off-origin anchor, two joints in one body, a welded body, a branch, a joint
+reference (qpos0), armature, damping, springs and a skew gravity.
+
+Every comparison is relative to the largest entry of MuJoCo's quantity:
+max |ours - MuJoCo| <= 1e-9 max |MuJoCo|.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import casadi as ca
+import mujoco
+import numpy as np
+import pytest
+
+from controller.mjcf_tree import Tree, UnsupportedMJCF, read_tree
+from planner.tree import RigidBodyTree
+
+REPO = Path(__file__).resolve().parents[1]
+STATES = 100
+RTOL = 1e-9
+
+SKEW = """
+<mujoco model="skew">
+  <compiler angle="radian" autolimits="true"/>
+  <option gravity="0.7 -1.3 -9.6"/>
+  <worldbody>
+    <body name="root" pos="0.1 -0.2 0.5" quat="0.9 0.1 -0.3 0.2">
+      <joint name="s0" type="slide" axis="0.3 0.4 1" ref="0.05" armature="0.2" damping="1.5"/>
+      <joint name="h0" type="hinge" axis="1 -2 0.5" pos="0.05 0.02 -0.03" ref="0.3"
+             damping="0.4" stiffness="3" springref="0.2"/>
+      <inertial pos="0.02 -0.01 0.03" mass="2.0" fullinertia="0.05 0.04 0.03 0.004 -0.002 0.003"/>
+      <site name="root_site" pos="0.1 0.05 -0.02"/>
+      <body name="arm" pos="0.2 0 -0.1" euler="0.4 -0.2 0.9">
+        <joint name="h1" type="hinge" axis="0.2 0.9 -0.4" pos="-0.03 0.01 0.02" range="-1 1"
+               armature="0.03" damping="0.2"/>
+        <geom name="arm" type="capsule" fromto="0 0 0  0.1 -0.05 -0.25" size="0.02" density="900"/>
+        <site name="arm_tip" pos="0.1 -0.05 -0.25"/>
+        <body name="welded" pos="0.1 -0.05 -0.25" quat="0.7 0.7 0 0">
+          <geom name="weight" type="box" size="0.03 0.02 0.01" pos="0.01 0.02 0" mass="0.3"/>
+          <site name="welded_site" pos="0.02 0 0.04"/>
+          <body name="tip" pos="0 0.05 0">
+            <joint name="s1" type="slide" axis="-0.5 0.2 0.8" stiffness="20" springref="0.1"/>
+            <joint name="h2" type="hinge" axis="0 0.6 0.8" pos="0.01 0 0.02" armature="0.01"/>
+            <inertial pos="0.01 0.02 -0.03" quat="0.8 0 0.6 0" mass="0.4" diaginertia="0.002 0.003 0.004"/>
+            <site name="tip_site" pos="-0.02 0.03 0.05"/>
+          </body>
+        </body>
+      </body>
+      <body name="other" pos="-0.1 0.1 0" quat="0 0 0 1">
+        <joint name="h3" type="hinge" axis="0 0 1" damping="0.1"/>
+        <inertial pos="0.05 0 0" mass="0.5" diaginertia="0.001 0.002 0.002"/>
+        <site name="other_site" pos="0.1 0 0"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor name="m1" joint="h1" gear="2.5" ctrlrange="-3 3"/>
+    <motor name="m2" joint="s1"/>
+  </actuator>
+</mujoco>
+"""
+
+MODELS = ["hopper", "cartpole", "quadruped", "hopper3d", "skew"]
+
+
+def mjcf_path(name: str, directory: Path) -> Path:
+    if name == "skew":
+        path = directory / "skew.xml"
+        path.write_text(SKEW)
+        return path
+    return REPO / "mjcf" / f"{name}.xml"
+
+
+class Compared:
+    """One MJCF as MuJoCo has it and as planner.tree builds it, with one function of every quantity."""
+
+    def __init__(self, path: Path):
+        self.mj = mujoco.MjModel.from_xml_path(str(path))
+        self.data = mujoco.MjData(self.mj)
+        self.tree = read_tree(path)
+        rb = RigidBodyTree(self.tree)
+        self.rb = rb
+        sites = [s.name for s in self.tree.sites]
+        bodies = range(len(self.tree.bodies))
+        outputs = {"M": rb.mass_matrix(), "c": rb.bias(),
+                   "site_xpos": ca.horzcat(*[rb.site_position(s) for s in sites]).T,
+                   "jacp": ca.vertcat(*[rb.site_jacobian(s) for s in sites]),
+                   "jacr": ca.vertcat(*[rb.angular_jacobian(self.tree.sites[k].body) for k in range(len(sites))]),
+                   "xpos": ca.horzcat(*[rb.body_pose(b)[1] for b in bodies]).T,
+                   "xmat": ca.horzcat(*[ca.reshape(rb.body_pose(b)[0].T, 9, 1) for b in bodies]).T}
+        self.names = list(outputs)
+        self.function = ca.Function("tree", [rb.q, rb.qd], list(outputs.values()), ["q", "qd"], self.names)
+
+    def random_state(self, rng) -> tuple[np.ndarray, np.ndarray]:
+        """q within each joint's range (unlimited: +-pi rad, +-1 m), qd in +-3."""
+        q = np.empty(self.tree.nq)
+        for j in self.tree.joints:
+            lo, hi = (j.lower, j.upper) if np.isfinite(j.lower) else ((-np.pi, np.pi) if j.kind == "hinge" else (-1, 1))
+            q[j.index] = rng.uniform(lo, hi)
+        return q, rng.uniform(-3, 3, self.tree.nq)
+
+    def ours(self, q, qd) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v) for k, v in zip(self.names, self.function(q, qd))}
+
+    def mujoco(self, q, qd) -> dict[str, np.ndarray]:
+        m, d = self.mj, self.data
+        d.qpos[:], d.qvel[:] = q, qd
+        mujoco.mj_forward(m, d)
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        jacp, jacr = [], []
+        for s in range(m.nsite):
+            p, r = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+            mujoco.mj_jacSite(m, d, p, r, s)
+            jacp.append(p)
+            jacr.append(r)
+        return {"M": M, "c": (d.qfrc_bias - d.qfrc_passive)[:, None], "site_xpos": d.site_xpos.copy(),
+                "jacp": np.vstack(jacp), "jacr": np.vstack(jacr), "xpos": d.xpos[1:].copy(),
+                "xmat": d.xmat[1:].copy()}
+
+
+@pytest.fixture(scope="module", params=MODELS)
+def compared(request, tmp_path_factory) -> Compared:
+    return Compared(mjcf_path(request.param, tmp_path_factory.mktemp(request.param)))
+
+
+def relative_error(ours: np.ndarray, theirs: np.ndarray) -> float:
+    return float(np.abs(ours - theirs).max() / np.abs(theirs).max())
+
+
+def test_every_quantity_matches_mujoco_at_random_states(compared):
+    rng = np.random.default_rng(24)
+    worst = dict.fromkeys(compared.names, 0.0)
+    for _ in range(STATES):
+        q, qd = compared.random_state(rng)
+        ours, theirs = compared.ours(q, qd), compared.mujoco(q, qd)
+        for k in compared.names:
+            assert ours[k].shape == theirs[k].shape, k
+            worst[k] = max(worst[k], relative_error(ours[k], theirs[k]))
+    assert max(worst.values()) <= RTOL, worst
+
+
+def test_the_bias_includes_springs_and_dampers_with_mujocos_sign(tmp_path):
+    """c = qfrc_bias - qfrc_passive: at rest without gravity, c is exactly the spring force stiffness (q - springref),
+    and at qd with q at springref exactly damping qd (SKEW's h0 has both; other joints' zeros hold too)."""
+    path = tmp_path / "skew.xml"
+    path.write_text(SKEW.replace('gravity="0.7 -1.3 -9.6"', 'gravity="0 0 0"'))
+    rb = RigidBodyTree(read_tree(path))
+    h0, s1 = rb.tree.joint_index("h0"), rb.tree.joint_index("s1")
+    bias = ca.Function("c", [rb.q, rb.qd], [rb.bias()])
+    q = np.array([j.springref for j in rb.tree.joints])
+    q[h0] += 0.25
+    c = np.asarray(bias(q, np.zeros(rb.nq))).ravel()
+    assert c[h0] == pytest.approx(3 * 0.25, rel=1e-12)
+    assert np.abs(np.delete(c, h0)).max() < 1e-15
+    qd = np.zeros(rb.nq)
+    qd[s1] = 1e-4  # slow: the centrifugal terms (qd^2) are 1e-8 of the damping term's scale
+    c = np.asarray(bias(np.array([j.springref for j in rb.tree.joints]), qd)).ravel()
+    assert c[s1] == pytest.approx(0.0, abs=1e-12)  # s1 has no damping
+    qd[:] = 0
+    qd[h0] = 1e-4
+    c = np.asarray(bias(np.array([j.springref for j in rb.tree.joints]), qd)).ravel()
+    assert c[h0] == pytest.approx(0.4 * 1e-4, rel=1e-6)
+
+
+def test_inverse_dynamics_is_m_qdd_plus_c():
+    """RNEA with an acceleration against CRBA: the two algorithms share no code beyond the node frames."""
+    rb = RigidBodyTree(read_tree(REPO / "mjcf" / "hopper3d.xml"))
+    qdd = ca.SX.sym("qdd", rb.nq)
+    M = rb.mass_matrix() - ca.diag(ca.vertcat(*[j.armature for j in rb.tree.joints]))
+    residual = ca.Function("r", [rb.q, rb.qd, qdd], [rb.inverse_dynamics(qdd) - rb.inverse_dynamics()
+                                                    - ca.mtimes(M, qdd)])
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        r = np.asarray(residual(rng.uniform(-1, 1, rb.nq), rng.uniform(-3, 3, rb.nq), rng.uniform(-5, 5, rb.nq)))
+        assert np.abs(r).max() < 1e-12
+
+
+def test_the_3d_hopper_is_the_planned_robot():
+    """mjcf/hopper3d.xml's numbers: masses, inertias, the hip's order, ranges, motors, the standing foot."""
+    tree = read_tree(REPO / "mjcf" / "hopper3d.xml")
+    assert [j.name for j in tree.joints] == ["x", "y", "z", "yaw", "pitch", "roll", "hip_roll", "hip_pitch", "r"]
+    assert [j.kind for j in tree.joints] == ["slide"] * 3 + ["hinge"] * 5 + ["slide"]
+    base, thigh, shank = (tree.bodies[tree.body_index(n)] for n in ("base", "thigh", "shank"))
+    assert (base.mass, thigh.mass, shank.mass) == (3.0, 0.3, 0.2)
+    assert np.allclose(base.inertia, np.diag([0.0125, 0.0125, 0.02]), rtol=0, atol=1e-15)
+    assert np.allclose(thigh.inertia, np.diag([0.002, 0.002, 0.0002]), rtol=0, atol=1e-15)
+    assert np.allclose(shank.inertia, np.diag([0.001, 0.001, 0.0001]), rtol=0, atol=1e-15)
+    assert thigh.com == (0.0, 0.0, -0.1) and shank.com == (0.0, 0.0, 0.0)
+    assert [tree.joints[j].axis for j in thigh.joints] == [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0)]
+    assert [(j.lower, j.upper) for j in tree.joints[6:]] == [(-0.8, 0.8), (-0.8, 0.8), (0.15, 0.45)]
+    assert [(tree.joints[a.joint].name, a.lower, a.upper) for a in tree.actuators] == [
+        ("hip_roll", -10, 10), ("hip_pitch", -10, 10), ("r", -80, 80)]
+    assert tree.geom("foot").kind == "sphere" and tree.geom("foot").size[0] == 0.02
+    assert tree.geom("foot").friction == 0.8
+    rb = RigidBodyTree(tree)
+    standing = np.array([0, 0, 0.3, 0, 0, 0, 0, 0, 0.3])
+    foot = ca.Function("foot", [rb.q], [rb.site_position("foot")])
+    assert np.allclose(np.asarray(foot(standing)).ravel(), 0.0, atol=1e-15)
+    # Roll first, then pitch about the rolled y: foot = base + Rx(roll) Ry(pitch) (0, 0, -r).
+    q = standing.copy()
+    q[6], q[7] = 0.5, 0.5
+    p = np.asarray(foot(q)).ravel() - [0, 0, 0.3]
+    assert np.allclose(p, 0.3 * np.array([-np.sin(0.5), np.cos(0.5) * np.sin(0.5), -np.cos(0.5) ** 2]), atol=1e-15)
+
+
+def test_the_plain_data_holds_no_mujoco_objects():
+    def plain(value):
+        if dataclasses.is_dataclass(value):
+            return all(plain(getattr(value, f.name)) for f in dataclasses.fields(value))
+        if isinstance(value, tuple):
+            return all(plain(v) for v in value)
+        return type(value) in (float, int, str, bool)
+
+    tree = read_tree(REPO / "mjcf" / "quadruped.xml")
+    assert isinstance(tree, Tree) and plain(tree)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tree.bodies[0].mass = 1.0  # type: ignore[misc]
+    knee = tree.joints[tree.joint_index("knee_front")]
+    assert (knee.kind, knee.armature, knee.lower, knee.upper, knee.axis) == ("hinge", 0.01, -2.6, -0.1, (0, -1, 0))
+    assert tree.gravity == (0.0, 0.0, -9.81)
+
+
+@pytest.mark.parametrize("kind", ["free", "ball"])
+def test_a_joint_the_model_cannot_express_is_one_error_naming_it(tmp_path, kind):
+    path = tmp_path / "bad.xml"
+    path.write_text(f"""<mujoco><worldbody><body name="b"><joint name="wobbly" type="{kind}"/>
+        <geom type="sphere" size="0.1"/></body></worldbody></mujoco>""")
+    with pytest.raises(UnsupportedMJCF) as info:
+        read_tree(path)
+    message = str(info.value)
+    assert isinstance(info.value, ValueError) and "\n" not in message
+    assert message.startswith(f"joint 'wobbly': type {kind} is not supported")
