@@ -64,11 +64,20 @@ def tree_system(tree: Tree) -> System:
     return System(rb.q, rb.qd, rb.mass_matrix(), rb.bias())
 
 
-def lagrange_system(name: str) -> System:
-    """The robot file's hand-written planar model, for a shipped robot whose q is its MJCF's qpos."""
+def robot_of(path: Path, tree: Tree):
+    """The robot file whose MJCF this is and whose q is its qpos (the same joints in order), or None."""
+    from planner import robots
+    for name in robots.names():
+        robot = robots.load(name)
+        if robot.mjcf_path == path.resolve() and robot.joint_names == tuple(j.name for j in tree.joints):
+            return robot
+    return None
+
+
+def lagrange_system(robot) -> System:
+    """The robot file's hand-written planar model (planner.model.rigid_body_system)."""
     from planner.model import rigid_body_system
-    from planner.robots import load
-    system = rigid_body_system(load(name))
+    system = rigid_body_system(robot)
     return System(system.q, system.qd, system.mass_matrix, system.bias)
 
 
@@ -299,15 +308,15 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--states", type=int, default=100, help="random states for the errors")
     parser.add_argument("--evaluations", type=int, default=2000, help="states per timed call")
-    parser.add_argument("--models", nargs="*", default=["hopper", "quadruped", "hopper3d", "tests/mjcf/skew.xml"],
-                        help="shipped robots' names (mjcf/NAME.xml) or MJCF paths")
+    parser.add_argument("--models", nargs="*", type=Path,
+                        default=sorted((REPO / "mjcf").glob("*.xml")) + [REPO / "tests" / "mjcf" / "skew.xml"],
+                        help="MJCF files (default: the shipped ones and the tests' skew model)")
     parser.add_argument("--patch-adam", action="store_true",
                         help="apply upstream's fix of adam 0.5.0's prismatic joints (patch_adam_prismatic)")
     args = parser.parse_args(argv)
     os.environ.setdefault("CIDDP_CACHE_DIR", tempfile.mkdtemp(prefix="tree-bench-"))
     rows = []
-    for name in args.models:
-        path = Path(name) if name.endswith(".xml") else REPO / "mjcf" / f"{name}.xml"
+    for path in args.models:
         name = path.stem
         tree = read_tree(path)
         variants = {"tree": lambda: tree_system(tree),
@@ -315,8 +324,9 @@ def main(argv=None) -> None:
                     "adam-urdf": lambda: adam_system(tree, adam_from_urdf(tree))}
         if args.patch_adam:
             patch_adam_prismatic()
-        if path.parent == REPO / "mjcf" and name in ("hopper", "cartpole", "quadruped"):
-            variants["lagrange"] = lambda: lagrange_system(name)
+        robot = robot_of(path, tree)
+        if robot is not None:
+            variants["lagrange"] = lambda: lagrange_system(robot)
         rows += measure(name, path, variants, args.states, args.evaluations)
         print(table([r for r in rows if r["model"] == name]).split("\n", 2)[-1], flush=True)
     print(table(rows))
