@@ -7,7 +7,9 @@ output is, as SX of the symbols q (nq) and qd (nq):
 
 - forward kinematics: each body's world rotation R (3 x 3) and origin p (3);
 - world positions of sites and body points and their translational
-  Jacobians (3 x nq), and a body's angular-velocity Jacobian (3 x nq);
+  Jacobians (3 x nq), a body's angular-velocity Jacobian (3 x nq), and the
+  Jacobian of the material point at a world offset from a body point (a
+  sphere foot's contact point, which rolls with its body);
 - the joint-space inertia M(q) (nq x nq), composite-rigid-body algorithm,
   plus armature on the diagonal;
 - the bias c(q, qd) (nq), recursive Newton-Euler, with the joints' springs
@@ -239,6 +241,16 @@ class RigidBodyTree:
                 J[:, node.joint.index] = ca.mtimes(self._world_poses[i][0], node.S[0])
             i = node.parent
         return J
+
+    def material_point_jacobian(self, body: int | str, local, offset) -> ca.SX:
+        """Translational Jacobian (3 x nq) of the body's material point at ``offset`` (3, world axes, m; may be
+        SX) from the body point ``local``: v = v_local + w x offset = (J_local - [offset]x J_w) qd.
+
+        A sphere foot touches the ground at offset (0, 0, -radius) from its centre; friction acts on the
+        material point there, which rolls with the body (docs/design.md, (C0), in 3-D).
+        """
+        d = ca.SX(np.asarray(offset, dtype=float)) if not isinstance(offset, ca.SX) else offset
+        return self.point_jacobian(body, local) - ca.mtimes(_skew(d), self.angular_jacobian(body))
 
     def _body(self, body: int | str) -> int:
         return self.tree.body_index(body) if isinstance(body, str) else int(body)

@@ -198,3 +198,28 @@ def test_a_joint_the_model_cannot_express_is_one_error_naming_it(tmp_path, kind)
     message = str(info.value)
     assert isinstance(info.value, ValueError) and "\n" not in message
     assert message.startswith(f"joint 'wobbly': type {kind} is not supported")
+
+
+@pytest.mark.parametrize("name", ["hopper3d", "quadruped"])
+def test_a_sphere_foots_contact_point_moves_as_mujocos_material_point_there(name):
+    """The lowest point of each foot sphere (centre - radius z) as a point of its body: mj_jac at that point."""
+    compared = Compared(mjcf_path(name))
+    tree, rb, m, d = compared.tree, compared.rb, compared.mj, compared.data
+    feet = [g for g in tree.geoms if g.kind == "sphere" and g.body >= 0]
+    assert feet
+    jacobians = ca.Function("J", [rb.q], [ca.vertcat(*[rb.material_point_jacobian(g.body, g.pos, (0, 0, -g.size[0]))
+                                                       for g in feet])])
+    rng = np.random.default_rng(5)
+    for _ in range(STATES):
+        q, _ = compared.random_state(rng)
+        d.qpos[:] = q
+        mujoco.mj_forward(m, d)
+        theirs = []
+        for g in feet:
+            jacp = np.zeros((3, m.nv))
+            gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g.name)
+            point = d.geom_xpos[gid] + np.array([0.0, 0.0, -g.size[0]])
+            mujoco.mj_jac(m, d, jacp, None, point, g.body + 1)
+            theirs.append(jacp)
+        theirs = np.vstack(theirs)
+        assert relative_error(np.asarray(jacobians(q)), theirs) <= RTOL
