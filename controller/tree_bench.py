@@ -20,8 +20,9 @@ For each MJCF it builds, as SX of the same q, qd (MuJoCo's qpos, qvel):
 and reports, per model and variant, the worst relative error against MuJoCo
 (max |x - x_mj| / max |x_mj| over random states, of M against ``mj_fullM`` and
 c against ``qfrc_bias - qfrc_passive``), the instruction counts (CSE on) of M,
-c and the free-flight step ``qd' = qd + dt M^-1 (B u - c)`` (the planner's LDL
-solve), and the compiled evaluation time of each (``planner.compiled``:
+c, the free-flight step ``qd' = qd + dt M^-1 (B u - c)`` (the planner's LDL
+solve) and its Jacobian G = d qd' / d(q, qd, u) (what the planner's gradient
+differentiates), and the compiled evaluation time of each (``planner.compiled``:
 ``cc -O3 -march=native``; a map over many states, one call, divided).
 """
 
@@ -211,9 +212,12 @@ def step_expression(system: System, B: np.ndarray) -> tuple[ca.SX, ca.SX]:
 
 def functions(system: System, B: np.ndarray, tag: str) -> dict[str, ca.Function]:
     u, qd_next = step_expression(system, B)
+    arguments = [system.q, system.qd, u]
+    G = ca.jacobian(qd_next, ca.vertcat(*arguments))   # d qd' / d(q, qd, u): what the planner's gradient needs
     return {"M": ca.Function(f"{tag}_M", [system.q], [ca.densify(system.M)], CSE),
             "c": ca.Function(f"{tag}_c", [system.q, system.qd], [ca.densify(system.c)], CSE),
-            "step": ca.Function(f"{tag}_step", [system.q, system.qd, u], [ca.densify(qd_next)], CSE)}
+            "step": ca.Function(f"{tag}_step", arguments, [ca.densify(qd_next)], CSE),
+            "G": ca.Function(f"{tag}_G", arguments, [ca.densify(G)], CSE)}
 
 
 def errors_against_mujoco(path: Path, fns: dict[str, ca.Function], states: int, seed: int = 24) -> dict:
@@ -291,16 +295,16 @@ def measure(name: str, path: Path, variants: dict, states: int, evaluations: int
 
 
 def table(rows: list[dict]) -> str:
-    head = ("| model (nq) | variant | err M | err c | instr. M | instr. c | instr. step | ns M | ns c | ns step |\n"
-            "|---|---|---|---|---|---|---|---|---|---|")
+    head = ("| model (nq) | variant | err M | err c | instr. M | instr. c | instr. step | instr. G "
+            "| ns M | ns c | ns step | ns G |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         if "note" in r:
-            lines.append(f"| {r['model']} ({r['nq']}) | {r['variant']} | {r['note']} |||||||")
+            lines.append(f"| {r['model']} ({r['nq']}) | {r['variant']} | {r['note']} |||||||||")
             continue
         lines.append(f"| {r['model']} ({r['nq']}) | {r['variant']} | {r['err_M']:.1e} | {r['err_c']:.1e} | "
-                     f"{r['n_M']} | {r['n_c']} | {r['n_step']} | {r['ns_M']:.0f} | {r['ns_c']:.0f} | "
-                     f"{r['ns_step']:.0f} |")
+                     f"{r['n_M']} | {r['n_c']} | {r['n_step']} | {r['n_G']} | {r['ns_M']:.0f} | {r['ns_c']:.0f} | "
+                     f"{r['ns_step']:.0f} | {r['ns_G']:.0f} |")
     return "\n".join(lines)
 
 

@@ -31,7 +31,7 @@ def test_adam_on_the_urdf_of_the_plain_data_is_mujocos_model(path):
 def test_the_table_names_a_variant_that_cannot_be_built():
     rows = [{"model": "m", "nq": 2, "variant": "v", "note": "ValueError: no"},
             {"model": "m", "nq": 2, "variant": "w", "err_M": 1e-16, "err_c": 2e-16, "n_M": 10, "n_c": 20,
-             "n_step": 30, "ns_M": 1.0, "ns_c": 2.0, "ns_step": 3.0}]
+             "n_step": 30, "n_G": 40, "ns_M": 1.0, "ns_c": 2.0, "ns_step": 3.0, "ns_G": 4.0}]
     lines = tree_bench.table(rows).splitlines()
-    assert lines[2] == "| m (2) | v | ValueError: no |||||||"
-    assert lines[3] == "| m (2) | w | 1.0e-16 | 2.0e-16 | 10 | 20 | 30 | 1 | 2 | 3 |"
+    assert lines[2] == "| m (2) | v | ValueError: no |||||||||"
+    assert lines[3] == "| m (2) | w | 1.0e-16 | 2.0e-16 | 10 | 20 | 30 | 40 | 1 | 2 | 3 | 4 |"
