@@ -23,9 +23,11 @@ Frames and conventions are MuJoCo's, unchanged:
 Only hinge and slide joints are read: a floating base is written in the
 MJCF as six 1-DoF joints (three slides, then yaw, pitch and roll hinges), so
 q and qd have the same length and qd is dq/dt. A free or ball joint, a
-non-joint transmission, a non-motor actuator or a MuJoCo feature that changes
-the passive forces (gravity compensation, polynomial springs or dampers) is
-one :class:`UnsupportedMJCF` naming what and where.
+non-joint transmission, a non-motor actuator or a MuJoCo feature that adds
+passive forces the model would miss (gravity compensation, nonlinear springs
+or dampers, tendons, fluid forces) is one :class:`UnsupportedMJCF` naming
+what and where. Frictionloss, joint limits and equality constraints are
+constraints in MuJoCo, not forces of the smooth dynamics: they are not read.
 """
 
 from __future__ import annotations
@@ -104,6 +106,8 @@ class Actuator:
     lower: float         # ctrlrange; -inf, inf when not limited
     upper: float
     limited: bool
+    force_lower: float = -np.inf   # forcerange: MuJoCo clamps gear * u to it; -inf, inf when not limited
+    force_upper: float = np.inf
 
 
 @dataclass(frozen=True)
@@ -153,13 +157,14 @@ def read_tree(path: str | Path) -> Tree:
 def tree_of_model(model) -> Tree:
     """The kinematic tree of a compiled ``mujoco.MjModel``."""
     import mujoco
+    _check_passive_forces(model, mujoco)
     disabled = int(model.opt.disableflags)
     no_spring = bool(disabled & mujoco.mjtDisableBit.mjDSBL_SPRING)
     no_damper = bool(disabled & mujoco.mjtDisableBit.mjDSBL_DAMPER)
     gravity = (0.0, 0.0, 0.0) if disabled & mujoco.mjtDisableBit.mjDSBL_GRAVITY else _vec(model.opt.gravity)
     joints = tuple(_joint(model, mujoco, j, no_spring, no_damper) for j in range(model.njnt))
     return Tree(
-        name=model.names[:model.names.index(b"\0")].decode() if model.names else "",
+        name=model.names.split(b"\0", 1)[0].decode(),  # MuJoCo's names start with the model's
         bodies=tuple(_body(model, mujoco, b) for b in range(1, model.nbody)),
         joints=joints,
         sites=tuple(Site(_name(model, mujoco.mjtObj.mjOBJ_SITE, s), int(model.site_bodyid[s]) - 1,
@@ -168,6 +173,16 @@ def tree_of_model(model) -> Tree:
         actuators=tuple(_actuator(model, mujoco, a) for a in range(model.nu)),
         gravity=gravity,
     )
+
+
+def _check_passive_forces(model, mujoco) -> None:
+    """UnsupportedMJCF for a passive force of the whole model that planner.tree's c would not have."""
+    if model.opt.density or model.opt.viscosity:
+        raise UnsupportedMJCF("option density/viscosity: fluid forces are not supported")
+    for t in range(model.ntendon):
+        if model.tendon_stiffness[t] or model.tendon_damping[t]:
+            raise UnsupportedMJCF(f"tendon {_name(model, mujoco.mjtObj.mjOBJ_TENDON, t)!r}: tendon springs and "
+                                  f"dampers are not supported")
 
 
 def _name(model, kind, i: int) -> str:
@@ -202,8 +217,9 @@ def _joint(model, mujoco, j: int, no_spring: bool, no_damper: bool) -> Joint:
             f"joint {name!r}: type {mujoco.mjtJoint(model.jnt_type[j]).name[6:].lower()} is not supported; "
             f"write a floating base as six 1-DoF joints (slides x, y, z, then hinges yaw, pitch, roll)")
     dof, adr = int(model.jnt_dofadr[j]), int(model.jnt_qposadr[j])
-    if np.any(model.dof_dampingpoly[dof]) or np.any(model.jnt_stiffnesspoly[j]):
-        raise UnsupportedMJCF(f"joint {name!r}: polynomial stiffness or damping is not supported")
+    if np.any(model.dof_dampingpoly[dof]) or np.any(model.jnt_stiffnesspoly[j]) or model.jnt_springyield[j]:
+        raise UnsupportedMJCF(f"joint {name!r}: nonlinear springs or dampers (polynomial stiffness or damping, "
+                              f"spring yield) are not supported")
     assert dof == adr == j, "hinges and slides only: joint, qpos and dof indices coincide"
     limited = bool(model.jnt_limited[j])
     return Joint(name=name, kind=kind, body=int(model.jnt_bodyid[j]) - 1, index=j,
@@ -236,8 +252,10 @@ def _actuator(model, mujoco, a: int) -> Actuator:
         raise UnsupportedMJCF(f"actuator {name!r}: only motors (unit gain, no bias, no dynamics) are supported")
     limited = bool(model.actuator_ctrllimited[a])
     lower, upper = (float(x) for x in model.actuator_ctrlrange[a]) if limited else (-np.inf, np.inf)
+    force_lower, force_upper = ((float(x) for x in model.actuator_forcerange[a])
+                                if model.actuator_forcelimited[a] else (-np.inf, np.inf))
     return Actuator(name=name, joint=int(model.actuator_trnid[a][0]), gear=float(model.actuator_gear[a][0]),
-                    lower=lower, upper=upper, limited=limited)
+                    lower=lower, upper=upper, limited=limited, force_lower=force_lower, force_upper=force_upper)
 
 
 def _rotation(quat) -> np.ndarray:

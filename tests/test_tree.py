@@ -223,3 +223,33 @@ def test_a_sphere_foots_contact_point_moves_as_mujocos_material_point_there(name
             theirs.append(jacp)
         theirs = np.vstack(theirs)
         assert relative_error(np.asarray(jacobians(q)), theirs) <= RTOL
+
+
+UNSUPPORTED = {
+    "gravcomp": ('<body name="b" gravcomp="1"><joint name="j"/>', "body 'b': gravcomp"),
+    "polynomial spring": ('<body name="b"><joint name="j" stiffness="1 2"/>', "joint 'j': nonlinear springs"),
+    "fluid": ('<body name="b"><joint name="j"/>', "option density/viscosity", '<option density="1.2"/>'),
+}
+
+
+@pytest.mark.parametrize("case", UNSUPPORTED, ids=str)
+def test_a_passive_force_the_model_would_miss_is_one_error_naming_it(tmp_path, case):
+    body, named, *option = UNSUPPORTED[case]
+    path = tmp_path / "bad.xml"
+    path.write_text(f"""<mujoco>{option[0] if option else ""}<worldbody>{body}
+        <geom type="sphere" size="0.1"/></body></worldbody></mujoco>""")
+    with pytest.raises(UnsupportedMJCF, match=f"^{named}"):
+        read_tree(path)
+
+
+def test_a_motors_ranges_are_read_and_a_servo_is_refused(tmp_path):
+    path = tmp_path / "motors.xml"
+    path.write_text("""<mujoco><worldbody><body><joint name="j"/><geom type="sphere" size="0.1"/></body></worldbody>
+        <actuator><motor name="m" joint="j" gear="3" ctrlrange="-2 1" forcerange="-4 5"/></actuator></mujoco>""")
+    (motor,) = read_tree(path).actuators
+    assert (motor.joint, motor.gear, motor.lower, motor.upper, motor.limited) == (0, 3.0, -2.0, 1.0, True)
+    assert (motor.force_lower, motor.force_upper) == (-4.0, 5.0)
+    path.write_text(path.read_text().replace('<motor name="m" joint="j" gear="3" ctrlrange="-2 1" forcerange="-4 5"/>',
+                                             '<position name="m" joint="j" kp="10"/>'))
+    with pytest.raises(UnsupportedMJCF, match="^actuator 'm': only motors"):
+        read_tree(path)
