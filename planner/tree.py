@@ -271,7 +271,7 @@ class RigidBodyTree:
                 continue  # no coordinate, or nothing with mass beyond it (its column is zero)
             n, f = composite[i].times(*node.S)
             col = node.joint.index
-            M[col, col] = ca.dot(node.S[0], n) + ca.dot(node.S[1], f) + node.joint.armature
+            M[col, col] = ca.dot(node.S[0], n) + ca.dot(node.S[1], f)
             j = i
             while self.nodes[j].parent >= 0:
                 n, f = self._force_to_parent(self.nodes[j], n, f)
@@ -279,12 +279,16 @@ class RigidBodyTree:
                 if self.nodes[j].joint is not None:
                     row = self.nodes[j].joint.index
                     M[row, col] = M[col, row] = ca.dot(self.nodes[j].S[0], n) + ca.dot(self.nodes[j].S[1], f)
+        for joint in self.tree.joints:  # a geared motor's rotor adds inertia on its own joint alone
+            M[joint.index, joint.index] += joint.armature
         return M
 
     def inverse_dynamics(self, qdd: ca.SX | None = None) -> ca.SX:
-        """tau (nq) = M(q) qdd + Coriolis/centrifugal + gravity, by RNEA; qdd None: zero (the rigid-body bias).
+        """tau (nq) = M_rb(q) qdd + Coriolis/centrifugal + gravity, by RNEA; qdd (nq) None: zero (the rigid-body
+        bias, MuJoCo's qfrc_bias).
 
-        The joints' springs and dampers are not in it (see :meth:`bias`).
+        M_rb is the bodies' inertia alone: armature, springs and dampers are not in it (see
+        :meth:`mass_matrix`, :meth:`bias`).
         """
         zero = ca.SX.zeros(3)
         v = [None] * len(self.nodes)

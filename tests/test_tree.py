@@ -14,6 +14,9 @@ max |ours - MuJoCo| <= 1e-9 max |MuJoCo|.
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import casadi as ca
@@ -253,3 +256,10 @@ def test_a_motors_ranges_are_read_and_a_servo_is_refused(tmp_path):
                                              '<position name="m" joint="j" kp="10"/>'))
     with pytest.raises(UnsupportedMJCF, match="^actuator 'm': only motors"):
         read_tree(path)
+
+
+def test_the_planners_model_imports_neither_mujoco_nor_the_controller():
+    """planner.tree builds from the plain data alone (the rule: the planner never imports mujoco or rerun)."""
+    code = ("import sys, planner.tree; bad = [m for m in ('mujoco', 'rerun', 'controller') if m in sys.modules]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)})
