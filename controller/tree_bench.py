@@ -249,7 +249,7 @@ def random_state(tree: Tree, rng) -> tuple[np.ndarray, np.ndarray]:
     return q, rng.uniform(-3, 3, tree.nq)
 
 
-def evaluation_ns(fns: dict[str, ca.Function], tag: str, evaluations: int, repeats: int = 7) -> dict[str, float]:
+def evaluation_ns(fns: dict[str, ca.Function], tag: str, evaluations: int, repeats: int = 21) -> dict[str, float]:
     """Compiled time of one evaluation of each function (ns): a serial map over `evaluations` states, best of
     `repeats` calls."""
     from planner.compiled import FastCall, compile_functions
@@ -311,7 +311,7 @@ def table(rows: list[dict]) -> str:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--states", type=int, default=100, help="random states for the errors")
-    parser.add_argument("--evaluations", type=int, default=2000, help="states per timed call")
+    parser.add_argument("--evaluations", type=int, default=500, help="states per timed call")
     parser.add_argument("--models", nargs="*", type=Path,
                         default=sorted((REPO / "mjcf").glob("*.xml")) + [REPO / "tests" / "mjcf" / "skew.xml"],
                         help="MJCF files (default: the shipped ones and the tests' skew model)")
