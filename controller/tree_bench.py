@@ -112,7 +112,8 @@ def adam_system(tree: Tree, kd) -> System:
 def patch_adam_prismatic() -> None:
     """adam-robotics 0.5.0's CasADi backend builds a prismatic joint's motion subspace as 12 x 1 (three
     scalars then three zero 3-vectors), so every model with a slide fails in its CRBA; upstream's main has
-    the 6 x 1 (axis, 0) since. This applies that fix, once."""
+    the 6 x 1 (axis, 0) since. This applies that fix, once; call it before building a model (adam computes
+    the motion subspaces when it builds one)."""
     from adam.model.std_factories.std_joint import StdJoint
     if getattr(StdJoint, "_ciddp_patched", False):
         return
