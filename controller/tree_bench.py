@@ -44,14 +44,13 @@ from planner.model import symmetric_solve
 from planner.tree import RigidBodyTree, quat_to_matrix
 
 REPO = Path(__file__).resolve().parents[1]
-GRAVITY_ROW = 6  # adam's gravity is a 6-vector (linear, angular)
 DT = 0.005       # the planner's default step (planner.model.ModelSettings.dt)
 CSE = {"cse": True}
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class System:
-    """M (nq x nq) and c (nq) as SX of q, qd; None with the reason where a variant cannot be built."""
+    """M (nq x nq) and c (nq) as SX of q, qd (nq each): one variant's equations of motion M qdd + c = B u."""
 
     q: ca.SX
     qd: ca.SX

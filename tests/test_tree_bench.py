@@ -7,7 +7,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 import pytest
 
 from controller import tree_bench
