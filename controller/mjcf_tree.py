@@ -159,8 +159,7 @@ def tree_of_model(model) -> Tree:
     import mujoco
     _check_passive_forces(model, mujoco)
     disabled = int(model.opt.disableflags)
-    no_spring = bool(disabled & mujoco.mjtDisableBit.mjDSBL_SPRING)
-    no_damper = bool(disabled & mujoco.mjtDisableBit.mjDSBL_DAMPER)
+    no_spring, no_damper = (bool(disabled & _disable_bits(mujoco, flag)) for flag in ("SPRING", "DAMPER"))
     gravity = (0.0, 0.0, 0.0) if disabled & mujoco.mjtDisableBit.mjDSBL_GRAVITY else _vec(model.opt.gravity)
     joints = tuple(_joint(model, mujoco, j, no_spring, no_damper) for j in range(model.njnt))
     return Tree(
@@ -173,6 +172,19 @@ def tree_of_model(model) -> Tree:
         actuators=tuple(_actuator(model, mujoco, a) for a in range(model.nu)),
         gravity=gravity,
     )
+
+
+def _disable_bits(mujoco, flag: str) -> int:
+    """The disable flags that turn springs ("SPRING") or dampers ("DAMPER") off: mjDSBL_SPRING or
+    mjDSBL_DAMPER since MuJoCo 3.3, mjDSBL_PASSIVE (both at once) before."""
+    bits = mujoco.mjtDisableBit
+    return int(getattr(bits, f"mjDSBL_{flag}", 0)) | int(getattr(bits, "mjDSBL_PASSIVE", 0))
+
+
+def _nonzero(model, field: str, i: int) -> bool:
+    """Whether model.<field>[i] is set; False where this MuJoCo has no such field (it came in a later one)."""
+    values = getattr(model, field, None)
+    return values is not None and bool(np.any(values[i]))
 
 
 def _check_passive_forces(model, mujoco) -> None:
@@ -217,7 +229,8 @@ def _joint(model, mujoco, j: int, no_spring: bool, no_damper: bool) -> Joint:
             f"joint {name!r}: type {mujoco.mjtJoint(model.jnt_type[j]).name[6:].lower()} is not supported; "
             f"write a floating base as six 1-DoF joints (slides x, y, z, then hinges yaw, pitch, roll)")
     dof, adr = int(model.jnt_dofadr[j]), int(model.jnt_qposadr[j])
-    if np.any(model.dof_dampingpoly[dof]) or np.any(model.jnt_stiffnesspoly[j]) or model.jnt_springyield[j]:
+    if (_nonzero(model, "dof_dampingpoly", dof) or _nonzero(model, "jnt_stiffnesspoly", j)
+            or _nonzero(model, "jnt_springyield", j)):
         raise UnsupportedMJCF(f"joint {name!r}: nonlinear springs or dampers (polynomial stiffness or damping, "
                               f"spring yield) are not supported")
     assert dof == adr == j, "hinges and slides only: joint, qpos and dof indices coincide"

@@ -232,7 +232,7 @@ def errors_against_mujoco(path: Path, fns: dict[str, ca.Function], states: int, 
         d.qpos[:], d.qvel[:] = q, qd
         mujoco.mj_forward(m, d)
         M = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, M)
+        mujoco.mj_fullM(m, d, M)   # MuJoCo >= 3.3's signature (the bench needs adam, which needs a recent one)
         c = d.qfrc_bias - d.qfrc_passive
         for key, ours, theirs in (("M", fns["M"](q), M), ("c", fns["c"](q, qd), c)):
             ours = np.asarray(ours).reshape(theirs.shape)

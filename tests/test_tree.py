@@ -76,8 +76,7 @@ class Compared:
         m, d = self.mj, self.data
         d.qpos[:], d.qvel[:] = q, qd
         mujoco.mj_forward(m, d)
-        M = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, M)
+        M = full_mass_matrix(m, d)
         jacp, jacr = [], []
         for s in range(m.nsite):
             p, r = np.zeros((3, m.nv)), np.zeros((3, m.nv))
@@ -87,6 +86,16 @@ class Compared:
         return {"M": M, "c": (d.qfrc_bias - d.qfrc_passive)[:, None], "site_xpos": d.site_xpos.copy(),
                 "jacp": np.vstack(jacp), "jacr": np.vstack(jacr), "xpos": d.xpos[1:].copy(),
                 "xmat": d.xmat[1:].copy()}
+
+
+def full_mass_matrix(m, d) -> np.ndarray:
+    """mj_fullM: (m, d, dst) since MuJoCo 3.3's sparse inertia, (m, dst, d.qM) before."""
+    M = np.zeros((m.nv, m.nv))
+    try:
+        mujoco.mj_fullM(m, d, M)
+    except TypeError:
+        mujoco.mj_fullM(m, M, d.qM)
+    return M
 
 
 @pytest.fixture(scope="module", params=MODELS)
@@ -238,6 +247,8 @@ UNSUPPORTED = {
 @pytest.mark.parametrize("case", UNSUPPORTED, ids=str)
 def test_a_passive_force_the_model_would_miss_is_one_error_naming_it(tmp_path, case):
     body, named, *option = UNSUPPORTED[case]
+    if case == "polynomial spring" and not hasattr(mujoco.MjModel, "jnt_stiffnesspoly"):
+        pytest.skip("this MuJoCo has no polynomial springs")
     path = tmp_path / "bad.xml"
     path.write_text(f"""<mujoco>{option[0] if option else ""}<worldbody>{body}
         <geom type="sphere" size="0.1"/></body></worldbody></mujoco>""")
