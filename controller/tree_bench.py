@@ -318,23 +318,28 @@ def main(argv=None) -> None:
     parser.add_argument("--patch-adam", action="store_true",
                         help="apply upstream's fix of adam 0.5.0's prismatic joints (patch_adam_prismatic)")
     args = parser.parse_args(argv)
-    os.environ.setdefault("CIDDP_CACHE_DIR", tempfile.mkdtemp(prefix="tree-bench-"))
-    rows = []
-    for path in args.models:
-        name = path.stem
-        tree = read_tree(path)
-        variants = {"tree": lambda: tree_system(tree),
-                    "adam-mj": lambda: adam_system(tree, adam_from_mujoco(path, tree)),
-                    "adam-urdf": lambda: adam_system(tree, adam_from_urdf(tree))}
-        if args.patch_adam:
-            patch_adam_prismatic()
-        robot = robot_of(path, tree)
-        if robot is not None:
-            variants["lagrange"] = lambda: lagrange_system(robot)
-        rows += measure(name, path, variants, args.states, args.evaluations)
-        print(table([r for r in rows if r["model"] == name]).split("\n", 2)[-1], flush=True)
+    if args.patch_adam:
+        patch_adam_prismatic()
+    # The bench's libraries are of no use to the planner: a private cache, removed at the end.
+    with tempfile.TemporaryDirectory(prefix="tree-bench-") as cache:
+        os.environ.setdefault("CIDDP_CACHE_DIR", cache)
+        rows = []
+        for path in args.models:
+            rows += measure(path.stem, path, variants_of(path), args.states, args.evaluations)
+            print(table([r for r in rows if r["model"] == path.stem]).split("\n", 2)[-1], flush=True)
     print(table(rows))
 
+
+def variants_of(path: Path) -> dict:
+    """The ways to build one MJCF's model, each a function that builds it (called by measure)."""
+    tree = read_tree(path)
+    variants = {"tree": lambda: tree_system(tree),
+                "adam-mj": lambda: adam_system(tree, adam_from_mujoco(path, tree)),
+                "adam-urdf": lambda: adam_system(tree, adam_from_urdf(tree))}
+    robot = robot_of(path, tree)
+    if robot is not None:
+        variants["lagrange"] = lambda: lagrange_system(robot)
+    return variants
 
 if __name__ == "__main__":
     main()
