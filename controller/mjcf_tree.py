@@ -4,7 +4,7 @@ The one job of this module: ``read_tree(path)`` compiles the MJCF with
 MuJoCo's own compiler (``mujoco.MjModel.from_xml_path``: defaults, classes,
 ``fromto``, inertia from geoms, ``autolimits`` are all resolved there) and
 copies what the planner's rigid-body model needs into frozen dataclasses,
-which :mod:`planner.tree` turns into CasADi expressions without importing
+which :mod:`ciddp.planner.tree` turns into CasADi expressions without importing
 MuJoCo.
 
 Frames and conventions are MuJoCo's, unchanged:

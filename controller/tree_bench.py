@@ -1,12 +1,12 @@
 """The model from the MJCF, measured: planner.tree against adam-robotics and the hand-written planar models.
 
-    python -m controller.tree_bench [--states 100] [--evaluations 2000]
+    python -m ciddp.controller.tree_bench [--states 100] [--evaluations 2000]
 
 For each MJCF it builds, as SX of the same q, qd (MuJoCo's qpos, qvel):
 
-- ``tree``: :class:`planner.tree.RigidBodyTree` (CRBA, RNEA);
+- ``tree``: :class:`ciddp.planner.tree.RigidBodyTree` (CRBA, RNEA);
 - ``adam-mj``: adam's ``KinDynComputations.from_mujoco_model(mj_model)``, and
-  ``adam-urdf``: adam on a URDF written from :mod:`controller.mjcf_tree`'s plain
+  ``adam-urdf``: adam on a URDF written from :mod:`ciddp.controller.mjcf_tree`'s plain
   data (:func:`urdf_of_tree`), the route that keeps MuJoCo out of the planner.
   adam makes the root body a floating base with the mixed velocity
   nu = (world velocity of the base origin, world angular velocity, joint rates);
@@ -14,7 +14,7 @@ For each MJCF it builds, as SX of the same q, qd (MuJoCo's qpos, qvel):
   planner.tree's kinematics: the bookkeeping of the base coordinates) over the
   identity on the other joints, so that
   ``M = S^T M_adam S + armature`` and ``c = S^T (h_adam + M_adam dS/dt qd) - passive``;
-- ``lagrange``: the robot file's hand-written model (``planner.model.rigid_body_system``)
+- ``lagrange``: the robot file's hand-written model (``ciddp.planner.model.rigid_body_system``)
   for the shipped planar robots, whose q is the MJCF's.
 
 and reports, per model and variant, the worst relative error against MuJoCo
@@ -22,7 +22,7 @@ and reports, per model and variant, the worst relative error against MuJoCo
 c against ``qfrc_bias - qfrc_passive``), the instruction counts (CSE on) of M,
 c, the free-flight step ``qd' = qd + dt M^-1 (B u - c)`` (the planner's LDL
 solve) and its Jacobian G = d qd' / d(q, qd, u) (what the planner's gradient
-differentiates), and the compiled evaluation time of each (``planner.compiled``:
+differentiates), and the compiled evaluation time of each (``ciddp.planner.compiled``:
 ``cc -O3 -march=native``; a map over many states, one call, divided).
 """
 
@@ -39,9 +39,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from controller.mjcf_tree import Tree, read_tree
-from planner.model import symmetric_solve
-from planner.tree import RigidBodyTree, quat_to_matrix
+from ciddp.controller.mjcf_tree import Tree, read_tree
+from ciddp.planner.model import symmetric_solve
+from ciddp.planner.tree import RigidBodyTree, quat_to_matrix
 
 REPO = Path(__file__).resolve().parents[1]
 DT = 0.005       # the planner's default step (planner.model.ModelSettings.dt)
@@ -66,7 +66,7 @@ def tree_system(tree: Tree) -> System:
 
 def robot_of(path: Path, tree: Tree):
     """The robot file whose MJCF this is and whose q is its qpos (the same joints in order), or None."""
-    from planner import robots
+    from ciddp.planner import robots
     for name in robots.names():
         robot = robots.load(name)
         if robot.mjcf_path == path.resolve() and robot.joint_names == tuple(j.name for j in tree.joints):
@@ -76,7 +76,7 @@ def robot_of(path: Path, tree: Tree):
 
 def lagrange_system(robot) -> System:
     """The robot file's hand-written planar model (planner.model.rigid_body_system)."""
-    from planner.model import rigid_body_system
+    from ciddp.planner.model import rigid_body_system
     system = rigid_body_system(robot)
     return System(system.q, system.qd, system.mass_matrix, system.bias)
 
@@ -252,7 +252,7 @@ def random_state(tree: Tree, rng) -> tuple[np.ndarray, np.ndarray]:
 def evaluation_ns(fns: dict[str, ca.Function], tag: str, evaluations: int, repeats: int = 21) -> dict[str, float]:
     """Compiled time of one evaluation of each function (ns): a serial map over `evaluations` states, best of
     `repeats` calls."""
-    from planner.compiled import FastCall, compile_functions
+    from ciddp.planner.compiled import FastCall, compile_functions
     mapped = {k: f.map(f"{f.name()}_map", "serial", evaluations, [], []) for k, f in fns.items()}
     compiled, info = compile_functions(list(mapped.values()), tag)
     if not info.get("compiled"):

@@ -1,6 +1,6 @@
 r"""Rigid-body dynamics of a kinematic tree as CasADi SX expressions (numpy and casadi only).
 
-The input is plain data shaped like :class:`controller.mjcf_tree.Tree` (bodies,
+The input is plain data shaped like :class:`ciddp.controller.mjcf_tree.Tree` (bodies,
 1-DoF joints, sites, actuators, gravity; read from a compiled MJCF, but any
 object with those fields will do: this module never imports MuJoCo). The
 output is, as SX of the symbols q (nq) and qd (nq):
@@ -144,7 +144,7 @@ class _Node:
 class RigidBodyTree:
     """Kinematics and dynamics of a tree of rigid bodies as SX functions of q, qd (nq each).
 
-    tree: plain data shaped like :class:`controller.mjcf_tree.Tree`. q[k] is the
+    tree: plain data shaped like :class:`ciddp.controller.mjcf_tree.Tree`. q[k] is the
     coordinate of ``tree.joints[k]`` (its MuJoCo qpos), qd = dq/dt.
     """
 

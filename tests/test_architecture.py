@@ -24,6 +24,8 @@ MUJOCO_IMPORTERS = {
     "controller/check_robot.py": "the robot file against its compiled MJCF (kinematics, Jacobians; no step)",
     "controller/render.py": "draws a log's states with MuJoCo's renderer (no step)",
     "controller/baselines.py": "the finite-difference baseline (mjd_transitionFD)",
+    "controller/mjcf_tree.py": "reads the compiled MJCF into plain data (planner.tree builds the model from it)",
+    "controller/tree_bench.py": "planner.tree against MuJoCo and adam-robotics (no step)",
 }
 # MuJoCo's step, named (called, or looked up) only by the plant's modules.
 MUJOCO_STEPS = {"mj_step", "mj_step1", "mj_step2"}

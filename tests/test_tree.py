@@ -1,4 +1,4 @@
-"""planner.tree against MuJoCo: M, c, site positions and Jacobians, body poses, at 100 random states.
+"""ciddp.planner.tree against MuJoCo: M, c, site positions and Jacobians, body poses, at 100 random states.
 
 The models: the shipped planar MJCFs, the 3-D hopper (a floating base as six
 1-DoF joints, a universal hip, a slide leg) and tests/mjcf/skew.xml, written to reach
@@ -24,8 +24,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from controller.mjcf_tree import Tree, UnsupportedMJCF, read_tree
-from planner.tree import RigidBodyTree
+from ciddp.controller.mjcf_tree import Tree, UnsupportedMJCF, read_tree
+from ciddp.planner.tree import RigidBodyTree
 
 REPO = Path(__file__).resolve().parents[1]
 STATES = 100
@@ -270,7 +270,7 @@ def test_a_motors_ranges_are_read_and_a_servo_is_refused(tmp_path):
 
 
 def test_the_planners_model_imports_neither_mujoco_nor_the_controller():
-    """planner.tree builds from the plain data alone (the rule: the planner never imports mujoco or rerun)."""
+    """ciddp.planner.tree builds from the plain data alone (the rule: the planner never imports mujoco or rerun)."""
     code = ("import sys, planner.tree; bad = [m for m in ('mujoco', 'rerun', 'controller') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)})

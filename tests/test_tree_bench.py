@@ -1,4 +1,4 @@
-"""controller.tree_bench's conversions, which its comparison of adam-robotics rests on: the URDF written from the
+"""ciddp.controller.tree_bench's conversions, which its comparison of adam-robotics rests on: the URDF written from the
 plain data and the map of adam's floating base onto the tree's coordinates reproduce MuJoCo on the 3-D
 hopper and the skew model (off-origin anchors, two joints in a body, a welded body). Skipped without adam."""
 
@@ -9,8 +9,8 @@ from pathlib import Path
 import casadi as ca
 import pytest
 
-from controller import tree_bench
-from controller.mjcf_tree import read_tree
+from ciddp.controller import tree_bench
+from ciddp.controller.mjcf_tree import read_tree
 
 pytest.importorskip("adam")
 REPO = Path(__file__).resolve().parents[1]
