@@ -64,7 +64,7 @@ import uuid
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from urllib.parse import urlsplit
+from urllib.parse import quote, urlsplit
 
 import numpy as np
 import pyarrow as pa
@@ -78,7 +78,7 @@ APPLICATION_ID = "ciddp"
 FORMAT = "ciddp-log"
 FORMAT_VERSION = 2
 FLUSH_EVERY_S = 1.0     # simulated seconds between sends (a few dozen send_columns each) and file flushes
-WEB_VIEWER_PORT = 9090      # where --serve's web viewer listens (rerun's default), on every interface
+WEB_VIEWER_PORT = 9090      # where --serve's web viewer listens by default (rerun's default), at --url's host
 LIVE_FLUSH_TIMEOUT_S = 5.0  # wall s a flush waits for a live viewer before the run goes on without it
 # Wall s a flush waits for the file. Finite on purpose: with an unbounded wait, a file writer that
 # failed (a full disk, a file-size limit) leaves rerun's flush waiting for ever; with a bound it
@@ -87,6 +87,7 @@ FILE_FLUSH_TIMEOUT_S = 15.0
 SCENE_EVERY_S = 0.01    # simulated seconds between 3D scene frames
 PLAN_EVERY_S = 0.1      # simulated seconds between drawn plans (raw/mpc keeps every plan)
 FORCE_ARROW_M_PER_N = 0.005  # contact-force arrow length in the 3D scene
+_EYE_ELEVATION_DEG = 4.0     # the 3D view's camera looks this much down at the robot (the video's)
 
 SOLVER_SERIES = ("iterations", "alpha", "regularization", "failed_total", "wall_s")  # planner/solver
 _TEXT = "TextDocument:text"
@@ -139,12 +140,14 @@ class LiveViewer:
 
     mode "connect": to a viewer already listening at `url`; "spawn": start the
     native viewer listening at `url`'s port, then stream to it; "serve": host a
-    gRPC server at `url` (bound to its host) and a web viewer connected to it.
+    gRPC server at `url` (bound to its host) and a web viewer connected to it,
+    on `web_port` at the same host.
     `url` is a rerun gRPC URL, rerun+http://HOST:PORT/proxy.
     """
 
     mode: str
     url: str
+    web_port: int = WEB_VIEWER_PORT
 
     MODES = ("connect", "spawn", "serve")
 
@@ -152,6 +155,8 @@ class LiveViewer:
         if self.mode not in self.MODES:
             raise ValueError(f"LiveViewer mode {self.mode!r}: expected one of {self.MODES}")
         self.address()  # a bad URL fails here, before any work
+        if not 0 < self.web_port < 65536:
+            raise LogError(f"--web-port {self.web_port}: expected a port in [1, 65535]")
 
     def address(self) -> tuple[str, int]:
         """(host, port) of the URL; LogError if it is not rerun+http(s)://HOST:PORT/proxy or rerun://..."""
@@ -186,12 +191,13 @@ class LiveViewer:
             except OSError as e:
                 raise LogError(f"--serve: cannot listen at {self.url} ({e.strerror or e}); "
                                f"choose another address or port with --url") from None
-            try:  # the web viewer rerun serves beside the data, on every interface
-                with socket.socket(socket.AF_INET) as probe:
-                    probe.bind(("0.0.0.0", WEB_VIEWER_PORT))
+            try:  # the web viewer rerun serves beside the data, at the same host
+                with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
+                    probe.bind((host, self.web_port))
             except OSError as e:
-                raise LogError(f"--serve: the web viewer's port {WEB_VIEWER_PORT} is in use ({e.strerror or e}): "
-                               f"another run is serving; wait for it, or watch this one with --connect") from None
+                raise LogError(f"--serve: the web viewer's port {self.web_port} is in use ({e.strerror or e}): "
+                               f"another run is serving; wait for it, choose another with --web-port, "
+                               f"or watch this one with --connect") from None
 
     def sink(self, rec: rr.RecordingStream):
         """The rerun sink streaming to this viewer (spawning the viewer first if asked)."""
@@ -203,13 +209,21 @@ class LiveViewer:
             rr.spawn(port=port, connect=False, recording=rec)
         return rr.GrpcSink(self.url)
 
+    def browser_link(self) -> str:
+        """For "serve": the web viewer's page that opens this run. The plain page is rerun's welcome
+        screen; its `url` query names the data source to open (rerun's own links are made so)."""
+        host, _ = self.address()
+        shown = f"[{host}]" if ":" in host else host  # an IPv6 address, bracketed as URLs need
+        return f"http://{shown}:{self.web_port}/?url={quote(self.url, safe='')}"
+
     def after_start(self) -> None:
         """What follows the first data: for "serve", the web viewer, connected to our server."""
         if self.mode == "serve":
+            host, _ = self.address()
             try:
-                rr.serve_web_viewer(web_port=WEB_VIEWER_PORT, open_browser=True, connect_to=self.url)
+                rr.serve_web_viewer(bind_ip=host, web_port=self.web_port, open_browser=True, connect_to=self.url)
             except RuntimeError as e:  # taken since check_ready
-                raise LogError(f"--serve: cannot serve the web viewer on port {WEB_VIEWER_PORT} "
+                raise LogError(f"--serve: cannot serve the web viewer on port {self.web_port} "
                                f"({str(e).splitlines()[0]})") from None
 
 
@@ -627,6 +641,9 @@ _ARROW_ORIGINS = _archetype_field("Arrows3D", "origins", "Position3D")
 _ARROW_VECTORS = _archetype_field("Arrows3D", "vectors", "Vector3D")
 _STRIPS = _archetype_field("LineStrips3D", "strips", "LineStrip3D")
 _VEC3 = pa.list_(pa.field("item", pa.float32(), nullable=False), 3)
+# A strip is a list of points none of which is null: rerun's LineStrip3D. Typed nullable, the viewer
+# matches no arrow type it draws and shows no strip at all (a warning in its console, nothing else).
+_STRIP = pa.list_(pa.field("item", _VEC3, nullable=False))
 
 
 def _send_scalars(rec: "_Recordings", entity: str, times, values: np.ndarray) -> None:
@@ -653,7 +670,7 @@ def _send_strips(rec: "_Recordings", entity: str, times, points: np.ndarray, len
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     strip_offsets = (np.arange(T)[:, None] * S + starts[None, :]).reshape(-1)
     strip_offsets = np.append(strip_offsets, T * S).astype(np.int32)
-    strips = pa.ListArray.from_arrays(pa.array(strip_offsets), _vec3(points))
+    strips = pa.ListArray.from_arrays(pa.array(strip_offsets), _vec3(points), type=_STRIP)
     rec.send_columns(entity, indexes=times, columns=[_Column(_STRIPS, _rows(strips, T))])
 
 
@@ -742,9 +759,21 @@ class Drawing:
         plots = [rrb.TimeSeriesView(name=title, origin="/", contents=list(paths))
                  for title, paths in self.panels()]
         return rrb.Blueprint(
-            rrb.Horizontal(rrb.Spatial3DView(name="robot", origin="/world"),
+            rrb.Horizontal(rrb.Spatial3DView(name="robot", origin="/world", eye_controls=self.eye()),
                            rrb.Vertical(*plots), column_shares=[3, 2]),
             collapse_panels=False)
+
+    def eye(self) -> rrb.EyeControls3D:
+        """The 3D view's first camera: the robot file's side view (the video's), at its standing pose.
+
+        Without it the viewer frames the whole scene, whose 10 m ground leaves the robot a few
+        pixels tall. Looking along +y from -y, with z up: +x to the right, as in the video."""
+        spec = self.robot.drawing
+        x = self._world(np.asarray(self.robot.standing, dtype=np.float64)[None])[0, self._reference_point, 0]
+        target = [float(x), 0.0, spec.camera_height]
+        rise = spec.camera_distance * math.sin(math.radians(_EYE_ELEVATION_DEG))
+        return rrb.EyeControls3D(position=[float(x), -spec.camera_distance, spec.camera_height + rise],
+                                 look_target=target, eye_up=[0.0, 0.0, 1.0])
 
     def log_scene(self, rec, t, x, force, x_ref) -> None:
         """The 3D scene at times t[T] (s): x[T, nx], force[T, K, 2] (N), x_ref[T, nx]."""

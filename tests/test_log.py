@@ -498,3 +498,31 @@ def test_a_malformed_status_is_one_line(tmp_path, monkeypatch):
     logger._log_json("meta/status", ["not", "an", "object"])
     logger._rec.flush()
     assert "meta/status" in one_line_error(path)
+
+
+def test_hand_built_columns_have_the_arrow_types_of_rerun_s_own_archetypes(tmp_path, monkeypatch):
+    """Every viewer column log.py builds by hand has the arrow type rerun's SDK gives the same
+    archetype field for the same values. The viewer draws only the types it expects: a strip list
+    typed with nullable points was drawn as nothing at all (issue 22), with a warning only in its
+    console, while the file read back the same."""
+    sent = []
+    monkeypatch.setattr(rr.RecordingStream, "send_columns",
+                        lambda self, entity, indexes, columns: sent.extend((entity, c) for c in columns))
+    for robot in ("hopper", "quadruped"):  # between them every archetype (the quadruped has no boxes)
+        log_run(tmp_path / f"{robot}.rrd", fill(new_trace(robot), 300, hard_values=False),
+                load_scenario(SCENARIOS[robot]))
+    checked = set()
+    for entity, column in sent:
+        descriptor = column.component_descriptor()
+        if descriptor.archetype is None:
+            continue  # raw:<field>: ours alone, read back by read_run, never drawn
+        archetype, field = descriptor.component.split(":")
+        assert descriptor.archetype == f"rerun.archetypes.{archetype}", entity
+        values = column.as_arrow_array().flatten().to_pylist()  # the column's rows, one batch
+        sdk = getattr(rr, archetype).columns(**{field: values})
+        [theirs] = [c for c in sdk if c.component_descriptor().component == descriptor.component]
+        assert column.as_arrow_array().type == theirs.as_arrow_array().type, f"{entity} {descriptor.component}"
+        assert descriptor == theirs.component_descriptor(), entity
+        checked.add(descriptor.component)
+    assert checked == {"Scalars:scalars", "LineStrips3D:strips", "Boxes3D:centers", "Points3D:positions",
+                       "Arrows3D:origins", "Arrows3D:vectors"}
