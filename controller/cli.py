@@ -109,6 +109,8 @@ def _live_viewer(args):
     chosen = [mode for mode in ("connect", "spawn", "serve") if getattr(args, mode)]
     if len(chosen) > 1:
         raise CliError(f"--{chosen[0]} and --{chosen[1]}: choose one way to watch")
+    if args.web_port is not None and chosen != ["serve"]:
+        raise CliError("--web-port: only with --serve")
     if not chosen:
         if args.url:
             raise CliError("--url: only with --connect, --spawn or --serve")
@@ -116,8 +118,11 @@ def _live_viewer(args):
     if args.no_log:
         raise CliError(f"--{chosen[0]} and --no-log: a live run streams its log; drop --no-log")
     from controller.log import LiveViewer
-    live = LiveViewer(chosen[0], args.url or DEFAULT_VIEWER_URL)
+    web_port = {} if args.web_port is None else {"web_port": args.web_port}
+    live = LiveViewer(chosen[0], args.url or DEFAULT_VIEWER_URL, **web_port)
     live.check_ready()
+    if live.mode == "serve":  # the link at once, to watch the run as it goes (the page is up at its first data)
+        print(f"watch the run in a browser: {live.browser_link()}", file=sys.stderr, flush=True)
     return live
 
 
@@ -159,7 +164,7 @@ def cmd_run(args) -> int:
     if json_path:
         write_json(json_path, summary, "--json", claimed=True)
     if live is not None and live.mode == "serve" and not interrupted:
-        _serve_until_interrupted(live.url)
+        _serve_until_interrupted(live)
     if logger:
         logger.finish()
     if trace.diverged:
@@ -168,9 +173,10 @@ def cmd_run(args) -> int:
     return EXIT_INTERRUPTED if interrupted else 0
 
 
-def _serve_until_interrupted(url: str) -> None:
+def _serve_until_interrupted(live) -> None:
     # The server lives as long as this process: keep it up for the viewers, as rerun's scripts do.
-    print(f"serving the run at {url}; Ctrl-C to stop", file=sys.stderr, flush=True)
+    print(f"serving the run at {live.url}, in a browser at {live.browser_link()}; Ctrl-C to stop",
+          file=sys.stderr, flush=True)
     try:
         while True:
             time.sleep(1.0)
@@ -272,6 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--serve", action="store_true",
                       help="host a gRPC server (at --url) and a web viewer; keeps serving until Ctrl-C")
     live.add_argument("--url", metavar="URL", help=f"the viewer's gRPC URL (default {DEFAULT_VIEWER_URL})")
+    live.add_argument("--web-port", metavar="PORT", type=int,
+                      help="--serve's web viewer port, at --url's host (default 9090, rerun's)")
     p.set_defaults(handler=cmd_run)
 
     p = commands.add_parser("replay", help="summary, plots, video and verification from a log")

@@ -83,6 +83,8 @@ def test_a_missing_file_is_one_line_and_exit_2(tmp_path):
      ["duration", "GB of memory", "shorter pieces", "(from --duration)"]),
     (["run", "hop_in_place", "--connect", "--no-log"], ["--no-log"]),
     (["run", "hop_in_place", "--connect", "--serve"], ["choose one"]),
+    (["run", "hop_in_place", "--connect", "--web-port", "9091"], ["--web-port", "only with --serve"]),
+    (["run", "hop_in_place", "--serve", "--web-port", "70000"], ["--web-port 70000", "[1, 65535]"]),
     (["run", "hop_in_place", "--url", "rerun+http://127.0.0.1:9/proxy"], ["--url", "--connect"]),
     (["run", "hop_in_place", "--connect", "--url", "http://x"], ["--url", "rerun+http"]),
     (["run", "hop_in_place", "--connect", "--url", "rerun+http://127.0.0.1:9/proxy"], ["no viewer listening"]),

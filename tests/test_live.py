@@ -134,11 +134,12 @@ def test_serve_hosts_the_run_for_a_viewer_that_connects_later(tmp_path, monkeypa
     import rerun as rr
 
     from controller import cli
-    port, received, log = free_port(), tmp_path / "received.rrd", tmp_path / "run.rrd"
+    port, web_port, received, log = free_port(), free_port(), tmp_path / "received.rrd", tmp_path / "run.rrd"
     web_viewer = {}
     monkeypatch.setattr(rr, "serve_web_viewer", lambda **kwargs: web_viewer.update(kwargs))
 
-    def a_viewer_connects_then_ctrl_c(served_url):
+    def a_viewer_connects_then_ctrl_c(live):
+        served_url = live.url
         assert served_url == url(port)
         viewer = subprocess.Popen([str(RERUN), "--connect", served_url, "--save", str(received),
                                    "--bind", "127.0.0.1", "--port", str(free_port())],
@@ -156,8 +157,12 @@ def test_serve_hosts_the_run_for_a_viewer_that_connects_later(tmp_path, monkeypa
         finally:
             stop(viewer.pid)
     monkeypatch.setattr(cli, "_serve_until_interrupted", a_viewer_connects_then_ctrl_c)
-    assert cli.main([*RUN, "--serve", "--url", url(port), "--out", str(log)]) == 0
-    assert web_viewer == {"web_port": 9090, "open_browser": True, "connect_to": url(port)}
+    assert cli.main([*RUN, "--serve", "--url", url(port), "--web-port", str(web_port), "--out", str(log)]) == 0
+    assert web_viewer == {"bind_ip": "127.0.0.1", "web_port": web_port, "open_browser": True,
+                          "connect_to": url(port)}
+    # The page that opens the run, not rerun's welcome page: its url query names our server.
+    link = f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{port}%2Fproxy"
+    assert f"watch the run in a browser: {link}\n" in capsys.readouterr().err
     assert_same_run(received, log)
 
 
@@ -228,18 +233,17 @@ def test_serve_on_an_address_in_use_is_one_line_before_the_run(tmp_path):
 
 
 def test_serve_when_the_web_viewers_port_is_taken_is_one_line_before_the_run(tmp_path):
-    """The web viewer rerun serves beside the data listens on 9090 whatever --url says: taken, the run
-    ended in a traceback after its start, leaving a log of nothing."""
-    from controller.log import WEB_VIEWER_PORT
+    """The web viewer rerun serves beside the data listens on its own port (--web-port, 9090 by
+    default) whatever --url's port: taken, the run ended in a traceback after its start, leaving a
+    log of nothing. A free port of the test's, not 9090: other runs on the machine may hold that."""
     with socket.socket() as taken:
-        try:
-            taken.bind(("0.0.0.0", WEB_VIEWER_PORT))
-        except OSError:
-            pytest.skip(f"port {WEB_VIEWER_PORT} is in use here already")
+        taken.bind(("127.0.0.1", 0))
         taken.listen()
-        result = ciddp(*RUN, "--serve", "--url", url(free_port()), "--out", str(tmp_path / "run.rrd"))
+        web_port = taken.getsockname()[1]
+        result = ciddp(*RUN, "--serve", "--url", url(free_port()), "--web-port", str(web_port),
+                       "--out", str(tmp_path / "run.rrd"))
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
-    assert result.stderr.startswith(f"ciddp: error: --serve: the web viewer's port {WEB_VIEWER_PORT} is in use (")
+    assert result.stderr.startswith(f"ciddp: error: --serve: the web viewer's port {web_port} is in use (")
     assert not (tmp_path / "run.rrd").exists()
 
 
