@@ -1,0 +1,144 @@
+"""A served run opened in a real browser: rerun's web viewer draws everything ciddp logs.
+
+The file reading back right does not mean the viewer draws it: strips typed with nullable points
+read back the same and were drawn as nothing (issue 22), with only a warning in the viewer's
+console. So: `ciddp run --serve` as a user runs it, the link it prints opened in headless Chromium
+(software GL, SwiftShader), the console read for any warning about the data, and the screenshot
+looked at where the leg and its planned foot path are drawn. The screenshot is kept as
+<tmp_path>/viewer.png (pytest's tmp_path; its path is in every failure message).
+
+Needs Chromium (`apt-get install chromium`, at /usr/bin/chromium or on PATH) and Playwright
+(`pip install playwright`, in the test extra). Never `playwright install`: the browser is the
+system's. Skips, saying which is missing, without them.
+"""
+
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from test_live import free_port, url
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM_ARGS = ["--no-sandbox",                  # CI runs as root, where Chromium's sandbox refuses
+                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]  # WebGL without a GPU
+VIEWPORT = {"width": 1280, "height": 800}         # the pixel regions below are fractions of it
+
+# Console lines about this machine, not about the data: no GPU (software GL; no WebGPU adapter, so
+# WebGL), no network (rerun's examples list on the welcome page), and the web backend's notes on
+# native window commands and its own start-up. Anything else warned or errored fails the test.
+ENVIRONMENT = ("Software rasterizer", "No available adapters", "Unhandled egui viewport command",
+               "Failed to load examples", "net::ERR_NAME_NOT_RESOLVED",
+               "using deprecated parameters for the initialization function",
+               'values for "notebook" query', 'values for "persist" query')
+
+# Where the hopper's leg and its planned foot path are, as fractions of the viewport: in the 3D
+# view (left of the plots, beside rerun's side panels), between the base box and the foot's
+# labels, with the first camera on the robot (Drawing.eye). Only the leg (a strip, [30, 30, 30])
+# is dark there, only the foot's plan (a strip, [200, 60, 40]) red: the force arrow is orange.
+LEG_REGION = (slice(int(0.375 * 800), int(0.55 * 800)), slice(int(0.234 * 1280), int(0.445 * 1280)))
+MIN_LEG_PIXELS, MIN_PLAN_PIXELS = 200, 15
+LOAD_TIMEOUT_S = 120.0   # wall s for the viewer to load and draw (a wasm viewer on software GL, a busy machine)
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(CHROMIUM is None, reason="no Chromium installed (apt-get install chromium)"),
+]
+
+
+def _lines(stream) -> queue.Queue:
+    """The stream's lines as they come, read by a thread: waiting on them then has a deadline."""
+    lines: queue.Queue = queue.Queue()
+
+    def read():
+        for line in stream:
+            lines.put(line)
+        lines.put(None)
+    threading.Thread(target=read, daemon=True).start()
+    return lines
+
+
+def _wait_for_line(lines: queue.Queue, starts: str, seen: list[str], timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            line = lines.get(timeout=max(0.0, deadline - time.monotonic()))
+        except queue.Empty:
+            break
+        if line is None:
+            pytest.fail("ciddp ended early:\n" + "".join(seen))
+        seen.append(line)
+        if line.startswith(starts):
+            return line
+    pytest.fail(f"no line {starts!r} from ciddp within {timeout} s:\n" + "".join(seen))
+
+
+def _drawn(png: Path) -> tuple[int, int]:
+    """(dark leg pixels, red plan pixels) in LEG_REGION of the screenshot."""
+    region = np.asarray(Image.open(png).convert("RGB")).astype(np.int64)[LEG_REGION]
+    dark = int((region.max(axis=-1) < 70).sum())
+    red = int(((region[..., 0] > 150) & (region[..., 1] < 100) & (region[..., 2] < 90)).sum())
+    return dark, red
+
+
+def test_the_web_viewer_draws_the_served_run(tmp_path):
+    sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright not installed (pip install playwright)")
+    port, web_port = free_port(), free_port()   # never rerun's 9876 and 9090: other runs may hold them
+    command = [sys.executable, "-m", "controller.cli", "run", "hop_in_place", "--plant", "model",
+               "--duration", "0.5", "--serve", "--url", url(port), "--web-port", str(web_port),
+               "--out", str(tmp_path / "run.rrd")]
+    # rerun opens the user's browser on the viewer; BROWSER=true makes that a no-op here.
+    env = {**os.environ, "BROWSER": "true"}
+    # SIGINT as in a terminal: a test runner started in the background hands it down ignored, and
+    # Ctrl-C is how the serving ends.
+    ciddp = subprocess.Popen(command, cwd=REPO_ROOT, env=env, stdin=subprocess.DEVNULL,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    shot = tmp_path / "viewer.png"
+    try:
+        lines, seen = _lines(ciddp.stderr), []
+        link = _wait_for_line(lines, "watch the run in a browser: ", seen, 120).split(": ", 1)[1].strip()
+        _wait_for_line(lines, "serving the run at ", seen, 300)   # the whole run is on the server
+        console = []
+        with sync_api.sync_playwright() as playwright:
+            browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            try:
+                page = browser.new_page(viewport=VIEWPORT)
+                page.on("console", lambda message: console.append((message.type, message.text)))
+                page.on("pageerror", lambda error: console.append(("pageerror", str(error))))
+                page.goto(link)
+                deadline = time.monotonic() + LOAD_TIMEOUT_S
+                while True:  # until the leg and plan are drawn (or time is up): loading takes seconds
+                    page.screenshot(path=shot)
+                    dark, red = _drawn(shot)
+                    if (dark >= MIN_LEG_PIXELS and red >= MIN_PLAN_PIXELS) or time.monotonic() > deadline:
+                        break
+                    page.wait_for_timeout(1000)
+                page.wait_for_timeout(2000)  # frames after the first drawn one: their warnings too
+                page.screenshot(path=shot)
+                dark, red = _drawn(shot)
+            finally:
+                browser.close()
+    finally:
+        ciddp.send_signal(signal.SIGINT)   # Ctrl-C ends the serving
+        try:
+            ciddp.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            ciddp.kill()
+            ciddp.wait()
+    problems = [f"{kind}: {text.strip()[:400]}" for kind, text in console
+                if kind in ("warning", "error", "pageerror") and not any(known in text for known in ENVIRONMENT)]
+    assert not problems, f"the viewer warned (screenshot {shot}):\n" + "\n".join(problems)
+    assert dark >= MIN_LEG_PIXELS, f"no leg drawn ({dark} dark pixels where it stands; screenshot {shot})"
+    assert red >= MIN_PLAN_PIXELS, f"no planned foot path drawn ({red} red pixels; screenshot {shot})"
+    assert ciddp.returncode == 0, "".join(seen)
