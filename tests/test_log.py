@@ -526,3 +526,23 @@ def test_hand_built_columns_have_the_arrow_types_of_rerun_s_own_archetypes(tmp_p
         checked.add(descriptor.component)
     assert checked == {"Scalars:scalars", "LineStrips3D:strips", "Boxes3D:centers", "Points3D:positions",
                        "Arrows3D:origins", "Arrows3D:vectors"}
+
+
+def test_the_3d_view_s_first_camera_frames_every_robot_at_its_standing_pose():
+    """The blueprint's eye, from the robot file's drawing (never its name): every named point of the
+    standing pose well inside the view, and the robot large in it. The viewer's own framing of the
+    whole scene (a 10 m ground) left the hopper a few pixels tall."""
+    from planner import robots
+    for name in robots.names():
+        robot = robots.load(name)
+        drawing = log.Drawing(robot)
+        eye = drawing.eye()
+        position = np.array(eye.position.as_arrow_array().to_pylist()[0])
+        target = np.array(eye.look_target.as_arrow_array().to_pylist()[0])
+        rays = drawing._world(np.asarray(robot.standing, dtype=np.float64)[None])[0] - position
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        axis = (target - position) / np.linalg.norm(target - position)
+        off_axis = np.degrees(np.arccos(np.clip(rays @ axis, -1, 1)))
+        span = np.degrees(np.arccos(np.clip(rays @ rays.T, -1, 1))).max()
+        assert off_axis.max() < 25, f"{name}: a point {off_axis.max():.0f} deg off the view's axis"
+        assert span > 10, f"{name}: the robot spans only {span:.1f} deg of the view"

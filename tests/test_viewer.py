@@ -1,8 +1,9 @@
-"""A served run opened in a real browser: rerun's web viewer draws everything ciddp logs.
+"""A served run, and a finished log, opened in a real browser: rerun's web viewer draws everything ciddp logs.
 
 The file reading back right does not mean the viewer draws it: strips typed with nullable points
 read back the same and were drawn as nothing (issue 22), with only a warning in the viewer's
 console. So: `ciddp run --serve` as a user runs it, the link it prints opened in headless Chromium
+(and a finished .rrd served by `rerun --serve-web`)
 (software GL, SwiftShader), the console read for any warning about the data, and the screenshot
 looked at where the leg and its planned foot path are drawn. The screenshot is kept as
 <tmp_path>/viewer.png (pytest's tmp_path; its path is in every failure message).
@@ -21,12 +22,13 @@ import sys
 import threading
 import time
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from test_live import free_port, url
+from test_live import RERUN, free_port, url, wait_for_port
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -48,6 +50,7 @@ ENVIRONMENT = ("Software rasterizer", "No available adapters", "Unhandled egui v
 # is dark there, only the foot's plan (a strip, [200, 60, 40]) red: the force arrow is orange.
 LEG_REGION = (slice(int(0.375 * 800), int(0.55 * 800)), slice(int(0.234 * 1280), int(0.445 * 1280)))
 MIN_LEG_PIXELS, MIN_PLAN_PIXELS = 200, 15
+RUN = ["run", "hop_in_place", "--plant", "model", "--duration", "0.5"]
 LOAD_TIMEOUT_S = 120.0   # wall s for the viewer to load and draw (a wasm viewer on software GL, a busy machine)
 
 pytestmark = [
@@ -91,54 +94,92 @@ def _drawn(png: Path) -> tuple[int, int]:
     return dark, red
 
 
-def test_the_web_viewer_draws_the_served_run(tmp_path):
-    sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright not installed (pip install playwright)")
-    port, web_port = free_port(), free_port()   # never rerun's 9876 and 9090: other runs may hold them
-    command = [sys.executable, "-m", "controller.cli", "run", "hop_in_place", "--plant", "model",
-               "--duration", "0.5", "--serve", "--url", url(port), "--web-port", str(web_port),
-               "--out", str(tmp_path / "run.rrd")]
-    # rerun opens the user's browser on the viewer; BROWSER=true makes that a no-op here.
-    env = {**os.environ, "BROWSER": "true"}
-    # SIGINT as in a terminal: a test runner started in the background hands it down ignored, and
-    # Ctrl-C is how the serving ends.
-    ciddp = subprocess.Popen(command, cwd=REPO_ROOT, env=env, stdin=subprocess.DEVNULL,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    shot = tmp_path / "viewer.png"
+def _served(command: list[str]) -> subprocess.Popen:
+    """Start a process that serves (ciddp --serve, rerun --serve-web), stderr piped.
+
+    SIGINT as in a terminal: a test runner started in the background hands it down ignored, and
+    Ctrl-C is how the serving ends. BROWSER=true: rerun would open the user's browser."""
+    return subprocess.Popen(command, cwd=REPO_ROOT, env={**os.environ, "BROWSER": "true"},
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def _ctrl_c(process: subprocess.Popen) -> None:
+    process.send_signal(signal.SIGINT)
     try:
-        lines, seen = _lines(ciddp.stderr), []
-        link = _wait_for_line(lines, "watch the run in a browser: ", seen, 120).split(": ", 1)[1].strip()
-        _wait_for_line(lines, "serving the run at ", seen, 300)   # the whole run is on the server
-        console = []
-        with sync_api.sync_playwright() as playwright:
-            browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            try:
-                page = browser.new_page(viewport=VIEWPORT)
-                page.on("console", lambda message: console.append((message.type, message.text)))
-                page.on("pageerror", lambda error: console.append(("pageerror", str(error))))
-                page.goto(link)
-                deadline = time.monotonic() + LOAD_TIMEOUT_S
-                while True:  # until the leg and plan are drawn (or time is up): loading takes seconds
-                    page.screenshot(path=shot)
-                    dark, red = _drawn(shot)
-                    if (dark >= MIN_LEG_PIXELS and red >= MIN_PLAN_PIXELS) or time.monotonic() > deadline:
-                        break
-                    page.wait_for_timeout(1000)
-                page.wait_for_timeout(2000)  # frames after the first drawn one: their warnings too
+        process.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
+def _assert_drawn(link: str, shot: Path) -> None:
+    """Open `link` in Chromium; fail on any console warning about the data, or on a missing leg or
+    planned foot path; the last screenshot is kept at `shot`."""
+    sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright not installed (pip install playwright)")
+    console = []
+    with sync_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport=VIEWPORT)
+            page.on("console", lambda message: console.append((message.type, message.text)))
+            page.on("pageerror", lambda error: console.append(("pageerror", str(error))))
+            page.goto(link)
+            deadline = time.monotonic() + LOAD_TIMEOUT_S
+            while True:  # until the leg and plan are drawn (or time is up): loading takes seconds
                 page.screenshot(path=shot)
                 dark, red = _drawn(shot)
-            finally:
-                browser.close()
-    finally:
-        ciddp.send_signal(signal.SIGINT)   # Ctrl-C ends the serving
-        try:
-            ciddp.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            ciddp.kill()
-            ciddp.wait()
+                if (dark >= MIN_LEG_PIXELS and red >= MIN_PLAN_PIXELS) or time.monotonic() > deadline:
+                    break
+                page.wait_for_timeout(1000)
+            page.wait_for_timeout(2000)  # frames after the first drawn one: their warnings too
+            page.screenshot(path=shot)
+            dark, red = _drawn(shot)
+        finally:
+            browser.close()
     problems = [f"{kind}: {text.strip()[:400]}" for kind, text in console
                 if kind in ("warning", "error", "pageerror") and not any(known in text for known in ENVIRONMENT)]
     assert not problems, f"the viewer warned (screenshot {shot}):\n" + "\n".join(problems)
     assert dark >= MIN_LEG_PIXELS, f"no leg drawn ({dark} dark pixels where it stands; screenshot {shot})"
     assert red >= MIN_PLAN_PIXELS, f"no planned foot path drawn ({red} red pixels; screenshot {shot})"
+
+
+def _link(port: int, web_port: int) -> str:
+    return f"http://127.0.0.1:{web_port}/?url={quote(url(port), safe='')}"
+
+
+def test_the_web_viewer_draws_the_served_run(tmp_path):
+    """`ciddp run --serve` as a user runs it; the link it prints, opened once the run is served."""
+    port, web_port = free_port(), free_port()   # never rerun's 9876 and 9090: other runs may hold them
+    ciddp = _served([sys.executable, "-m", "controller.cli", *RUN, "--serve", "--url", url(port),
+                     "--web-port", str(web_port), "--out", str(tmp_path / "run.rrd")])
+    seen: list[str] = []
+    try:
+        lines = _lines(ciddp.stderr)
+        link = _wait_for_line(lines, "watch the run in a browser: ", seen, 120).split(": ", 1)[1].strip()
+        assert link == _link(port, web_port)
+        _wait_for_line(lines, "serving the run at ", seen, 300)   # the whole run is on the server
+        _assert_drawn(link, tmp_path / "viewer.png")
+    finally:
+        _ctrl_c(ciddp)
     assert ciddp.returncode == 0, "".join(seen)
+
+
+def test_the_web_viewer_draws_a_finished_log(tmp_path):
+    """The .rrd file of a run, opened later: rerun's own web viewer serving the file (the same
+    columns as the live stream; the file, not the stream, is what a user keeps)."""
+    if not RERUN.exists():
+        pytest.skip("the rerun executable is not installed")
+    log = tmp_path / "run.rrd"
+    result = subprocess.run([sys.executable, "-m", "controller.cli", *RUN, "--out", str(log)], cwd=REPO_ROOT,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    port, web_port = free_port(), free_port()
+    rerun = _served([str(RERUN), "--serve-web", "--bind", "127.0.0.1", "--port", str(port),
+                     "--web-viewer-port", str(web_port), str(log)])
+    try:
+        wait_for_port(web_port, rerun)
+        wait_for_port(port, rerun)
+        _assert_drawn(_link(port, web_port), tmp_path / "viewer.png")
+    finally:
+        _ctrl_c(rerun)
