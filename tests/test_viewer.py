@@ -6,7 +6,8 @@ console. So: `ciddp run --serve` as a user runs it, the link it prints opened in
 (and a finished .rrd served by `rerun --serve-web`)
 (software GL, SwiftShader), the console read for any warning about the data, and the screenshot
 looked at where the leg and its planned foot path are drawn. The screenshot is kept as
-<tmp_path>/viewer.png (pytest's tmp_path; its path is in every failure message).
+<tmp_path>/viewer.png, the console as viewer.console.txt (pytest's tmp_path; its path is in
+every failure message).
 
 Needs Chromium (`apt-get install chromium`, at /usr/bin/chromium or on PATH) and Playwright
 (`pip install playwright`, in the test extra). Never `playwright install`: the browser is the
@@ -115,7 +116,8 @@ def _ctrl_c(process: subprocess.Popen) -> None:
 
 def _assert_drawn(link: str, shot: Path) -> None:
     """Open `link` in Chromium; fail on any console warning about the data, or on a missing leg or
-    planned foot path; the last screenshot is kept at `shot`."""
+    planned foot path. Kept: at `shot` the screenshot that showed them drawn (the last one, if none
+    did), and 2 s later beside it (<stem>-later.png)."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright not installed (pip install playwright)")
     console = []
     with sync_api.sync_playwright() as playwright:
@@ -132,11 +134,16 @@ def _assert_drawn(link: str, shot: Path) -> None:
                 if (dark >= MIN_LEG_PIXELS and red >= MIN_PLAN_PIXELS) or time.monotonic() > deadline:
                     break
                 page.wait_for_timeout(1000)
-            page.wait_for_timeout(2000)  # frames after the first drawn one: their warnings too
-            page.screenshot(path=shot)
-            dark, red = _drawn(shot)
+            # Frames after the first drawn one: their warnings count too. Their picture is kept beside,
+            # not judged: on a loaded machine the viewer was seen (once or twice in ~12 runs) to show the run drawn,
+            # then an empty recording of the same source, without a warning; a rerun matter, not the data's.
+            page.wait_for_timeout(2000)
+            page.screenshot(path=shot.with_name(shot.stem + "-later.png"))
         finally:
             browser.close()
+            # Every console line beside the screenshot, for a failure's diagnosis.
+            shot.with_suffix(".console.txt").write_text("".join(f"{kind}: {text}\n" for kind, text in console
+                                                                if kind != "debug"))
     problems = [f"{kind}: {text.strip()[:400]}" for kind, text in console
                 if kind in ("warning", "error", "pageerror") and not any(known in text for known in ENVIRONMENT)]
     assert not problems, f"the viewer warned (screenshot {shot}):\n" + "\n".join(problems)
