@@ -546,3 +546,14 @@ def test_the_3d_view_s_first_camera_frames_every_robot_at_its_standing_pose():
         span = np.degrees(np.arccos(np.clip(rays @ rays.T, -1, 1))).max()
         assert off_axis.max() < 25, f"{name}: a point {off_axis.max():.0f} deg off the view's axis"
         assert span > 10, f"{name}: the robot spans only {span:.1f} deg of the view"
+
+
+def test_the_browser_link_opens_the_served_run():
+    """--serve's link: the web viewer at --url's host and --web-port, its url query the gRPC URL
+    (the plain page is rerun's welcome screen); an IPv6 host bracketed."""
+    live = log.LiveViewer("serve", "rerun+http://127.0.0.1:9876/proxy")
+    assert live.browser_link() == "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
+    live = log.LiveViewer("serve", "rerun+http://[::1]:9877/proxy", web_port=9091)
+    assert live.browser_link() == "http://[::1]:9091/?url=rerun%2Bhttp%3A%2F%2F%5B%3A%3A1%5D%3A9877%2Fproxy"
+    with pytest.raises(LogError, match=r"--web-port 0: expected a port in \[1, 65535\]"):
+        log.LiveViewer("serve", "rerun+http://127.0.0.1:9876/proxy", web_port=0)
