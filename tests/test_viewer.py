@@ -48,9 +48,13 @@ ENVIRONMENT = ("Software rasterizer", "No available adapters", "Unhandled egui v
 # Where the hopper's leg and its planned foot path are, as fractions of the viewport: in the 3D
 # view (left of the plots, beside rerun's side panels), between the base box and the foot's
 # labels, with the first camera on the robot (Drawing.eye). Only the leg (a strip, [30, 30, 30])
-# is dark there, only the foot's plan (a strip, [200, 60, 40]) red: the force arrow is orange.
+# is dark there, a vertical line ~140 px tall; only the foot's plan (a strip, [200, 60, 40]) red,
+# along it: the force arrow is orange. Shapes, not counts: rerun's loading logo (black, red and
+# blue, ~30 px tall) sits in the same region and had passed a count of dark and red pixels.
 LEG_REGION = (slice(int(0.375 * 800), int(0.55 * 800)), slice(int(0.234 * 1280), int(0.445 * 1280)))
-MIN_LEG_PIXELS, MIN_PLAN_PIXELS = 200, 15
+MIN_LEG_ROWS = 100       # dark pixels in the leg's column (the logo: 16)
+MIN_PLAN_PIXELS = 15     # red pixels within PLAN_BAND px of the leg's column (~36 drawn)
+PLAN_BAND = 8
 RUN = ["run", "hop_in_place", "--plant", "model", "--duration", "0.5"]
 LOAD_TIMEOUT_S = 120.0   # wall s for the viewer to load and draw (a wasm viewer on software GL, a busy machine)
 
@@ -88,11 +92,16 @@ def _wait_for_line(lines: queue.Queue, starts: str, seen: list[str], timeout: fl
 
 
 def _drawn(png: Path) -> tuple[int, int]:
-    """(dark leg pixels, red plan pixels) in LEG_REGION of the screenshot."""
+    """(the leg: dark pixels in LEG_REGION's darkest column, the plan: red pixels along that column)."""
     region = np.asarray(Image.open(png).convert("RGB")).astype(np.int64)[LEG_REGION]
-    dark = int((region.max(axis=-1) < 70).sum())
-    red = int(((region[..., 0] > 150) & (region[..., 1] < 100) & (region[..., 2] < 90)).sum())
-    return dark, red
+    dark = (region.max(axis=-1) < 70).sum(axis=0)
+    column = int(np.argmax(dark))
+    red = (region[..., 0] > 150) & (region[..., 1] < 100) & (region[..., 2] < 90)
+    return int(dark[column]), int(red[:, max(0, column - PLAN_BAND):column + PLAN_BAND + 1].sum())
+
+
+def _is_drawn(dark: int, red: int) -> bool:
+    return dark >= MIN_LEG_ROWS and red >= MIN_PLAN_PIXELS
 
 
 def _served(command: list[str]) -> subprocess.Popen:
@@ -116,8 +125,7 @@ def _ctrl_c(process: subprocess.Popen) -> None:
 
 def _assert_drawn(link: str, shot: Path) -> None:
     """Open `link` in Chromium; fail on any console warning about the data, or on a missing leg or
-    planned foot path. Kept: at `shot` the screenshot that showed them drawn (the last one, if none
-    did), and 2 s later beside it (<stem>-later.png)."""
+    planned foot path. The last screenshot is kept at `shot`, the console beside it."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright not installed (pip install playwright)")
     console = []
     with sync_api.sync_playwright() as playwright:
@@ -131,14 +139,12 @@ def _assert_drawn(link: str, shot: Path) -> None:
             while True:  # until the leg and plan are drawn (or time is up): loading takes seconds
                 page.screenshot(path=shot)
                 dark, red = _drawn(shot)
-                if (dark >= MIN_LEG_PIXELS and red >= MIN_PLAN_PIXELS) or time.monotonic() > deadline:
+                if _is_drawn(dark, red) or time.monotonic() > deadline:
                     break
                 page.wait_for_timeout(1000)
-            # Frames after the first drawn one: their warnings count too. Their picture is kept beside,
-            # not judged: on a loaded machine the viewer was seen (once or twice in ~12 runs) to show the run drawn,
-            # then an empty recording of the same source, without a warning; a rerun matter, not the data's.
-            page.wait_for_timeout(2000)
-            page.screenshot(path=shot.with_name(shot.stem + "-later.png"))
+            page.wait_for_timeout(2000)  # frames after the first drawn one: their warnings too
+            page.screenshot(path=shot)
+            dark, red = _drawn(shot)
         finally:
             browser.close()
             # Every console line beside the screenshot, for a failure's diagnosis.
@@ -147,8 +153,8 @@ def _assert_drawn(link: str, shot: Path) -> None:
     problems = [f"{kind}: {text.strip()[:400]}" for kind, text in console
                 if kind in ("warning", "error", "pageerror") and not any(known in text for known in ENVIRONMENT)]
     assert not problems, f"the viewer warned (screenshot {shot}):\n" + "\n".join(problems)
-    assert dark >= MIN_LEG_PIXELS, f"no leg drawn ({dark} dark pixels where it stands; screenshot {shot})"
-    assert red >= MIN_PLAN_PIXELS, f"no planned foot path drawn ({red} red pixels; screenshot {shot})"
+    assert dark >= MIN_LEG_ROWS, f"no leg drawn ({dark} dark pixels in a column where it stands; screenshot {shot})"
+    assert red >= MIN_PLAN_PIXELS, f"no planned foot path drawn ({red} red pixels along the leg; screenshot {shot})"
 
 
 def _link(port: int, web_port: int) -> str:
