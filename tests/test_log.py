@@ -509,3 +509,60 @@ def test_serving_uses_rerun_sink_names_that_are_not_deprecated():
         warnings.simplefilter("error", DeprecationWarning)
         sink = log._relay_server_sink(bind_ip="127.0.0.1", port=0)
     assert type(sink).__name__ in ("RelayServerSink", "GrpcServerSink")
+def test_hand_built_columns_have_the_arrow_types_of_rerun_s_own_archetypes(tmp_path, monkeypatch):
+    """Every viewer column log.py builds by hand has the arrow type rerun's SDK gives the same
+    archetype field for the same values. The viewer draws only the types it expects: a strip list
+    typed with nullable points was drawn as nothing at all (issue 22), with a warning only in its
+    console, while the file read back the same."""
+    sent = []
+    monkeypatch.setattr(rr.RecordingStream, "send_columns",
+                        lambda self, entity, indexes, columns: sent.extend((entity, c) for c in columns))
+    for robot in ("hopper", "quadruped"):  # between them every archetype (the quadruped has no boxes)
+        log_run(tmp_path / f"{robot}.rrd", fill(new_trace(robot), 300, hard_values=False),
+                load_scenario(SCENARIOS[robot]))
+    checked = set()
+    for entity, column in sent:
+        descriptor = column.component_descriptor()
+        if descriptor.archetype is None:
+            continue  # raw:<field>: ours alone, read back by read_run, never drawn
+        archetype, field = descriptor.component.split(":")
+        assert descriptor.archetype == f"rerun.archetypes.{archetype}", entity
+        values = column.as_arrow_array().flatten().to_pylist()  # the column's rows, one batch
+        sdk = getattr(rr, archetype).columns(**{field: values})
+        [theirs] = [c for c in sdk if c.component_descriptor().component == descriptor.component]
+        assert column.as_arrow_array().type == theirs.as_arrow_array().type, f"{entity} {descriptor.component}"
+        assert descriptor == theirs.component_descriptor(), entity
+        checked.add(descriptor.component)
+    assert checked == {"Scalars:scalars", "LineStrips3D:strips", "Boxes3D:centers", "Points3D:positions",
+                       "Arrows3D:origins", "Arrows3D:vectors"}
+
+
+def test_the_3d_view_s_first_camera_frames_every_robot_at_its_standing_pose():
+    """The blueprint's eye, from the robot file's drawing (never its name): every named point of the
+    standing pose well inside the view, and the robot large in it. The viewer's own framing of the
+    whole scene (a 10 m ground) left the hopper a few pixels tall."""
+    from ciddp.planner import robots
+    for name in robots.names():
+        robot = robots.load(name)
+        drawing = log.Drawing(robot)
+        eye = drawing.eye()
+        position = np.array(eye.position.as_arrow_array().to_pylist()[0])
+        target = np.array(eye.look_target.as_arrow_array().to_pylist()[0])
+        rays = drawing._world(np.asarray(robot.standing, dtype=np.float64)[None])[0] - position
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        axis = (target - position) / np.linalg.norm(target - position)
+        off_axis = np.degrees(np.arccos(np.clip(rays @ axis, -1, 1)))
+        span = np.degrees(np.arccos(np.clip(rays @ rays.T, -1, 1))).max()
+        assert off_axis.max() < 25, f"{name}: a point {off_axis.max():.0f} deg off the view's axis"
+        assert span > 10, f"{name}: the robot spans only {span:.1f} deg of the view"
+
+
+def test_the_browser_link_opens_the_served_run():
+    """--serve's link: the web viewer at --url's host and --web-port, its url query the gRPC URL
+    (the plain page is rerun's welcome screen); an IPv6 host bracketed."""
+    live = log.LiveViewer("serve", "rerun+http://127.0.0.1:9876/proxy")
+    assert live.browser_link() == "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
+    live = log.LiveViewer("serve", "rerun+http://[::1]:9877/proxy", web_port=9091)
+    assert live.browser_link() == "http://[::1]:9091/?url=rerun%2Bhttp%3A%2F%2F%5B%3A%3A1%5D%3A9877%2Fproxy"
+    with pytest.raises(LogError, match=r"--web-port 0: expected a port in \[1, 65535\]"):
+        log.LiveViewer("serve", "rerun+http://127.0.0.1:9876/proxy", web_port=0)
