@@ -8,6 +8,7 @@ The summary is what ``ciddp run --json`` writes; all of a sweep's conditions mus
     count(flights.start_s > 1.0) >= 3 on a list of tables, a.b is the list of their b;
                                       a comparison with a list compares each element
     not interrupted and failed_updates < 10
+    gait.pattern == "bound"           a string is a value only for == and != (a name, a pattern)
 
 A missing value (null in the summary) makes its condition fail. So does an
 arithmetic result that does not exist, such as ``hops / failed_updates`` when
@@ -77,20 +78,25 @@ _FUNCTIONS: dict[str, Callable] = {"count": _count, "len": _length, "min": _extr
                                    "max": _extreme("max", max), "abs": lambda v: _elementwise(abs, v)}
 
 
-def _elementwise(f, *operands):
-    """f over scalars, or over the elements of the list operands; None (missing) stays None."""
+def _elementwise(f, *operands, strings: bool = False):
+    """f over scalars, or over the elements of the list operands; None (missing) stays None.
+    strings: strings are operands too (== and !=); otherwise a string is an error."""
     lists = [o for o in operands if isinstance(o, list)]
     if lists:
         n = len(lists[0])
         if any(len(o) != n for o in lists):
             raise ConditionError("lists of different lengths")
-        return [_elementwise(f, *[o[i] if isinstance(o, list) else o for o in operands]) for i in range(n)]
+        return [_elementwise(f, *[o[i] if isinstance(o, list) else o for o in operands], strings=strings)
+                for i in range(n)]
     if any(o is None for o in operands):
         return None
     for o in operands:
-        if isinstance(o, (dict, str)):
+        if isinstance(o, dict) or (isinstance(o, str) and not strings):
             raise ConditionError(f"expected a number, got {_describe(o)}")
     return f(*operands)
+
+
+_EQUALITY = (ast.Eq, ast.NotEq)
 
 
 def _defined_or_missing(operate):
@@ -120,7 +126,13 @@ class Condition:
             self.tree = ast.parse(text.strip(), mode="eval").body
         except SyntaxError as e:
             raise ConditionError(f"not an expression ({e.msg})") from None
+        # A string is a value only as an operand of == or != (gait.pattern == "bound").
+        equated = {id(operand) for node in ast.walk(self.tree) if isinstance(node, ast.Compare)
+                   and all(isinstance(op, _EQUALITY) for op in node.ops)
+                   for operand in (node.left, *node.comparators)}
         for node in ast.walk(self.tree):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in equated:
+                raise ConditionError(f"a string is a value only for == and !=, got {node.value!r}")
             self._check_node(node)
 
     @staticmethod
@@ -130,8 +142,8 @@ class Condition:
                    *_COMPARE, *_ARITHMETIC)
         if not isinstance(node, allowed):
             raise ConditionError(f"{type(node).__name__.lower()} is not allowed here")
-        if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float)):
-            raise ConditionError(f"only numbers, true and false are values, got {node.value!r}")
+        if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float, str)):
+            raise ConditionError(f"only numbers, strings, true and false are values, got {node.value!r}")
         if isinstance(node, ast.Call):
             name = getattr(node.func, "id", None)
             if name not in _FUNCTIONS or node.keywords or not isinstance(node.func, ast.Name):
@@ -149,7 +161,7 @@ class Condition:
         if isinstance(node, ast.Compare) and len(node.ops) == 1:
             a, b = self._value(node.left, summary), self._value(node.comparators[0], summary)
             symbol, compare = _COMPARE[type(node.ops[0])]
-            result = _elementwise(compare, a, b)
+            result = _elementwise(compare, a, b, strings=isinstance(node.ops[0], _EQUALITY))
             explanation = f"{_show(a)} {symbol} {_show(b)}"
             margin = _margin(symbol, a, b)
         else:
@@ -189,7 +201,7 @@ class Condition:
             left, result = self._value(node.left, summary), True
             for op, right_node in zip(node.ops, node.comparators):
                 right = self._value(right_node, summary)
-                step = _elementwise(_COMPARE[type(op)][1], left, right)
+                step = _elementwise(_COMPARE[type(op)][1], left, right, strings=isinstance(op, _EQUALITY))
                 result = _elementwise(lambda x, y: x and y, result, step)
                 left = right
             return result

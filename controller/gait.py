@@ -16,7 +16,9 @@ The gait table (:func:`gait_table`) is built from the touchdowns: the stride
 (median time between successive touchdowns of a contact, pooled over the
 contacts), per contact the duty factor (loaded fraction over the strides) and
 the touchdown phase relative to the first contact (a circular mean, in [0, 1)),
-and a pattern name decided from them (:func:`gait_pattern`).
+and a pattern name decided from them (:func:`gait_pattern`), and the support
+fractions (:func:`support_fractions`): of all plant steps, those with only front
+contacts loaded, only hind ones, both ends, none.
 
 Which contacts are front or hind comes from the robot's data, never its name:
 :func:`contact_layout` places each contact's point at the robot's standing
@@ -192,9 +194,24 @@ def gait_pattern(phases: list, coherence: list, n_swings: list[int], n_flights: 
     return "other"
 
 
+def support_fractions(normal: np.ndarray, layout: dict) -> dict | None:
+    """Which end carries the robot: normal[T, K] (N) -> {front_only, hind_only, both, none}, fractions
+    of the T steps (they add up to 1) with, in that order, some front contact loaded (>= LOADED_N) and
+    no hind one, some hind and no front, some of each, no contact loaded. None for a robot without
+    both front and hind contacts (a single foot) or an empty run."""
+    normal = np.asarray(normal)
+    front = np.asarray(layout["front"], dtype=bool)
+    if normal.shape[0] == 0 or not front.any() or front.all():
+        return None
+    is_loaded = loaded(normal)
+    f, h = is_loaded[:, front].any(axis=1), is_loaded[:, ~front].any(axis=1)
+    return {"front_only": float(np.mean(f & ~h)), "hind_only": float(np.mean(h & ~f)),
+            "both": float(np.mean(f & h)), "none": float(np.mean(~f & ~h))}
+
+
 def gait_table(normal: np.ndarray, dt: float, layout: dict, names: list[str]) -> dict:
     """The gait of a run: normal[T, K] (N) -> {stride_s, pattern, contacts: {name: {duty_factor, phase,
-    phase_coherence}}}.
+    phase_coherence}}, support: support_fractions}.
 
     stride_s: median touchdown interval (s, None with no contact touching down twice);
     duty_factor: loaded fraction of the steps from the run's first touchdown to its last
@@ -214,6 +231,6 @@ def gait_table(normal: np.ndarray, dt: float, layout: dict, names: list[str]) ->
     phases, coherence = zip(*[_phase(times[k], times[0], stride) for k in range(K)]) if K else ((), ())
     pattern = gait_pattern(list(phases), list(coherence), [len(s) for s in contact_swings],
                            len(flight_runs(normal, dt)), layout, [len(s) for s in steps])
-    return {"stride_s": stride, "pattern": pattern,
+    return {"stride_s": stride, "pattern": pattern, "support": support_fractions(normal, layout),
             "contacts": {names[k]: {"duty_factor": _duty_factor(is_loaded[:, k], span), "phase": phases[k],
                                     "phase_coherence": coherence[k]} for k in range(K)}}

@@ -192,8 +192,9 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m}] (every
     contact unloaded), max_penetration_m (from the heights), contacts {name: {touchdowns,
     stance_fraction, longest_swing_s, swings, clearance_m {median, max}}} and gait {stride_s,
-    pattern, contacts {name: {duty_factor, phase, phase_coherence}}}, the events from the
-    plant's contact forces (controller.gait);
+    pattern, contacts {name: {duty_factor, phase, phase_coherence}}, support {front_only,
+    hind_only, both, none} (fractions of the plant steps by which end is loaded; None without
+    front and hind contacts)}, the events from the plant's contact forces (controller.gait);
     per goal of the robot, <goal>_at_s
     and <goal>_held_s (s). `interrupted` marks a run stopped early (trace.interrupted does too).
     """
@@ -269,7 +270,13 @@ def _gait_lines(s: dict) -> list[str]:
     stride = "-" if g["stride_s"] is None else f"{g['stride_s']:.3f} s"
     parts = [f"{name} duty {_maybe(c['duty_factor'], '.2f')} phase {_maybe(c['phase'], '.2f')}"
              for name, c in g["contacts"].items()]
-    return [f"  gait              {g['pattern']}, stride {stride}" + ("; " + ", ".join(parts) if len(parts) > 1 else "")]
+    lines = [f"  gait              {g['pattern']}, stride {stride}" + ("; " + ", ".join(parts) if len(parts) > 1 else "")]
+    support = g.get("support")
+    if support:
+        lines.append("  support           " + ", ".join(
+            f"{label} {100 * support[key]:.0f} %" for key, label in
+            (("front_only", "front only"), ("hind_only", "hind only"), ("both", "both"), ("none", "none"))))
+    return lines
 
 
 def _body_lines(s: dict) -> list[str]:

@@ -9,7 +9,7 @@ from controller.conditions import Condition, ConditionError, judge
 SUMMARY = {"hops": 4, "interrupted": False, "x_drift_m": -0.03, "fell": None,
            "flights": [{"start_s": 0.2, "apex_m": 0.5}, {"start_s": 1.1, "apex_m": 0.48},
                        {"start_s": 1.6, "apex_m": 0.47}, {"start_s": 2.2, "apex_m": 0.46}],
-           "solve_ms": {"p50": 0.4, "p95": 0.6}}
+           "solve_ms": {"p50": 0.4, "p95": 0.6}, "gait": {"pattern": "bound"}}
 
 
 @pytest.mark.parametrize("text, passed", [
@@ -26,6 +26,9 @@ SUMMARY = {"hops": 4, "interrupted": False, "x_drift_m": -0.03, "fell": None,
     ("count(flights.apex_m >= 0.47) == 3", True),
     ("not fell", False),          # missing (null): the condition fails
     ("x_drift_m * 100 > -5", True),
+    ('gait.pattern == "bound"', True),
+    ('gait.pattern != "bound"', False),
+    ("gait.pattern == 'pronk'", False),
 ])
 def test_conditions(text, passed):
     assert Condition(text).evaluate(SUMMARY).passed is passed
@@ -49,6 +52,7 @@ def test_judge_names_the_first_failed_condition_with_its_values_and_margin():
     ("hops", ["true or false"]),                          # a number is not a verdict
     ("solve_ms.p99 < 1", ["no key 'p99'"]),
     ("hops + flights > 1", ["expected a number"]),
+    ('hops + gait.pattern == 1', ["expected a number"]),
     ("hops.__class__ > 1", [".__class__: not a table"]),   # attributes are summary keys, never Python's
 ])
 def test_a_condition_that_cannot_be_evaluated_says_why(text, words):
@@ -61,7 +65,9 @@ def test_a_condition_that_cannot_be_evaluated_says_why(text, words):
 @pytest.mark.parametrize("text, words", [
     ("__import__('os').system('true')", "unknown function"),
     ("[1, 2] == hops", "list is not allowed"),
-    ("'a' < 'b'", "only numbers"),
+    ("'a' < 'b'", "only for == and !="),
+    ("hops + 'a' == 1", "only for == and !="),
+    ("b'a' == hops", "only numbers, strings"),
     ("hops >", "not an expression"),
     ("hops > (lambda: 1)", "lambda is not allowed"),
 ])

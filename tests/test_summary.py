@@ -400,3 +400,34 @@ def test_a_single_contact_hops_only_with_flights():
     layout = {"front": [False], "left": None}
     assert gait_pattern([0.0], [1.0], [4], 4, layout) == "hop"
     assert gait_pattern([None], [None], [0], 0, layout) == "stand"
+
+
+def test_support_fractions_say_which_end_is_loaded():
+    # 1000 steps: both loaded 0-199, front only 200-499 (hind off), none 500-549, hind only 550-899
+    # (front off from 500), both again 900-999.
+    force = two_feet(1000, front_off=[(500, 900)], hind_off=[(200, 550)])
+    s = summarize(make_trace(quadruped_states(1000), 0.001, force=force), QUADRUPED)
+    support = s["gait"]["support"]
+    assert support == pytest.approx({"front_only": 0.3, "hind_only": 0.35, "both": 0.3, "none": 0.05})
+    assert sum(support.values()) == pytest.approx(1.0)
+    assert "front only 30 %, hind only 35 %, both 30 %, none 5 %" in format_summary(s)
+    # A force between 0 and LOADED_N is unloaded: the front foot at 0.5 N leaves the hind alone.
+    force[:, FRONT] = 0.5
+    assert summarize(make_trace(quadruped_states(1000), 0.001, force=force),
+                     QUADRUPED)["gait"]["support"]["hind_only"] == pytest.approx(0.65)
+
+
+def test_a_bound_has_front_only_and_hind_only_support():
+    # Alternating stances of 0.12 s in a 0.2 s stride, half a stride apart: each end alone 40 % of
+    # the time, both 20 % (the overlaps), never none.
+    n, dt = 1200, 0.001
+    force = periodic_forces(n, dt, 0.2, 0.12, (0.0, 0.1))
+    s = summarize(make_trace(quadruped_states(n), dt, force=force), QUADRUPED)
+    assert s["gait"]["pattern"] == "bound"
+    assert s["gait"]["support"] == pytest.approx({"front_only": 0.4, "hind_only": 0.4, "both": 0.2, "none": 0.0})
+
+
+def test_a_single_foot_has_no_support_fractions():
+    from controller.gait import support_fractions
+    assert support_fractions(np.ones((10, 1)), {"front": [False], "left": None}) is None
+    assert support_fractions(np.ones((0, 2)), {"front": [True, False], "left": None}) is None
