@@ -31,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import gait
 from controller.mpc import MPC, UpdateInfo
 from controller.plant import Plant, PlantDiverged, make_plant
 from controller.reference import Reference
@@ -79,29 +78,29 @@ PLANNERS_KEPT = 16   # about 6-9 MB each
 _planners: OrderedDict = OrderedDict()
 
 
-def gap_coefficients(scenario: Scenario) -> tuple[float, ...] | None:
-    """c of the foot-gap term (planner.cost (S1)) when the scenario's cost has it on (None otherwise):
-    +1/n_front for each front contact, -1/n_hind for each hind one (controller.gait.contact_layout)."""
-    if not scenario.cost.shaped:
+def pitch_rate_state(scenario: Scenario) -> int | None:
+    """The index in x of the robot's pitch rate when the scenario's cost has the pitch-rate term on
+    (planner.cost (S1)); None otherwise."""
+    if not scenario.cost.rocking:
         return None
-    front = gait.contact_layout(scenario.robot_spec)["front"]
-    n_front, n_hind = sum(front), len(front) - sum(front)
-    if not n_front or not n_hind:
-        raise ValueError(f"cost.foot_gap_weight: robot {scenario.robot_spec.name} has no front and hind contacts")
-    return tuple(1.0 / n_front if f else -1.0 / n_hind for f in front)
+    robot = scenario.robot_spec
+    if robot.pitch is None:
+        raise ValueError(f"cost.pitch_rate_weight: robot {robot.name} has no pitch joint")
+    return robot.nq + robot.joint_index(robot.pitch)
 
 
 def planner(scenario: Scenario) -> DDP:
     """A new solver for the scenario (DDP.fresh() of one built before in this process, if any)."""
     robot = scenario.robot_spec
     ranged = cost.bounded_states(scenario.cost, robot.nx)
-    gap = gap_coefficients(scenario)
-    key = (id(robot), scenario.model, scenario.mpc.horizon, scenario.ddp, ranged, gap, compiled.build_environment())
+    rocking = pitch_rate_state(scenario)
+    key = (id(robot), scenario.model, scenario.mpc.horizon, scenario.ddp, ranged, rocking,
+           compiled.build_environment())
     if key in _planners:
         _planners.move_to_end(key)
         return _planners[key][1].fresh()
     ddp = DDP(robot.model(scenario.model), scenario.mpc.horizon, scenario.ddp, ranged_states=ranged,
-              gap_coefficients=gap)
+              pitch_rate_state=rocking)
     _planners[key] = (robot, ddp)  # fresh() reads only what no run changes: model, settings, functions
     while len(_planners) > PLANNERS_KEPT:
         _planners.popitem(last=False)

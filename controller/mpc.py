@@ -91,7 +91,7 @@ class MPC:
     def __init__(self, ddp: DDP, weights, settings: MPCSettings, reference: Reference,
                  clock=time.perf_counter):
         self.ddp, self.settings, self.reference = ddp, settings, reference
-        self.weights = weights.vector(ddp.nx, ddp.nu, getattr(ddp, "shaped", False))
+        self.weights = weights.vector(ddp.nx, ddp.nu, getattr(ddp, "rocking", False))
         self.dt, self.N = ddp.model.dt, ddp.N
         self.period = 1.0 / settings.rate_hz
         self.clock = clock

@@ -293,6 +293,9 @@ def _check_cost(s: Scenario) -> None:
         for i, (lo, hi) in enumerate(zip(c.state_lower, c.state_upper)):
             if lo > hi:
                 raise _Invalid(f"cost.state_lower[{i}]", f"must be <= cost.state_upper[{i}], got {lo!r} > {hi!r}")
+    if c.rocking and s.robot_spec.pitch is None:
+        raise _Invalid("cost.pitch_rate_weight", f"the pitch-rate term needs a robot with a pitch joint; "
+                                                 f"{s.robot_spec.name} has none")
     try:  # the cost's own rules, as a backstop to the ones above
         c.check(s.nx, s.nu)
     except ValueError as e:

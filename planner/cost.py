@@ -1,6 +1,6 @@
-"""Quadratic tracking cost with soft state ranges, and an optional foot-gap term.
+"""Quadratic tracking cost with soft state ranges, and an optional pitch-rate term.
 
-Stage cost  l(x, u) = 1/2 (x - x_ref)^T P (x - x_ref) + 1/2 u^T R u + pen(x) [+ gap(x)]
+Stage cost  l(x, u) = 1/2 (x - x_ref)^T P (x - x_ref) + 1/2 u^T R u + pen(x) [+ rock(x)]
 terminal    l_N(x)  = 1/2 (x - x_ref)^T P_N (x - x_ref) + pen(x)
 with diagonal P, R, P_N and the soft range penalty
 pen(x) = w/2 * sum_i (max(0, x_i - hi_i)^2 + max(0, lo_i - x_i)^2),
@@ -8,39 +8,34 @@ which keeps states (a joint angle, a leg length) inside a range
 without a hard constraint. The weights are runtime inputs of the compiled
 functions: changing them never recompiles.
 
-The foot-gap term (optional; design.md "The foot-gap term", eq. (S1)-(S3)).
-It is a function of the state alone (no time, phase or contact schedule):
-with d(q) = c^T phi(q) the front contacts' mean height minus the hind ones'
-(c_k = +1/n_front for a front contact, -1/n_hind for a hind one, from the
-robot's standing pose) and d' = (d phi/d q c)^T qd its rate,
+The pitch-rate term (optional; docs/design.md, "The pitch-rate term", (S1)-(S3)):
+a Gauss-Newton residual that asks the base's pitch rate w = x_j (j: the
+velocity state of the robot's pitch joint) to be +-W, either way round,
 
-    r(x)     = (d^2 + s^2 d'^2 - h^2) / (2 h)                             (S1)
-    gap(x)   = w_g/2 r^2
+    r(x)    = (w^2 - W^2) / (2 W)                                          (S1)
+    rock(x) = w_p/2 r^2
 
-target h > 0 (m), rate scale s >= 0 (s). With s = 0, r ~ |d| - h near
-|d| = h: the term rewards one end's foot being h above the other's, either
-way round, and penalises both at the same height (r = -h/2 at d = 0).
-With s > 0 the residual is zero on the ellipse d^2 + s^2 d'^2 = h^2: a
-front-hind see-saw of amplitude h (a held rear, d' = 0 at |d| < h, is not
-on it). Its derivatives, with g = d r / d x (dense in the nq positions and,
-for s > 0, velocities),
+target W > 0 (rad/s), weight w_p >= 0. It is a function of the state alone:
+no time, clock, phase or contact sequence. Near |w| = W, r ~ |w| - W; a trunk
+that does not rock (w = 0) pays w_p W^2 / 8. Only x_j enters, so its
+derivatives are one entry each:
 
-    gap_x  = w_g r g                                                       (S2)
-    gap_xx ~ (sqrt(w_g) g) (sqrt(w_g) g)^T        (Gauss-Newton, rank one)   (S3)
+    rock_x  = w_p r w / W                      (at x_j; zero elsewhere)     (S2)
+    rock_xx ~ w_p (w / W)^2                    (Gauss-Newton)               (S3)
 
-The exact Hessian w_g (g g^T + r d^2 r / dx^2) is indefinite where r < 0
-(|d| < h: at d = 0 it is -w_g/2 dd/dq dd/dq^T in the positions, a maximum of
-the cost); (S3) drops the second term, i.e. clips that negative curvature to
-zero, so l_xx stays positive semi-definite and no extra regularisation is
-needed. The backward pass takes (S3) as the factor ``lxr = sqrt(w_g) g``
-beside the diagonal l_xx (Q_xx += lxr lxr^T). The term is on the stage cost
-only.
+The exact second derivative, w_p (3 w^2 - W^2) / (2 W^2), is negative for
+|w| < W / sqrt(3): there the term is a concave reward for rocking, a
+maximum of the cost at w = 0. (S3) drops the r r'' part, which clips that
+negative curvature: the GN value is >= 0 everywhere (0 at w = 0, where the
+exact one is -w_p / 2) and never below the exact one where that is
+positive. So l_xx stays diagonal and positive semi-definite, and the
+backward pass needs neither a dense Hessian nor more regularisation.
 
-The term exists in the generated code only when a planner is built with a
-gap (``gap`` below, the coefficients c; the scenario's weight w_g > 0): its two
-parameters (w_g, h, s) then follow the others in the parameter vector, and
-with no gap the functions, the parameter vector and the generated C are
-exactly those without the term.
+The term exists in the generated code only when a planner is built for it
+(``rocking``: the index j, for a scenario whose pitch_rate_weight > 0): its
+two parameters (w_p, W) then follow the others in the parameter vector.
+Without it the functions, the parameter vector and the generated C are
+exactly those of the cost without the term.
 """
 
 from __future__ import annotations
@@ -68,15 +63,14 @@ class CostWeights:
     state_lower: tuple[float, ...] | None = setting(None, finite=False, length="nx")  # soft bounds; None: none
     state_upper: tuple[float, ...] | None = setting(None, finite=False, length="nx")
     range_weight: float = setting(1000.0, ">= 0")                         # w of the soft range penalty
-    # The foot-gap term (S1): absent (and out of the generated code) at weight 0.
-    foot_gap_weight: float = setting(0.0, ">= 0")                         # w_g
-    foot_gap_target: float = setting(0.05, "> 0")                         # h (m)
-    foot_gap_rate_scale: float = setting(0.0, ">= 0")                     # s (s): 0, the heights only
+    # The pitch-rate term (S1): absent, and out of the generated code, at weight 0.
+    pitch_rate_weight: float = setting(0.0, ">= 0")                       # w_p
+    pitch_rate_target: float = setting(4.0, "> 0")                        # W (rad/s)
 
     @property
-    def shaped(self) -> bool:
-        """Whether the foot-gap term is on (its planner must be built with a gap)."""
-        return self.foot_gap_weight > 0
+    def rocking(self) -> bool:
+        """Whether the pitch-rate term is on (its planner must be built with it)."""
+        return self.pitch_rate_weight > 0
 
     def check(self, nx: int, nu: int) -> None:
         """Raise ValueError naming the field when a length or a rule is broken."""
@@ -87,24 +81,24 @@ class CostWeights:
                 raise ValueError(f"cost.{f.name}: must have {n} entries, got {len(value)}")
         check_settings(self, "cost")
 
-    def vector(self, nx: int, nu: int, shaped: bool = False) -> np.ndarray:
+    def vector(self, nx: int, nu: int, rocking: bool = False) -> np.ndarray:
         """The flat parameter vector the compiled functions take: [P, R, P_N, lo, hi, w]
-        (shaped: a planner with the foot-gap term, [..., w_g, h, s])."""
+        (rocking: for a planner built with the pitch-rate term, [..., w_p, W])."""
         self.check(nx, nu)
-        if self.shaped and not shaped:
-            raise ValueError("cost.foot_gap_weight > 0 needs a planner built with the foot-gap term")
+        if self.rocking and not rocking:
+            raise ValueError("cost.pitch_rate_weight > 0 needs a planner built with the pitch-rate term")
         lo = np.full(nx, -NO_BOUND) if self.state_lower is None else np.clip(self.state_lower, -NO_BOUND, NO_BOUND)
         hi = np.full(nx, NO_BOUND) if self.state_upper is None else np.clip(self.state_upper, -NO_BOUND, NO_BOUND)
         terminal = self.state if self.terminal is None else self.terminal
-        gap = [self.foot_gap_weight, self.foot_gap_target, self.foot_gap_rate_scale] if shaped else []
-        return np.concatenate([self.state, self.control, terminal, lo, hi, [self.range_weight], gap]).astype(float)
+        rock = [self.pitch_rate_weight, self.pitch_rate_target] if rocking else []
+        return np.concatenate([self.state, self.control, terminal, lo, hi, [self.range_weight], rock]).astype(float)
 
 
-GAP_PARAMETERS = 3  # w_g, h, s
+ROCK_PARAMETERS = 2  # w_p, W
 
 
-def parameter_count(nx: int, nu: int, shaped: bool = False) -> int:
-    return 4 * nx + nu + 1 + (GAP_PARAMETERS if shaped else 0)
+def parameter_count(nx: int, nu: int, rocking: bool = False) -> int:
+    return 4 * nx + nu + 1 + (ROCK_PARAMETERS if rocking else 0)
 
 
 def split(w, nx: int, nu: int):
@@ -139,39 +133,36 @@ def _range_penalty(x, lo, hi, weight, ranged):
     return value, grad, hess
 
 
-def gap_residual(x, d, h, s):
-    """r(x) of (S1) and its gradient g = dr/dx, as SX. d: SX function (q) -> the foot gap d(q)."""
-    nx = x.numel()
-    q, qd = x[:nx // 2], x[nx // 2:]
-    gap = d(q)
-    rate = ca.mtimes(ca.jacobian(gap, q), qd)   # d' = (dd/dq) qd
-    r = (gap * gap + s * s * rate * rate - h * h) / (2 * h)
-    return r, ca.jacobian(r, x).T
+def pitch_rate_term(x, w, nx: int, nu: int, state: int):
+    """Value, gradient and Gauss-Newton (diagonal) Hessian of the pitch-rate term (S1)-(S3), as SX.
 
-
-def gap_term(x, w, nx: int, nu: int, d):
-    """(value, gradient, Gauss-Newton factor lxr) of the foot-gap term (S1)-(S3), as SX."""
+    state: the index j of the pitch rate in x; w: a parameter vector with the term's (w_p, W)."""
     base = parameter_count(nx, nu)
-    wg, h, s = w[base], w[base + 1], w[base + 2]
-    r, g = gap_residual(x, d, h, s)
-    return 0.5 * wg * r * r, wg * r * g, ca.sqrt(wg) * g
+    weight, target = w[base], w[base + 1]
+    rate = x[state]
+    r = (rate * rate - target * target) / (2 * target)      # (S1)
+    g = rate / target                                        # dr/dx_j
+    grad, hess = ca.SX.zeros(nx), ca.SX.zeros(nx)
+    grad[state] = weight * r * g                             # (S2)
+    hess[state] = weight * g * g                             # (S3)
+    return 0.5 * weight * r * r, grad, hess
 
 
-def stage(x, u, x_ref, w, nx: int, nu: int, ranged=None, gap=None):
-    """(l, l_x, l_u, diag l_xx, diag l_uu) of the stage cost, as SX; with a gap, a sixth: lxr,
-    the Gauss-Newton factor of the foot-gap term's Hessian (l_xx = diag + lxr lxr^T).
+def stage(x, u, x_ref, w, nx: int, nu: int, ranged=None, rocking=None):
+    """(l, l_x, l_u, diag l_xx, diag l_uu) of the stage cost, as SX.
 
     ranged: the state indices the soft range penalty may act on (None: all).
-    gap: None (no foot-gap term), or the SX function q -> d(q) of (S1); w then has its parameters.
+    rocking: None (no pitch-rate term), or the index of the pitch rate in x, the term then on
+    (w has its parameters, parameter_count(nx, nu, True)).
     """
     P, R, _, lo, hi, weight = split(w, nx, nu)
     e = x - x_ref
     pen, pen_x, pen_xx = _range_penalty(x, lo, hi, weight, range(nx) if ranged is None else ranged)
     value = 0.5 * ca.dot(P * e, e) + 0.5 * ca.dot(R * u, u) + pen
-    if gap is None:
+    if rocking is None:
         return value, P * e + pen_x, R * u, P + pen_xx, R
-    g_value, g_x, lxr = gap_term(x, w, nx, nu, gap)
-    return value + g_value, P * e + pen_x + g_x, R * u, P + pen_xx, R, lxr
+    rock, rock_x, rock_xx = pitch_rate_term(x, w, nx, nu, rocking)
+    return value + rock, P * e + pen_x + rock_x, R * u, P + pen_xx + rock_xx, R
 
 
 def terminal(x, x_ref, w, nx: int, nu: int, ranged=None):

@@ -61,24 +61,6 @@ from planner.settings import setting
 # The six derivative arrays of linearize, in this order everywhere (function
 # arguments, DDP attributes): dynamics velocity rows, then the cost's.
 DERIVATIVES = ("Gx", "Gu", "lx", "lu", "lxx", "luu")
-# With the foot-gap term (planner.cost, (S3)): the Gauss-Newton factor of its Hessian, after those.
-GAP_DERIVATIVE = "lxr"
-
-
-def derivative_names(gap) -> tuple[str, ...]:
-    """The derivative arrays of linearize for a planner with (gap not None) or without the foot-gap term."""
-    return DERIVATIVES + ((GAP_DERIVATIVE,) if gap is not None else ())
-
-
-def gap_function(model: Model, coefficients):
-    """The foot gap d(q) = c^T phi(q) of planner.cost (S1) as an SX function of q; None without coefficients."""
-    if coefficients is None:
-        return None
-    if len(coefficients) != model.n_contacts:
-        raise ValueError(f"{len(coefficients)} foot-gap coefficients for {model.n_contacts} contacts")
-    phi = ca.Function("phi", [model.system.q], [model.system.contact.phi])
-    c = ca.DM(list(coefficients))
-    return lambda q: ca.dot(c, phi(q))
 VALUE_GRADIENTS = ("model", "first_order")
 SHOOTINGS = ("single", "multiple")
 # Multiple shooting: a step whose quadratic model predicts a cost increase
@@ -195,11 +177,11 @@ class SolverState:
 
 
 # ---------------------------------------------------------------- symbolic pieces
-def _stage_functions(model: Model, ranged, gap=None):
+def _stage_functions(model: Model, ranged, rocking=None):
     nx, nu = model.nx, model.nu
     x, u, xr = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("x_ref", nx)
-    w = ca.SX.sym("w", cost.parameter_count(nx, nu, gap is not None))
-    l, lx, lu, lxx, luu, *lxr = cost.stage(x, u, xr, w, nx, nu, ranged, gap)
+    w = ca.SX.sym("w", cost.parameter_count(nx, nu, rocking is not None))
+    l, lx, lu, lxx, luu = cost.stage(x, u, xr, w, nx, nu, ranged, rocking)
     lN, lNx, lNxx = cost.terminal(x, xr, w, nx, nu, ranged)
     x_next = model.step_function(x, u)
     # The hard impulse is an intermediate of the step: with CSE, outputting it costs a store.
@@ -211,13 +193,12 @@ def _stage_functions(model: Model, ranged, gap=None):
     rho = ca.SX.sym("rho", 2)
     Gx, Gu = model.velocity_jacobian_function(x, u, rho[0], rho[1])
     lin_step = ca.Function("lin_step", [x, u, xr, w, rho],
-                           [Gx.T, Gu.T, ca.densify(lx), ca.densify(lu), ca.densify(lxx), ca.densify(luu),
-                            *[ca.densify(v) for v in lxr]],
-                           ["x", "u", "x_ref", "w", "rho"], list(derivative_names(gap)), CSE)
+                           [Gx.T, Gu.T, ca.densify(lx), ca.densify(lu), ca.densify(lxx), ca.densify(luu)],
+                           ["x", "u", "x_ref", "w", "rho"], list(DERIVATIVES), CSE)
     return roll_step, terminal, lin_step
 
 
-def backward_step(model: Model, settings: DDPSettings, shaped: bool = False) -> ca.Function:
+def backward_step(model: Model, settings: DDPSettings) -> ca.Function:
     """One step of the backward pass, as the compiled backward unrolls it N times.
 
     (Vx_next, Vxx_next, Gx, Gu, lx, lu, lxx, luu, u, d_warm, mu) -> (Vx, Vxx, K, d, dV1, dV2, pd):
@@ -227,8 +208,6 @@ def backward_step(model: Model, settings: DDPSettings, shaped: bool = False) -> 
     and K are in the hot path's memory layout, as CasADi matrices transposed
     (nx x nq, nu x nq, nx x nu), so that their C-order numpy views are
     Gx[nq, nx], Gu[nq, nu], K[nu, nx].
-    shaped: one more argument after luu, lxr (nx), the foot-gap term's Gauss-Newton factor
-    (planner.cost (S3)): l_xx = diag(lxx) + lxr lxr^T.
     """
     if settings.value_gradient not in VALUE_GRADIENTS:
         raise ValueError(f"value_gradient must be one of {VALUE_GRADIENTS}, got {settings.value_gradient!r}")
@@ -237,7 +216,6 @@ def backward_step(model: Model, settings: DDPSettings, shaped: bool = False) -> 
     GxT, GuT = ca.SX.sym("GxT", nx, nq), ca.SX.sym("GuT", nu, nq)
     lx, lu, lxx, luu = ca.SX.sym("lx", nx), ca.SX.sym("lu", nu), ca.SX.sym("lxx", nx), ca.SX.sym("luu", nu)
     u, d_warm, mu = ca.SX.sym("u", nu), ca.SX.sym("d_warm", nu), ca.SX.sym("mu")
-    lxr = ca.SX.sym("lxr", nx) if shaped else None
     # Fx = E + T Gx and Fu = T Gu with constant E, T (the integrator's
     # position rows). Multiplying through T and E by hand instead of forming
     # Fx removes about 40 % of the products below.
@@ -258,8 +236,6 @@ def backward_step(model: Model, settings: DDPSettings, shaped: bool = False) -> 
     for i in range(nx):
         for j in range(i, nx):
             Qxx[i, j] = Et_V_Fx[i, j] + ca.dot(Gx[:, i], Tt_V_Fx[:, j]) + (lxx[i] if i == j else 0)
-            if shaped:  # (S3): the rank-one Gauss-Newton Hessian of the foot-gap term
-                Qxx[i, j] += lxr[i] * lxr[j]
             Qxx[j, i] = Qxx[i, j]
     # (24) Q_uu = l_uu + Fu^T V_xx Fu;  (23), corrected: Q_ux = l_ux + Fu^T V_xx Fx (l_ux = 0)
     Quu = ca.diag(luu) + ca.mtimes([Gu.T, T.T, VT, Gu])
@@ -286,15 +262,13 @@ def backward_step(model: Model, settings: DDPSettings, shaped: bool = False) -> 
         for j in range(i, nx):
             Vxx_new[i, j] = Qxx[i, j] + ca.dot(K[:, i], QuuK_Qux[:, j]) + ca.dot(Qux[:, i], K[:, j])
             Vxx_new[j, i] = Vxx_new[i, j]
-    extra, extra_names = ([lxr], [GAP_DERIVATIVE]) if shaped else ([], [])
-    return ca.Function("back_step", [Vx, Vxx, GxT, GuT, lx, lu, lxx, luu, *extra, u, d_warm, mu],
+    return ca.Function("back_step", [Vx, Vxx, GxT, GuT, lx, lu, lxx, luu, u, d_warm, mu],
                        [ca.densify(v) for v in (Vx_new, Vxx_new, K.T, d, dV1, dV2, pd)],
-                       ["Vx_next", "Vxx_next", "Gx", "Gu", "lx", "lu", "lxx", "luu", *extra_names,
-                        "u", "d_warm", "mu"],
+                       ["Vx_next", "Vxx_next", "Gx", "Gu", "lx", "lu", "lxx", "luu", "u", "d_warm", "mu"],
                        ["Vx", "Vxx", "K", "d", "dV1", "dV2", "pd"], CSE)
 
 
-def _policy_step(model: Model, ranged, gapped: bool = False, gap=None):
+def _policy_step(model: Model, ranged, gapped: bool = False, rocking=None):
     """x_next, u, l and the hard impulse lam (2K) at (x, u) of the policy u = ubar + alpha d + K (x - xbar),
     clipped.
 
@@ -305,10 +279,10 @@ def _policy_step(model: Model, ranged, gapped: bool = False, gap=None):
     nx, nu = model.nx, model.nu
     x, xbar, ubar = ca.SX.sym("x", nx), ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu)
     KT, d, xr = ca.SX.sym("KT", nx, nu), ca.SX.sym("d", nu), ca.SX.sym("x_ref", nx)
-    alpha, w = ca.SX.sym("alpha"), ca.SX.sym("w", cost.parameter_count(nx, nu, gap is not None))
+    alpha, w = ca.SX.sym("alpha"), ca.SX.sym("w", cost.parameter_count(nx, nu, rocking is not None))
     u = ubar + alpha * d + ca.mtimes(KT.T, x - xbar)
     u = ca.fmin(ca.fmax(u, model.u_min), model.u_max)
-    l = cost.stage(x, u, xr, w, nx, nu, ranged, gap)[0]
+    l = cost.stage(x, u, xr, w, nx, nu, ranged, rocking)[0]
     lam = model.impulse_function(x, u)[0]
     if not gapped:
         return ca.Function("policy_step", [x, xbar, ubar, KT, d, xr, alpha, w],
@@ -319,13 +293,13 @@ def _policy_step(model: Model, ranged, gapped: bool = False, gap=None):
                        [x_next, u, l, lam, ca.dot(x - xbar, Sf)], CSE)
 
 
-def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False, gap=None):
+def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False, rocking=None):
     """The policy step for n_alpha trajectories at once: states (nx, n_alpha)."""
     nx, nu = model.nx, model.nu
-    single = _policy_step(model, ranged, gapped, gap)
+    single = _policy_step(model, ranged, gapped, rocking)
     Xs, xbar, ubar = ca.SX.sym("Xs", nx, n_alpha), ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu)
     KT, d, xr = ca.SX.sym("KT", nx, nu), ca.SX.sym("d", nu), ca.SX.sym("x_ref", nx)
-    alphas, w = ca.SX.sym("alphas", n_alpha), ca.SX.sym("w", cost.parameter_count(nx, nu, gap is not None))
+    alphas, w = ca.SX.sym("alphas", n_alpha), ca.SX.sym("w", cost.parameter_count(nx, nu, rocking is not None))
     inputs = [Xs, xbar, ubar, KT, d, xr, alphas, w]
     extra = [ca.SX.sym("gap_next", nx), ca.SX.sym("Sf", nx)] if gapped else []
     steps = [single(Xs[:, a], xbar, ubar, KT, d, xr, alphas[a], w, *extra) for a in range(n_alpha)]
@@ -335,7 +309,7 @@ def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False,
 
 
 def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, name: str,
-                          gapped: bool = False, gap=None) -> ca.Function:
+                          gapped: bool = False, rocking=None) -> ca.Function:
     """Rollouts for n_alpha step sizes and the choice of the largest passing Armijo's test.
 
     gapped (multiple shooting): two more arguments, the defects "gaps" and
@@ -346,11 +320,11 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
     nx, nu = model.nx, model.nu
     sym = ca.MX.sym
     x0, X, U, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U", nu, N), sym("X_ref", nx, N + 1)
-    w = sym("w", cost.parameter_count(nx, nu, gap is not None))
+    w = sym("w", cost.parameter_count(nx, nu, rocking is not None))
     # All alphas advance together, one time step per call of the batched
     # step: the n_alpha independent dependency chains interleave in the C,
     # which runs several times faster than n_alpha rollouts one after another.
-    policy = _policy_step_batch(model, n_alpha, ranged, gapped, gap).mapaccum("policy", N)
+    policy = _policy_step_batch(model, n_alpha, ranged, gapped, rocking).mapaccum("policy", N)
     KT, D, alphas = sym("K", nx, nu * N), sym("d", nu, N), sym("alphas", n_alpha)
     if gapped:
         gaps, Sf = sym("gaps", nx, N + 1), sym("Sf", nx, N + 1)
@@ -416,13 +390,13 @@ def line_search_batches(settings: DDPSettings) -> list[int]:
     return [first] + [min(later, rest - start) for start in range(0, rest, later)] if rest else [first]
 
 
-def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None, gap=None) -> list[ca.Function]:
+def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None, rocking=None) -> list[ca.Function]:
     """The hot-path functions for horizon N, as CasADi MX graphs (arguments named).
 
     ranged: the state indices with a soft range penalty (None: all states).
-    gap: the foot-gap term's d(q) (gap_function; None: no term, and the functions are exactly
-    those without it). With it, w has the term's parameters and linearize and backward have
-    one more derivative, lxr [N, nx] (after luu): the Gauss-Newton factor of planner.cost (S3).
+    rocking: the index of the pitch rate in x for the pitch-rate term (planner.cost (S1)); None:
+    no term, and the functions are exactly those without it. With it, w has the term's two
+    parameters (cost.parameter_count(nx, nu, True)); its Hessian is diagonal, in lxx.
 
     rollout(x0, U0, X_ref, w) -> (X, U, J, impulses)
         U = U0 clipped to the limits; impulses: the hard impulses along (X, U), numpy [N, K, 2]
@@ -441,8 +415,8 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None, ga
     numpy view come out as [N, rows, cols] (compiled.casadi_shape).
     """
     nx, nu = model.nx, model.nu
-    n_w = cost.parameter_count(nx, nu, gap is not None)
-    roll_step, terminal, lin_step = _stage_functions(model, ranged, gap)
+    n_w = cost.parameter_count(nx, nu, rocking is not None)
+    roll_step, terminal, lin_step = _stage_functions(model, ranged, rocking)
     sym = ca.MX.sym
     x0, U, Xref, w = sym("x0", nx), sym("U", nu, N), sym("X_ref", nx, N + 1), sym("w", n_w)
     X = sym("X", nx, N + 1)
@@ -458,24 +432,24 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None, ga
 
     rho = sym("rho", 2)
     lin_map = lin_step.map("lin_map", "serial", N, [3, 4], [])
-    Gx, Gu, lx, lu, lxx, luu, *lxr = lin_map(X[:, :N], U, Xref[:, :N], w, rho)
+    Gx, Gu, lx, lu, lxx, luu = lin_map(X[:, :N], U, Xref[:, :N], w, rho)
     _, lNx, lNxx = terminal(X[:, N], Xref[:, N], w)
     linearize = ca.Function("linearize", [X, U, Xref, w, rho],
-                            [Gx, Gu, ca.horzcat(lx, lNx), lu, ca.horzcat(lxx, lNxx), luu, *lxr],
-                            ["X", "U", "X_ref", "w", "rho"], list(derivative_names(gap)))
+                            [Gx, Gu, ca.horzcat(lx, lNx), lu, ca.horzcat(lxx, lNxx), luu],
+                            ["X", "U", "X_ref", "w", "rho"], list(DERIVATIVES))
 
-    shaped = gap is not None
-    back_step = backward_step(model, settings, shaped)
-    backward = _backward_function(model, N, back_step, shaped=shaped)
+    back_step = backward_step(model, settings)
+    backward = _backward_function(model, N, back_step)
 
     sizes = sorted(set(line_search_batches(settings)))
-    searches = [_line_search_function(model, N, n, ranged, terminal, f"line_search_{n}", gap=gap) for n in sizes]
+    searches = [_line_search_function(model, N, n, ranged, terminal, f"line_search_{n}", rocking=rocking)
+                for n in sizes]
     gapped = []
     if settings.shooting == "multiple":
-        gapped = [_line_search_function(model, N, n, ranged, terminal, f"gapped_line_search_{n}", True, gap)
+        gapped = [_line_search_function(model, N, n, ranged, terminal, f"gapped_line_search_{n}", True, rocking)
                   for n in sizes]
-        gapped += [_defects_function(model, N, roll_step, terminal, shaped),
-                   _backward_function(model, N, back_step, gapped=True, shaped=shaped)]
+        gapped += [_defects_function(model, N, roll_step, terminal, rocking is not None),
+                   _backward_function(model, N, back_step, gapped=True)]
 
     return [rollout, linearize, backward, *searches, *gapped]
 
@@ -486,7 +460,7 @@ def _clipped(model: Model, U0):
     return ca.fmax(ca.fmin(U0, ca.repmat(ca.DM(model.u_max), 1, N)), ca.repmat(ca.DM(model.u_min), 1, N))
 
 
-def _backward_function(model: Model, N: int, back_step, gapped: bool = False, shaped: bool = False) -> ca.Function:
+def _backward_function(model: Model, N: int, back_step, gapped: bool = False) -> ca.Function:
     """The backward pass, N steps of (20)-(26') unrolled at build time (the C has no Python in it).
 
     backward(Gx, Gu, lx, lu, lxx, luu, U, d_warm, mu) -> (K, d, dV, ok), dV = (dV1, dV2);
@@ -499,7 +473,6 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False, sh
     bGx, bGu = sym("Gx", nx, nq * N), sym("Gu", nu, nq * N)
     blx, blu, blxx, bluu = sym("lx", nx, N + 1), sym("lu", nu, N), sym("lxx", nx, N + 1), sym("luu", nu, N)
     U, d_warm, mu, gaps = sym("U", nu, N), sym("d_warm", nu, N), sym("mu"), sym("gaps", nx, N + 1)
-    blxr = sym(GAP_DERIVATIVE, nx, N) if shaped else None
     Sf_cols = [None] * (N + 1)
     gap_terms = []  # per step: (V_x,k + V_xx,k fbar_k)^T fbar_k and fbar_k^T V_xx,k fbar_k, for (M5)
 
@@ -518,18 +491,17 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False, sh
     dV1 = dV2 = 0
     pd_all = 1
     for k in reversed(range(N)):
-        extra = {GAP_DERIVATIVE: blxr[:, k]} if shaped else {}
         out = back_step(Vx_next=Vx, Vxx_next=Vxx, Gx=bGx[:, k * nq:(k + 1) * nq], Gu=bGu[:, k * nq:(k + 1) * nq],
                         lx=blx[:, k], lu=blu[:, k], lxx=blxx[:, k], luu=bluu[:, k], u=U[:, k],
-                        d_warm=d_warm[:, k], mu=mu, **extra)
+                        d_warm=d_warm[:, k], mu=mu)
         Vx, Vxx, KT_cols[k], d_cols[k] = out["Vx"], out["Vxx"], out["K"], out["d"]
         if gapped:
             Vx = close_gap(k, Vx, ca.mtimes(Vxx, gaps[:, k]))
         dV1, dV2, pd_all = dV1 + out["dV1"], dV2 + out["dV2"], pd_all * out["pd"]
     d_all = ca.horzcat(*d_cols)
     ok = pd_all * (ca.sum1(ca.sum2(ca.fabs(d_all))) < 1e300)  # false for NaN and Inf too
-    inputs = [bGx, bGu, blx, blu, blxx, bluu, *([blxr] if shaped else []), U, d_warm, mu]
-    names = [*DERIVATIVES, *([GAP_DERIVATIVE] if shaped else []), "U", "d_warm", "mu"]
+    inputs = [bGx, bGu, blx, blu, blxx, bluu, U, d_warm, mu]
+    names = [*DERIVATIVES, "U", "d_warm", "mu"]
     if not gapped:
         return ca.Function("backward", inputs, [ca.horzcat(*KT_cols), d_all, ca.vertcat(dV1, dV2), ok],
                            names, ["K", "d", "dV", "ok"])
@@ -541,14 +513,14 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False, sh
                        names + ["gaps"], ["K", "d", "dV", "Sf", "ok"])
 
 
-def _defects_function(model: Model, N: int, roll_step, terminal, shaped: bool = False) -> ca.Function:
+def _defects_function(model: Model, N: int, roll_step, terminal, rocking: bool = False) -> ca.Function:
     """defects(x0, X, U0, X_ref, w) -> (J, gaps, U, impulses): U0 clipped to the limits (U), J(X, U)
     without a rollout, the defects (M1), numpy [N+1, nx]: gaps[0] = x0 - X_0, gaps[k+1] = f(X_k, U_k) - X_k+1,
     and the hard impulses along (X, U)."""
     nx, nu = model.nx, model.nu
     sym = ca.MX.sym
     x0, X, U0, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U0", nu, N), sym("X_ref", nx, N + 1)
-    w = sym("w", cost.parameter_count(nx, nu, shaped))
+    w = sym("w", cost.parameter_count(nx, nu, rocking))
     U = _clipped(model, U0)
     X_next, l, lam = roll_step.map("defect_map", "serial", N, [3], [])(X[:, :N], U, Xref[:, :N], w)
     gaps = ca.horzcat(x0 - X[:, 0], X_next - X[:, 1:])  # (M1)
@@ -580,18 +552,20 @@ class DDP:
     """
 
     def __init__(self, model: Model, N: int, settings: DDPSettings = DDPSettings(),
-                 ranged_states: tuple[int, ...] | None = None, gap_coefficients: tuple[float, ...] | None = None):
+                 ranged_states: tuple[int, ...] | None = None, pitch_rate_state: int | None = None):
         """ranged_states: the states whose soft range penalty the weights may
         use (cost.bounded_states(weights, nx)); None allows all, at some cost.
-        gap_coefficients: c of the foot-gap term (planner.cost (S1)), one per contact; None: no
-        term (the generated code is that of a planner without it)."""
+        pitch_rate_state: the index in x of the pitch rate, for a planner with the pitch-rate
+        term (planner.cost (S1)); None: no term (the generated code is that of a planner without it)."""
         if N < 1:
             raise ValueError(f"horizon must be >= 1, got {N}")
         check_settings(settings, "ddp")  # each field's rule, as the scenario loader applies them
+        if pitch_rate_state is not None and not model.nq <= pitch_rate_state < model.nx:
+            raise ValueError(f"pitch_rate_state must be a velocity index in [{model.nq}, {model.nx}), "
+                             f"got {pitch_rate_state}")
         self._configure(model, N, settings, tuple(range(model.nx)) if ranged_states is None else ranged_states,
-                        gap_coefficients)
-        functions = build_functions(model, N, settings, self.ranged_states,
-                                    gap_function(model, self.gap_coefficients))
+                        pitch_rate_state)
+        functions = build_functions(model, N, settings, self.ranged_states, self.pitch_rate_state)
         t0 = time.perf_counter()
         f, self.compile_info = compile_functions(functions, f"ciddp_{model.name}_N{N}")
         self.compile_info["load_s"] = time.perf_counter() - t0
@@ -601,19 +575,20 @@ class DDP:
         """A new solver on this one's compiled functions, in the state a new DDP of the same model,
         horizon, settings and ranged states starts in (nothing is built, generated or loaded)."""
         other = object.__new__(DDP)
-        other._configure(self.model, self.N, self.settings, self.ranged_states, self.gap_coefficients)
+        other._configure(self.model, self.N, self.settings, self.ranged_states, self.pitch_rate_state)
         # The same library, nothing compiled or loaded for it ("reused": in this process).
         other.compile_info = {**self.compile_info, "cached": self.compile_info["compiled"], "seconds": 0.0,
                               "load_s": 0.0, "reused": True}
         other._bind(self._functions)
         return other
 
-    def _configure(self, model: Model, N: int, settings: DDPSettings, ranged_states, gap_coefficients=None) -> None:
+    def _configure(self, model: Model, N: int, settings: DDPSettings, ranged_states,
+                   pitch_rate_state: int | None = None) -> None:
         self.model, self.N, self.settings = model, N, settings
         self.nx, self.nu = model.nx, model.nu
         self.ranged_states = tuple(ranged_states)
-        self.gap_coefficients = None if gap_coefficients is None else tuple(float(c) for c in gap_coefficients)
-        self.shaped = self.gap_coefficients is not None
+        self.pitch_rate_state = None if pitch_rate_state is None else int(pitch_rate_state)
+        self.rocking = self.pitch_rate_state is not None  # built with the pitch-rate term
 
     def compiled_calls(self) -> list[FastCall]:
         """Every compiled call this solver has bound (for a profiler to time, see planner.bench)."""
@@ -634,11 +609,10 @@ class DDP:
         self.U0 = self._problem_inputs[nx:nx + N * nu].reshape(N, nu)
         self.X_ref = self._problem_inputs[nx + N * nu:].reshape(N + 1, nx)
         self.U, self.X = z((N, nu)), z((N + 1, nx))
-        self.w, self.rho = z(cost.parameter_count(nx, nu, self.shaped)), np.array([model.rho, model.rho_sep])
+        self.w, self.rho = z(cost.parameter_count(nx, nu, self.rocking)), np.array([model.rho, model.rho_sep])
         self.J = z(1)
         self.Gx, self.Gu = z((N, nq, nx)), z((N, nq, nu))
         self.lx, self.lu, self.lxx, self.luu = z((N + 1, nx)), z((N, nu)), z((N + 1, nx)), z((N, nu))
-        self.lxr = z((N, nx))  # the foot-gap term's Gauss-Newton factor (bound only when shaped)
         self.K, self.d, self.d_warm, self.dV, self.backward_ok, self.mu_in = (
             z((N, nu, nx)), z((N, nu)), z((N, nu)), z(2), z(1), z(1))
         self.alphas = np.geomspace(1.0, settings.min_alpha, n_a)
@@ -650,7 +624,7 @@ class DDP:
         self._gapped = False  # (X, U) has a nonzero defect: the iteration takes the gapped functions
 
         problem = {"x0": self.x0, "U0": self.U0, "X_ref": self.X_ref, "w": self.w}
-        derivatives = {name: getattr(self, name) for name in derivative_names(self.gap_coefficients)}
+        derivatives = {name: getattr(self, name) for name in DERIVATIVES}
         self._rollout = FastCall(f["rollout"], problem,
                                  {"X": self.X, "U": self.U, "J": self.J, "impulses": self.impulses})
         self._linearize = FastCall(f["linearize"], {"X": self.X, "U": self.U, "X_ref": self.X_ref, "w": self.w,
@@ -804,7 +778,7 @@ class DDP:
             if unsupported:
                 raise ValueError(f"soft ranges on states {sorted(unsupported)} need a DDP built "
                                  f"with ranged_states including them")
-            self._weights_vector = weights.vector(self.nx, self.nu, self.shaped)
+            self._weights_vector = weights.vector(self.nx, self.nu, self.rocking)
             self._weights_seen = weights
         return self._weights_vector
 
