@@ -223,21 +223,30 @@ def test_with_bent_knees_the_exact_gradient_pronks_too(tmp_path):
 
 
 def check_bound(s):
-    print(f"bound: mean x velocity {s['x_velocity_last_2s_mps']:.3f} m/s over the last 2 s, "
-          f"height {s['base_height_m']}, pitch {s['pitch_rad']}, contacts {s['contacts']}, "
-          f"failed updates {s['failed_updates']}")
+    """The bound's criteria, by the plant's contact forces: gait.pattern "bound" (front and hind
+    each in phase with itself, half a stride apart), front-only and hind-only support each >= 5 %
+    of the run; 0.35 m/s over the last 2 s, the trunk above 0.15 m, |pitch| < 0.8 rad, no fall."""
+    support = s["gait"]["support"]
+    print(f"bound seed {s['seed']}: pattern {s['gait']['pattern']}, support {support}, "
+          f"mean x velocity {s['x_velocity_last_2s_mps']:.3f} m/s over the last 2 s, "
+          f"height {s['base_height_m']}, pitch {s['pitch_rad']}, failed updates {s['failed_updates']}")
+    assert s["gait"]["pattern"] == "bound"
+    assert support["front_only"] >= 0.05 and support["hind_only"] >= 0.05
     assert s["x_velocity_last_2s_mps"] >= 0.35
     assert s["base_height_m"]["min"] > 0.15 and longest_pitch(s) < 0.8
+    assert not s["fell"]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("gait", ["pronk", "bound"])
-def test_the_gait_meets_its_criteria_on_at_least_6_of_seeds_0_to_9(gait, tmp_path):
+def test_the_gait_meets_its_criteria_on_enough_of_seeds_0_to_9(gait, tmp_path):
     """runs/sweeps/quadruped_<gait>_seeds.toml states check_<gait>'s criteria as its success
-    conditions (test_sweep holds the two together); the README gives its rate over 30 seeds."""
+    conditions (test_sweep holds the two together); the README gives its rate over 30 seeds.
+    The pronk on 6 of 10; the bound, a bound by the forces (gait.pattern, front-only and
+    hind-only support), on 7 of 10 (measured: 9, seeds 1-9; 29 of seeds 0-29)."""
     met = seeds_where(sweep_rows(f"quadruped_{gait}_seeds", tmp_path), lambda r: r["success"] is True)
     print(f"{gait}: criteria met on seeds {met} of 0-{SEEDS - 1}")
-    assert len(met) >= 6
+    assert len(met) >= {"pronk": 6, "bound": 7}[gait]
 
 
 def longest_stretch_above(heights: np.ndarray, clearance: float, dt: float) -> float:

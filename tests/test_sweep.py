@@ -110,14 +110,21 @@ def test_the_gait_seed_sweeps_judge_as_the_quadruped_tests_check(gait):
     runs = sw.Plan(sweep).runs()
     assert len(runs) == 30 and {r.scenario.name for r in runs} == {f"quadruped_{gait}"}
     flights = [{"start_s": 0.3 * i, "duration_s": 0.1, "apex_m": 0.4} for i in range(1, 10)]
+    good_support = {"front_only": 0.16, "hind_only": 0.15, "both": 0.01, "none": 0.68}
     good = {"seed": 0, "flights": flights, "pitch_rad": {"min": -0.2, "max": 0.01}, "fell": False,
             "x_drift_m": -0.03, "failed_updates": 0, "x_velocity_last_2s_mps": 0.4,
-            "base_height_m": {"min": 0.26, "max": 0.33}, "contacts": {}}
+            "base_height_m": {"min": 0.26, "max": 0.33}, "contacts": {},
+            "gait": {"pattern": {"pronk": "pronk", "bound": "bound"}[gait],
+                     "support": good_support}}
     broken = {"pronk": [{"flights": flights[:4]}, {"flights": flights[:8]},
                         {"flights": flights[:-1] + [dict(flights[-1], duration_s=0.01)]},
                         {"pitch_rad": {"min": -0.31, "max": 0.0}}, {"fell": True}, {"x_drift_m": 0.06}],
               "bound": [{"x_velocity_last_2s_mps": 0.3497}, {"base_height_m": {"min": 0.09, "max": 0.33}},
-                        {"pitch_rad": {"min": -0.81, "max": 0.0}}]}[gait]
+                        {"pitch_rad": {"min": -0.81, "max": 0.0}}, {"fell": True},
+                        {"gait": {"pattern": "other", "support": good_support}},
+                        {"gait": {"pattern": "pronk", "support": good_support}},
+                        {"gait": {"pattern": "bound", "support": dict(good_support, front_only=0.049)}},
+                        {"gait": {"pattern": "bound", "support": dict(good_support, hind_only=0.0)}}]}[gait]
     check = {"pronk": check_pronk, "bound": check_bound}[gait]
 
     def checked(summary) -> bool:
