@@ -6,6 +6,8 @@ the bounds, so the points are kept away from the kinks (where a central
 difference would straddle them).
 """
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -102,3 +104,81 @@ def test_the_penalty_alone_by_hand(functions):
     assert l[0] == pytest.approx(w / 2 * (0.3 ** 2 + 0.2 ** 2))
     np.testing.assert_allclose(lx, [w * 0.3, 0, -w * 0.2, 0], atol=1e-12)
     np.testing.assert_allclose(lxx, np.array(WEIGHTS.terminal) + [w, 0, w, 0])
+
+
+# ----------------------------------------------------------------------------- the pitch-rate term
+ROCK = dataclasses.replace(WEIGHTS, pitch_rate_weight=7.0, pitch_rate_target=3.0)
+RATE = 3  # the index of the "pitch rate" in x for these tests (a velocity of a 2-DOF x)
+
+
+@pytest.fixture(scope="module")
+def rocking_stage():
+    x, u, xr = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("x_ref", NX)
+    w = ca.DM(ROCK.vector(NX, NU, rocking=True))
+    return ca.Function("stage", [x, u, xr], list(cost.stage(x, u, xr, w, NX, NU, RANGED, RATE)))
+
+
+def rock_alone(rate, weight=ROCK.pitch_rate_weight, target=ROCK.pitch_rate_target):
+    """(value, d/d rate, exact d2/d rate2) of w_p/2 r^2, r = (rate^2 - W^2) / (2 W), by hand."""
+    r = (rate ** 2 - target ** 2) / (2 * target)
+    return 0.5 * weight * r ** 2, weight * r * rate / target, weight * (3 * rate ** 2 - target ** 2) / (2 * target ** 2)
+
+
+def test_the_pitch_rate_term_adds_its_two_parameters_only_when_on():
+    n = cost.parameter_count(NX, NU)
+    assert len(WEIGHTS.vector(NX, NU)) == n and len(ROCK.vector(NX, NU, rocking=True)) == n + cost.ROCK_PARAMETERS
+    np.testing.assert_array_equal(ROCK.vector(NX, NU, rocking=True)[n:], [7.0, 3.0])
+    assert not WEIGHTS.rocking and ROCK.rocking
+    with pytest.raises(ValueError, match="pitch-rate term"):
+        ROCK.vector(NX, NU)  # a weight > 0 needs a planner built with the term
+
+
+def test_the_pitch_rate_term_by_hand(rocking_stage, functions):
+    """Against the cost without it: the value, gradient and (Gauss-Newton) Hessian add the term's
+    own, on the pitch rate's entry only."""
+    stage, _ = functions
+    rng = np.random.default_rng(3)
+    for x in points_off_the_kinks(rng, 20):
+        u, xr = rng.normal(size=NU), rng.normal(size=NX) * 0.3
+        with_term = [np.asarray(v).ravel() for v in rocking_stage(x, u, xr)]
+        without = [np.asarray(v).ravel() for v in stage(x, u, xr)]
+        value_, grad, _ = rock_alone(x[RATE])
+        r, g = (x[RATE] ** 2 - 9.0) / 6.0, x[RATE] / 3.0
+        assert with_term[0][0] == pytest.approx(without[0][0] + value_, rel=1e-12)
+        np.testing.assert_allclose(with_term[1] - without[1], np.eye(NX)[RATE] * grad, atol=1e-12)
+        np.testing.assert_allclose(with_term[3] - without[3], np.eye(NX)[RATE] * 7.0 * g * g, atol=1e-12)
+        np.testing.assert_array_equal(with_term[2], without[2])
+        np.testing.assert_array_equal(with_term[4], without[4])
+        assert grad == pytest.approx(7.0 * r * g)
+
+
+def test_the_pitch_rate_gradient_matches_central_differences_and_its_hessian_is_gauss_newton(rocking_stage):
+    """l_x against central differences of l; l_xx against central differences of l_x minus the
+    dropped part w_p r r'' (r'' = 1/W on the rate), which is the exact Hessian's negative
+    curvature for |rate| < W / sqrt(3); the GN value is never negative."""
+    rng = np.random.default_rng(4)
+    rates = [0.0, 0.3, 0.7, 1.7, 2.9, 3.0, 3.4, -2.2, -4.5]  # off the range penalty's kinks at +-0.5
+    for x in points_off_the_kinks(rng, len(rates)):
+        x[RATE] = rates.pop()
+        u, xr = rng.normal(size=NU), rng.normal(size=NX) * 0.3
+        _, lx, _, lxx, _ = (np.asarray(v).ravel() for v in rocking_stage(x, u, xr))
+        np.testing.assert_allclose(lx, central_gradient(lambda z: value(rocking_stage, z, u, xr), x),
+                                   rtol=1e-6, atol=1e-6)
+        exact = np.array([(np.asarray(rocking_stage(x + H * e, u, xr)[1]).ravel()
+                           - np.asarray(rocking_stage(x - H * e, u, xr)[1]).ravel()) / (2 * H) for e in np.eye(NX)]).T
+        r = (x[RATE] ** 2 - 9.0) / 6.0
+        dropped = np.zeros((NX, NX))
+        dropped[RATE, RATE] = 7.0 * r / 3.0     # w_p r d2r/drate2
+        np.testing.assert_allclose(exact - dropped, np.diag(lxx), rtol=1e-6, atol=1e-5)
+        assert exact[RATE, RATE] == pytest.approx(rock_alone(x[RATE])[2] + lxx[RATE] - 7.0 * (x[RATE] / 3.0) ** 2,
+                                                  rel=1e-5, abs=1e-5)
+        term_gn = 7.0 * (x[RATE] / 3.0) ** 2
+        assert term_gn >= 0 and term_gn >= min(0.0, rock_alone(x[RATE])[2])
+
+
+def test_the_pitch_rate_term_is_a_reward_for_rocking():
+    """Zero at |rate| = W either way; a trunk at rest pays w_p W^2 / 8; the exact curvature at rest is
+    -w_p / 2 (a maximum), the Gauss-Newton one 0."""
+    assert rock_alone(3.0)[0] == 0.0 and rock_alone(-3.0)[0] == 0.0
+    assert rock_alone(0.0)[0] == pytest.approx(7.0 * 9.0 / 8)
+    assert rock_alone(0.0)[2] == pytest.approx(-3.5)

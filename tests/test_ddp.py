@@ -945,3 +945,52 @@ def test_a_solve_from_a_large_regularisation_converges_only_once_mu_is_back_at_i
     assert result.regularization[0] == reg_init and result.regularization[-1] <= settings.reg_min
     assert result.iterations > 10
     assert result.cost == pytest.approx(reference.cost, rel=1e-6)
+
+
+# ----------------------------------------------------------------------------- the pitch-rate term
+def _hot_path_source(scenario_name: str, *overrides: str, N: int = 3) -> str:
+    """The generated C of the planner controller.experiment builds for a scenario (horizon N)."""
+    from controller.experiment import pitch_rate_state
+    from controller.scenario import load_scenario
+    from planner import compiled
+    from planner.ddp import build_functions
+
+    s = load_scenario(scenario_name, overrides=list(overrides))
+    model = s.robot_spec.model(s.model)
+    functions = build_functions(model, N, s.ddp, cost.bounded_states(s.cost, model.nx), pitch_rate_state(s))
+    return compiled.generate_source(functions, "probe")
+
+
+def test_without_the_pitch_rate_term_the_generated_code_is_the_plain_cost():
+    """A weight of 0 (the default) builds exactly the code of a cost without the term (planner.cost):
+    the same C, byte for byte, as the build call without the rocking argument; with a weight the
+    term is in it and the parameter vector has its two entries more."""
+    from controller.experiment import pitch_rate_state
+    from controller.scenario import load_scenario
+    from planner import compiled
+    from planner.ddp import build_functions
+
+    s = load_scenario("quadruped_stand")
+    assert not s.cost.rocking and pitch_rate_state(s) is None
+    model = s.robot_spec.model(s.model)
+    plain = compiled.generate_source(build_functions(model, 3, s.ddp, cost.bounded_states(s.cost, model.nx)),
+                                     "probe")
+    assert _hot_path_source("quadruped_stand") == plain
+    assert _hot_path_source("quadruped_stand", "cost.pitch_rate_weight=0.0", "cost.pitch_rate_target=9.0") == plain
+    rocking = _hot_path_source("quadruped_stand", "cost.pitch_rate_weight=8.0")
+    assert rocking != plain
+    on = load_scenario("quadruped_stand", overrides=["cost.pitch_rate_weight=8.0"])
+    assert pitch_rate_state(on) == on.robot_spec.nq + on.robot_spec.joint_index("pitch")
+    n = cost.parameter_count(model.nx, model.nu)
+    assert len(on.cost.vector(model.nx, model.nu, rocking=True)) == n + 2
+
+
+def test_the_pitch_rate_term_needs_a_pitch_joint_and_a_planner_built_for_it():
+    from controller.scenario import ScenarioError, load_scenario
+
+    with pytest.raises(ScenarioError, match="pitch_rate_weight.*pitch joint"):
+        load_scenario("hop_in_place", overrides=["cost.pitch_rate_weight=1.0"])
+    robot = load("quadruped")
+    model = robot.model(ModelSettings(dt=0.01))
+    with pytest.raises(ValueError, match="pitch_rate_state"):
+        DDP(model, 3, pitch_rate_state=0)  # a position index, not a velocity
