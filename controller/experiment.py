@@ -72,15 +72,28 @@ PLANNERS_KEPT = 16   # about 6-9 MB each
 _planners: OrderedDict = OrderedDict()
 
 
+def pitch_rate_state(scenario: Scenario) -> int | None:
+    """The index in x of the robot's pitch rate when the scenario's cost has the pitch-rate term on
+    (planner.cost (S1)); None otherwise."""
+    if not scenario.cost.rocking:
+        return None
+    robot = scenario.robot_spec
+    if robot.pitch is None:
+        raise ValueError(f"cost.pitch_rate_weight: robot {robot.name} has no pitch joint")
+    return robot.nq + robot.joint_index(robot.pitch)
+
+
 def planner(scenario: Scenario) -> DDP:
     """A new solver for the scenario (DDP.fresh() of one built before in this process, if any)."""
     robot = scenario.robot_spec
     ranged = cost.bounded_states(scenario.cost, robot.nx)
+    rocking = pitch_rate_state(scenario)
     key = (build_identity(scenario), compiled.build_environment())
     if key in _planners:
         _planners.move_to_end(key)
         return _planners[key][1].fresh(scenario.model, scenario.ddp)
-    ddp = DDP(robot.model(scenario.model), scenario.mpc.horizon, scenario.ddp, ranged_states=ranged)
+    ddp = DDP(robot.model(scenario.model), scenario.mpc.horizon, scenario.ddp, ranged_states=ranged,
+              pitch_rate_state=rocking)
     _planners[key] = (robot, ddp)  # fresh() reads only what no run changes: model, settings, functions
     while len(_planners) > PLANNERS_KEPT:
         _planners.popitem(last=False)

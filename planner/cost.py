@@ -1,12 +1,41 @@
-"""Quadratic tracking cost with soft state ranges.
+"""Quadratic tracking cost with soft state ranges, and an optional pitch-rate term.
 
-Stage cost  l(x, u) = 1/2 (x - x_ref)^T P (x - x_ref) + 1/2 u^T R u + pen(x)
+Stage cost  l(x, u) = 1/2 (x - x_ref)^T P (x - x_ref) + 1/2 u^T R u + pen(x) [+ rock(x)]
 terminal    l_N(x)  = 1/2 (x - x_ref)^T P_N (x - x_ref) + pen(x)
 with diagonal P, R, P_N and the soft range penalty
 pen(x) = w/2 * sum_i (max(0, x_i - hi_i)^2 + max(0, lo_i - x_i)^2),
 which keeps states (a joint angle, a leg length) inside a range
 without a hard constraint. The weights are runtime inputs of the compiled
 functions: changing them never recompiles.
+
+The pitch-rate term (optional; docs/design.md, "The pitch-rate term", (S1)-(S3)):
+a Gauss-Newton residual that asks the base's pitch rate w = x_j (j: the
+velocity state of the robot's pitch joint) to be +-W, either way round,
+
+    r(x)    = (w^2 - W^2) / (2 W)                                          (S1)
+    rock(x) = w_p/2 r^2
+
+target W > 0 (rad/s), weight w_p >= 0. It is a function of the state alone:
+no time, clock, phase or contact sequence. Near |w| = W, r ~ |w| - W; a trunk
+that does not rock (w = 0) pays w_p W^2 / 8. Only x_j enters, so its
+derivatives are one entry each:
+
+    rock_x  = w_p r w / W                      (at x_j; zero elsewhere)     (S2)
+    rock_xx ~ w_p (w / W)^2                    (Gauss-Newton)               (S3)
+
+The exact second derivative, w_p (3 w^2 - W^2) / (2 W^2), is negative for
+|w| < W / sqrt(3): there the term is a concave reward for rocking, a
+maximum of the cost at w = 0. (S3) drops the r r'' part, which clips that
+negative curvature: the GN value is >= 0 everywhere (0 at w = 0, where the
+exact one is -w_p / 2) and never below the exact one where that is
+positive. So l_xx stays diagonal and positive semi-definite, and the
+backward pass needs neither a dense Hessian nor more regularisation.
+
+The term exists in the generated code only when a planner is built for it
+(``rocking``: the index j, for a scenario whose pitch_rate_weight > 0): its
+two parameters (w_p, W) then follow the others in the parameter vector.
+Without it the functions, the parameter vector and the generated C are
+exactly those of the cost without the term.
 """
 
 from __future__ import annotations
@@ -29,12 +58,17 @@ def _ranged(weights: "CostWeights") -> tuple[int, ...]:
     return bounded_states(weights, len(weights.state))
 
 
+def _rocking(weights: "CostWeights") -> bool:
+    """The compiled part of the pitch-rate term: whether it is in the code at all."""
+    return weights.pitch_rate_weight > 0
+
+
 @dataclass(frozen=True)
 class CostWeights:
     """Diagonal weights and soft state ranges. Scenario table: [cost].
 
     Every value is run-time (the "w" argument of the compiled functions); which states have a
-    soft bound is compiled (the penalty's code covers those states only)."""
+    soft bound, and whether the pitch-rate term is on, are compiled (the code covers those only)."""
 
     # run-time: diag(P)
     state: tuple[float, ...] = run_time(rule=">= 0", length="nx")
@@ -48,6 +82,15 @@ class CostWeights:
     state_upper: tuple[float, ...] | None = run_time(None, finite=False, length="nx", compiled=_ranged)
     # run-time: w of the soft range penalty
     range_weight: float = run_time(1000.0, ">= 0")
+    # run-time: w_p of the pitch-rate term (S1); compiled part: whether it is on (absent at 0)
+    pitch_rate_weight: float = run_time(0.0, ">= 0", compiled=_rocking)
+    # run-time: W (rad/s), the pitch rate either way round that the term asks for
+    pitch_rate_target: float = run_time(4.0, "> 0")
+
+    @property
+    def rocking(self) -> bool:
+        """Whether the pitch-rate term is on (its planner must be built with it)."""
+        return self.pitch_rate_weight > 0
 
     def check(self, nx: int, nu: int) -> None:
         """Raise ValueError naming the field when a length or a rule is broken."""
@@ -58,17 +101,24 @@ class CostWeights:
                 raise ValueError(f"cost.{f.name}: must have {n} entries, got {len(value)}")
         check_settings(self, "cost")
 
-    def vector(self, nx: int, nu: int) -> np.ndarray:
-        """The flat parameter vector the compiled functions take: [P, R, P_N, lo, hi, w]."""
+    def vector(self, nx: int, nu: int, rocking: bool = False) -> np.ndarray:
+        """The flat parameter vector the compiled functions take: [P, R, P_N, lo, hi, w]
+        (rocking: for a planner built with the pitch-rate term, [..., w_p, W])."""
         self.check(nx, nu)
+        if self.rocking and not rocking:
+            raise ValueError("cost.pitch_rate_weight > 0 needs a planner built with the pitch-rate term")
         lo = np.full(nx, -NO_BOUND) if self.state_lower is None else np.clip(self.state_lower, -NO_BOUND, NO_BOUND)
         hi = np.full(nx, NO_BOUND) if self.state_upper is None else np.clip(self.state_upper, -NO_BOUND, NO_BOUND)
         terminal = self.state if self.terminal is None else self.terminal
-        return np.concatenate([self.state, self.control, terminal, lo, hi, [self.range_weight]]).astype(float)
+        rock = [self.pitch_rate_weight, self.pitch_rate_target] if rocking else []
+        return np.concatenate([self.state, self.control, terminal, lo, hi, [self.range_weight], rock]).astype(float)
 
 
-def parameter_count(nx: int, nu: int) -> int:
-    return 4 * nx + nu + 1
+ROCK_PARAMETERS = 2  # w_p, W
+
+
+def parameter_count(nx: int, nu: int, rocking: bool = False) -> int:
+    return 4 * nx + nu + 1 + (ROCK_PARAMETERS if rocking else 0)
 
 
 def split(w, nx: int, nu: int):
@@ -103,16 +153,36 @@ def _range_penalty(x, lo, hi, weight, ranged):
     return value, grad, hess
 
 
-def stage(x, u, x_ref, w, nx: int, nu: int, ranged=None):
+def pitch_rate_term(x, w, nx: int, nu: int, state: int):
+    """Value, gradient and Gauss-Newton (diagonal) Hessian of the pitch-rate term (S1)-(S3), as SX.
+
+    state: the index j of the pitch rate in x; w: a parameter vector with the term's (w_p, W)."""
+    base = parameter_count(nx, nu)
+    weight, target = w[base], w[base + 1]
+    rate = x[state]
+    r = (rate * rate - target * target) / (2 * target)      # (S1)
+    g = rate / target                                        # dr/dx_j
+    grad, hess = ca.SX.zeros(nx), ca.SX.zeros(nx)
+    grad[state] = weight * r * g                             # (S2)
+    hess[state] = weight * g * g                             # (S3)
+    return 0.5 * weight * r * r, grad, hess
+
+
+def stage(x, u, x_ref, w, nx: int, nu: int, ranged=None, rocking=None):
     """(l, l_x, l_u, diag l_xx, diag l_uu) of the stage cost, as SX.
 
     ranged: the state indices the soft range penalty may act on (None: all).
+    rocking: None (no pitch-rate term), or the index of the pitch rate in x, the term then on
+    (w has its parameters, parameter_count(nx, nu, True)).
     """
     P, R, _, lo, hi, weight = split(w, nx, nu)
     e = x - x_ref
     pen, pen_x, pen_xx = _range_penalty(x, lo, hi, weight, range(nx) if ranged is None else ranged)
     value = 0.5 * ca.dot(P * e, e) + 0.5 * ca.dot(R * u, u) + pen
-    return value, P * e + pen_x, R * u, P + pen_xx, R
+    if rocking is None:
+        return value, P * e + pen_x, R * u, P + pen_xx, R
+    rock, rock_x, rock_xx = pitch_rate_term(x, w, nx, nu, rocking)
+    return value + rock, P * e + pen_x + rock_x, R * u, P + pen_xx + rock_xx, R
 
 
 def terminal(x, x_ref, w, nx: int, nu: int, ranged=None):

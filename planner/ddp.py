@@ -214,11 +214,11 @@ class SolverState:
 
 
 # ---------------------------------------------------------------- symbolic pieces
-def _stage_functions(model: Model, ranged):
+def _stage_functions(model: Model, ranged, rocking=None):
     nx, nu = model.nx, model.nu
     x, u, xr = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("x_ref", nx)
-    w = ca.SX.sym("w", cost.parameter_count(nx, nu))
-    l, lx, lu, lxx, luu = cost.stage(x, u, xr, w, nx, nu, ranged)
+    w = ca.SX.sym("w", cost.parameter_count(nx, nu, rocking is not None))
+    l, lx, lu, lxx, luu = cost.stage(x, u, xr, w, nx, nu, ranged, rocking)
     lN, lNx, lNxx = cost.terminal(x, xr, w, nx, nu, ranged)
     x_next = model.step_function(x, u)
     # The hard impulse is an intermediate of the step: with CSE, outputting it costs a store.
@@ -304,7 +304,7 @@ def backward_step(model: Model, settings: DDPSettings) -> ca.Function:
                        ["Vx", "Vxx", "K", "d", "dV1", "dV2", "pd"], CSE)
 
 
-def _policy_step(model: Model, ranged, gapped: bool = False):
+def _policy_step(model: Model, ranged, gapped: bool = False, rocking=None):
     """x_next, u, l and the hard impulse lam (2K) at (x, u) of the policy u = ubar + alpha d + K (x - xbar),
     clipped.
 
@@ -315,10 +315,10 @@ def _policy_step(model: Model, ranged, gapped: bool = False):
     nx, nu = model.nx, model.nu
     x, xbar, ubar = ca.SX.sym("x", nx), ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu)
     KT, d, xr = ca.SX.sym("KT", nx, nu), ca.SX.sym("d", nu), ca.SX.sym("x_ref", nx)
-    alpha, w = ca.SX.sym("alpha"), ca.SX.sym("w", cost.parameter_count(nx, nu))
+    alpha, w = ca.SX.sym("alpha"), ca.SX.sym("w", cost.parameter_count(nx, nu, rocking is not None))
     u = ubar + alpha * d + ca.mtimes(KT.T, x - xbar)
     u = ca.fmin(ca.fmax(u, model.u_min), model.u_max)
-    l = cost.stage(x, u, xr, w, nx, nu, ranged)[0]
+    l = cost.stage(x, u, xr, w, nx, nu, ranged, rocking)[0]
     lam = model.impulse_function(x, u)[0]
     if not gapped:
         return ca.Function("policy_step", [x, xbar, ubar, KT, d, xr, alpha, w],
@@ -329,13 +329,13 @@ def _policy_step(model: Model, ranged, gapped: bool = False):
                        [x_next, u, l, lam, ca.dot(x - xbar, Sf)], CSE)
 
 
-def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False):
+def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False, rocking=None):
     """The policy step for n_alpha trajectories at once: states (nx, n_alpha)."""
     nx, nu = model.nx, model.nu
-    single = _policy_step(model, ranged, gapped)
+    single = _policy_step(model, ranged, gapped, rocking)
     Xs, xbar, ubar = ca.SX.sym("Xs", nx, n_alpha), ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu)
     KT, d, xr = ca.SX.sym("KT", nx, nu), ca.SX.sym("d", nu), ca.SX.sym("x_ref", nx)
-    alphas, w = ca.SX.sym("alphas", n_alpha), ca.SX.sym("w", cost.parameter_count(nx, nu))
+    alphas, w = ca.SX.sym("alphas", n_alpha), ca.SX.sym("w", cost.parameter_count(nx, nu, rocking is not None))
     inputs = [Xs, xbar, ubar, KT, d, xr, alphas, w]
     extra = [ca.SX.sym("gap_next", nx), ca.SX.sym("Sf", nx)] if gapped else []
     steps = [single(Xs[:, a], xbar, ubar, KT, d, xr, alphas[a], w, *extra) for a in range(n_alpha)]
@@ -345,7 +345,7 @@ def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False)
 
 
 def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, name: str,
-                          gapped: bool = False) -> ca.Function:
+                          gapped: bool = False, rocking=None) -> ca.Function:
     """Rollouts for n_alpha step sizes and the choice of the largest passing Armijo's test.
 
     gapped (multiple shooting): two more arguments, the defects "gaps" and
@@ -356,11 +356,11 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
     nx, nu = model.nx, model.nu
     sym = ca.MX.sym
     x0, X, U, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U", nu, N), sym("X_ref", nx, N + 1)
-    w = sym("w", cost.parameter_count(nx, nu))
+    w = sym("w", cost.parameter_count(nx, nu, rocking is not None))
     # All alphas advance together, one time step per call of the batched
     # step: the n_alpha independent dependency chains interleave in the C,
     # which runs several times faster than n_alpha rollouts one after another.
-    policy = _policy_step_batch(model, n_alpha, ranged, gapped).mapaccum("policy", N)
+    policy = _policy_step_batch(model, n_alpha, ranged, gapped, rocking).mapaccum("policy", N)
     KT, D, alphas = sym("K", nx, nu * N), sym("d", nu, N), sym("alphas", n_alpha)
     if gapped:
         gaps, Sf = sym("gaps", nx, N + 1), sym("Sf", nx, N + 1)
@@ -426,10 +426,13 @@ def line_search_batches(settings: DDPSettings) -> list[int]:
     return [first] + [min(later, rest - start) for start in range(0, rest, later)] if rest else [first]
 
 
-def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) -> list[ca.Function]:
+def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None, rocking=None) -> list[ca.Function]:
     """The hot-path functions for horizon N, as CasADi MX graphs (arguments named).
 
     ranged: the state indices with a soft range penalty (None: all states).
+    rocking: the index of the pitch rate in x for the pitch-rate term (planner.cost (S1)); None:
+    no term, and the functions are exactly those without it. With it, w has the term's two
+    parameters (cost.parameter_count(nx, nu, True)); its Hessian is diagonal, in lxx.
 
     rollout(x0, U0, X_ref, w) -> (X, U, J, impulses)
         U = U0 clipped to the limits; impulses: the hard impulses along (X, U), numpy [N, K, 2]
@@ -448,8 +451,8 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
     numpy view come out as [N, rows, cols] (compiled.casadi_shape).
     """
     nx, nu = model.nx, model.nu
-    n_w = cost.parameter_count(nx, nu)
-    roll_step, terminal, lin_step = _stage_functions(model, ranged)
+    n_w = cost.parameter_count(nx, nu, rocking is not None)
+    roll_step, terminal, lin_step = _stage_functions(model, ranged, rocking)
     sym = ca.MX.sym
     x0, U, Xref, w = sym("x0", nx), sym("U", nu, N), sym("X_ref", nx, N + 1), sym("w", n_w)
     X = sym("X", nx, N + 1)
@@ -475,12 +478,13 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None) ->
     backward = _backward_function(model, N, back_step)
 
     sizes = sorted(set(line_search_batches(settings)))
-    searches = [_line_search_function(model, N, n, ranged, terminal, f"line_search_{n}") for n in sizes]
+    searches = [_line_search_function(model, N, n, ranged, terminal, f"line_search_{n}", rocking=rocking)
+                for n in sizes]
     gapped = []
     if settings.shooting == "multiple":
-        gapped = [_line_search_function(model, N, n, ranged, terminal, f"gapped_line_search_{n}", True)
+        gapped = [_line_search_function(model, N, n, ranged, terminal, f"gapped_line_search_{n}", True, rocking)
                   for n in sizes]
-        gapped += [_defects_function(model, N, roll_step, terminal),
+        gapped += [_defects_function(model, N, roll_step, terminal, rocking is not None),
                    _backward_function(model, N, back_step, gapped=True)]
 
     return [rollout, linearize, backward, *searches, *gapped]
@@ -545,14 +549,14 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False) ->
                        names + ["gaps"], ["K", "d", "dV", "Sf", "ok"])
 
 
-def _defects_function(model: Model, N: int, roll_step, terminal) -> ca.Function:
+def _defects_function(model: Model, N: int, roll_step, terminal, rocking: bool = False) -> ca.Function:
     """defects(x0, X, U0, X_ref, w) -> (J, gaps, U, impulses): U0 clipped to the limits (U), J(X, U)
     without a rollout, the defects (M1), numpy [N+1, nx]: gaps[0] = x0 - X_0, gaps[k+1] = f(X_k, U_k) - X_k+1,
     and the hard impulses along (X, U)."""
     nx, nu = model.nx, model.nu
     sym = ca.MX.sym
     x0, X, U0, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U0", nu, N), sym("X_ref", nx, N + 1)
-    w = sym("w", cost.parameter_count(nx, nu))
+    w = sym("w", cost.parameter_count(nx, nu, rocking))
     U = _clipped(model, U0)
     X_next, l, lam = roll_step.map("defect_map", "serial", N, [3], [])(X[:, :N], U, Xref[:, :N], w)
     gaps = ca.horzcat(x0 - X[:, 0], X_next - X[:, 1:])  # (M1)
@@ -584,14 +588,20 @@ class DDP:
     """
 
     def __init__(self, model: Model, N: int, settings: DDPSettings = DDPSettings(),
-                 ranged_states: tuple[int, ...] | None = None):
+                 ranged_states: tuple[int, ...] | None = None, pitch_rate_state: int | None = None):
         """ranged_states: the states whose soft range penalty the weights may
-        use (cost.bounded_states(weights, nx)); None allows all, at some cost."""
+        use (cost.bounded_states(weights, nx)); None allows all, at some cost.
+        pitch_rate_state: the index in x of the pitch rate, for a planner with the pitch-rate
+        term (planner.cost (S1)); None: no term (the generated code is that of a planner without it)."""
         check_rule("horizon", N, HORIZON_RULE)  # MPCSettings.horizon's rule
         check_settings(settings, "ddp")  # each field's rule, as the scenario loader applies them
+        if pitch_rate_state is not None and not model.nq <= pitch_rate_state < model.nx:
+            raise ValueError(f"pitch_rate_state must be a velocity index in [{model.nq}, {model.nx}), "
+                             f"got {pitch_rate_state}")
         self._built_model = model  # what fresh() starts from (set_relaxation changes self.model only)
-        self._configure(model, N, settings, tuple(range(model.nx)) if ranged_states is None else ranged_states)
-        functions = build_functions(model, N, settings, self.ranged_states)
+        self._configure(model, N, settings, tuple(range(model.nx)) if ranged_states is None else ranged_states,
+                        pitch_rate_state)
+        functions = build_functions(model, N, settings, self.ranged_states, self.pitch_rate_state)
         t0 = time.perf_counter()
         f, self.compile_info = compile_functions(functions, f"ciddp_{model.name}_N{N}")
         self.compile_info["load_s"] = time.perf_counter() - t0
@@ -615,17 +625,20 @@ class DDP:
         check_settings(settings, "ddp")
         other = object.__new__(DDP)
         other._built_model = model
-        other._configure(model, self.N, settings, self.ranged_states)
+        other._configure(model, self.N, settings, self.ranged_states, self.pitch_rate_state)
         # The same library, nothing compiled or loaded for it ("reused": in this process).
         other.compile_info = {**self.compile_info, "cached": self.compile_info["compiled"], "seconds": 0.0,
                               "load_s": 0.0, "reused": True}
         other._bind(self._functions)
         return other
 
-    def _configure(self, model: Model, N: int, settings: DDPSettings, ranged_states) -> None:
+    def _configure(self, model: Model, N: int, settings: DDPSettings, ranged_states,
+                   pitch_rate_state: int | None = None) -> None:
         self.model, self.N, self.settings = model, N, settings
         self.nx, self.nu = model.nx, model.nu
         self.ranged_states = tuple(ranged_states)
+        self.pitch_rate_state = None if pitch_rate_state is None else int(pitch_rate_state)
+        self.rocking = self.pitch_rate_state is not None  # built with the pitch-rate term
 
     def compiled_calls(self) -> list[FastCall]:
         """Every compiled call this solver has bound (for a profiler to time, see planner.bench)."""
@@ -648,7 +661,7 @@ class DDP:
         self.U, self.X = z((N, nu)), z((N + 1, nx))
         # The relaxation's buffer: a copy of model.settings' (rho, rho_sep), the one owner, written
         # only here and by set_relaxation (which replaces the model with one of the new settings).
-        self.w, self.rho = z(cost.parameter_count(nx, nu)), np.array([model.rho, model.rho_sep])
+        self.w, self.rho = z(cost.parameter_count(nx, nu, self.rocking)), np.array([model.rho, model.rho_sep])
         self.J = z(1)
         self.Gx, self.Gu = z((N, nq, nx)), z((N, nq, nu))
         self.lx, self.lu, self.lxx, self.luu = z((N + 1, nx)), z((N, nu)), z((N + 1, nx)), z((N, nu))
@@ -820,7 +833,7 @@ class DDP:
             if unsupported:
                 raise ValueError(f"soft ranges on states {sorted(unsupported)} need a DDP built "
                                  f"with ranged_states including them")
-            self._weights_vector = weights.vector(self.nx, self.nu)
+            self._weights_vector = weights.vector(self.nx, self.nu, self.rocking)
             self._weights_seen = weights
         return self._weights_vector
 
