@@ -26,7 +26,7 @@ import numpy as np
 
 from ciddp.controller.mpc import Plan
 from ciddp.controller.reference import Reference
-from ciddp.controller.scenario import Scenario, load_scenario
+from ciddp.controller.scenario import Scenario, load_scenario, read_files, scenario_to_dict
 from ciddp.controller.trace import Trace
 from ciddp.planner.bench import (Problem, machine, problem_entry, time_solves_from_states, time_startup,
                            time_variants_from_states)
@@ -254,7 +254,8 @@ def bench_logging(quick: bool = False, repetitions: int | None = None) -> dict:
     repetitions = repetitions or (3 if quick else 7)
 
     def one_run(directory: Path | None) -> tuple[float, float]:
-        logger = RunLogger(directory / f"run-{time.perf_counter_ns()}.rrd") if directory else None
+        logger = RunLogger(directory / f"run-{time.perf_counter_ns()}.rrd", scenario=scenario_to_dict(scenario),
+                           files=read_files(scenario)) if directory else None
         exp = build(scenario)
         if logger is None:
             wall, cpu = time.perf_counter(), time.process_time()

@@ -32,7 +32,8 @@ from pathlib import Path
 from ciddp.controller.outputs import (OutputError, check_distinct, claim, claim_next_free, release, safe_stem, strict_json,
                                write_json)
 from ciddp.controller.progress import ProgressPrinter
-from ciddp.controller.scenario import ScenarioError, display_path, list_scenarios, load_scenario
+from ciddp.controller.scenario import (ScenarioError, display_path, list_scenarios, load_scenario, read_files,
+                                       scenario_to_dict)
 from ciddp.controller.summary import format_summary, summarize
 
 EXIT_RUN_FAILED = 1            # the run ran but did not finish: its plant diverged
@@ -148,7 +149,8 @@ def cmd_run(args) -> int:
         logger = None
         if log_path:
             from ciddp.controller.log import RunLogger  # imported here: rerun loads only when a run logs
-            logger = RunLogger(log_path, claimed=True, live=live)
+            logger = RunLogger(log_path, scenario=scenario_to_dict(scenario), files=read_files(scenario),
+                               claimed=True, live=live)
         sinks = [ProgressPrinter(sys.stderr)] + ([logger] if logger else [])
         trace = run_experiment(scenario, sinks=sinks)
     except BaseException:

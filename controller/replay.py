@@ -130,13 +130,14 @@ def verify_run(run: RunLog, scenario) -> int:
     MPC series but NOT_VERIFIED (mpc_t, cost, iterations, alpha,
     regularization, failed, X_plan, U_plan, impulse_plan)."""
     from ciddp.controller.experiment import run_experiment
+    from ciddp.controller.scenario import read_files
     check_verifiable(scenario)
     fresh = run_experiment(scenario)
     difference = first_difference(run.trace, fresh, run.header.get("state_names"),
                                   run.header.get("control_names"))
     if difference is not None:
         print(f"verify: FAILED: {difference}")
-        changed = changed_versions(run.versions, run_versions(scenario, fresh.planner_build))
+        changed = changed_versions(run.versions, run_versions(read_files(scenario), fresh.planner_build))
         if changed:
             print(f"note: the log was made with {changed}: other inputs, software or builds give other "
                   f"numbers (a build or a version may differ in the last bits only)")

@@ -29,8 +29,10 @@ MUJOCO_IMPORTERS = {
 }
 # MuJoCo's step, named (called, or looked up) only by the plant's modules.
 MUJOCO_STEPS = {"mj_step", "mj_step1", "mj_step2"}
-RERUN_IMPORTERS = {"controller/log.py": "rerun logging; reading .rrd files back"}
+RERUN_IMPORTERS = {"controller/log/": "rerun logging; reading .rrd files back"}
 RAY_IMPORTERS = {"controller/sweep/ray.py": "the sweep's Ray backend"}
+# The log takes plain data (the scenario's dict, the files the run read): it never imports the scenario.
+LOG_FORBIDDEN = {"controller.scenario"}
 # The command lines: controller/cli.py is imported by no module; controller/sweep/cli.py only by it.
 CLI_IMPORTERS = {"controller.cli": set(), "controller.sweep.cli": {"controller/cli.py"}}
 
@@ -96,7 +98,8 @@ def allowed(path: Path, importers: dict) -> bool:
 
 def test_every_module_is_read():
     names = {relative(p) for p in MODULES}
-    assert {"planner/ddp.py", "controller/plant/mujoco.py", "controller/sweep/run.py", "controller/log.py"} <= names
+    assert {"planner/ddp.py", "controller/plant/mujoco.py", "controller/sweep/run.py",
+            "controller/log/writer.py"} <= names
 
 
 @pytest.mark.parametrize("path", [p for p in MODULES if relative(p).startswith("planner/")], ids=relative)
@@ -131,6 +134,14 @@ def test_the_generic_converter_knows_no_robot_and_no_scenario():
     path = REPO / "controller/typed_toml.py"
     ours = {name for name in imports(path) if name.split(".")[0] in ("controller", "planner")}
     assert ours <= {"planner.settings", "planner.settings.problem"}, f"controller/typed_toml.py imports {sorted(ours)}"
+
+
+def test_the_log_takes_plain_data_and_never_imports_the_scenario():
+    """controller/log/ is given the scenario as its dict (scenario_to_dict) and the files the run read
+    (read_files) by its callers: none of its modules imports controller.scenario."""
+    found = sorted(f"{relative(p)} imports {name}" for p in MODULES if allowed(p, {"controller/log/": ""})
+                   for name in imports(p) if any(name == f or name.startswith(f + ".") for f in LOG_FORBIDDEN))
+    assert not found, f"{found}: the log takes plain data; its callers pass scenario_to_dict(scenario)"
 
 
 def test_the_command_lines_are_imported_only_by_the_command_line():

@@ -171,8 +171,8 @@ def test_a_plant_that_diverges_ends_the_run_with_its_summary_its_log_and_exit_1(
 
 FULL_DISK_RUN = """
 import resource, sys
-import ciddp.controller.log as log
-log.FILE_FLUSH_TIMEOUT_S = 2.0   # the wait before a failed file writer is given up: short, for the test
+import ciddp.controller.log.writer as writer
+writer.FILE_FLUSH_TIMEOUT_S = 2.0   # the wait before a failed file writer is given up: short, for the test
 resource.setrlimit(resource.RLIMIT_FSIZE, (1_500_000, 1_500_000))   # as a full disk: writes fail past 1.5 MB
 from ciddp.controller.cli import entry
 sys.argv = ["ciddp", "run", "hop_in_place", "--duration", "10", "--out", "full.rrd", "--json", "s.json"]
@@ -245,7 +245,7 @@ def synthetic_trace(scenario, n_plant=100, n_mpc=20) -> Trace:
 class FakeLogger:
     instances = []
 
-    def __init__(self, path, claimed=False, live=None):
+    def __init__(self, path, scenario=None, files=None, claimed=False, live=None):
         self.path, self.calls, self.summary = Path(path), [], None
         self.claimed, self.live = claimed, live
         FakeLogger.instances.append(self)
@@ -491,8 +491,9 @@ def test_run_and_replay_write_the_same_strict_json(tmp_path, capsys):
     run_json, replay_json = tmp_path / "run.json", tmp_path / "replay.json"
     cli.write_json(run_json, summary)
     from ciddp.controller.log import RunLogger
-    logger = RunLogger(tmp_path / "run.rrd")
-    logger.start(trace, scenario)
+    from ciddp.controller.scenario import read_files, scenario_to_dict
+    logger = RunLogger(tmp_path / "run.rrd", scenario=scenario_to_dict(scenario), files=read_files(scenario))
+    logger.start(trace)
     logger.close(trace)
     logger.write_summary(summary)
     assert replay_main(tmp_path / "run.rrd", json_path=replay_json) == 0

@@ -14,8 +14,9 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 import ciddp.controller.log as log
-from ciddp.controller.log import FLUSH_EVERY_S, PLAN_EVERY_S, LogError, RunLogger, read_run, run_versions
-from ciddp.controller.scenario import load_scenario, scenario_from_dict, scenario_to_dict
+from ciddp.controller.log import (FLUSH_EVERY_S, PLAN_EVERY_S, LogError, RunLogger, read_run, reader, run_versions,
+                                  writer)
+from ciddp.controller.scenario import load_scenario, read_files, scenario_from_dict, scenario_to_dict
 from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
 REPO = Path(__file__).resolve().parent.parent
@@ -71,11 +72,11 @@ def assert_same_trace(a: Trace, b: Trace, n_plant=None, n_mpc=None) -> None:
 
 def log_run(path, trace, scenario, close=True, summary=None):
     """What the MPC loop does: start, update after every MPC row, close."""
-    logger = RunLogger(path)
+    logger = RunLogger(path, scenario=scenario_to_dict(scenario), files=read_files(scenario))
     replay = Trace(trace.nx, trace.nu, trace.horizon, trace.plant_dt, trace.mpc_dt, n_contacts=trace.n_contacts,
                    capacity_plant=4, capacity_mpc=4)
     replay.planner_build = trace.planner_build
-    logger.start(replay, scenario)
+    logger.start(replay)
     j = 0
     for i in range(trace.n_plant):
         while j < trace.n_mpc and trace.mpc_t[j] <= trace.t[i]:
@@ -102,7 +103,7 @@ def test_round_trip_is_bit_exact(tmp_path, robot):
     assert_same_trace(trace, run.trace)
     assert run.scenario_dict == json.loads(json.dumps(scenario_to_dict(scenario)))
     assert scenario_from_dict(run.scenario_dict) == scenario
-    assert run.versions == run_versions(scenario, "cc 1.0 -O3 on Some CPU")
+    assert run.versions == run_versions(read_files(scenario), "cc 1.0 -O3 on Some CPU")
     mjcf = REPO / "mjcf" / f"{robot}.xml"
     assert run.versions["mjcf"] == f"{mjcf} sha256:{hashlib.sha256(mjcf.read_bytes()).hexdigest()[:16]}"
     assert run.versions["robot_file"].startswith(str(REPO / "planner" / "robots" / f"{robot}.py") + " sha256:")
@@ -129,8 +130,8 @@ def test_summary_and_interrupted_flag_are_kept(tmp_path):
     trace.interrupted = True  # what the run does on Ctrl-C, before close()
     summary = {"hops": 3, "apex": [0.5123456789012345, float("inf")], "rtf": None}
     path = tmp_path / "run.rrd"
-    logger = RunLogger(path)
-    logger.start(trace, load_scenario("hop_in_place"))
+    logger = RunLogger(path, scenario=scenario_to_dict(load_scenario("hop_in_place")))
+    logger.start(trace)
     logger.close(trace)
     logger.write_summary(summary)  # after close(): the run summarises last
 
@@ -143,8 +144,8 @@ def test_summary_and_interrupted_flag_are_kept(tmp_path):
 def test_empty_run_reads_back_empty(tmp_path):
     trace = new_trace("hopper")
     path = tmp_path / "run.rrd"
-    logger = RunLogger(path)
-    logger.start(trace, load_scenario("hop_in_place"))
+    logger = RunLogger(path, scenario=scenario_to_dict(load_scenario("hop_in_place")))
+    logger.start(trace)
     logger.close(trace)
     run = read_run(path)
     assert run.trace.n_plant == 0 and run.trace.n_mpc == 0
@@ -155,9 +156,9 @@ def test_update_sends_only_every_flush_interval_of_simulated_time(tmp_path):
     steps = int(round(2.5 * FLUSH_EVERY_S / 0.001))   # two and a half flush intervals of 1 ms steps
     trace = fill(new_trace("hopper"), steps, hard_values=False)
     path = tmp_path / "run.rrd"
-    logger = RunLogger(path)
+    logger = RunLogger(path, scenario=scenario_to_dict(load_scenario("hop_in_place")))
     live = new_trace("hopper")
-    logger.start(live, load_scenario("hop_in_place"))
+    logger.start(live)
     sent_at = []
     for i in range(trace.n_plant):
         if i % 5 == 0:
@@ -185,12 +186,12 @@ sys.path.insert(0, {repo!r})
 sys.path.insert(0, {tests!r})
 from test_log import fill, new_trace
 from ciddp.controller.log import RunLogger
-from ciddp.controller.scenario import load_scenario
+from ciddp.controller.scenario import load_scenario, scenario_to_dict
 from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS
 full = fill(new_trace("hopper"), 2500, seed=7)
 live = new_trace("hopper")
-logger = RunLogger({path!r})
-logger.start(live, load_scenario("hop_in_place"))
+logger = RunLogger({path!r}, scenario=scenario_to_dict(load_scenario("hop_in_place")))
+logger.start(live)
 for i in range(full.n_plant):
     if i % 5 == 0:
         live.append_mpc(*(getattr(full, f)[i // 5] for f in MPC_FIELDS))
@@ -226,9 +227,9 @@ def test_a_log_never_closed_is_read_to_the_time_its_plant_and_mpc_rows_both_reac
     counted 601 updates over 4 s of plant steps (800 would be 4 s)."""
     full = fill(new_trace("hopper"), 1500, seed=3)
     path = tmp_path / "cut.rrd"
-    logger = RunLogger(path)
+    logger = RunLogger(path, scenario=scenario_to_dict(load_scenario("hop_in_place")))
     partial = Trace(full.nx, full.nu, full.horizon, full.plant_dt, full.mpc_dt, n_contacts=full.n_contacts)
-    logger.start(partial, load_scenario("hop_in_place"))
+    logger.start(partial)
     for i in range(1500):   # every plant row, but the MPC rows only to t = 0.6 s
         if i % 5 == 0 and i < 600:
             partial.append_mpc(*(getattr(full, f)[i // 5] for f in MPC_FIELDS))
@@ -243,17 +244,16 @@ def test_a_log_never_closed_is_read_to_the_time_its_plant_and_mpc_rows_both_reac
 
 def test_ctrl_c_in_the_middle_of_a_send_loses_nothing(tmp_path, monkeypatch):
     """Ctrl-C lands inside update(); the run then calls close(), which must neither lose nor repeat rows."""
-    import ciddp.controller.log as log
     trace = fill(new_trace("hopper"), 800)
     path = tmp_path / "run.rrd"
-    logger = RunLogger(path)
-    logger.start(trace, load_scenario("hop_in_place"))
-    real_send = log._send_scalars
+    logger = RunLogger(path, scenario=scenario_to_dict(load_scenario("hop_in_place")))
+    logger.start(trace)
+    real_send = writer.send_scalars
 
     def interrupted_send(*args):
-        monkeypatch.setattr(log, "_send_scalars", real_send)  # only the first call is hit
+        monkeypatch.setattr(writer, "send_scalars", real_send)  # only the first call is hit
         raise KeyboardInterrupt
-    monkeypatch.setattr(log, "_send_scalars", interrupted_send)
+    monkeypatch.setattr(writer, "send_scalars", interrupted_send)
     with pytest.raises(KeyboardInterrupt):
         logger.update(trace, FLUSH_EVERY_S)
     trace.interrupted = True
@@ -266,8 +266,8 @@ def test_ctrl_c_in_the_middle_of_a_send_loses_nothing(tmp_path, monkeypatch):
 def test_a_log_with_missing_rows_is_corrupt(tmp_path):
     trace = fill(new_trace("hopper"), 100)
     path = tmp_path / "gap.rrd"
-    logger = RunLogger(path)
-    logger.start(trace, load_scenario("hop_in_place"))
+    logger = RunLogger(path, scenario=scenario_to_dict(load_scenario("hop_in_place")))
+    logger.start(trace)
     logger._sent_plant = 10  # as if rows 0..9 had been lost
     logger.close(trace)
     assert "rows missing" in one_line_error(path)
@@ -277,7 +277,7 @@ def test_never_overwrites_an_existing_file(tmp_path):
     path = tmp_path / "run.rrd"
     path.write_bytes(b"an earlier run")
     with pytest.raises(LogError, match="already exists"):
-        RunLogger(path).start(new_trace("hopper"), load_scenario("hop_in_place"))
+        RunLogger(path, scenario=scenario_to_dict(load_scenario("hop_in_place"))).start(new_trace("hopper"))
     assert path.read_bytes() == b"an earlier run"
 
 
@@ -322,15 +322,13 @@ def test_a_file_cut_mid_chunk_is_read_up_to_its_last_complete_chunk(tmp_path, ke
 def test_a_file_that_grows_while_it_is_read_is_read_whole(tmp_path, monkeypatch):
     """A run still writing its log: the first read meets a message cut at the end of the file, and by the
     time the reader looks for the last complete message the writer has finished it."""
-    from ciddp.controller import log
-
     path = tmp_path / "run.rrd"
     full = fill(new_trace("hopper"), 1500)
     log_run(path, full, load_scenario("hop_in_place"))
-    data = path.read_bytes()[: log._complete_prefix(path)]  # every message, without the end marker and footer
+    data = path.read_bytes()[: reader._complete_prefix(path)]  # every message, without the end marker and footer
     path.write_bytes(data[: len(data) // 2])
-    path.write_bytes(data[: log._complete_prefix(path)])  # whole messages only: nothing is cut when it is first looked at
-    read_chunks = log._read_chunks
+    path.write_bytes(data[: reader._complete_prefix(path)])  # whole messages only: nothing is cut when it is first looked at
+    read_chunks = reader._read_chunks
 
     def cut_then_grown(file, shown):
         if file == path and len(path.read_bytes()) < len(data):
@@ -339,7 +337,7 @@ def test_a_file_that_grows_while_it_is_read_is_read_whole(tmp_path, monkeypatch)
             raise error
         return read_chunks(file, shown)
 
-    monkeypatch.setattr(log, "_read_chunks", cut_then_grown)
+    monkeypatch.setattr(reader, "_read_chunks", cut_then_grown)
     run = read_run(path)
     assert run.note is not None and "grew while it was read" in run.note
     assert_same_trace(full, run.trace, n_plant=full.n_plant, n_mpc=full.n_mpc)
@@ -472,7 +470,7 @@ def test_sends_per_flush_do_not_grow_with_the_robot(tmp_path, monkeypatch):
     ("names short", "state_names"),
 ])
 def test_a_malformed_header_is_one_line(tmp_path, monkeypatch, header, words):
-    real = log._header
+    real = writer._header
 
     def bad_header(trace, scenario_dict, drawing):
         good = real(trace, scenario_dict, drawing)
@@ -486,7 +484,7 @@ def test_a_malformed_header_is_one_line(tmp_path, monkeypatch, header, words):
         if header == "names short":
             return dict(good, state_names=good["state_names"][:3])
         return header
-    monkeypatch.setattr(log, "_header", bad_header)
+    monkeypatch.setattr(writer, "_header", bad_header)
     path = tmp_path / "bad.rrd"
     log_run(path, fill(new_trace("hopper"), 50), load_scenario("hop_in_place"))
     message = one_line_error(path)
@@ -504,13 +502,13 @@ def test_a_malformed_status_is_one_line(tmp_path, monkeypatch):
 def test_serving_uses_rerun_sink_names_that_are_not_deprecated():
     import warnings
 
-    from ciddp.controller import log
+    from ciddp.controller.log import live
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)
-        sink = log._relay_server_sink(bind_ip="127.0.0.1", port=0)
+        sink = live._relay_server_sink(bind_ip="127.0.0.1", port=0)
     assert type(sink).__name__ in ("RelayServerSink", "GrpcServerSink")
 def test_hand_built_columns_have_the_arrow_types_of_rerun_s_own_archetypes(tmp_path, monkeypatch):
-    """Every viewer column log.py builds by hand has the arrow type rerun's SDK gives the same
+    """Every viewer column controller/log/ builds by hand has the arrow type rerun's SDK gives the same
     archetype field for the same values. The viewer draws only the types it expects: a strip list
     typed with nullable points was drawn as nothing at all (issue 22), with a warning only in its
     console, while the file read back the same."""

@@ -10,7 +10,7 @@ import pytest
 
 from ciddp.controller.log import RunLogger, read_run
 from ciddp.controller.replay import changed_versions, first_difference, replay_main
-from ciddp.controller.scenario import load_scenario
+from ciddp.controller.scenario import load_scenario, read_files, scenario_to_dict
 from ciddp.controller.summary import format_summary, summarize
 from ciddp.controller.trace import Trace
 
@@ -56,8 +56,8 @@ def cartpole_trace(seconds=0.5) -> Trace:
 
 
 def write_log(path, trace, scenario, summary=True) -> None:
-    logger = RunLogger(path)
-    logger.start(trace, scenario)
+    logger = RunLogger(path, scenario=scenario_to_dict(scenario), files=read_files(scenario))
+    logger.start(trace)
     logger.close(trace)
     if summary:
         logger.write_summary(summarize(trace, scenario))

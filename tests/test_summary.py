@@ -239,10 +239,10 @@ def test_format_summary_abbreviates_many_apexes():
 def test_replay_from_a_log_gives_the_same_summary(hopping, tmp_path):
     """The promise of this module: the log carries enough to recompute the summary exactly."""
     from ciddp.controller import log
-    from ciddp.controller.scenario import scenario_from_dict
+    from ciddp.controller.scenario import read_files, scenario_from_dict, scenario_to_dict
     path = tmp_path / "run.rrd"
-    logger = log.RunLogger(path)
-    logger.start(hopping, HOPPER)
+    logger = log.RunLogger(path, scenario=scenario_to_dict(HOPPER), files=read_files(HOPPER))
+    logger.start(hopping)
     logger.update(hopping, 0.1)
     logger.close(hopping)
     summary = summarize(hopping, HOPPER)

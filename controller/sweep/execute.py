@@ -100,8 +100,10 @@ def execute(task: Task) -> dict:
             sinks = []
             if task.log_path:
                 from ciddp.controller.log import RunLogger
+                from ciddp.controller.scenario import read_files, scenario_to_dict
                 Path(task.log_path).parent.mkdir(parents=True, exist_ok=True)
-                sinks.append(RunLogger(task.log_path))
+                scenario = task.run.scenario
+                sinks.append(RunLogger(task.log_path, scenario=scenario_to_dict(scenario), files=read_files(scenario)))
             trace = run_experiment(task.run.scenario, sinks=sinks, experiment=experiment)
             if trace.interrupted:   # Ctrl-C reached the run: the sweep stops, the run is not a result
                 raise KeyboardInterrupt
