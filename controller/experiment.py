@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ciddp.controller.mpc import MPC, UpdateInfo
+from ciddp.controller.mpc import MPC, UpdateInfo, predicts
 from ciddp.controller.plant import Plant, PlantDiverged, make_plant
 from ciddp.controller.reference import Reference
 from ciddp.controller.scenario import Scenario, build_identity
@@ -76,7 +76,7 @@ def planner(scenario: Scenario) -> DDP:
     """A new solver for the scenario (DDP.fresh() of one built before in this process, if any)."""
     robot = scenario.robot_spec
     ranged = cost.bounded_states(scenario.cost, robot.nx)
-    key = (build_identity(scenario), compiled.build_environment())
+    key = _planner_key(scenario)
     if key in _planners:
         _planners.move_to_end(key)
         return _planners[key][1].fresh(scenario.model, scenario.ddp)
@@ -87,6 +87,26 @@ def planner(scenario: Scenario) -> DDP:
     return ddp
 
 
+def _planner_key(scenario: Scenario) -> tuple:
+    return build_identity(scenario), compiled.build_environment()
+
+
+# The predictors of latency compensation (the planner's model at the plant's step), kept as the
+# planners are: building one is the symbolic model again, and a sweep's runs share it.
+_predictors: OrderedDict = OrderedDict()
+
+
+def predictor(scenario: Scenario, ddp: DDP):
+    """The planner's model stepped at the plant's dt (a Model), for mpc.latency_compensation = "predict"."""
+    key = (_planner_key(scenario), scenario.plant.dt)
+    if key not in _predictors:
+        _predictors[key] = ddp.model.with_settings(dt=scenario.plant.dt)
+        while len(_predictors) > PLANNERS_KEPT:
+            _predictors.popitem(last=False)
+    _predictors.move_to_end(key)
+    return _predictors[key]
+
+
 def build(scenario: Scenario, clock=time.perf_counter, *, native_plant: bool = True) -> Experiment:
     """The experiment of a scenario; native_plant: a MuJoCo plant's step in C (False: in Python,
     the same numbers, slower)."""
@@ -94,7 +114,10 @@ def build(scenario: Scenario, clock=time.perf_counter, *, native_plant: bool = T
     ddp = planner(scenario)
     model = ddp.model
     reference = Reference(scenario.reference, model.nx)
-    mpc = MPC(ddp, scenario.cost, scenario.mpc, reference, clock=clock)
+    # The plant's actuation delay is known to the controller, as a real robot's would be measured.
+    delay = scenario.plant.latency_steps
+    mpc = MPC(ddp, scenario.cost, scenario.mpc, reference, clock=clock, plant_dt=scenario.plant.dt,
+              actuation_delay=delay, predictor=predictor(scenario, ddp) if predicts(scenario.mpc, delay) else None)
     start_rng, plant_seed = seeds(scenario)
     plant = make_plant(robot, scenario.plant, seed=plant_seed, native=native_plant)
     return Experiment(scenario, ddp, mpc, plant, initial_state(scenario, start_rng))
@@ -185,4 +208,5 @@ def run_experiment(scenario: Scenario, sinks=(), *, clock=time.perf_counter,
 def _record_update(trace: Trace, t: float, info: UpdateInfo, wall_s: float) -> None:
     p = info.plan
     trace.append_mpc(t, info.cost, info.iterations, info.alpha, info.regularization, info.solve_ms,
-                     info.failed, wall_s, p.X, p.U, p.impulses)
+                     info.failed, wall_s, p.X, p.U, p.impulses,
+                     np.nan if info.x_predicted is None else info.x_predicted, info.t_predicted)

@@ -72,7 +72,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
+from ciddp.controller.trace import MPC_FIELDS, NEWER_MPC_FIELDS, PLANT_FIELDS, Trace
 
 APPLICATION_ID = "ciddp"
 FORMAT = "ciddp-log"
@@ -1032,6 +1032,8 @@ def _rebuild_trace(path: Path, header: dict, batches) -> Trace:
                 values = _flat(_column_values(blist, f), empty.dtype)
                 arrays[f] = values.reshape((len(rows),) + empty.shape[1:])[order]
             except LogError:
+                if f in NEWER_MPC_FIELDS:   # a log from before the field: Trace.from_arrays fills it in
+                    continue
                 raise LogError(f"{path}: corrupt log (raw field {f!r} missing)") from None
             except (ValueError, IndexError):
                 raise LogError(f"{path}: corrupt raw field {f!r} (shape does not match the header)") \

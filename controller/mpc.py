@@ -21,6 +21,25 @@ policy meanwhile, as a real robot would). With a delay longer than the MPC
 period several plans are in flight; each takes effect at its own time, and
 a plan due before an older one supersedes it.
 
+Latency compensation (``latency_compensation = "predict"``, the default): a plan made
+from the state as measured at t is late twice, by the MPC's delay (the plan
+takes effect at t + d) and by the plant's actuation delay (a command given
+at t acts at t + k plant steps, ``plant.latency_steps``). With "predict"
+each update first rolls the planner's model, stepped at the plant's rate,
+forward from the measured state over those m + k plant steps (m: the plant
+steps until the plan takes effect), under the controls the robot will get
+meanwhile: the k commands already given, then those the plans in force will
+give (each with its feedback on the predicted state). It plans from that
+predicted state, with its time base t0 at the predicted time, so its knot 0
+is the state when its first command acts. Between updates the command given
+at t acts at t + k dt_plant, so the policy is read there, at the state
+predicted for that time from the measured one (k model steps under the
+commands still queued: a Smith predictor). With k = 0 the policy reads the
+measured state as before. Every update records its prediction
+(``UpdateInfo.x_predicted`` at ``t_predicted``), which the trace compares
+with the state the plant reached then. Without any latency (plant and MPC)
+nothing is predicted and the loop is the uncompensated one, bit for bit.
+
 An update that fails is counted. With no step accepted (no descent) the new
 plan is the warm start itself (single shooting: the shifted controls rolled
 out from the measured state; multiple: the shifted plan, defects and all);
@@ -30,7 +49,9 @@ The plant never receives NaN.
 
 from __future__ import annotations
 
+import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +61,7 @@ from ciddp.planner.ddp import DDP, horizon_setting
 from ciddp.planner.settings import run_time
 
 LATENCIES = ("none", "fixed", "measured")
+COMPENSATIONS = ("none", "predict")
 
 
 @dataclass(frozen=True)
@@ -59,6 +81,15 @@ class MPCSettings:
     latency: str = run_time("none", choices=LATENCIES)
     # run-time: the fixed compute delay, s (latency = "fixed")
     latency_s: float = run_time(0.0, ">= 0")
+    # run-time: "predict" (plan from the state predicted for when the plan acts, over the MPC's delay and
+    # the plant's latency_steps) | "none" (plan from the state as measured, applied late: the paper's)
+    latency_compensation: str = run_time("predict", choices=COMPENSATIONS)
+
+
+def predicts(settings: MPCSettings, actuation_delay: int) -> bool:
+    """Whether the loop predicts: "predict" and some latency, the MPC's or the plant's (actuation_delay,
+    plant steps). Without any there is nothing to predict and the loop is the uncompensated one."""
+    return settings.latency_compensation == "predict" and (actuation_delay > 0 or settings.latency != "none")
 
 
 @dataclass
@@ -90,13 +121,20 @@ class UpdateInfo:
     solve_ms: float
     failed: bool
     plan: Plan
+    # The state the plan starts from, predicted for t_predicted (s); NaN without compensation.
+    x_predicted: np.ndarray | None = None
+    t_predicted: float = float("nan")
 
 
 class MPC:
     """The receding-horizon controller: ``start`` once, then ``update`` and ``control``."""
 
     def __init__(self, ddp: DDP, weights, settings: MPCSettings, reference: Reference,
-                 clock=time.perf_counter):
+                 clock=time.perf_counter, *, plant_dt: float | None = None, actuation_delay: int = 0,
+                 predictor=None):
+        """plant_dt (s), actuation_delay (plant steps: the plant's latency_steps) and predictor (the
+        planner's model at the plant's step, ``model.with_settings(dt=plant_dt)``) are what
+        ``latency_compensation = "predict"`` needs where there is a latency; otherwise not used."""
         self.ddp, self.settings, self.reference = ddp, settings, reference
         self.weights = weights.vector(ddp.nx, ddp.nu)
         self.dt, self.N = ddp.model.dt, ddp.N
@@ -110,37 +148,94 @@ class MPC:
         # Plans computed but not yet in force, oldest first, each with the time it takes effect:
         # with a delay longer than the MPC period several are in flight at once.
         self._pending: list[tuple[float, Plan]] = []
+        self.predict = predicts(settings, actuation_delay)
+        if self.predict and (plant_dt is None or predictor is None):
+            raise ValueError('latency_compensation = "predict" with a latency needs plant_dt and a predictor '
+                             '(ciddp.controller.experiment.build passes them), or latency_compensation = "none"')
+        self.plant_dt, self.delay_steps, self.predictor = plant_dt, int(actuation_delay), predictor
+        # The last delay_steps commands given, oldest first, as the plant's latency queue holds them
+        # (clipped to the limits): the controls the plant applies over the next delay_steps steps.
+        self._given: deque = deque()
+        self._last_solve_s = 0.0   # "measured" latency: the delay predicted for the next plan
 
     # ---------------------------------------------------------------- planning
     def start(self, t: float, x: np.ndarray) -> UpdateInfo:
-        """The two start-up solves, from controls that hold the robot where it is."""
+        """The two start-up solves, from controls that hold the robot where it is.
+
+        With "predict" the start-up plan starts where the robot will be when its first command acts,
+        after the plant's actuation delay (the plant's queue starts with zeros)."""
         began = self.clock()
+        self._given = deque(np.zeros(self.ddp.nu) for _ in range(self.delay_steps if self.predict else 0))
+        x_plan, t_plan = self._predicted(t, x, 0) if self.predict else (x, t)
         self._U0[:] = self.ddp.model.nominal_control()
         iterations = 0
         for static in (True, False):
-            self.reference.horizon(t, self.N, self.dt, self._X_ref, static=static)
-            result = self.ddp.solve(x, self._U0, self._X_ref, self.weights, self.settings.startup_max_iter)
+            self.reference.horizon(t_plan, self.N, self.dt, self._X_ref, static=static)
+            result = self.ddp.solve(x_plan, self._U0, self._X_ref, self.weights, self.settings.startup_max_iter)
             iterations += result.iterations
             self._U0[:] = result.U
-        info = self._accept(t, result, iterations, self.clock() - began)
+        info = self._accept(t_plan, result, iterations, self.clock() - began, x_plan)
         self.active, self._pending = info.plan, []
         return info
 
     def update(self, t: float, x: np.ndarray) -> UpdateInfo:
-        """One receding-horizon update from state x at time t."""
+        """One receding-horizon update from state x at time t.
+
+        With "predict" it plans from the state predicted for when the plan's first command acts, and
+        the plan's time base starts there (see the module docstring)."""
         began = self.clock()
-        self._shifted_controls(t, self._U0)
+        x_plan, t_plan = self._predicted(t, x, self._mpc_delay_steps()) if self.predict else (x, t)
+        self._shifted_controls(t_plan, self._U0)
         if self._X0 is not None:
-            self._shifted_states(t, self._X0)
-        self.reference.horizon(t, self.N, self.dt, self._X_ref)
-        result = self.ddp.solve(x, self._U0, self._X_ref, self.weights, self.settings.max_iter_per_update,
+            self._shifted_states(t_plan, self._X0)
+        self.reference.horizon(t_plan, self.N, self.dt, self._X_ref)
+        result = self.ddp.solve(x_plan, self._U0, self._X_ref, self.weights, self.settings.max_iter_per_update,
                                 self._X0)
-        info = self._accept(t, result, result.iterations, self.clock() - began)
+        seconds = self.clock() - began
+        info = self._accept(t_plan, result, result.iterations, seconds, x_plan)
+        self._last_solve_s = seconds
         if result.ok:
             # Also after "no descent": then the plan is the previous one shifted,
             # rolled out from the measured state, with gains about that rollout.
             self._schedule(t, info)
         return info
+
+    # ---------------------------------------------------------------- prediction
+    def _mpc_delay_steps(self) -> int:
+        """Plant steps from an update until its plan is in force: the fixed delay, or for "measured"
+        the last update's solve time (this one's is not known before it is solved), rounded up."""
+        s = self.settings
+        delay = {"none": 0.0, "fixed": s.latency_s, "measured": self._last_solve_s}[s.latency]
+        return int(math.ceil(delay / self.plant_dt - 1e-9)) if delay > 0 else 0
+
+    def _predicted(self, t: float, x: np.ndarray, m: int) -> tuple[np.ndarray, float]:
+        """(x_hat (nx,), t_hat): the state the plant will be in at t_hat = t + (m + k) plant steps,
+        when the first command of a plan in force m steps after t acts (k = delay_steps).
+
+        The predictor is stepped from the measured x under the controls the plant will apply: first
+        the k commands already given (the plant's queue), then those given at t, t + dt, ... by the
+        plans in force then, each read at the time it acts and at the state predicted for it, as
+        control() will give them."""
+        k, dt = self.delay_steps, self.plant_dt
+        x_hat = np.array(x, dtype=float)
+        for n in range(m + k):
+            if n < k:
+                u = self._given[n]
+            else:   # given at t + (n - k) dt, acting now, at t + n dt
+                u = self._clip(self._policy(self._plan_at(t + (n - k) * dt), t + n * dt, x_hat))
+            x_hat = self.predictor.step(x_hat, u)
+        return x_hat, t + (m + k) * dt
+
+    def _plan_at(self, t: float) -> Plan:
+        """The plan that will be in force at t (as _take_effect will choose it)."""
+        plan = self.active
+        for when, pending in self._pending:
+            if t >= when - 1e-12:
+                plan = pending
+        return plan
+
+    def _clip(self, u: np.ndarray) -> np.ndarray:
+        return np.minimum(np.maximum(u, self.ddp.model.u_min), self.ddp.model.u_max)
 
     def _shifted_controls(self, t: float, out: np.ndarray) -> None:
         """The previous plan's controls from time t on, the last one held."""
@@ -158,15 +253,16 @@ class MPC:
     def _latest_plan(self) -> Plan:
         return self._pending[-1][1] if self._pending else self.active
 
-    def _accept(self, t: float, result, iterations: int, seconds: float) -> UpdateInfo:
+    def _accept(self, t: float, result, iterations: int, seconds: float, x_plan: np.ndarray) -> UpdateInfo:
         accepted = [a for a in result.alphas if a > 0]
         # Failed: no finite trajectory, or not one step accepted (no descent) short of convergence.
         failed = not result.ok or (not accepted and result.stop_reason != "converged")
         if failed:
             self.failed_updates += 1
         plan = Plan(t, result.X, result.U, result.K, result.impulses)
+        predicted = (np.array(x_plan, dtype=float), t) if self.predict else (None, float("nan"))
         return UpdateInfo(result.cost, iterations, accepted[-1] if accepted else 0.0,
-                          self.ddp.mu, 1e3 * seconds, failed, plan)
+                          self.ddp.mu, 1e3 * seconds, failed, plan, *predicted)
 
     def _schedule(self, t: float, info: UpdateInfo) -> None:
         s = self.settings
@@ -178,12 +274,28 @@ class MPC:
 
     # ---------------------------------------------------------------- acting
     def control(self, t: float, x: np.ndarray) -> np.ndarray:
-        """The policy at plant time t: u = ubar_k + K_k (x - xbar(t))."""
+        """The command at plant time t: u = ubar_k + K_k (x - xbar(t)).
+
+        With "predict" and an actuation delay of k plant steps the command acts at t + k dt_plant:
+        the policy is read there, at the state predicted for then from x under the k commands still
+        queued. Called once per plant step (it records the command given)."""
         if self._pending:
             self._take_effect(t)
-        plan = self.active
+        if not (self.predict and self.delay_steps):
+            return self._policy(self.active, t, x)
+        x_hat = x
+        for queued in self._given:
+            x_hat = self.predictor.step(x_hat, queued)
+        u = self._policy(self.active, t + self.delay_steps * self.plant_dt, x_hat)
+        self._given.popleft()
+        self._given.append(self._clip(u))
+        return u
+
+    def _policy(self, plan: Plan, t: float, x: np.ndarray) -> np.ndarray:
+        """The plan's policy at time t and state x (before t0: its first knot)."""
         s = (t - plan.t0) / self.dt
-        k = min(int(s + 1e-9), self.N - 1)
+        # s < 0 (read before t0) only under "predict" with a measured delay shorter than the last one
+        k = min(max(int(s + 1e-9), 0), self.N - 1)
         frac = min(max(s - k, 0.0), 1.0)
         # Not clipped here: the plant clips to its actuator limits and counts saturation.
         return plan.offset[k] - frac * plan.slope[k] + plan.K[k] @ x

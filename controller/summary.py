@@ -131,6 +131,17 @@ def _solve_ms(trace: Trace) -> dict | None:
             "max": float(np.max(ms))}
 
 
+def _prediction_error_rms(trace: Trace) -> float | None:
+    """RMS over the updates of |x(t_predicted) - x_predicted| (the state's 2-norm, SI units as the
+    state mixes them), over the updates whose predicted time the run reached; None without any
+    (mpc.latency_compensation = "none")."""
+    error = trace.prediction_error()
+    reached = np.all(np.isfinite(error), axis=1)
+    if not np.any(reached):
+        return None
+    return float(np.sqrt(np.mean(np.sum(error[reached] ** 2, axis=1))))
+
+
 def _tracking_rms(trace: Trace, nq: int) -> float | None:
     if trace.n_plant == 0:
         return None
@@ -188,7 +199,9 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
 
     Among them: duration_s (simulated s), interrupted, base_height_m {min, max} (m), x_drift_m,
     tracking_rms (RMS of |q - q_ref|), saturation_fraction (of plant steps, 0..1), solve_ms
-    {p50, p95, max} (wall ms per MPC update), real_time_factor, failed_updates of updates; with
+    {p50, p95, max} (wall ms per MPC update), real_time_factor, failed_updates of updates,
+    prediction_error_rms (latency compensation's: RMS of |x(t_predicted) - x_predicted|, None
+    without it); with
     contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m}] (every
     contact unloaded), max_penetration_m (from the heights), contacts {name: {touchdowns,
     stance_fraction, longest_swing_s, swings, clearance_m {median, max}}} and gait {stride_s,
@@ -219,6 +232,7 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
         "real_time_factor": _real_time_factor(trace),
         "failed_updates": int(np.sum(trace.failed)),
         "updates": int(trace.n_mpc),
+        "prediction_error_rms": _prediction_error_rms(trace),
     }
     if robot.contacts:
         summary.update(_legged_part(trace, robot, duration, base[:, 1], pitch))
@@ -321,4 +335,6 @@ def format_summary(summary: dict) -> str:
         f"  real-time factor  {_maybe(s['real_time_factor'], '.1f')}x",
         f"  failed updates    {s['failed_updates']} of {s['updates']}",
     ]
+    if s.get("prediction_error_rms") is not None:
+        lines.append(f"  prediction error  {s['prediction_error_rms']:.3g} rms (|x - x_predicted| when the plan acts)")
     return "\n".join(lines)

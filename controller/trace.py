@@ -10,7 +10,10 @@ Plant rate (one row per plant step i, at time t[i], state *before* the step):
 MPC rate (one row per update j, at time mpc_t[j]):
     mpc_t[M], cost[M], iterations[M], alpha[M], regularization[M],
     solve_ms[M], failed[M] (bool), wall_s[M] (wall clock since the loop began),
-    X_plan[M, N+1, nx], U_plan[M, N, nu], impulse_plan[M, N, K, 2] (N s)
+    X_plan[M, N+1, nx], U_plan[M, N, nu], impulse_plan[M, N, K, 2] (N s),
+    x_predicted[M, nx], t_predicted[M] (s): with mpc.latency_compensation = "predict", the state
+        the update planned from, predicted for t_predicted (the plan's t0); NaN without it
+Derived: prediction_error() [M, nx], the plant's state at t_predicted minus x_predicted.
 """
 
 from __future__ import annotations
@@ -19,7 +22,9 @@ import numpy as np
 
 PLANT_FIELDS = ("t", "x", "u", "force", "contact_height", "x_ref")
 MPC_FIELDS = ("mpc_t", "cost", "iterations", "alpha", "regularization", "solve_ms",
-              "failed", "wall_s", "X_plan", "U_plan", "impulse_plan")
+              "failed", "wall_s", "X_plan", "U_plan", "impulse_plan", "x_predicted", "t_predicted")
+# Fields a log written before them lacks: read back as NaN (no prediction).
+NEWER_MPC_FIELDS = ("x_predicted", "t_predicted")
 
 
 class Trace:
@@ -67,7 +72,8 @@ class Trace:
                 "alpha": np.zeros(n), "regularization": np.zeros(n), "solve_ms": np.zeros(n),
                 "failed": np.zeros(n, dtype=bool), "wall_s": np.zeros(n),
                 "X_plan": np.zeros((n, N + 1, nx)), "U_plan": np.zeros((n, N, nu)),
-                "impulse_plan": np.zeros((n, N, K, 2))}
+                "impulse_plan": np.zeros((n, N, K, 2)),
+                "x_predicted": np.full((n, nx), np.nan), "t_predicted": np.full(n, np.nan)}
 
     def bytes_for(self, n_plant: int, n_mpc: int) -> int:
         """Bytes the arrays of n_plant plant rows and n_mpc MPC rows take."""
@@ -96,13 +102,26 @@ class Trace:
         self.n_plant = row + 1
 
     def append_mpc(self, t, cost, iterations, alpha, regularization, solve_ms, failed, wall_s,
-                   X_plan, U_plan, impulse_plan) -> None:
+                   X_plan, U_plan, impulse_plan, x_predicted=np.nan, t_predicted=np.nan) -> None:
         if self.n_mpc == len(self._mpc["mpc_t"]):
             self._mpc = self._grow(self._mpc, self.n_mpc, self._allocate_mpc)
-        values = (t, cost, iterations, alpha, regularization, solve_ms, failed, wall_s, X_plan, U_plan, impulse_plan)
+        values = (t, cost, iterations, alpha, regularization, solve_ms, failed, wall_s, X_plan, U_plan, impulse_plan,
+                  x_predicted, t_predicted)
         for key, value in zip(MPC_FIELDS, values):
             self._mpc[key][self.n_mpc] = value
         self.n_mpc += 1
+
+    def prediction_error(self) -> np.ndarray:
+        """[M, nx]: per update, the plant's state at t_predicted (the row of that plant step) minus the
+        state predicted for it; NaN without a prediction or where the run ended before t_predicted."""
+        error = np.full((self.n_mpc, self.nx), np.nan)
+        t_predicted = self.t_predicted
+        known = np.isfinite(t_predicted)
+        rows = np.zeros(self.n_mpc, dtype=np.int64)
+        rows[known] = np.rint(t_predicted[known] / self.plant_dt).astype(np.int64)
+        reached = known & (rows < self.n_plant)
+        error[reached] = self.x[rows[reached]] - self.x_predicted[reached]
+        return error
 
     def __getattr__(self, name):
         # Only called for names not found normally: the array fields.
@@ -114,12 +133,15 @@ class Trace:
 
     @classmethod
     def from_arrays(cls, plant_dt: float, mpc_dt: float, **arrays) -> "Trace":
-        """A Trace holding the given arrays (every field of PLANT_FIELDS and MPC_FIELDS)."""
+        """A Trace holding the given arrays (every field of PLANT_FIELDS and MPC_FIELDS; those of
+        NEWER_MPC_FIELDS may be left out: NaN)."""
         x, U_plan = np.asarray(arrays["x"]), np.asarray(arrays["U_plan"])
         K = np.asarray(arrays["contact_height"]).shape[1]
         trace = cls(x.shape[1], U_plan.shape[2], U_plan.shape[1], plant_dt, mpc_dt, n_contacts=K,
                     capacity_plant=1, capacity_mpc=1)
         trace._plant = {k: np.asarray(arrays[k]).copy() for k in PLANT_FIELDS}
-        trace._mpc = {k: np.asarray(arrays[k]).copy() for k in MPC_FIELDS}
+        M = len(np.asarray(arrays["mpc_t"]))
+        absent = {"x_predicted": np.full((M, x.shape[1]), np.nan), "t_predicted": np.full(M, np.nan)}
+        trace._mpc = {k: np.asarray(arrays[k] if k in arrays else absent[k]).copy() for k in MPC_FIELDS}
         trace.n_plant, trace.n_mpc = len(trace._plant["t"]), len(trace._mpc["mpc_t"])
         return trace

@@ -9,6 +9,7 @@ from ciddp.controller.experiment import build, run_experiment
 from ciddp.controller.mpc import MPC, MPCSettings
 from ciddp.controller.reference import Reference, ReferenceSettings
 from ciddp.controller.scenario import load_scenario
+from ciddp.controller.summary import summarize
 from ciddp.planner.ddp import DDPResult
 
 
@@ -52,8 +53,8 @@ def test_warm_start_is_the_previous_plan_shifted(mpc, experiment):
 
 
 def started_with_latency(e, latency_s: float) -> MPC:
-    """An MPC of the experiment's scenario with a fixed latency, after its start-up."""
-    settings = dataclasses.replace(e.scenario.mpc, latency="fixed", latency_s=latency_s)
+    """An MPC of the experiment's scenario with a fixed latency, uncompensated, after its start-up."""
+    settings = dataclasses.replace(e.scenario.mpc, latency="fixed", latency_s=latency_s, latency_compensation="none")
     mpc = MPC(e.ddp, e.scenario.cost, settings, Reference(e.scenario.reference, 8))
     mpc.start(0.0, e.x0)
     return mpc
@@ -155,6 +156,8 @@ def test_references():
 def test_mpc_settings_defaults_follow_the_paper():
     s = MPCSettings()
     assert (s.horizon, s.rate_hz, s.max_iter_per_update, s.latency) == (50, 200.0, 2, "none")
+    # not the paper's: latency compensation (issue 27), which changes only a run with a latency
+    assert s.latency_compensation == "predict"
 
 
 def test_multiple_shooting_warm_starts_from_the_shifted_states_with_the_gap_at_x0():
@@ -178,3 +181,106 @@ def test_multiple_shooting_warm_starts_from_the_shifted_states_with_the_gap_at_x
     np.testing.assert_allclose(gaps[0], x - previous.X[2], rtol=0, atol=1e-15)  # (M1): fbar_0 = x - X_0
     assert np.abs(gaps[1:-2]).max() < 1e-9     # the plan was a rollout: no defect along it
     assert np.abs(gaps[-1]).max() > 1e-6       # the held last state breaks the dynamics
+
+
+# ---------------------------------------------------------------- latency compensation (issue 27)
+
+def predicting(e, **mpc) -> MPC:
+    """An MPC of the experiment's scenario with latency_compensation = "predict" (and `mpc`'s settings), on
+    the planner's model at the plant's 1 ms step with a plant latency of `delay` steps."""
+    delay = mpc.pop("delay", 0)
+    settings = dataclasses.replace(e.scenario.mpc, latency_compensation="predict", **mpc)
+    return MPC(e.ddp, e.scenario.cost, settings, Reference(e.scenario.reference, 8), plant_dt=0.001,
+               actuation_delay=delay, predictor=e.ddp.model.with_settings(dt=0.001))
+
+
+def test_a_predicted_plan_starts_at_the_time_it_acts_from_its_first_knot(experiment):
+    """Fixed 3 ms: the plan of the update at 5 ms is made from the state predicted for 8 ms, from there on
+    (t0 = 8 ms), and in force at 8 ms at its first knot: there its policy at its own first state is U[0]."""
+    mpc = predicting(experiment, latency="fixed", latency_s=0.003)
+    start = mpc.start(0.0, experiment.x0)
+    assert start.t_predicted == 0.0 and np.array_equal(start.x_predicted, experiment.x0)   # no plant delay
+    old = mpc.active
+    x = old.X[1]
+    info = mpc.update(0.005, x)
+    assert info.t_predicted == pytest.approx(0.008, abs=1e-15) and info.plan.t0 == info.t_predicted
+    # the prediction: three plant steps of the start-up plan's policy, which is in force until 8 ms
+    x_hat = x
+    for t in (0.005, 0.006, 0.007):
+        x_hat = mpc.predictor.step(x_hat, mpc._clip(mpc._policy(old, t, x_hat)))
+    assert np.array_equal(info.x_predicted, x_hat) and np.array_equal(info.plan.X[0], x_hat)
+    mpc.control(0.007, x)
+    assert mpc.active is old
+    assert np.allclose(mpc.control(0.008, info.plan.X[0]), info.plan.U[0], rtol=0, atol=1e-12)
+    assert mpc.active is info.plan
+
+
+def test_with_a_plant_delay_the_policy_is_read_when_the_command_acts(experiment):
+    """A plant latency of 4 steps: the start-up plan starts 4 ms on, from the state the queued zero commands
+    lead to, and control(t, x) is the policy at t + 4 ms at the state predicted for then."""
+    mpc = predicting(experiment, delay=4)
+    x0 = experiment.x0
+    info = mpc.start(0.0, x0)
+    x_hat = x0
+    for _ in range(4):
+        x_hat = mpc.predictor.step(x_hat, np.zeros(2))
+    assert info.t_predicted == pytest.approx(0.004, abs=1e-15) and np.array_equal(info.x_predicted, x_hat)
+    plan = mpc.active
+    assert plan.t0 == info.t_predicted and np.array_equal(plan.X[0], x_hat)
+    u = mpc.control(0.0, x0)                 # acts at 4 ms: the plan's first knot, at its own first state
+    assert np.allclose(u, plan.U[0], rtol=0, atol=1e-12)
+    assert np.array_equal(mpc._given[-1], mpc._clip(u)) and len(mpc._given) == 4
+
+
+def test_on_the_twin_the_prediction_is_exact(tmp_path):
+    """The plant is the planner's own model (no mismatch) with 7 ms of actuation delay and the MPC's
+    fixed 8 ms on top: every prediction, 15 plant steps ahead, matches the state reached to round-off,
+    and the plan starts there."""
+    scenario = load_scenario("hop_in_place", plant="model", duration=1.0,
+                             overrides=["plant.latency_steps=7", "mpc.latency=fixed", "mpc.latency_s=0.008",
+                                        "mpc.latency_compensation=predict"])
+    trace = run_experiment(scenario)
+    error = trace.prediction_error()
+    reached = np.all(np.isfinite(error), axis=1)
+    assert reached.sum() == trace.n_mpc - 3           # the last three are due after the run's end
+    assert np.allclose(trace.t_predicted[1:], trace.mpc_t[1:] + 0.015, rtol=0, atol=1e-12)
+    assert trace.t_predicted[0] == pytest.approx(0.007)  # the start-up plan: the plant's delay alone
+    assert np.max(np.abs(error[reached])) < 1e-9
+    assert np.array_equal(trace.X_plan[:, 0], trace.x_predicted)
+    summary = summarize(trace, scenario)
+    assert summary["prediction_error_rms"] < 1e-9 and summary["hops"] >= 3
+    # the states predicted are not the states measured: 15 ms of motion lies between them
+    measured = trace.x[np.rint(trace.mpc_t / 0.001).astype(int)]
+    assert np.max(np.abs(measured - trace.x_predicted)) > 0.01
+
+
+@pytest.mark.parametrize("overrides", [["plant.latency_steps=3", "mpc.latency_compensation=none"],
+                                       ["plant.latency_steps=0"]])
+def test_without_compensation_or_latency_nothing_is_predicted(overrides):
+    scenario = load_scenario("hop_in_place", plant="model", duration=0.1, overrides=overrides)
+    trace = run_experiment(scenario)
+    assert np.all(np.isnan(trace.x_predicted)) and np.all(np.isnan(trace.t_predicted))
+    assert summarize(trace, scenario)["prediction_error_rms"] is None
+
+
+def test_without_latency_predict_is_the_uncompensated_loop_bit_for_bit():
+    runs = [run_experiment(load_scenario("hop_in_place", plant="model", duration=0.3,
+                                         overrides=[f"mpc.latency_compensation={c}"])) for c in ("none", "predict")]
+    assert np.array_equal(runs[0].x, runs[1].x) and np.array_equal(runs[0].U_plan, runs[1].U_plan)
+
+
+@pytest.mark.slow
+def test_prediction_holds_hop_in_place_through_18_ms_on_mujoco():
+    """hop_in_place on MuJoCo with 18 ms of actuation delay: planned from the state as measured it drifts
+    half a metre away; planned from the predicted state it hops on the spot (hopper_robustness's 16-20 ms
+    bin, docs/sweeps.md). The prediction is no longer exact (MuJoCo is not the model), but close."""
+    figures = {}
+    for compensation in ("none", "predict"):
+        scenario = load_scenario("hop_in_place", overrides=["plant.latency_steps=18",
+                                                            f"mpc.latency_compensation={compensation}"])
+        figures[compensation] = summarize(run_experiment(scenario), scenario)
+    none, predict = figures["none"], figures["predict"]
+    assert abs(none["x_final_m"]) > 0.25 and none["prediction_error_rms"] is None
+    assert abs(predict["x_final_m"]) < 0.05
+    assert sum(f["start_s"] > 2.0 for f in predict["flights"]) >= 2
+    assert 1e-3 < predict["prediction_error_rms"] < 1.0

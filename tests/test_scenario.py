@@ -153,6 +153,8 @@ BAD = [
     ("unknown reference kind", MINIMAL_HOPPER.replace("[reference]", "[reference]\nkind = \"sine\""),
      ["reference.kind", "'sine'"]),
     ("unknown latency", MINIMAL_HOPPER + "[mpc]\nlatency = \"soon\"\n", ["mpc.latency"]),
+    ("unknown latency compensation", MINIMAL_HOPPER + "[mpc]\nlatency_compensation = \"guess\"\n",
+     ["mpc.latency_compensation", "'predict'", "'guess'"]),
     ("missing robot", MINIMAL_HOPPER.replace("robot = \"hopper\"", ""), ["robot", "missing required key"]),
     ("missing required key", MINIMAL_HOPPER.replace("control = [1e-2, 1e-4]", ""),
      ["cost.control", "missing required key"]),

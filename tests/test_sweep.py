@@ -93,6 +93,19 @@ def test_hopper_robustness_draws_500_runs_inside_the_ranges():
     assert all(float(f"{p.friction:.4g}") == p.friction for p in plants)
 
 
+@pytest.mark.parametrize("study", ["hopper_robustness", "quadruped_robustness"])
+def test_the_uncompensated_variant_draws_the_same_plants(study):
+    """runs/sweeps/<study>_uncompensated.toml is the study on the same draws with
+    mpc.latency_compensation = "none" (docs/sweeps.md compares the two per latency bin)."""
+    runs = [sw.Plan(sw.read_sweep(REPO_ROOT / f"runs/sweeps/{name}.toml")).runs()
+            for name in (study, f"{study}_uncompensated")]
+    assert len(runs[0]) == len(runs[1]) > 0
+    for shipped, uncompensated in zip(*runs):
+        assert shipped.scenario.plant == uncompensated.scenario.plant
+        assert shipped.scenario.mpc.latency_compensation == "predict"
+        assert uncompensated.scenario.mpc == dataclasses.replace(shipped.scenario.mpc, latency_compensation="none")
+
+
 def test_quadruped_robustness_varies_the_stand_and_judges_its_criteria():
     sweep = sw.read_sweep(REPO_ROOT / "runs/sweeps/quadruped_robustness.toml")
     runs = sw.Plan(sweep).runs()

@@ -38,8 +38,30 @@ def test_bytes_for_is_what_the_arrays_take():
     append_rows(trace, 40)
     taken = sum(getattr(trace, f).nbytes for f in PLANT_FIELDS + MPC_FIELDS)
     assert trace.bytes_for(40, 8) == taken
-    # A hopper row: 22 float64 per plant step, 8 scalars and N = 50 plans per MPC update.
-    assert trace.bytes_for(1, 0) == 22 * 8 and trace.bytes_for(0, 1) == 6 * 8 + 8 + 1 + 8 * (51 * 8 + 50 * 2 + 50 * 2)
+    # A hopper row: 22 float64 per plant step; per MPC update 8 scalars, N = 50 plans and the
+    # predicted state with its time.
+    assert trace.bytes_for(1, 0) == 22 * 8
+    assert trace.bytes_for(0, 1) == 6 * 8 + 8 + 1 + 8 * (51 * 8 + 50 * 2 + 50 * 2) + 8 * (8 + 1)
+
+
+def test_the_prediction_error_is_the_state_reached_minus_the_state_predicted():
+    """Row j of prediction_error: x at the plant step of t_predicted[j] minus x_predicted[j]; NaN without a
+    prediction and where the run ended before its time. A trace without the fields (an older log) has none."""
+    trace = Trace(8, 2, 4, 0.001, 0.005, n_contacts=1)
+    for i in range(10):   # x[i] = i in every entry
+        if i % 5 == 0:
+            predicted = np.full(8, 0.25) if i == 0 else np.nan
+            trace.append_mpc(i * 0.001, 0.0, 1, 1.0, 0.0, 0.1, False, 0.0, np.zeros((5, 8)), np.zeros((4, 2)),
+                             np.zeros((4, 1, 2)), predicted, 0.003 if i == 0 else np.nan)
+        trace.append_plant(i * 0.001, np.full(8, float(i)), np.zeros(2), np.zeros((1, 2)), np.zeros(1), np.zeros(8))
+    trace.append_mpc(0.01, 0.0, 1, 1.0, 0.0, 0.1, False, 0.0, np.zeros((5, 8)), np.zeros((4, 2)),
+                     np.zeros((4, 1, 2)), np.zeros(8), 0.012)          # due after the last plant row
+    error = trace.prediction_error()
+    assert error.shape == (3, 8)
+    assert np.array_equal(error[0], np.full(8, 2.75)) and np.all(np.isnan(error[1:]))
+    arrays = {f: getattr(trace, f) for f in PLANT_FIELDS + MPC_FIELDS if f not in ("x_predicted", "t_predicted")}
+    older = Trace.from_arrays(0.001, 0.005, **arrays)
+    assert np.all(np.isnan(older.x_predicted)) and older.x_predicted.shape == (3, 8)
 
 
 def test_a_run_too_long_for_memory_is_refused_in_one_line():
