@@ -128,7 +128,7 @@ def verify_run(run: RunLog, scenario) -> int:
 
     Compared: the plant series (t, x, u, force, contact_height, x_ref) and the
     MPC series but NOT_VERIFIED (mpc_t, cost, iterations, alpha,
-    regularization, failed, X_plan, U_plan, impulse_plan)."""
+    regularization, failed, X_plan, U_plan, impulse_plan, x_predicted, t_predicted)."""
     from ciddp.controller.experiment import run_experiment
     check_verifiable(scenario)
     fresh = run_experiment(scenario)
