@@ -121,7 +121,7 @@ class UpdateInfo:
     solve_ms: float
     failed: bool
     plan: Plan
-    # The state the plan starts from, predicted for t_predicted (s); NaN without compensation.
+    # The state the plan starts from, predicted for t_predicted (s); None and NaN when nothing is predicted.
     x_predicted: np.ndarray | None = None
     t_predicted: float = float("nan")
 

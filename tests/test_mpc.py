@@ -1,6 +1,7 @@
 """The receding-horizon loop's mechanics: start-up, shifting, policy, latency, failures, references."""
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -188,9 +189,9 @@ def test_multiple_shooting_warm_starts_from_the_shifted_states_with_the_gap_at_x
 def predicting(e, **mpc) -> MPC:
     """An MPC of the experiment's scenario with latency_compensation = "predict" (and `mpc`'s settings), on
     the planner's model at the plant's 1 ms step with a plant latency of `delay` steps."""
-    delay = mpc.pop("delay", 0)
+    delay, clock = mpc.pop("delay", 0), mpc.pop("clock", time.perf_counter)
     settings = dataclasses.replace(e.scenario.mpc, latency_compensation="predict", **mpc)
-    return MPC(e.ddp, e.scenario.cost, settings, Reference(e.scenario.reference, 8), plant_dt=0.001,
+    return MPC(e.ddp, e.scenario.cost, settings, Reference(e.scenario.reference, 8), clock=clock, plant_dt=0.001,
                actuation_delay=delay, predictor=e.ddp.model.with_settings(dt=0.001))
 
 
@@ -213,6 +214,24 @@ def test_a_predicted_plan_starts_at_the_time_it_acts_from_its_first_knot(experim
     assert mpc.active is old
     assert np.allclose(mpc.control(0.008, info.plan.X[0]), info.plan.U[0], rtol=0, atol=1e-12)
     assert mpc.active is info.plan
+
+
+def test_a_measured_delay_is_predicted_by_the_last_solve_time(experiment):
+    """latency = "measured": an update's own solve time is known only after it, so its prediction spans the
+    last update's (3.5 ms here, by a clock that advances 3.5 ms per reading: 4 plant steps), and the plan,
+    in force after its own 3.5 ms, is read from knot 0 at 4 ms."""
+    ticks = iter(np.arange(0.0, 1.0, 0.0035))
+    mpc = predicting(experiment, latency="measured", clock=lambda: float(next(ticks)))
+    mpc.start(0.0, experiment.x0)
+    x = mpc.active.X[1]
+    first = mpc.update(0.005, x)          # no update before it: no delay predicted
+    assert first.t_predicted == 0.005 and np.array_equal(first.x_predicted, x)
+    second = mpc.update(0.010, x)
+    assert second.solve_ms == pytest.approx(3.5) and second.t_predicted == pytest.approx(0.014, abs=1e-15)
+    mpc.control(0.013, x)
+    assert mpc.active is not second.plan
+    mpc.control(0.014, x)
+    assert mpc.active is second.plan
 
 
 def test_with_a_plant_delay_the_policy_is_read_when_the_command_acts(experiment):
