@@ -18,7 +18,7 @@ import pyarrow as pa
 from rerun.chunk import RrdReader
 
 from ciddp.controller.log.layout import APPLICATION_ID, FORMAT, FORMAT_VERSION, ROW, LogError
-from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
+from ciddp.controller.trace import MPC_FIELDS, NEWER_MPC_FIELDS, PLANT_FIELDS, Trace
 
 _TEXT = "TextDocument:text"
 
@@ -301,6 +301,8 @@ def _rebuild_trace(path: Path, header: dict, batches) -> Trace:
                 values = _flat(_column_values(blist, f), empty.dtype)
                 arrays[f] = values.reshape((len(rows),) + empty.shape[1:])[order]
             except LogError:
+                if f in NEWER_MPC_FIELDS:   # a log from before the field: Trace.from_arrays fills it in
+                    continue
                 raise LogError(f"{path}: corrupt log (raw field {f!r} missing)") from None
             except (ValueError, IndexError):
                 raise LogError(f"{path}: corrupt raw field {f!r} (shape does not match the header)") \
