@@ -45,7 +45,9 @@ Hard impulse (used in every rollout), exact to the tolerances below:
   upper bound if ``mu lam_n - lam_d < sigma_d+`` ...), that combination's
   equalities solved exactly (one 3K x 3K solve) and its inequalities
   checked as in the enumeration. The polished impulse is returned when the
-  check passes (complementarity exact to rounding); else the last iterate.
+  check passes (complementarity exact to rounding); else the last iterate
+  (flagged converged if it passes the mode-free check to the same tolerances:
+  with a singular A the polish's solution of its mode may leave the cone).
   The mixed LCP, per contact, with slacks ``w_n = v'_n`` and
   ``g_d+- = mu lam_n -+ lam_d`` and friction multipliers ``sigma_d+-``:
 
@@ -78,8 +80,12 @@ modes' hard impulse by one sweep of per-contact closed-form roots (exact
 for K = 1) and :data:`RELAXED_CENTERING_STEPS` interior-point centring
 steps (K >= 2), exactly as :mod:`planner.contact` does.
 
-CasADi's if_else evaluates every branch, so every branch is kept finite:
-pivots are floored, divisions are by quantities kept positive.
+A singular A (a planar robot's zero t2 row, more contact rows than degrees of
+freedom): a vanishing pivot of a mode's equalities is replaced by a tiny one
+(:data:`_PIVOT_TOL`), so a zero row gives a zero impulse component and an
+inconsistent mode an impulse that fails the checks; every result is checked,
+so the pivots never decide. CasADi's if_else evaluates every branch, so every branch is kept
+finite: pivots are floored, divisions are by quantities kept positive.
 """
 
 from __future__ import annotations
@@ -92,18 +98,24 @@ import casadi as ca
 OPEN, CLOSED = 0, 1
 MAX_ENUMERATED = 2          # 10^K combinations: 100 for K = 2, 1000 for K = 3 is too large an expression
 INTERIOR_STEPS = 25         # Newton steps: K = 4 polishes exactly after <= 20 (tests/test_contact3d.py)
-CENTERING = 0.1             # tau / mean complementarity of each Newton step
+# tau / mean complementarity of each Newton step. Mehrotra's predictor-corrector was tried
+# (one more solve per step): no fewer steps or stalls on the random K = 4 states.
+CENTERING = 0.1
 # Scaled starting lam_n (units max|b| / mean diag A): 10 stalls on 2 of 2000 random K = 4
 # states (tests/test_contact3d.py), 1 on 15 (the iterate jams with a pair at zero on both sides).
 START_IMPULSE = 10.0
+START_STICK_FACTOR = 1.0
 START_VELOCITY = 1.0        # scaled starting w_n and sigma (units max|b|)
 RELAXED_CENTERING_STEPS = 8  # of the relaxed root for K >= 2 (as planner.contact.CENTERING_STEPS)
 
 # Feasibility tolerance of a combination's inequalities, relative to max|b| (m/s);
 # the impulse tolerance is that over mean(diag A). As planner.contact.
-_FEASIBILITY_TOL = 1e-11
-# A pivot below this times mean(diag A) makes a hard combination irregular (skipped).
-_PIVOT_TOL = 1e-12
+_FEASIBILITY_TOL = 1e-10
+# A pivot of a mode's equalities below this times mean(diag A) is replaced by it (keeping
+# every branch finite): a singular A (a planar robot's zero t2 row, redundant contacts) then
+# gives a zero impulse component where b is consistent (the pivot's row is zero), and an
+# impulse ~ 1/this, rejected by the checks, where it is not. The checks decide, not the pivot.
+_PIVOT_TOL = 1e-13
 # Floor of the scaled interior-point and relaxed systems' pivots: guards exact singularity only.
 _PIVOT_FLOOR = 1e-30
 # Scale floors (m/s and 1/kg) so that b = 0 or A = 0 divides by no zero: far below any robot's.
@@ -261,7 +273,7 @@ def _mode_feasible(A, b, mu, lam, closed, signs, v_tol, lam_tol):
     closed: lam_n >= 0; stick: |lam_d| <= mu lam_n; slip s: s v'_d <= 0.
     """
     v = _velocity(A, b, lam)
-    ok = ca.SX(1)
+    ok = _complementary(mu, lam, v, v_tol * lam_tol / _FEASIBILITY_TOL)
     for i in range(len(mu)):
         n = 3 * i
         ok = ca.logic_and(ok, ca.if_else(closed[i], lam[n] >= -lam_tol, v[n] >= -v_tol))
@@ -270,6 +282,39 @@ def _mode_feasible(A, b, mu, lam, closed, signs, v_tol, lam_tol):
             inside = ca.fabs(lam[n + d]) <= mu[i] * lam[n] + lam_tol
             opposes = s * v[n + d] <= v_tol
             ok = ca.logic_and(ok, ca.logic_or(ca.logic_not(closed[i]), ca.if_else(s == 0, inside, opposes)))
+    return ok
+
+
+def _complementary(mu, lam, v, product_tol):
+    """SX flag: every complementary product is at most product_tol (N s m/s) at lam, v (3K lists).
+
+    ``lam_n v'_n``, and per direction ``max(-v'_d, 0) (mu lam_n - lam_d)``,
+    ``max(v'_d, 0) (mu lam_n + lam_d)`` (sliding needs the friction at the
+    opposite bound). Products, not only signs: a singular mode's solve may
+    leave large impulses with small velocities.
+    """
+    ok = ca.SX(1)
+    for i in range(len(mu)):
+        n = 3 * i
+        ok = ca.logic_and(ok, ca.fabs(lam[n] * v[n]) <= product_tol)
+        for d in (1, 2):
+            upper, lower = mu[i] * lam[n] - lam[n + d], mu[i] * lam[n] + lam[n + d]
+            ok = ca.logic_and(ok, ca.fabs(ca.fmax(-v[n + d], 0) * upper) <= product_tol)
+            ok = ca.logic_and(ok, ca.fabs(ca.fmax(v[n + d], 0) * lower) <= product_tol)
+    return ok
+
+
+def _solution(mu, lam, v, v_tol, lam_tol):
+    """SX flag: lam (3K list) solves the contact problem to the tolerances, whatever its modes.
+
+    lam_n >= 0, v'_n >= 0, |lam_d| <= mu lam_n, and the products of :func:`_complementary`.
+    """
+    ok = _complementary(mu, lam, v, v_tol * lam_tol / _FEASIBILITY_TOL)
+    for i in range(len(mu)):
+        n = 3 * i
+        ok = ca.logic_and(ok, ca.logic_and(lam[n] >= -lam_tol, v[n] >= -v_tol))
+        for d in (1, 2):
+            ok = ca.logic_and(ok, ca.fabs(lam[n + d]) <= mu[i] * lam[n] + lam_tol)
     return ok
 
 
@@ -336,10 +381,10 @@ def _hard_impulse_enumerated(A, b, mu):
     found = ca.SX(0)
     # Built from the least preferred up, so the outermost if_else is the most preferred.
     for combination in reversed(_priority_order(K)):
-        lam_c, regular = _combination_impulse(A, b, mu, combination, _PIVOT_TOL * a_scale)
+        lam_c, _ = _combination_impulse(A, b, mu, combination, _PIVOT_TOL * a_scale)
         closed = [c is not None for c in combination]
         s = [x for c in combination for x in (c if c is not None else (0, 0))]
-        feasible = ca.logic_and(regular, _mode_feasible(A, b, mu, lam_c, closed, s, v_tol, lam_tol))
+        feasible = _mode_feasible(A, b, mu, lam_c, closed, s, v_tol, lam_tol)
         lam = ca.if_else(feasible, ca.vertcat(*lam_c), lam)
         modes = ca.if_else(feasible, ca.DM([CLOSED if c else OPEN for c in closed]), modes)
         signs = ca.if_else(feasible, ca.DM(s), signs)
@@ -348,38 +393,69 @@ def _hard_impulse_enumerated(A, b, mu):
 
 
 # ----------------------------------------------------------------- hard: interior point
-def _interior_start(K, mu):
-    """The scaled starting point: lam_n = w_n = 1, lam_t = 0, g = mu, sigma = 1."""
-    lam = [ca.SX(START_IMPULSE) if r % 3 == 0 else ca.SX(0) for r in range(3 * K)]
+def _interior_start(A, b, mu):
+    """The scaled starting point: lam_n = s, lam_t = 0, g = mu s, w_n = sigma = START_VELOCITY.
+
+    s = max(START_IMPULSE, START_STICK_FACTOR * max|lam_stick|), lam_stick = -A^-1 b (every
+    contact sticking): a start of the solution's size.
+    """
+    K = len(mu)
+    s = ca.SX(START_IMPULSE)
+    if START_STICK_FACTOR:
+        factors = _lu([[A[r, c] for c in range(3 * K)] for r in range(3 * K)], _PIVOT_TOL)
+        stick = _lu_solve(factors, [-b[r] for r in range(3 * K)])
+        s = ca.fmax(s, START_STICK_FACTOR * ca.mmax(ca.fabs(ca.vertcat(*stick))))
+    lam = [s if r % 3 == 0 else ca.SX(0) for r in range(3 * K)]
     w = [ca.SX(START_VELOCITY)] * K
-    g = [ca.SX(mu[r // 4] * START_IMPULSE) for r in range(4 * K)]  # index 4i + 2(d-1) + k, k = 0 (+), 1 (-)
+    g = [mu[r // 4] * s for r in range(4 * K)]  # index 4i + 2(d-1) + k, k = 0 (+), 1 (-)
     sigma = [ca.SX(START_VELOCITY)] * (4 * K)
     return lam, w, g, sigma
 
 
-def _newton_step(A, b, mu, lam, w, g, sigma, tau):
-    """(d lam, d w, d g, d sigma) of one Newton step towards complementarity tau (scaled problem)."""
+def _newton_matrix(A, b, mu, lam, w, g, sigma):
+    """(LU of the reduced Newton matrix H (3K x 3K), v' (3K), r_g (4K)) at an iterate (scaled problem).
+
+    H = A + diag(w_n / lam_n, D_d+ + D_d-) - mu (D_d+ - D_d-) in (d, n), D = sigma / g:
+    the Newton system with w, g and sigma eliminated.
+    """
     K = len(mu)
     v = _velocity(A, b, lam)
     H = [[A[r, c] for c in range(3 * K)] for r in range(3 * K)]
-    rhs = [None] * (3 * K)
     r_g = [None] * (4 * K)
     for i in range(K):
         n = 3 * i
-        r_n = v[n] - w[i]
         H[n][n] = H[n][n] + w[i] / lam[n]
-        rhs[n] = tau / lam[n] - w[i] - r_n
         for d in (1, 2):
             plus, minus = 4 * i + 2 * (d - 1), 4 * i + 2 * (d - 1) + 1
             r_g[plus] = mu[i] * lam[n] - lam[n + d] - g[plus]
             r_g[minus] = mu[i] * lam[n] + lam[n + d] - g[minus]
             D_plus, D_minus = sigma[plus] / g[plus], sigma[minus] / g[minus]
-            r_d = v[n + d] + sigma[plus] - sigma[minus]
             H[n + d][n + d] = H[n + d][n + d] + D_plus + D_minus
             H[n + d][n] = H[n + d][n] - mu[i] * (D_plus - D_minus)
-            rhs[n + d] = (-r_d - (tau / g[plus] - sigma[plus] - D_plus * r_g[plus])
-                          + (tau / g[minus] - sigma[minus] - D_minus * r_g[minus]))
-    d_lam = _lu_solve(_lu(H, _PIVOT_FLOOR), rhs)
+    return _lu(H, _PIVOT_FLOOR), v, r_g
+
+
+def _newton_direction(A, mu, iterate, system, targets):
+    """(d lam, d w, d g, d sigma): the Newton step whose complementary products aim at ``targets``.
+
+    targets (5K, ordered as :func:`_pairs`): each pair (x, s) is linearised as
+    ``x ds + s dx = target - x s`` (target tau: a centring step).
+    """
+    lam, w, g, sigma = iterate
+    factors, v, r_g = system
+    K = len(mu)
+    t_n, t_f = targets[:K], targets[K:]
+    rhs = [None] * (3 * K)
+    for i in range(K):
+        n = 3 * i
+        rhs[n] = t_n[i] / lam[n] - w[i] - (v[n] - w[i])
+        for d in (1, 2):
+            plus, minus = 4 * i + 2 * (d - 1), 4 * i + 2 * (d - 1) + 1
+            D_plus, D_minus = sigma[plus] / g[plus], sigma[minus] / g[minus]
+            r_d = v[n + d] + sigma[plus] - sigma[minus]
+            rhs[n + d] = (-r_d - (t_f[plus] / g[plus] - sigma[plus] - D_plus * r_g[plus])
+                          + (t_f[minus] / g[minus] - sigma[minus] - D_minus * r_g[minus]))
+    d_lam = _lu_solve(factors, rhs)
     d_v = [sum(A[r, j] * d_lam[j] for j in range(3 * K)) for r in range(3 * K)]
     d_w = [d_v[3 * i] + v[3 * i] - w[i] for i in range(K)]
     d_g, d_sigma = [None] * (4 * K), [None] * (4 * K)
@@ -388,8 +464,16 @@ def _newton_step(A, b, mu, lam, w, g, sigma, tau):
             for k, e in ((0, 1), (1, -1)):
                 j = 4 * i + 2 * (d - 1) + k
                 d_g[j] = mu[i] * d_lam[3 * i] - e * d_lam[3 * i + d] + r_g[j]
-                d_sigma[j] = tau / g[j] - sigma[j] - sigma[j] / g[j] * d_g[j]
+                d_sigma[j] = t_f[j] / g[j] - sigma[j] - sigma[j] / g[j] * d_g[j]
     return d_lam, d_w, d_g, d_sigma
+
+
+def _positive_parts(K, iterate, step):
+    """The positive variables of an iterate and their changes in a step, as two lists (5K + 5K)."""
+    lam, w, g, sigma = iterate
+    d_lam, d_w, d_g, d_sigma = step
+    return ([lam[3 * i] for i in range(K)] + w + g + sigma,
+            [d_lam[3 * i] for i in range(K)] + d_w + d_g + d_sigma)
 
 
 def _step_length(values, changes, fraction=_TO_BOUNDARY):
@@ -408,19 +492,16 @@ def interior_point_iterates(A, b, mu, steps):
     measurement of the steps needed.
     """
     K = len(mu)
-    lam, w, g, sigma = _interior_start(K, mu)
-    iterates = [(lam, w, g, sigma)]
+    iterate = _interior_start(A, b, mu)
+    iterates = [iterate]
     for _ in range(steps):
-        gap = sum(_pairs(lam, w, g, sigma)) / (5 * K)
-        d_lam, d_w, d_g, d_sigma = _newton_step(A, b, mu, lam, w, g, sigma, CENTERING * gap)
-        positive = [lam[3 * i] for i in range(K)] + w + g + sigma
-        changes = [d_lam[3 * i] for i in range(K)] + d_w + d_g + d_sigma
-        t = _step_length(positive, changes)
-        lam = [x + t * dx for x, dx in zip(lam, d_lam)]
-        w = [x + t * dx for x, dx in zip(w, d_w)]
-        g = [x + t * dx for x, dx in zip(g, d_g)]
-        sigma = [x + t * dx for x, dx in zip(sigma, d_sigma)]
-        iterates.append((lam, w, g, sigma))
+        gap = sum(_pairs(*iterate)) / (5 * K)
+        system = _newton_matrix(A, b, mu, *iterate)
+        targets = [CENTERING * gap] * (5 * K)
+        step = _newton_direction(A, mu, iterate, system, targets)
+        t = _step_length(*_positive_parts(K, iterate, step))
+        iterate = tuple([x + t * dx for x, dx in zip(xs, dxs)] for xs, dxs in zip(iterate, step))
+        iterates.append(iterate)
     return iterates
 
 
@@ -498,11 +579,14 @@ def _hard_impulse_interior(A, b, mu, steps):
     last = interior_point_iterates(A_s, b_s, mu, steps)[-1]
     closed, signs = identify_modes(last, K)
     v_tol, lam_tol, a_scale = _tolerances(A, b, K)
-    lam_p, regular = _solve_frozen(A, b, mu, closed, signs, _PIVOT_TOL * a_scale)
-    ok = ca.logic_and(regular, _mode_feasible(A, b, mu, lam_p, closed, signs, v_tol, lam_tol))
-    lam_ip = ca.vertcat(*last[0]) * lam_scale
-    lam = ca.if_else(ok, ca.vertcat(*lam_p), lam_ip)
-    return lam, ca.vertcat(*closed), ca.vertcat(*signs), ok
+    lam_p, _ = _solve_frozen(A, b, mu, closed, signs, _PIVOT_TOL * a_scale)
+    polished = _mode_feasible(A, b, mu, lam_p, closed, signs, v_tol, lam_tol)
+    # Where the polish fails (a singular A whose mode's equalities have many solutions, the
+    # one found outside the cone), the last iterate may itself be a solution.
+    lam_ip = [x * lam_scale for x in last[0]]
+    converged = _solution(mu, lam_ip, _velocity(A, b, lam_ip), v_tol, lam_tol)
+    lam = ca.if_else(polished, ca.vertcat(*lam_p), ca.vertcat(*lam_ip))
+    return lam, ca.vertcat(*closed), ca.vertcat(*signs), ca.logic_or(polished, converged)
 
 
 # ----------------------------------------------------------------- relaxed
@@ -528,12 +612,13 @@ def _relaxed_root(A, b, mu, modes, signs, rho, rho_sep):
     K = len(mu)
     closed, s, relaxation = _frozen(modes, signs, mu, rho, rho_sep)
     M, select = _frozen_rows(A, mu, closed, s)
+    pivot_floor = _PIVOT_TOL * _scales(A, b, K)[1]
     tangential = [3 * i + d for i in range(K) for d in (1, 2)]
     normal = [3 * i for i in range(K)]
     # Tangential rows: T lam_t + C lam_n + select b_t = 0, so lam_t = P lam_n + p.
     T = [[M[r][c] for c in tangential] for r in tangential]
     R = [[-M[r][c] for c in normal] + [-select[r] * b[r]] for r in tangential]
-    X, _ = _solve(T, R, _PIVOT_FLOOR)
+    X, _ = _solve(T, R, pivot_floor)
     P, p = [row[:K] for row in X], [row[K] for row in X]
     # v'_n = At lam_n + bt.
     At = [[A[n, normal[j]] + sum(A[n, t] * P[k][j] for k, t in enumerate(tangential)) for j in range(K)]
@@ -588,6 +673,7 @@ def _implicit_sensitivity(A, lam, v, mu, modes, signs):
     K = len(mu)
     closed = [modes[i] == CLOSED for i in range(K)]
     s = [signs[j] for j in range(2 * K)]
+    a_scale = ca.fmax(sum(A[j, j] for j in range(3 * K)) / (3 * K), _SCALE_FLOOR)
     M, select = _frozen_rows(A, mu, closed, s)
     weights = list(select)
     for i in range(K):
@@ -597,7 +683,7 @@ def _implicit_sensitivity(A, lam, v, mu, modes, signs):
     order = _elimination_order(K)
     Mo = [[M[r][c] for c in order] for r in order]
     R = [[-weights[r] if c == r else 0 for c in order] for r in order]
-    X, _ = _solve(Mo, R, _PIVOT_FLOOR)
+    X, _ = _solve(Mo, R, _PIVOT_TOL * a_scale)
     S = ca.SX(3 * K, 3 * K)
     for a, r in enumerate(order):
         for c_index, c in enumerate(order):

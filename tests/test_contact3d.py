@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import Counter
 
 import casadi as ca
 import numpy as np
@@ -255,27 +256,32 @@ def test_every_branch_is_finite():
 
 def test_instruction_counts():
     """The generated code's size: K = 1 enumeration and K = 4 interior point (25 Newton steps + polish)."""
-    counts = {(1, "enumerate"): 700, (2, "enumerate"): 20000, (4, "interior"): 70000}  # measured 660, 16675, 64663
+    counts = {(1, "enumerate"): 1100, (2, "enumerate"): 27000, (4, "interior"): 70000}  # measured 1020, 25376, 67297
     for (K, method), bound in counts.items():
         n = cached(K, method).n_instructions()
         assert n <= bound, (K, method, n)
 
 
 # ----------------------------------------------------------------- planar embedding
-def embedded(A2, b2, rng):
-    """A planar (2K) problem as a 3-D (3K) one whose t2 rows are decoupled (and b_t2 = 0)."""
+def embedded(A2, b2, rng, zero_row=False):
+    """A planar (2K) problem as a 3-D (3K) one whose t2 rows are decoupled (and b_t2 = 0).
+
+    zero_row: the t2 rows are zero, as from a planar robot's Jacobian (J_t2 = 0).
+    """
     K = len(b2) // 2
     keep = [r for i in range(K) for r in (3 * i, 3 * i + 1)]
     A3, b3 = np.zeros((3 * K, 3 * K)), np.zeros(3 * K)
     A3[np.ix_(keep, keep)] = A2
     b3[keep] = b2
     for i in range(K):
-        A3[3 * i + 2, 3 * i + 2] = rng.uniform(0.5, 2.0)
+        A3[3 * i + 2, 3 * i + 2] = 0.0 if zero_row else rng.uniform(0.5, 2.0)
     return A3, b3, keep
 
 
+@pytest.mark.parametrize("zero_row", [False, True])
 @pytest.mark.parametrize("K, methods", [(1, ("enumerate", "interior")), (2, ("enumerate", "interior"))])
-def test_planar_problems_give_the_planar_impulse(K, methods):
+def test_planar_problems_give_the_planar_impulse(K, methods, zero_row):
+    """Also with the t2 rows zero (A singular, as a planar robot's): lam_t2 = 0 still."""
     rng = np.random.default_rng(6 + K)
     A2s, b2s = ca.SX.sym("A", 2 * K, 2 * K), ca.SX.sym("b", 2 * K)
     planar = ca.Function("planar", [A2s, b2s], [contact.hard_impulse(A2s, b2s, MU if K == 1 else [MU] * K)[0]])
@@ -287,19 +293,20 @@ def test_planar_problems_give_the_planar_impulse(K, methods):
         A2 = J @ np.linalg.solve(L @ L.T + 0.5 * np.eye(n), J.T)
         b2 = rng.normal(size=2 * K)
         b2[0::2] -= 0.5
-        A3, b3, keep = embedded(A2, b2, rng)
+        A3, b3, keep = embedded(A2, b2, rng, zero_row)
         expected = np.array(planar(A2, b2)).ravel()
+        tol = TOL * max(1.0, np.abs(expected).max())  # 1e-9, relative for an impulse over 1 N s
         for method, f in zip(methods, functions):
             lam, _, _, ok = evaluate(f, A3, b3)
             assert ok[0]
-            np.testing.assert_allclose(lam[2::3], 0, atol=TOL)
-            if method == "interior" and np.abs(lam[keep] - expected).max() > TOL:
+            np.testing.assert_allclose(lam[2::3], 0, atol=tol)
+            if method == "interior" and np.abs(lam[keep] - expected).max() > tol:
                 # The interior point finds a solution, not the planar priority order's first:
                 # with friction, K >= 2 contacts can have several.
                 assert worst(A3, b3, [MU] * K, lam) <= TOL
                 second_solutions[method] += 1
                 continue
-            np.testing.assert_allclose(lam[keep], expected, rtol=0, atol=TOL)
+            np.testing.assert_allclose(lam[keep], expected, rtol=0, atol=tol)
     print("second solutions found", second_solutions)
     assert second_solutions.get("enumerate", 0) == 0 and second_solutions.get("interior", 0) <= 6
 
@@ -325,6 +332,37 @@ def direction(rng, K):
 
 def problem_vector(A, b):
     return np.r_[A.ravel(order="F"), b]
+
+
+def test_redundant_planar_contacts():
+    """Two planar contacts on a body of 3 degrees of freedom (A 4 x 4 of rank 3), embedded with
+    zero t2 rows (A 6 x 6 of rank 3), b consistent: where the planar enumeration finds an impulse,
+    ours is a solution whenever its flag says so; the flag fails on few states (measured of 227:
+    enumeration 1, interior point 4, where it jams) and v' is the planar one on most."""
+    rng = np.random.default_rng(9)
+    A2s, b2s = ca.SX.sym("A", 4, 4), ca.SX.sym("b", 4)
+    planar = ca.Function("planar", [A2s, b2s], [contact.hard_impulse(A2s, b2s, [MU] * 2)[0]])
+    compared, flagged, same_velocity = 0, Counter(), Counter()
+    for _ in range(300):
+        J, L = rng.normal(size=(4, 3)), rng.normal(size=(3, 3))
+        A2 = J @ np.linalg.solve(L @ L.T + 0.5 * np.eye(3), J.T)
+        b2 = J @ rng.normal(size=3)
+        lam_p = np.array(planar(A2, b2)).ravel()
+        if not lam_p.any():
+            continue
+        A3, b3, keep = embedded(A2, b2, rng, zero_row=True)
+        compared += 1
+        for method in ("enumerate", "interior"):
+            lam, _, _, ok = evaluate(cached(2, method), A3, b3)
+            if not ok[0]:
+                flagged[method] += 1
+                continue
+            assert worst(A3, b3, [MU] * 2, lam) <= TOL
+            same_velocity[method] += np.abs(A2 @ (lam[keep] - lam_p)).max() <= 1e-9 * np.abs(b2).max()
+    print("compared", compared, "flagged", dict(flagged), "same v'", dict(same_velocity))
+    assert compared >= 200
+    assert flagged["enumerate"] <= 0.01 * compared and flagged["interior"] <= 0.03 * compared
+    assert min(same_velocity.values()) >= 0.9 * compared
 
 
 @pytest.mark.parametrize("K", [1, 4])
