@@ -37,7 +37,8 @@ Hard impulse (used in every rollout), exact to the tolerances below:
   slip+ | slip-) in the planar priority order (fewest closed contacts, then
   fewest slipping directions, then contact 0's choice first); each
   combination's equalities are one small linear solve, accepted when every
-  inequality holds to :data:`_FEASIBILITY_TOL`. K = 1 is exact.
+  inequality and every complementary product holds to :data:`_FEASIBILITY_TOL`
+  (relative to max|b| and max|b| / mean diag A). K = 1 is exact.
 - ``method="interior"`` (any K, the default for K >= 2): a primal-dual
   interior-point method on the mixed LCP with a fixed number
   (:data:`INTERIOR_STEPS`) of Newton steps, then one *polish*: the modes
@@ -80,12 +81,21 @@ modes' hard impulse by one sweep of per-contact closed-form roots (exact
 for K = 1) and :data:`RELAXED_CENTERING_STEPS` interior-point centring
 steps (K >= 2), exactly as :mod:`planner.contact` does.
 
-A singular A (a planar robot's zero t2 row, more contact rows than degrees of
-freedom): a vanishing pivot of a mode's equalities is replaced by a tiny one
-(:data:`_PIVOT_TOL`), so a zero row gives a zero impulse component and an
-inconsistent mode an impulse that fails the checks; every result is checked,
-so the pivots never decide. CasADi's if_else evaluates every branch, so every branch is kept
-finite: pivots are floored, divisions are by quantities kept positive.
+A singular A (a planar robot's zero t2 row, more contact rows than degrees
+of freedom): a vanishing pivot of a mode's equalities is replaced by a tiny
+one (:data:`_PIVOT_TOL`), so a zero row gives a zero impulse component and
+an inconsistent mode an impulse that fails the checks; every result is
+checked, so the pivots never decide. CasADi's if_else evaluates every
+branch, so every branch is kept finite: pivots are floored, divisions are
+by quantities kept positive.
+
+Measured (tests/test_contact3d.py, docs/design.md): on random K = 4 states
+the polish passes from Newton step 15 at the latest (median 6); on 0.15 %
+of them the iteration jams (a complementary pair at zero on both sides)
+and the returned impulse is the unpolished iterate, flagged by
+:func:`hard_impulse_checked`. With friction, K >= 2 contacts can have
+several solutions: the interior point returns one of them, not necessarily
+the enumeration's (planar priority order) first.
 """
 
 from __future__ import annotations
@@ -101,8 +111,9 @@ INTERIOR_STEPS = 25         # Newton steps: K = 4 polishes exactly after <= 20 (
 # tau / mean complementarity of each Newton step. Mehrotra's predictor-corrector was tried
 # (one more solve per step): no fewer steps or stalls on the random K = 4 states.
 CENTERING = 0.1
-# Scaled starting lam_n (units max|b| / mean diag A): 10 stalls on 2 of 2000 random K = 4
-# states (tests/test_contact3d.py), 1 on 15 (the iterate jams with a pair at zero on both sides).
+# Scaled starting lam_n (units max|b| / mean diag A), at least START_STICK_FACTOR times the
+# largest sticking impulse |A^-1 b|: on random K = 4 states a start of 1 stalls on 15 of 2000
+# (the iterate jams with a pair at zero on both sides), this one on 9 of 6000.
 START_IMPULSE = 10.0
 START_STICK_FACTOR = 1.0
 START_VELOCITY = 1.0        # scaled starting w_n and sigma (units max|b|)
@@ -132,6 +143,15 @@ _MIN_IMPULSE = 1e-12        # N s, the relaxed warm start's floor for a Painleve
 _SQRT_FLOOR = 1e-30
 # Floor of a slip combination's reduced normal mass in the closed-form root (1/kg).
 _MASS_FLOOR = 1e-12
+
+
+def mode_names(modes, signs):
+    """Per contact "open", "stick" (both directions) or "slip" (either), from numeric modes (K) and signs (2K).
+
+    The planar module's names (planner.contact.MODE_NAMES), for logs and summaries.
+    """
+    return tuple("open" if modes[i] == OPEN else "slip" if (signs[2 * i] or signs[2 * i + 1]) else "stick"
+                 for i in range(len(modes)))
 
 
 def inscribed_mu(mu):

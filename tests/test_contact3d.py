@@ -99,28 +99,43 @@ def independent_impulse(A, b, mu):
     """lam (3K,) from HiGHS (scipy.optimize.milp) on the big-M MILP of the scaled LCP, polished.
 
     The MILP chooses which side of each complementary pair vanishes; the impulse is
-    then the least-squares solution of that choice's equalities (numpy), so that
-    it is exact to rounding.
+    then the least-squares solution of that choice's equalities (numpy), so that it
+    is exact to rounding. HiGHS's tolerances (1e-7 or so, against big-M bounds) can
+    misplace a nearly degenerate pair: then the other reading of its answer (the
+    larger of z and w is the nonzero side), then other bounds, are tried; the last
+    candidate is returned whether or not it passes.
     """
+    v_s, l_s = scales(A, b)
+    Q, q, D = stewart_trinkle(A / (v_s / l_s), b / v_s, mu)
+    candidate = None
+    for big_m in (BIG_M, BIG_M / 10, BIG_M * 10):
+        x = _milp(Q, q, big_m)
+        if x is None:
+            continue
+        m = len(q)
+        z = x[:m]
+        for w_zero in (x[m:] > 0.5, z > Q @ z + q):  # y = 1: w = 0 and z free; y = 0: z = 0
+            rows = np.where(w_zero[:, None], Q, np.eye(m))
+            z = np.linalg.lstsq(rows, np.where(w_zero, -q, 0), rcond=None)[0]
+            candidate = D @ z * l_s
+            if worst(A, b, mu, candidate) <= TOL:
+                return candidate
+    return candidate
+
+
+def _milp(Q, q, big_m):
+    """(z, y) of the big-M MILP: 0 <= z <= U y, 0 <= w = Q z + q <= U (1 - y), y binary; None if none found."""
     from scipy.optimize import Bounds, LinearConstraint, milp
     from scipy.sparse import csr_matrix
 
-    v_s, l_s = scales(A, b)
-    Q, q, D = stewart_trinkle(A / (v_s / l_s), b / v_s, mu)
     m = len(q)
     I = np.eye(m)
-    constraints = [LinearConstraint(np.hstack([Q, np.zeros((m, m))]), -q, np.inf),           # w >= 0
-                   LinearConstraint(np.hstack([Q, BIG_M * I]), -np.inf, BIG_M - q),          # w <= U (1 - y)
-                   LinearConstraint(np.hstack([I, -BIG_M * I]), -np.inf, 0)]                 # z <= U y
-    result = milp(np.zeros(2 * m), constraints=[LinearConstraint(csr_matrix(c.A), c.lb, c.ub) for c in constraints],
-                  integrality=np.r_[np.zeros(m), np.ones(m)],
-                  bounds=Bounds(np.r_[np.zeros(m), np.zeros(m)], np.r_[np.full(m, BIG_M), np.ones(m)]))
-    assert result.success, result.message
-    w_zero = result.x[m:] > 0.5  # y = 1: w = 0 and z free; y = 0: z = 0
-    rows = np.where(w_zero[:, None], Q, I)
-    rhs = np.where(w_zero, -q, 0)
-    z = np.linalg.lstsq(rows, rhs, rcond=None)[0]
-    return D @ z * l_s
+    constraints = [LinearConstraint(csr_matrix(np.hstack([Q, np.zeros((m, m))])), -q, np.inf),   # w >= 0
+                   LinearConstraint(csr_matrix(np.hstack([Q, big_m * I])), -np.inf, big_m - q),  # w <= U (1 - y)
+                   LinearConstraint(csr_matrix(np.hstack([I, -big_m * I])), -np.inf, 0)]         # z <= U y
+    result = milp(np.zeros(2 * m), constraints=constraints, integrality=np.r_[np.zeros(m), np.ones(m)],
+                  bounds=Bounds(np.zeros(2 * m), np.r_[np.full(m, big_m), np.ones(m)]))
+    return result.x if result.success else None
 
 
 # ----------------------------------------------------------------- CasADi functions
@@ -240,6 +255,10 @@ def test_the_open_stick_and_slip_cases_of_one_contact():
     lam, modes, signs, _ = evaluate(f, A, np.array([-1.0, 3.0, 0.1]))       # t1 slips (friction -), t2 sticks
     np.testing.assert_allclose(lam, [0.5, -MU * 0.5, -0.1 / 3], atol=1e-15)
     np.testing.assert_array_equal(signs, [-1, 0])
+
+
+def test_mode_names():
+    assert contact3d.mode_names([0, 1, 1], [0, 0, 0, 0, 1, 0]) == ("open", "stick", "slip")
 
 
 def test_every_branch_is_finite():
@@ -363,6 +382,34 @@ def test_redundant_planar_contacts():
     assert compared >= 200
     assert flagged["enumerate"] <= 0.01 * compared and flagged["interior"] <= 0.03 * compared
     assert min(same_velocity.values()) >= 0.9 * compared
+
+
+@pytest.mark.parametrize("K", [1, 4])
+def test_relaxed_root_solves_the_frozen_mode_system(K):
+    """lam_n v'_n = rho (rho_sep open), v'_d = 0 (stick), lam_d = s mu lam_n (slip), lam_t = 0 (open)."""
+    rng = np.random.default_rng(30 + K)
+    relaxed, _ = relaxed_functions(K)
+    hard = cached(K)
+    for _ in range(100):
+        A, b = random_problem(rng, K)
+        lam, modes, signs, ok = evaluate(hard, A, b)
+        v_s, l_s = scales(A, b)
+        for rho, rho_sep in ((1e-2, 1e-3), (1e-6, 1e-8)):
+            lam_r = np.array(relaxed(problem_vector(A, b), modes, signs, rho, rho_sep)).ravel()
+            v = A @ lam_r + b
+            for i in range(K):
+                n = 3 * i
+                target = rho if modes[i] else rho_sep
+                # relative 1e-8, or rounding: lam_n times v' to 1e-13 of max|b|
+                assert lam_r[n] > 0 and abs(lam_r[n] * v[n] - target) <= 1e-8 * target + 1e-13 * lam_r[n] * v_s
+                for d in (1, 2):
+                    s = signs[2 * i + d - 1]
+                    if not modes[i]:
+                        assert lam_r[n + d] == 0
+                    elif s == 0:
+                        assert abs(v[n + d]) <= 1e-12 * v_s
+                    else:
+                        assert abs(lam_r[n + d] - s * MU * lam_r[n]) <= 1e-12 * l_s
 
 
 @pytest.mark.parametrize("K", [1, 4])
