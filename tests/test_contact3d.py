@@ -182,6 +182,7 @@ def compare_with_independent(K, method, count, seed):
 
 def test_one_contact_enumeration_is_exact_against_an_independent_lcp_solver():
     failed, worst_ours, disagree, _ = compare_with_independent(1, "enumerate", 1000, seed=1)
+    print(f"flagged {failed}, worst violation {worst_ours:.1e}, disagreements {disagree}")
     assert failed == 0
     assert worst_ours <= TOL
     assert disagree == 0
@@ -200,6 +201,8 @@ def test_four_contacts_interior_point_against_an_independent_lcp_solver_1000_sta
     """Polished on >= 998 of 1000 (measured: all 1000 at this seed; 1998 of 2000 at seed 0) and then
     exact; a disagreement with HiGHS must be a second solution (measured: none). ~6 min (HiGHS)."""
     failed, worst_ours, disagree, both_valid = compare_with_independent(4, "interior", 1000, seed=12)
+    print(f"flagged {failed}, worst violation {worst_ours:.1e}, disagreements {disagree} "
+          f"(second solutions {both_valid})")
     assert failed <= 2
     assert worst_ours <= TOL
     assert disagree == both_valid
