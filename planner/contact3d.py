@@ -146,9 +146,10 @@ _MASS_FLOOR = 1e-12
 
 
 def mode_names(modes, signs):
-    """Per contact "open", "stick" (both directions) or "slip" (either), from numeric modes (K) and signs (2K).
+    """Per contact "open", "stick" (both directions) or "slip" (either): a K tuple of str.
 
-    The planar module's names (planner.contact.MODE_NAMES), for logs and summaries.
+    modes (K) and signs (2K) are numbers, as :func:`hard_impulse` returns them evaluated:
+    the planar module's names (planner.contact.MODE_NAMES), for logs and summaries.
     """
     return tuple("open" if modes[i] == OPEN else "slip" if (signs[2 * i] or signs[2 * i + 1]) else "stick"
                  for i in range(len(modes)))
@@ -193,10 +194,12 @@ def hard_impulse(A, b, mu, method=None):
 
 
 def hard_impulse_checked(A, b, mu, method=None):
-    """As :func:`hard_impulse`, plus an SX flag: 1 when lam passed the exact check.
+    """As :func:`hard_impulse`, plus an SX flag (scalar): 1 when lam passed the check.
 
-    Enumeration: some combination passed. Interior point: the polish passed
-    (else lam is the last interior-point iterate, feasible to about its gap).
+    Enumeration: some combination passed (else lam = 0, all open). Interior
+    point: the polish passed, or the last iterate (then returned) passed the
+    mode-free check; 0 when the iteration jammed (lam is then the last
+    iterate, feasible only to about its complementarity gap).
     """
     K = _contact_count(A, b)
     mu = _friction(mu, K)
@@ -209,7 +212,10 @@ def hard_impulse_checked(A, b, mu, method=None):
 
 
 def relaxed_impulse(A, b, mu, modes, signs, rho, rho_sep):
-    """The relaxed root lam_rho SX (3K,) with the modes and slip signs frozen."""
+    """The relaxed root lam_rho SX (3K,) with the modes (K,) and slip signs (2K,) frozen.
+
+    rho, rho_sep: scalars (N s m/s), for the closed and the open contacts.
+    """
     K = _contact_count(A, b)
     return _relaxed_root(A, b, _friction(mu, K), modes, signs, rho, rho_sep)[0]
 

@@ -124,14 +124,17 @@ def independent_impulse(A, b, mu):
 
 
 def _milp(Q, q, big_m):
-    """(z, y) of the big-M MILP: 0 <= z <= U y, 0 <= w = Q z + q <= U (1 - y), y binary; None if none found."""
+    """(z, y) of the big-M MILP: 0 <= z <= U y, 0 <= w = Q z + q <= U (1 - y), y binary.
+
+    None if HiGHS finds none.
+    """
     from scipy.optimize import Bounds, LinearConstraint, milp
     from scipy.sparse import csr_matrix
 
     m = len(q)
     I = np.eye(m)
     constraints = [LinearConstraint(csr_matrix(np.hstack([Q, np.zeros((m, m))])), -q, np.inf),   # w >= 0
-                   LinearConstraint(csr_matrix(np.hstack([Q, big_m * I])), -np.inf, big_m - q),  # w <= U (1 - y)
+                   LinearConstraint(csr_matrix(np.hstack([Q, big_m * I])), -np.inf, big_m - q),  # w <= U(1-y)
                    LinearConstraint(csr_matrix(np.hstack([I, -big_m * I])), -np.inf, 0)]         # z <= U y
     result = milp(np.zeros(2 * m), constraints=constraints, integrality=np.r_[np.zeros(m), np.ones(m)],
                   bounds=Bounds(np.zeros(2 * m), np.r_[np.full(m, big_m), np.ones(m)]))
@@ -278,7 +281,8 @@ def test_every_branch_is_finite():
 
 def test_instruction_counts():
     """The generated code's size: K = 1 enumeration and K = 4 interior point (25 Newton steps + polish)."""
-    counts = {(1, "enumerate"): 1100, (2, "enumerate"): 27000, (4, "interior"): 70000}  # measured 1020, 25376, 67297
+    # measured 1020, 25376, 67229
+    counts = {(1, "enumerate"): 1100, (2, "enumerate"): 27000, (4, "interior"): 70000}
     for (K, method), bound in counts.items():
         n = cached(K, method).n_instructions()
         assert n <= bound, (K, method, n)
@@ -306,7 +310,8 @@ def test_planar_problems_give_the_planar_impulse(K, methods, zero_row):
     """Also with the t2 rows zero (A singular, as a planar robot's): lam_t2 = 0 still."""
     rng = np.random.default_rng(6 + K)
     A2s, b2s = ca.SX.sym("A", 2 * K, 2 * K), ca.SX.sym("b", 2 * K)
-    planar = ca.Function("planar", [A2s, b2s], [contact.hard_impulse(A2s, b2s, MU if K == 1 else [MU] * K)[0]])
+    lam2 = contact.hard_impulse(A2s, b2s, MU if K == 1 else [MU] * K)[0]
+    planar = ca.Function("planar", [A2s, b2s], [lam2])
     functions = [cached(K, m) for m in methods]
     second_solutions = dict.fromkeys(methods, 0)
     for _ in range(300):
@@ -404,7 +409,8 @@ def test_relaxed_root_solves_the_frozen_mode_system(K):
                 n = 3 * i
                 target = rho if modes[i] else rho_sep
                 # relative 1e-8, or rounding: lam_n times v' to 1e-13 of max|b|
-                assert lam_r[n] > 0 and abs(lam_r[n] * v[n] - target) <= 1e-8 * target + 1e-13 * lam_r[n] * v_s
+                residual = abs(lam_r[n] * v[n] - target)
+                assert lam_r[n] > 0 and residual <= 1e-8 * target + 1e-13 * lam_r[n] * v_s
                 for d in (1, 2):
                     s = signs[2 * i + d - 1]
                     if not modes[i]:
@@ -427,7 +433,8 @@ def test_relaxed_gradient_matches_central_differences_of_the_relaxed_impulse(K):
         x0, dx = problem_vector(A, b), direction(rng, K)
         for rho in (1e-2, 1e-4):
             args = (modes, signs, rho, rho)
-            fd = (np.array(relaxed(x0 + h * dx, *args)) - np.array(relaxed(x0 - h * dx, *args))).ravel() / (2 * h)
+            ends = [np.array(relaxed(x0 + s * h * dx, *args)).ravel() for s in (1, -1)]
+            fd = (ends[0] - ends[1]) / (2 * h)
             analytic = (np.array(jacobian(x0, *args)) @ dx).ravel()
             np.testing.assert_allclose(analytic, fd, rtol=1e-5, atol=1e-6 * (1 + np.abs(fd).max()))
             checked += 1
@@ -531,7 +538,8 @@ def mujoco_and_box_impulses(mu_box, count, seed, dt=0.002):
         A = J @ np.linalg.solve(M, J.T)
         b = J @ (data.qvel + dt * np.linalg.solve(M, -data.qfrc_bias)) + [data.contact[0].dist / dt, 0, 0]
         sliding = np.array([np.cos(angle), np.sin(angle)])
-        assert mj[1:] @ -sliding >= math.cos(math.radians(0.5)) * np.linalg.norm(mj[1:])  # elliptic: opposes v
+        # the elliptic cone's friction opposes the sliding (to 0.5 degrees)
+        assert mj[1:] @ -sliding >= math.cos(math.radians(0.5)) * np.linalg.norm(mj[1:])
         pairs.append((mj, evaluate(f, A, b)[0]))
     return pairs
 
@@ -552,11 +560,14 @@ def cone_errors(pairs):
 
 def test_box_pyramid_against_mujocos_elliptic_cone():
     """Slipping states: the box slips along a corner, up to 45 degrees off; its magnitude within [1, sqrt 2]
-    (half-width mu) or [1/sqrt 2, 1] (inscribed, mu/sqrt 2) of the cone's. Measured, 200 states: see design.md."""
+    (half-width mu) or [1/sqrt 2, 1] (inscribed, mu/sqrt 2) of the cone's. Measured on 200 states:
+    see design.md."""
     pytest.importorskip("mujoco")
     for mu_box, low, high in ((MU, 1, math.sqrt(2)), (contact3d.inscribed_mu(MU), 1 / math.sqrt(2), 1)):
-        max_angle, mean_angle, min_ratio, max_ratio, difference = cone_errors(mujoco_and_box_impulses(mu_box, 200, seed=30))
+        pairs = mujoco_and_box_impulses(mu_box, 200, seed=30)
+        max_angle, mean_angle, min_ratio, max_ratio, difference = cone_errors(pairs)
         print(f"box half-width {mu_box:.3f}: direction error max {max_angle:.1f} mean {mean_angle:.1f} deg, "
-              f"|lam_t|/lam_n over MuJoCo's in [{min_ratio:.3f}, {max_ratio:.3f}], tangential impulse error <= {difference:.3f}")
+              f"|lam_t|/lam_n over MuJoCo's in [{min_ratio:.3f}, {max_ratio:.3f}], "
+              f"tangential impulse error <= {difference:.3f}")
         assert max_angle <= 45.5
         assert low - 0.02 <= min_ratio and max_ratio <= high + 0.02
