@@ -32,15 +32,15 @@ A contact's mode is ``modes[i]`` (OPEN or CLOSED) and ``signs[2i + d]`` in
 
 Hard impulse (used in every rollout), exact to the tolerances below:
 
-- ``method="enumerate"`` (K <= :data:`MAX_ENUMERATED`, the default for K =
-  1): the 10^K combinations (open, or closed with each direction stick |
-  slip+ | slip-) in the planar priority order (fewest closed contacts, then
+- ``method="enumerate"`` (K <= :data:`MAX_ENUMERATED`, and the default
+  there): the 10^K combinations (open, or closed with each direction stick
+  | slip+ | slip-) in the planar priority order (fewest closed contacts, then
   fewest slipping directions, then contact 0's choice first); each
   combination's equalities are one small linear solve, accepted when every
   inequality and every complementary product holds to :data:`_FEASIBILITY_TOL`
   (relative to max|b| and max|b| / mean diag A). K = 1 is exact.
-- ``method="interior"`` (any K, the default for K >= 2): a primal-dual
-  interior-point method on the mixed LCP with a fixed number
+- ``method="interior"`` (any K, the default for K > MAX_ENUMERATED): a
+  primal-dual interior-point method on the mixed LCP with a fixed number
   (:data:`INTERIOR_STEPS`) of Newton steps, then one *polish*: the modes
   read off the last iterate (closed if ``lam_n > v'_n``, direction d at its
   upper bound if ``mu lam_n - lam_d < sigma_d+`` ...), that combination's
@@ -186,8 +186,8 @@ def hard_impulse(A, b, mu, method=None):
     """Exact impulse of K contacts: (lam SX (3K,), modes SX (K,), signs SX (2K,)).
 
     A: SX (3K, 3K), b: SX (3K,), mu: K box half-widths (a float for K = 1).
-    method: "enumerate" (K <= MAX_ENUMERATED; default for K = 1) or
-    "interior" (default for K >= 2). See the module docstring.
+    method: "enumerate" (K <= MAX_ENUMERATED, the default there) or
+    "interior" (any K, the default above). See the module docstring.
     """
     lam, modes, signs, _ = hard_impulse_checked(A, b, mu, method)
     return lam, modes, signs
@@ -203,7 +203,7 @@ def hard_impulse_checked(A, b, mu, method=None):
     """
     K = _contact_count(A, b)
     mu = _friction(mu, K)
-    method = method or ("enumerate" if K == 1 else "interior")
+    method = method or ("enumerate" if K <= MAX_ENUMERATED else "interior")
     if method == "enumerate":
         return _hard_impulse_enumerated(A, b, mu)
     if method == "interior":
