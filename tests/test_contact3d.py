@@ -201,8 +201,9 @@ def test_four_contacts_interior_point_against_an_independent_lcp_solver():
 
 @pytest.mark.slow
 def test_four_contacts_interior_point_against_an_independent_lcp_solver_1000_states():
-    """Polished on >= 998 of 1000 (measured: all 1000 at this seed; 1998 of 2000 at seed 0) and then
-    exact; a disagreement with HiGHS must be a second solution (measured: none). ~6 min (HiGHS)."""
+    """Flagged on <= 2 of 1000 (measured: none at this seed; 9 of 6000 over seeds 0, 7, 8), and
+    exact (worst violation 7.5e-12); a disagreement with HiGHS must be a second solution (measured:
+    5, each a valid impulse other than ours). ~7 min (HiGHS)."""
     failed, worst_ours, disagree, both_valid = compare_with_independent(4, "interior", 1000, seed=12)
     print(f"flagged {failed}, worst violation {worst_ours:.1e}, disagreements {disagree} "
           f"(second solutions {both_valid})")
