@@ -34,6 +34,10 @@ def imported_top_level_modules() -> set[str]:
     return names - set(sys.stdlib_module_names) - {"ciddp", "__future__"}
 
 
+# Modules of optional extras that a test venv may lack (so their distribution cannot be looked up).
+NOT_INSTALLED = {"adam": "adam-robotics"}
+
+
 def declared_distributions() -> set[str]:
     project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
     requirements = list(project["dependencies"])
@@ -52,7 +56,7 @@ def test_every_imported_package_is_declared():
     declared = declared_distributions()
     missing = {}
     for module in sorted(imported_top_level_modules()):
-        distributions = {_normalise(d) for d in by_module.get(module, [module])}
+        distributions = {_normalise(d) for d in by_module.get(module, [NOT_INSTALLED.get(module, module)])}
         if not distributions & declared:
             missing[module] = sorted(distributions)
     assert not missing, f"imported but not declared in pyproject.toml: {missing}"
