@@ -170,6 +170,7 @@ def compare_with_independent(K, method, count, seed, start=0):
     f = cached(K, method)
     mu = [MU] * K
     failed, worst_ours, disagree, both_valid = 0, 0.0, 0, 0
+    unanswered = []
     for _ in range(start):
         random_problem(rng, K)
     for _ in range(count):
@@ -180,9 +181,15 @@ def compare_with_independent(K, method, count, seed, start=0):
             continue
         worst_ours = max(worst_ours, worst(A, b, mu, lam))
         reference = independent_impulse(A, b, mu)
+        if reference is None:   # HiGHS itself found no answer (older HiGHS calls some such MILPs infeasible)
+            unanswered.append(A)
+            continue
         if np.abs(lam - reference).max() > AGREE_TOL * scales(A, b)[1]:
             disagree += 1
             both_valid += worst(A, b, mu, reference) <= TOL
+    # The reference must answer nearly always for the comparison to mean anything: HiGHS in
+    # scipy < 1.17 calls 1 of these 1000 one-contact MILPs infeasible; from 1.17 it answers every one.
+    assert len(unanswered) <= max(1, count // 500), f"HiGHS gave no answer on {len(unanswered)} of {count}"
     return failed, worst_ours, disagree, both_valid
 
 
