@@ -217,3 +217,52 @@ def gait_table(normal: np.ndarray, dt: float, layout: dict, names: list[str]) ->
     return {"stride_s": stride, "pattern": pattern,
             "contacts": {names[k]: {"duty_factor": _duty_factor(is_loaded[:, k], span), "phase": phases[k],
                                     "phase_coherence": coherence[k]} for k in range(K)}}
+
+
+# ----------------------------------------------------------------------------- periodicity
+APEX_TOL_M = 0.005      # m: two flights' apexes within 5 mm are "the same hop"
+INTERVAL_TOL_S = 0.005  # s: two touchdown intervals within 5 ms (5 plant steps at 1 kHz) are the same
+
+
+def last_half(values, times, t_end: float) -> np.ndarray:
+    """The values whose event time is in the run's second half (t >= t_end / 2): the transient
+    from the start-up is over there, so a period found says what the gait settles into."""
+    values, times = np.asarray(values, dtype=float), np.asarray(times, dtype=float)
+    return values[times >= t_end / 2 - _EPS_S]
+
+
+def repeat_period(values, tol: float) -> int | None:
+    """The smallest k with |v[i + k] - v[i]| <= tol for every i: the sequence repeats every k
+    events. None if no k does with at least two whole periods in the sequence (k <= len / 2):
+    one repetition of a pattern is not evidence of an orbit."""
+    v = np.asarray(values, dtype=float)
+    for k in range(1, len(v) // 2 + 1):
+        if np.all(np.abs(v[k:] - v[:-k]) <= tol):
+            return k
+    return None
+
+
+def coefficient_of_variation(values) -> float | None:
+    """std / mean of the values (population std); None for fewer than two values."""
+    v = np.asarray(values, dtype=float)
+    return float(np.std(v) / np.mean(v)) if len(v) >= 2 and np.mean(v) > 0 else None
+
+
+def periodicity(apexes, apex_times, touchdown_times: list, t_end: float) -> dict:
+    """Whether the gait settled into an orbit, over the second half of the run.
+
+    apexes, apex_times: each flight's apex height (m) and start (s); touchdown_times: per
+    contact, its touchdown times (s); t_end: the run's duration (s).
+    period_strides: repeat_period of the apexes (APEX_TOL_M) when the run has flights, else
+    of the first contact's touchdown intervals (INTERVAL_TOL_S); period_source says which.
+    stride_cv: the coefficient of variation of the touchdown intervals, pooled over the contacts.
+    """
+    intervals = [last_half(np.diff(t), np.asarray(t)[1:], t_end) for t in touchdown_times if len(t) >= 2]
+    pooled = np.concatenate(intervals + [np.zeros(0)])
+    if len(apexes):
+        source, period = "apex", repeat_period(last_half(apexes, apex_times, t_end), APEX_TOL_M)
+    elif intervals:
+        source, period = "touchdown_interval", repeat_period(intervals[0], INTERVAL_TOL_S)
+    else:
+        source, period = None, None
+    return {"period_strides": period, "period_source": source, "stride_cv": coefficient_of_variation(pooled)}

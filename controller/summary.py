@@ -92,6 +92,16 @@ def gait_figures(trace: Trace, robot: Robot) -> dict:
                            [c.name for c in robot.contacts])
 
 
+def _orbit(trace: Trace, found: list[dict]) -> dict:
+    """period_strides, period_source, stride_cv (controller.gait.periodicity) of the run's flights
+    (found: flights()) and touchdowns, over its second half."""
+    dt, n = trace.plant_dt, trace.n_plant
+    normal = normal_force(trace)
+    touchdowns = [np.array([b for _, b in gait.swings(normal[:, k], dt) if b < n]) * dt
+                  for k in range(trace.n_contacts)]
+    return gait.periodicity([f["apex_m"] for f in found], [f["start_s"] for f in found], touchdowns, n * dt)
+
+
 def _wrapped(error: np.ndarray) -> np.ndarray:
     # An angle that went round the other way (theta = -pi for pi) is at its target too.
     return np.abs(np.mod(error + math.pi, 2 * math.pi) - math.pi)
@@ -180,7 +190,8 @@ def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray
                     or (pitch is not None and np.max(np.abs(pitch)) > robot.fall_pitch))
     return {"hops": len(found), "flights": found, "flight_time_s": flight_time,
             "stance_time_s": duration - flight_time, "max_penetration_m": penetration,
-            "contacts": contact_figures(trace, robot), "gait": gait_figures(trace, robot), "fell": fell}
+            "contacts": contact_figures(trace, robot), "gait": {**gait_figures(trace, robot), **_orbit(trace, found)},
+            "fell": fell}
 
 
 def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) -> dict:
@@ -192,8 +203,9 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m}] (every
     contact unloaded), max_penetration_m (from the heights), contacts {name: {touchdowns,
     stance_fraction, longest_swing_s, swings, clearance_m {median, max}}} and gait {stride_s,
-    pattern, contacts {name: {duty_factor, phase, phase_coherence}}}, the events from the
-    plant's contact forces (controller.gait);
+    pattern, contacts {name: {duty_factor, phase, phase_coherence}}, period_strides, period_source,
+    stride_cv}, the events from the plant's contact forces (controller.gait; the period and the
+    stride's coefficient of variation over the run's second half, None where there is none);
     per goal of the robot, <goal>_at_s
     and <goal>_held_s (s). `interrupted` marks a run stopped early (trace.interrupted does too).
     """
@@ -269,7 +281,15 @@ def _gait_lines(s: dict) -> list[str]:
     stride = "-" if g["stride_s"] is None else f"{g['stride_s']:.3f} s"
     parts = [f"{name} duty {_maybe(c['duty_factor'], '.2f')} phase {_maybe(c['phase'], '.2f')}"
              for name, c in g["contacts"].items()]
-    return [f"  gait              {g['pattern']}, stride {stride}" + ("; " + ", ".join(parts) if len(parts) > 1 else "")]
+    lines = [f"  gait              {g['pattern']}, stride {stride}" + ("; " + ", ".join(parts) if len(parts) > 1 else "")]
+    if g.get("period_source") is not None:
+        what, tol = {"apex": ("apex", f"{1000 * gait.APEX_TOL_M:g} mm"),
+                     "touchdown_interval": ("stride", f"{1000 * gait.INTERVAL_TOL_S:g} ms")}[g["period_source"]]
+        period = ("none" if g["period_strides"] is None else f"{g['period_strides']} strides")
+        cv = _maybe(None if g["stride_cv"] is None else 100 * g["stride_cv"], ".1f")
+        lines.append(f"  orbit             period {period} ({what} repeats within {tol}, second half), "
+                     f"stride CV {cv} %")
+    return lines
 
 
 def _body_lines(s: dict) -> list[str]:

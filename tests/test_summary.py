@@ -400,3 +400,56 @@ def test_a_single_contact_hops_only_with_flights():
     layout = {"front": [False], "left": None}
     assert gait_pattern([0.0], [1.0], [4], 4, layout) == "hop"
     assert gait_pattern([None], [None], [0], 0, layout) == "stand"
+
+
+# ----------------------------------------------------------------------------- periodicity
+def test_repeat_period_finds_a_known_period_and_none_where_there_is_none():
+    from ciddp.controller.gait import repeat_period
+    rng = np.random.default_rng(0)
+    orbit = np.array([0.49, 0.485, 0.42, 0.50, 0.47])
+    noisy = np.tile(orbit, 6) + rng.uniform(-0.002, 0.002, 30)   # pairs differ by < 4 mm
+    assert repeat_period(noisy, 0.005) == 5
+    assert repeat_period(noisy, 0.001) is None                 # the noise is above this tolerance
+    assert repeat_period(np.full(8, 0.3), 0.005) == 1
+    assert repeat_period(rng.uniform(0.4, 0.5, 40), 0.005) is None
+    # The hopper's stutter (hop_in_place, 10 s): the low hop every 6, 5, 5, 5, 6 hops is no orbit
+    slipped = np.concatenate([[0.49] * (n - 1) + [0.42] for n in (6, 5, 5, 5, 6)])
+    assert repeat_period(slipped, 0.005) is None
+    # One repetition is not an orbit: a period needs two whole periods in the sequence
+    assert repeat_period([0.1, 0.2, 0.3, 0.1, 0.2], 0.005) is None
+
+
+def test_periodicity_reads_the_second_half_only():
+    from ciddp.controller.gait import periodicity
+    # A transient (growing apexes) in the first 5 s, then a period-2 orbit of apexes
+    times = np.arange(40) * 0.25
+    apexes = np.where(times < 5.0, 0.3 + 0.01 * np.arange(40), np.where(np.arange(40) % 2, 0.45, 0.50))
+    touchdowns = [times + 0.2]
+    p = periodicity(apexes, times, touchdowns, 10.0)
+    assert p["period_strides"] == 2 and p["period_source"] == "apex"
+    assert p["stride_cv"] == pytest.approx(0.0, abs=1e-9)
+    assert periodicity(apexes, times, touchdowns, 4.0)["period_strides"] is None  # all of it is the transient
+
+
+def test_the_summary_reports_a_stride_that_alternates():
+    # A bound without flights whose stride alternates 0.18 s / 0.22 s: period 2 in the
+    # touchdown intervals, coefficient of variation 0.02 / 0.2 = 0.1.
+    dt, n = 0.001, 4000
+    starts = np.cumsum([0] + [180, 220] * 10)
+    force = np.zeros((n, 2))
+    for s0 in starts[starts < n]:
+        force[s0:s0 + 130, FRONT] = 30.0
+        force[(s0 + 90) % n:(s0 + 90) % n + 130, 1 - FRONT] = 30.0
+    force[:90, 1 - FRONT] = 30.0
+    s = summarize(make_trace(quadruped_states(n), dt, force=force), QUADRUPED)
+    g = s["gait"]
+    assert s["hops"] == 0
+    assert g["period_source"] == "touchdown_interval" and g["period_strides"] == 2
+    assert g["stride_cv"] == pytest.approx(0.1, abs=0.005)
+    assert "period 2 strides" in format_summary(s)
+
+
+def test_a_standing_quadruped_has_no_orbit():
+    s = summarize(make_trace(quadruped_states(300), 0.001), QUADRUPED)
+    assert s["gait"]["period_strides"] is None and s["gait"]["stride_cv"] is None
+    assert "orbit" not in format_summary(s)
