@@ -40,6 +40,7 @@ from ciddp.planner.ddp import DDP, horizon_setting
 from ciddp.planner.settings import run_time
 
 LATENCIES = ("none", "fixed", "measured")
+WARM_STARTS = ("reference", "static_first")
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,14 @@ class MPCSettings:
     latency: str = run_time("none", choices=LATENCIES)
     # run-time: the fixed compute delay, s (latency = "fixed")
     latency_s: float = run_time(0.0, ">= 0")
+    # run-time (Python): contact-explicit near the present: at every update after start-up, the
+    # first k knots take the hard gradient (rho = 0) of the mode the warm start (the previous
+    # plan) has there; beyond them the relaxed one (DDP.set_explicit_knots). 0: off
+    explicit_knots: int = run_time(0, ">= 0")
+    # run-time (Python): the start-up's first guess. "reference": the scenario's reference held
+    # at its start time (velocities zero), then moving; "static_first": a solve that holds the
+    # robot where it starts (its velocities zero) before those two
+    warm_start: str = run_time("reference", choices=WARM_STARTS)
 
 
 @dataclass
@@ -116,9 +125,13 @@ class MPC:
         """The two start-up solves, from controls that hold the robot where it is."""
         began = self.clock()
         self._U0[:] = self.ddp.model.nominal_control()
+        self.ddp.set_explicit_knots(0)  # no previous plan has modes to keep yet
         iterations = 0
-        for static in (True, False):
+        for standing, static in ([(True, True)] if self.settings.warm_start == "static_first" else []) + [
+                (False, True), (False, False)]:
             self.reference.horizon(t, self.N, self.dt, self._X_ref, static=static)
+            if standing:  # the start state held: the nominal control's neighbourhood, an easy problem
+                self._X_ref[:] = np.concatenate([x[:self.ddp.model.nq], np.zeros(self.ddp.nx - self.ddp.model.nq)])
             result = self.ddp.solve(x, self._U0, self._X_ref, self.weights, self.settings.startup_max_iter)
             iterations += result.iterations
             self._U0[:] = result.U
@@ -129,6 +142,7 @@ class MPC:
     def update(self, t: float, x: np.ndarray) -> UpdateInfo:
         """One receding-horizon update from state x at time t."""
         began = self.clock()
+        self.ddp.set_explicit_knots(self.settings.explicit_knots)
         self._shifted_controls(t, self._U0)
         if self._X0 is not None:
             self._shifted_states(t, self._X0)

@@ -34,6 +34,7 @@ from ciddp.planner.robot import Goal, Robot
 
 SATURATION_TOL = 1e-9         # a control this close to its limit is saturated
 LAST_WINDOW_S = 2.0           # the mean x velocity is taken over the run's last 2 s
+FIRST_WINDOW_S = 1.0          # tracking_rms_first_1s: over the run's first 1 s
 _EPS_S = 1e-9                 # k * dt compared with a threshold in seconds
 
 
@@ -141,10 +142,12 @@ def _solve_ms(trace: Trace) -> dict | None:
             "max": float(np.max(ms))}
 
 
-def _tracking_rms(trace: Trace, nq: int) -> float | None:
-    if trace.n_plant == 0:
+def _tracking_rms(trace: Trace, nq: int, window_s: float = math.inf) -> float | None:
+    """RMS of |q - q_ref| over the plant steps with t < window_s (default: all)."""
+    n = int(np.searchsorted(trace.t, window_s - _EPS_S)) if math.isfinite(window_s) else trace.n_plant
+    if n == 0:
         return None
-    error = trace.x[:, :nq] - trace.x_ref[:, :nq]
+    error = trace.x[:n, :nq] - trace.x_ref[:n, :nq]
     return float(np.sqrt(np.mean(np.sum(error ** 2, axis=1))))
 
 
@@ -199,7 +202,8 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
 
     Among them: duration_s (simulated s), interrupted, base_height_m {min, max} (m), x_drift_m,
     tracking_rms (RMS of |q - q_ref|), saturation_fraction (of plant steps, 0..1), solve_ms
-    {p50, p95, max} (wall ms per MPC update), real_time_factor, failed_updates of updates; with
+    {p50, p95, max} (wall ms per MPC update), real_time_factor, failed_updates of updates,
+    startup_failed and startup_iterations (update 0), tracking_rms_first_1s (the first 1 s); with
     contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m}] (every
     contact unloaded), max_penetration_m (from the heights), contacts {name: {touchdowns,
     stance_fraction, longest_swing_s, swings, clearance_m {median, max}}} and gait {stride_s,
@@ -230,6 +234,11 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
         "solve_ms": _solve_ms(trace),
         "real_time_factor": _real_time_factor(trace),
         "failed_updates": int(np.sum(trace.failed)),
+        # The start-up (update 0, its solves to convergence) and the first second after it:
+        # what the start-up's first guess ([mpc] warm_start) decides
+        "startup_failed": bool(trace.failed[0]) if trace.n_mpc else None,
+        "startup_iterations": int(trace.iterations[0]) if trace.n_mpc else None,
+        "tracking_rms_first_1s": _tracking_rms(trace, robot.nq, FIRST_WINDOW_S),
         "updates": int(trace.n_mpc),
     }
     if robot.contacts:

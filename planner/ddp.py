@@ -160,6 +160,14 @@ class DDPSettings:
     #   docs/design.md. Iterates without defects are single-shooting ones.
     # compile-time: "multiple" builds the gapped functions too
     shooting: str = compile_time("single", choices=SHOOTINGS)
+    # The relaxation tightened within a solve (docs/studies.md, "rho_schedule"): each solve starts
+    # at the model's (rho, rho_sep) and divides both by rho_schedule_factor after every accepted
+    # step, each down to rho_schedule_floor (or its start, if lower). The relaxed gradient then
+    # agrees more and more with the hard rollout the line search measures as the solve converges.
+    # run-time (the "rho" argument): 1 = off, the relaxation fixed
+    rho_schedule_factor: float = run_time(1.0, ">= 1")
+    # run-time (the "rho" argument): the smallest rho the schedule reaches
+    rho_schedule_floor: float = run_time(1e-4, ">= 0")
 
 
 @dataclass
@@ -651,6 +659,10 @@ class DDP:
         self.w, self.rho = z(cost.parameter_count(nx, nu)), np.array([model.rho, model.rho_sep])
         self.J = z(1)
         self.Gx, self.Gu = z((N, nq, nx)), z((N, nq, nu))
+        # explicit_knots (set_explicit_knots): the first k knots' hard dynamics rows, kept between
+        # the two linearize calls
+        self.explicit_knots = 0
+        self._hard_Gx, self._hard_Gu = z((N, nq, nx)), z((N, nq, nu))
         self.lx, self.lu, self.lxx, self.luu = z((N + 1, nx)), z((N, nu)), z((N + 1, nx)), z((N, nu))
         self.K, self.d, self.d_warm, self.dV, self.backward_ok, self.mu_in = (
             z((N, nu, nx)), z((N, nu)), z((N, nu)), z(2), z(1), z(1))
@@ -748,6 +760,33 @@ class DDP:
         self.rho[:] = (self.model.rho, self.model.rho_sep)
         self._linearized = False
 
+    def set_explicit_knots(self, k: int) -> None:
+        """Take the hard gradient (rho = 0) on the first k knots, the relaxed one beyond them.
+
+        The compiled linearize has one rho for all knots: with k > 0 it runs twice, with rho = 0
+        and with the model's rho, and the first k knots keep the rho = 0 dynamics rows (the
+        cost's derivatives do not depend on rho). One more linearize per iteration; the generated
+        C is the same. The hard gradient is that of each contact's mode along the current
+        iterate: at an MPC update's first iteration, the previous plan's (docs/design.md)."""
+        check_rule("explicit_knots", k, f"in [0, {self.N}]")
+        self.explicit_knots = int(k)
+        self._linearized = False
+
+    def _linearize_knots(self) -> None:
+        k = self.explicit_knots
+        relaxed = self.rho.copy()
+        self.rho[:] = 0.0
+        self._linearize()
+        self._hard_Gx[:k], self._hard_Gu[:k] = self.Gx[:k], self.Gu[:k]
+        self.rho[:] = relaxed
+        self._linearize()
+        self.Gx[:k], self.Gu[:k] = self._hard_Gx[:k], self._hard_Gu[:k]
+
+    def _tighten(self, floor: np.ndarray) -> None:
+        """rho_schedule: the relaxation after an accepted step (the next linearize uses it)."""
+        np.maximum(self.rho / self.settings.rho_schedule_factor, floor, out=self.rho)
+        self._linearized = False
+
     # ------------------------------------------------------------ regularisation (Tassa 2012)
     def _increase_mu(self) -> None:
         s = self.settings
@@ -826,7 +865,10 @@ class DDP:
 
     def linearize(self) -> None:
         """Step 1: dynamics and cost derivatives along (X, U) into Gx, Gu, lx, lu, lxx, luu."""
-        self._linearize()
+        if self.explicit_knots:
+            self._linearize_knots()
+        else:
+            self._linearize()
         self._linearized = True
 
     def backward_pass(self) -> bool:
@@ -924,6 +966,17 @@ class DDP:
         result = DDPResult(self.X, self.U, self.K, J, True, StopReason.MAX_ITER, 0, self.impulses, costs=[J])
         if not math.isfinite(J):
             return self._finish(result, start, StopReason.INITIAL_ROLLOUT_DIVERGED)
+        if self.settings.rho_schedule_factor > 1.0:
+            relaxation = self.rho.copy()
+            try:
+                return self._iterations(result, start, max_iter, np.minimum(relaxation, self.settings.rho_schedule_floor))
+            finally:  # the next solve starts from the model's relaxation again
+                self.rho[:] = relaxation
+                self._linearized = False
+        return self._iterations(result, start, max_iter, None)
+
+    def _iterations(self, result: DDPResult, start: float, max_iter: int, floor: np.ndarray | None) -> DDPResult:
+        """solve()'s loop; floor: rho_schedule's floor of (rho, rho_sep) (None: rho fixed)."""
         for _ in range(max_iter):
             step = self.iterate()
             result.iterations += 1
@@ -934,6 +987,8 @@ class DDP:
                 result.costs.append(step.cost)
                 result.expected.append(step.expected)
                 result.actual.append(step.actual)
+                if floor is not None:
+                    self._tighten(floor)
             if step.stop is not None:
                 return self._finish(result, start, step.stop)
         return self._finish(result, start, StopReason.MAX_ITER)

@@ -1014,3 +1014,42 @@ def test_a_solve_from_a_large_regularisation_converges_only_once_mu_is_back_at_i
     assert result.regularization[0] == reg_init and result.regularization[-1] <= settings.reg_min
     assert result.iterations > 10
     assert result.cost == pytest.approx(reference.cost, rel=1e-6)
+
+
+# ------------------------------------------------------------------ the open questions' options (docs/studies.md)
+def test_rho_schedule_divides_rho_after_each_accepted_step_down_to_its_floor(hopper_ddp):
+    ddp, weights, x0, U0, X_ref = hopper_ddp
+    scheduled = ddp.fresh(None, dataclasses.replace(ddp.settings, rho_schedule_factor=4.0, rho_schedule_floor=1e-3))
+    seen = []
+    linearize = scheduled._linearize
+    scheduled._linearize = lambda: (seen.append(tuple(scheduled.rho)), linearize())
+    result = scheduled.solve(x0, U0, X_ref, weights, max_iter=8)
+    accepted = sum(1 for a in result.alphas if a > 0)
+    assert accepted >= 3 and len(seen) >= 3
+    # The j-th linearize after j accepted steps sees (0.1, 0.01) / 4^j, each floored at 1e-3.
+    # (A rejected step does not linearize again: X, U did not move.)
+    expected = [(max(0.1 / 4 ** j, 1e-3), max(0.01 / 4 ** j, 1e-3)) for j in range(len(seen))]
+    np.testing.assert_allclose(seen, expected, rtol=1e-12)
+    assert tuple(scheduled.rho) == (0.1, 0.01) and scheduled.model.rho == 0.1  # restored for the next solve
+    # Off (factor 1): rho stays where it is, and the schedule changed the iterates.
+    fixed = ddp.fresh().solve(x0, U0, X_ref, weights, max_iter=8)
+    assert fixed.costs[:2] == result.costs[:2] and fixed.costs[2:] != result.costs[2:]
+
+
+def test_explicit_knots_take_the_hard_gradient_there_and_the_relaxed_beyond(hopper_ddp, plans):
+    ddp, weights, x0, _, X_ref = hopper_ddp
+    U = plans["relaxed"].U
+    solver = ddp.fresh()
+    hard = _solver_jacobians(solver.fresh(dataclasses.replace(ddp.model.settings, rho=0.0, rho_sep=0.0)),
+                             x0, U, X_ref, weights)
+    relaxed = _solver_jacobians(solver, x0, U, X_ref, weights)
+    differs = [k for k in range(ddp.N) if not np.allclose(hard[0][k], relaxed[0][k])]
+    assert len(differs) >= 5 and min(differs) < 10, "the plan has knots in contact, where rho matters"
+    solver.set_explicit_knots(10)
+    mixed = _solver_jacobians(solver, x0, U, X_ref, weights)
+    for i in range(2):
+        np.testing.assert_array_equal(mixed[i][:10], hard[i][:10])
+        np.testing.assert_array_equal(mixed[i][10:], relaxed[i][10:])
+    assert tuple(solver.rho) == (0.1, 0.01)
+    with pytest.raises(ValueError, match="explicit_knots"):
+        solver.set_explicit_knots(ddp.N + 1)

@@ -178,3 +178,39 @@ def test_multiple_shooting_warm_starts_from_the_shifted_states_with_the_gap_at_x
     np.testing.assert_allclose(gaps[0], x - previous.X[2], rtol=0, atol=1e-15)  # (M1): fbar_0 = x - X_0
     assert np.abs(gaps[1:-2]).max() < 1e-9     # the plan was a rollout: no defect along it
     assert np.abs(gaps[-1]).max() > 1e-6       # the held last state breaks the dynamics
+
+
+def _recorded_solves(mpc, monkeypatch):
+    """(x_ref rows, explicit_knots) of each ddp.solve the MPC makes."""
+    calls, solve = [], mpc.ddp.solve
+    def recording(x0, U0, X_ref, *args, **kwargs):
+        calls.append((X_ref.copy(), mpc.ddp.explicit_knots))
+        return solve(x0, U0, X_ref, *args, **kwargs)
+    monkeypatch.setattr(mpc.ddp, "solve", recording)
+    return calls
+
+
+@pytest.mark.parametrize("warm_start, solves", [("reference", 2), ("static_first", 3)])
+def test_static_first_solves_the_standing_reference_before_the_scenarios(experiment, monkeypatch, warm_start, solves):
+    e = experiment
+    mpc = MPC(e.ddp, e.scenario.cost, dataclasses.replace(e.scenario.mpc, warm_start=warm_start),
+              Reference(e.scenario.reference, 8))
+    calls = _recorded_solves(mpc, monkeypatch)
+    info = mpc.start(0.0, e.x0)
+    assert len(calls) == solves and not info.failed
+    standing = np.concatenate([e.x0[:4], np.zeros(4)])
+    assert np.array_equal(calls[0][0], np.tile(standing, (mpc.N + 1, 1))) == (warm_start == "static_first")
+    assert np.array_equal(calls[-1][0], np.tile(e.scenario.reference.target, (mpc.N + 1, 1)))
+
+
+def test_explicit_knots_apply_to_the_updates_not_the_start_up(experiment, monkeypatch):
+    e = experiment
+    mpc = MPC(e.ddp, e.scenario.cost, dataclasses.replace(e.scenario.mpc, explicit_knots=5),
+              Reference(e.scenario.reference, 8))
+    calls = _recorded_solves(mpc, monkeypatch)
+    mpc.start(0.0, e.x0)
+    mpc.update(mpc.period, mpc.active.X[1])
+    assert [k for _, k in calls] == [0, 0, 5]
+    mpc.start(0.0, e.x0)  # a new start-up has no previous plan: hard knots off again
+    assert calls[-1][1] == 0
+    e.ddp.set_explicit_knots(0)
