@@ -64,6 +64,12 @@ def flights(trace: Trace, robot: Robot, height: np.ndarray | None = None) -> lis
             for a, b in gait.flight_runs(normal_force(trace), dt)]
 
 
+def _median_mean(values) -> dict | None:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return {"median": float(np.median(values)), "mean": float(np.mean(values))} if len(values) else None
+
+
 def _median_max(values: list[float]) -> dict | None:
     return {"median": float(np.median(values)), "max": float(np.max(values))} if values else None
 
@@ -203,7 +209,7 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     Among them: duration_s (simulated s), interrupted, base_height_m {min, max} (m), x_drift_m,
     tracking_rms (RMS of |q - q_ref|), saturation_fraction (of plant steps, 0..1), solve_ms
     {p50, p95, max} (wall ms per MPC update), real_time_factor, failed_updates of updates,
-    startup_failed and startup_iterations (update 0), tracking_rms_first_1s (the first 1 s); with
+    plan_cost {median, mean} (J of the updates' plans), startup_failed and startup_iterations (update 0), tracking_rms_first_1s (the first 1 s); with
     contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m}] (every
     contact unloaded), max_penetration_m (from the heights), contacts {name: {touchdowns,
     stance_fraction, longest_swing_s, swings, clearance_m {median, max}}} and gait {stride_s,
@@ -236,6 +242,9 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
         "failed_updates": int(np.sum(trace.failed)),
         # The start-up (update 0, its solves to convergence) and the first second after it:
         # what the start-up's first guess ([mpc] warm_start) decides
+        # The cost J of each update's plan after the start-up (the hard rollout's: comparable
+        # across relaxations), its median and mean
+        "plan_cost": _median_mean(trace.cost[1:]),
         "startup_failed": bool(trace.failed[0]) if trace.n_mpc else None,
         "startup_iterations": int(trace.iterations[0]) if trace.n_mpc else None,
         "tracking_rms_first_1s": _tracking_rms(trace, robot.nq, FIRST_WINDOW_S),
