@@ -345,3 +345,32 @@ def test_plots_that_cannot_be_made_are_one_line_before_the_report(sweep_dir, tmp
     captured = capsys.readouterr()
     assert_one_line_error(code, captured.err, "--plots", "afile is a file")
     assert captured.out == "" and (tmp_path / "afile").read_text() == "mine"
+
+
+def test_a_categorical_map_shows_the_most_common_value_per_cell_with_a_legend(tmp_path, capsys):
+    path = tmp_path / "study.toml"
+    path.write_text(SWEEP)
+    directory, _ = sw.prepare_directory(sw.read_sweep(path), str(tmp_path / "out"), resume=False)
+    table = sw.RunTable(directory / sw.TABLE_NAME)
+    # (rho, seed) cells: rho 0 seed 0: pronk, pronk, bound -> pronk 2/3; rho 0 seed 1: bound;
+    # rho 0.1 seed 0: a tie of pronk and other -> pronk (more runs overall); rho 0.1 seed 1: an error (no pattern)
+    cells = [(0.0, 0, "pronk"), (0.0, 0, "pronk"), (0.0, 0, "bound"), (0.0, 1, "bound"),
+             (0.1, 0, "other"), (0.1, 0, "pronk"), (0.1, 1, None)]
+    for run, (rho, seed, pattern) in enumerate(cells):
+        table.append(row(run, seed, rho, 0.5, 1.0, 0, pattern == "pronk", **{"gait.pattern": pattern}))
+    result = report.build_report(directory, "(rho, rho_sep),seed", key="gait.pattern")
+    c = result["categorical"]
+    assert c["y_values"] == ["0", "1"] and c["x_values"] == ["(0.0, 0.0)", "(0.1, 0.01)"]
+    assert c["mode"] == [["pronk", "pronk"], ["bound", report.MISSING]]
+    assert c["mode_runs"] == [[2, 1], [1, 1]] and c["runs"] == [[3, 2], [1, 1]]
+    assert c["legend"] == [{"value": "pronk", "runs": 3}, {"value": "bound", "runs": 2},
+                           {"value": "-", "runs": 1}, {"value": "other", "runs": 1}]
+    text = report.format_report(result)
+    assert "| 0 | pronk 2/3 | pronk 1/2 |" in text and "legend (gait.pattern, runs): pronk 3, bound 2, - 1, other 1" in text
+    plots = tmp_path / "plots"
+    assert cli.main(["sweep", "report", str(directory), "--heatmap", "(rho, rho_sep),seed", "--key", "gait.pattern",
+                     "--plots", str(plots)]) == 0
+    assert (plots / "map_gait.pattern__seed__rho_rho_sep.png").read_bytes()[:4] == b"\x89PNG"
+    capsys.readouterr()
+    assert cli.main(["sweep", "report", str(directory), "--key", "gait.patern"]) == 2
+    assert "--key gait.patern: no such column" in capsys.readouterr().err

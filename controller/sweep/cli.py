@@ -35,6 +35,8 @@ def add_sweep_parser(commands) -> None:
     p.add_argument("--plots", metavar="DIR", help="write PNG figures (success per axis, heat maps) into DIR")
     p.add_argument("--heatmap", metavar="AXIS,AXIS", help="the two axes of the printed heat map "
                                                           "(default: the first two)")
+    p.add_argument("--key", metavar="COLUMN", help="report: map the most common value of this runs.csv column "
+                                                   "(e.g. gait.pattern) over the heat map's two axes")
     p.add_argument("--runs", type=int, metavar="N", help="bench: runs in the sweep (default 100)")
     p.set_defaults(handler=cmd_sweep)
 
@@ -52,9 +54,9 @@ def cmd_sweep(args) -> int:
             raise SweepError("sweep report: which directory? (ciddp sweep report DIR)")
         _forbid(args, ("workers", "ray", "out", "resume", "seeds", "runs"), "sweep report")
         return sweep_report.report_main(Path(args.directory), plots=args.plots, as_json=args.json,
-                                        heatmap=args.heatmap)
+                                        heatmap=args.heatmap, key=args.key)
     if args.target == "bench":
-        _forbid(args, ("ray", "out", "resume", "seeds", "json", "plots", "heatmap"), "sweep bench")
+        _forbid(args, ("ray", "out", "resume", "seeds", "json", "plots", "heatmap", "key"), "sweep bench")
         if args.directory is not None:
             raise SweepError(f"sweep bench: unexpected argument {args.directory!r}")
         workers, runs = args.workers or 2, args.runs or 100
@@ -79,6 +81,7 @@ def cmd_sweep(args) -> int:
     if result.interrupted and result.ran + result.skipped == 0:
         return 130   # stopped before any run finished: nothing to report
     code = sweep_report.report_main(result.directory, plots=args.plots, as_json=args.json, heatmap=args.heatmap,
+                                    key=args.key,
                                     extra={"ran": result.ran, "skipped": result.skipped,
                                            "wall_s": result.wall_s}, plots_claimed=True)
     return 130 if result.interrupted else code

@@ -5,6 +5,9 @@
 - a heat map of the success rate over two axes (text: the first two axes or
   --heatmap A,B, either of which may be the seed; JSON and --plots: every pair
   of axes, and the seed when there is only one axis);
+- with --key COLUMN, a categorical heat map over those two axes instead of the
+  printed rate: the most common value of a runs.csv column per cell (e.g.
+  gait.pattern), with a legend (text, JSON and --plots);
 - the worst runs, each with the ``ciddp run`` command that reruns it alone:
   errors and time-outs first, then the runs failing the most conditions, then
   those furthest from passing their first failed condition.
@@ -166,6 +169,35 @@ def heatmap(x: ReportAxis, y: ReportAxis, rows: list[dict]) -> dict:
             "runs": runs.tolist(), "passed": passed.tolist(), "rate": rate}
 
 
+MISSING = "-"   # a categorical map's cell value for a run without one (an error, a null)
+
+
+def categorical_heatmap(x: ReportAxis, y: ReportAxis, rows: list[dict], key: str) -> dict:
+    """The most common value of column `key` per (y value, x value), its count and the cell's runs.
+
+    A tie goes to the value first in the legend's order (most cells overall, then alphabetical),
+    so the map does not depend on the order the runs finished in. legend: every value, with the
+    number of runs that had it."""
+    xi, yi = {l: i for i, l in enumerate(x.labels)}, {l: i for i, l in enumerate(y.labels)}
+    cells = [[[] for _ in x.labels] for _ in y.labels]
+    for row in rows:
+        i, j = yi.get(y.label_of(row)), xi.get(x.label_of(row))
+        if i is not None and j is not None:
+            value = row.get(key)
+            cells[i][j].append(MISSING if value is None else format_cell(value))
+    totals = {}
+    for value in (v for line in cells for cell in line for v in cell):
+        totals[value] = totals.get(value, 0) + 1
+    order = sorted(totals, key=lambda v: (-totals[v], v))
+    rank = {v: r for r, v in enumerate(order)}
+    mode = [[min(cell, key=lambda v: (-cell.count(v), rank[v])) if cell else None for cell in line] for line in cells]
+    return {"x": x.name, "y": y.name, "key": key, "x_values": x.labels, "y_values": y.labels,
+            "mode": mode, "mode_runs": [[cell.count(m) if m else 0 for cell, m in zip(line, ms)]
+                                        for line, ms in zip(cells, mode)],
+            "runs": [[len(cell) for cell in line] for line in cells],
+            "legend": [{"value": v, "runs": totals[v]} for v in order]}
+
+
 def _worst_key(row: dict):
     margin = row.get("margin")
     furthest = margin if isinstance(margin, (int, float)) and not math.isnan(margin) else math.inf
@@ -241,8 +273,9 @@ def check_axis_cells(table: Path, axes: list[ReportAxis], numbered: list[tuple[i
                                  f"{shown or 'empty'} is not a value of the axis {axis.name!r} of {META_NAME}")
 
 
-def build_report(directory: Path, heatmap_axes: str | None = None) -> dict:
-    """The report of the sweep in `directory` as one JSON-able dict."""
+def build_report(directory: Path, heatmap_axes: str | None = None, key: str | None = None) -> dict:
+    """The report of the sweep in `directory` as one JSON-able dict; key: a runs.csv column whose
+    most common value per cell the shown heat map's axes also map (categorical_heatmap)."""
     meta = read_meta(directory)
     table = RunTable(directory / TABLE_NAME)
     numbered = recorded_rows(table, meta)
@@ -258,6 +291,11 @@ def build_report(directory: Path, heatmap_axes: str | None = None) -> dict:
         shown = _two_axes(axes, heatmap_axes)
     else:   # in text, the seed only when asked for: a row per seed is long
         shown = (axes[0], axes[1]) if len(axes) > 2 else None
+    if key is not None:
+        if key not in table.columns:
+            raise SweepError(f"--key {key}: no such column in {table.path} (a summary figure, e.g. gait.pattern)")
+        if shown is None:
+            raise SweepError(f"--key {key}: needs two axes for its map; the sweep has one (add --heatmap AXIS,seed)")
     interval = wilson(passed, len(rows))
     conditions = [{"condition": text, "failed": sum(r.get(f"condition_{i}") is False for r in rows)}
                   for i, text in enumerate(meta["success"])]
@@ -272,6 +310,7 @@ def build_report(directory: Path, heatmap_axes: str | None = None) -> dict:
         "axes": [{"name": a.name, "keys": a.keys, "groups": [g.as_dict() for g in groups(a, rows)]} for a in axes],
         "heatmaps": [heatmap(x, y, rows) for x, y in pairs],
         "heatmap_shown": heatmap(*shown, rows) if shown else None,
+        "categorical": categorical_heatmap(*shown, rows, key) if key is not None else None,
         "worst": worst_cases(meta, rows, varied_keys),
     }
 
@@ -324,6 +363,15 @@ def format_report(report: dict) -> str:
                   "|---|" + "---:|" * len(h["x_values"])]
         for label, runs, passed in zip(h["y_values"], h["runs"], h["passed"]):
             lines.append(f"| {label} | " + " | ".join(f"{p}/{n}" if n else "-" for p, n in zip(passed, runs)) + " |")
+    c = report.get("categorical")
+    if c:
+        lines += ["", f"the most common {c['key']} (runs with it / runs), {c['y']} (rows) by {c['x']} (columns):", "",
+                  f"| {c['y']} \\ {c['x']} | " + " | ".join(c["x_values"]) + " |",
+                  "|---|" + "---:|" * len(c["x_values"])]
+        for label, modes, counts, runs in zip(c["y_values"], c["mode"], c["mode_runs"], c["runs"]):
+            lines.append(f"| {label} | " + " | ".join(f"{m} {k}/{n}" if n else "-"
+                                                       for m, k, n in zip(modes, counts, runs)) + " |")
+        lines += ["", f"legend ({c['key']}, runs): " + ", ".join(f"{v['value']} {v['runs']}" for v in c["legend"])]
     lines += ["", "worst cases:" if report["worst"] else "no failed runs."]
     for w in report["worst"]:
         varied = ", ".join(f"{k}={format_cell(v)}" for k, v in w["varied"].items())
@@ -341,6 +389,9 @@ def _file_name(text: str) -> str:
 def plot_names(report: dict) -> list[str]:
     names = [f"success_{_file_name(a['name'])}.png" for a in report["axes"]]
     names += [f"heatmap_{_file_name(h['y'])}__{_file_name(h['x'])}.png" for h in report["heatmaps"]]
+    c = report.get("categorical")
+    if c:
+        names.append(f"map_{_file_name(c['key'])}__{_file_name(c['y'])}__{_file_name(c['x'])}.png")
     return names
 
 
@@ -402,15 +453,42 @@ def write_plots(report: dict, directory: Path) -> list[Path]:
         ax.set_title(f"{report['sweep']}: success rate")
         fig.tight_layout()
         save(fig)
+    if report.get("categorical"):
+        save(_categorical_figure(report["sweep"], report["categorical"], plt))
     return written
+
+
+def _categorical_figure(sweep: str, c: dict, plt):
+    """The categorical map: one colour per value (the legend's order), each cell's count written in it."""
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    values = [v["value"] for v in c["legend"]]
+    colours = [plt.get_cmap("tab10")(i % 10) for i in range(len(values))]
+    index = {v: i for i, v in enumerate(values)}
+    grid = np.array([[np.nan if m is None else index[m] for m in line] for line in c["mode"]], dtype=float)
+    fig, ax = plt.subplots(figsize=(max(5, 0.9 * len(c["x_values"]) + 3.5), max(3.5, 0.5 * len(c["y_values"]) + 1.5)))
+    ax.imshow(grid, cmap=ListedColormap(colours), vmin=-0.5, vmax=len(values) - 0.5, origin="lower", aspect="auto")
+    for i, j in itertools.product(range(grid.shape[0]), range(grid.shape[1])):
+        if c["runs"][i][j]:
+            ax.text(j, i, f"{c['mode_runs'][i][j]}/{c['runs'][i][j]}", ha="center", va="center", fontsize=8)
+    ax.set_xticks(range(len(c["x_values"])), c["x_values"], rotation=30, ha="right")
+    ax.set_yticks(range(len(c["y_values"])), c["y_values"])
+    ax.set_xlabel(c["x"])
+    ax.set_ylabel(c["y"])
+    ax.legend(handles=[Patch(color=colours[i], label=v) for i, v in enumerate(values)], title=c["key"],
+              loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_title(f"{sweep}: the most common {c['key']}")
+    fig.tight_layout()
+    return fig
 
 
 # ----------------------------------------------------------------------------- command
 def report_main(directory: Path, *, plots: str | None = None, as_json: bool = False, heatmap: str | None = None,
-                extra: dict | None = None, plots_claimed: bool = False) -> int:
+                extra: dict | None = None, plots_claimed: bool = False, key: str | None = None) -> int:
     """Print the report of the sweep in `directory` (Markdown, or JSON), and write its plots.
     plots_claimed: the caller made the plots directory with claim_plots_directory before its work."""
-    report = build_report(directory, heatmap)
+    report = build_report(directory, heatmap, key)
     if plots is not None and not plots_claimed:   # before anything is printed
         claim_plots_directory(Path(plots))
     if extra:
