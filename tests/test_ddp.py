@@ -1053,3 +1053,23 @@ def test_explicit_knots_take_the_hard_gradient_there_and_the_relaxed_beyond(hopp
     assert tuple(solver.rho) == (0.1, 0.01)
     with pytest.raises(ValueError, match="explicit_knots"):
         solver.set_explicit_knots(ddp.N + 1)
+
+
+@pytest.mark.parametrize("on", ["accepted", "iteration"])
+def test_rho_schedule_on_every_iteration_tightens_after_a_rejected_step_too(hopper_ddp, on):
+    ddp, weights, x0, U0, X_ref = hopper_ddp
+    settings = dataclasses.replace(ddp.settings, rho_schedule_factor=2.0, rho_schedule_floor=1e-4, rho_schedule_on=on)
+    scheduled = ddp.fresh(None, settings)
+    seen, searches = [], []
+    linearize, line_search = scheduled._linearize, scheduled.line_search
+    scheduled._linearize = lambda: (seen.append(tuple(scheduled.rho)), linearize())
+    # The second line search is rejected (as when alpha -> 0 stalls): X, U do not move.
+    scheduled.line_search = lambda: (searches.append(1), None if len(searches) == 2 else line_search())[1]
+    result = scheduled.solve(x0, U0, X_ref, weights, max_iter=4)
+    assert result.alphas[1] == 0.0 and result.alphas[0] > 0 and result.alphas[2] > 0
+    if on == "iteration":   # every line search, the rejected one too, halves rho; each is linearized anew
+        assert len(seen) == 4
+        np.testing.assert_allclose(seen, [(0.1 / 2 ** j, 0.01 / 2 ** j) for j in range(4)])
+    else:                   # the rejected iteration neither halves rho nor linearizes again
+        assert len(seen) == 3
+        np.testing.assert_allclose(seen, [(0.1 / 2 ** j, 0.01 / 2 ** j) for j in (0, 1, 2)])
