@@ -209,7 +209,7 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     Among them: duration_s (simulated s), interrupted, base_height_m {min, max} (m), x_drift_m,
     tracking_rms (RMS of |q - q_ref|), saturation_fraction (of plant steps, 0..1), solve_ms
     {p50, p95, max} (wall ms per MPC update), real_time_factor, failed_updates of updates,
-    plan_cost {median, mean} (J of the updates' plans), startup_failed and startup_iterations (update 0), tracking_rms_first_1s (the first 1 s); with
+    plan_cost {median, mean} (J of the updates' plans), startup_failed, startup_iterations and startup_cost (update 0), tracking_rms_first_1s (the first 1 s); with
     contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m}] (every
     contact unloaded), max_penetration_m (from the heights), contacts {name: {touchdowns,
     stance_fraction, longest_swing_s, swings, clearance_m {median, max}}} and gait {stride_s,
@@ -247,6 +247,7 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
         "plan_cost": _median_mean(trace.cost[1:]),
         "startup_failed": bool(trace.failed[0]) if trace.n_mpc else None,
         "startup_iterations": int(trace.iterations[0]) if trace.n_mpc else None,
+        "startup_cost": float(trace.cost[0]) if trace.n_mpc else None,
         "tracking_rms_first_1s": _tracking_rms(trace, robot.nq, FIRST_WINDOW_S),
         "updates": int(trace.n_mpc),
     }
