@@ -39,13 +39,15 @@ def _median(values) -> float | None:
 
 def table(directory: Path) -> str:
     meta = json.loads((directory / "sweep.json").read_text())
-    axis = meta["axes"][0]
+    # a sweep without axes (seeds only) is one row
+    axis = meta["axes"][0] if meta["axes"] else {"name": "all", "keys": [], "values": [[]]}
     keys = axis["keys"]
     rows = [row for _, row in RunTable(directory / "runs.csv").numbered_rows()]
     lines = [f"`{meta['name']}` ({len(rows)} runs of {meta['scenario']}):", "",
              f"| {axis['name']} | runs | criteria met | failed updates (of all) | max per run | runs with any "
-             f"| plan cost (median) | failed start-ups | tracking RMS, first 1 s | pattern |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+             f"| plan cost (median) | failed start-ups | start-up cost (median) | tracking RMS, first 1 s | pattern |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    orbit = any("gait.period_strides" in c for c in meta["success"])
     for value in axis["values"]:
         value = value if isinstance(value, list) else [value]
         mine = [r for r in rows if [r.get(k) for k in keys] == value]
@@ -53,14 +55,25 @@ def table(directory: Path) -> str:
         updates = sum(r.get("updates") or 0 for r in mine)
         passed = sum(r.get("success") is True for r in mine)
         patterns = Counter(r.get("gait.pattern") or "-" for r in mine).most_common()
-        label = value[0] if len(value) == 1 else tuple(value)
+        label = value[0] if len(value) == 1 else tuple(value) if value else "all"
         lines.append(
             f"| {label} | {len(mine)} | {passed} ({100 * passed / max(len(mine), 1):.0f} %) | "
             f"{sum(failed)} of {updates} ({100 * sum(failed) / max(updates, 1):.2f} %) | {max(failed, default=0)} | "
             f"{sum(f > 0 for f in failed)} | {g(_median(r.get('plan_cost.median') for r in mine))} | "
             f"{sum(r.get('startup_failed') is True for r in mine)} | "
+            f"{g(_median(r.get('startup_cost') for r in mine))} | "
             f"{g(_median(r.get('tracking_rms_first_1s') for r in mine))} | "
             + ", ".join(f"{p} {n}" for p, n in patterns) + " |")
+    if orbit:   # the periodicity study: each seed's period and stride CV
+        lines += ["", "| seed | period (flights) | stride CV | flights | flights < 50 ms, second half |",
+                  "|---:|---:|---:|---:|---:|"]
+        for r in sorted(rows, key=lambda r: r["seed"]):
+            flights = json.loads(r.get("flights.json") or "[]")
+            half = (r.get("duration_s") or 0) / 2
+            short = sum(f["duration_s"] < 0.05 for f in flights if f["start_s"] >= half)
+            cv = r.get("gait.stride_cv")
+            lines.append(f"| {r['seed']} | {r.get('gait.period_strides') or 'none'} | "
+                         f"{'-' if cv is None else f'{100 * cv:.1f} %'} | {r.get('hops')} | {short} |")
     return "\n".join(lines)
 
 

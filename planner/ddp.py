@@ -63,7 +63,7 @@ from ciddp.planner.settings import check_rule, compile_time, run_time, same_comp
 DERIVATIVES = ("Gx", "Gu", "lx", "lu", "lxx", "luu")
 VALUE_GRADIENTS = ("model", "first_order")
 SHOOTINGS = ("single", "multiple")
-RHO_SCHEDULE_ON = ("accepted", "iteration")
+RHO_SCHEDULE_ON = ("accepted", "iteration", "rejected")
 # Multiple shooting: a step whose quadratic model predicts a cost increase
 # (closing gaps can cost) is accepted while the actual increase is below this
 # multiple of the predicted one (Crocoddyl's th_acceptnegstep).
@@ -171,7 +171,8 @@ class DDPSettings:
     rho_schedule_floor: float = run_time(1e-4, ">= 0")
     # run-time (Python): when the schedule divides rho: "accepted" after each accepted step (as the
     # solve converges); "iteration" after every iteration with a line search, a rejected one too
-    # (then the stalled iteration is retried with a tighter, less wrong gradient)
+    # (then the stalled iteration is retried with a tighter, less wrong gradient); "rejected" after
+    # a rejected line search only (rho stays as it is while steps are accepted)
     rho_schedule_on: str = run_time("accepted", choices=RHO_SCHEDULE_ON)
 
 
@@ -972,7 +973,8 @@ class DDP:
         if not math.isfinite(J):
             return self._finish(result, start, StopReason.INITIAL_ROLLOUT_DIVERGED)
         if self.settings.rho_schedule_factor > 1.0:
-            self._tighten_on_rejection = self.settings.rho_schedule_on == "iteration"
+            on = self.settings.rho_schedule_on
+            self._tighten_on_acceptance, self._tighten_on_rejection = on != "rejected", on != "accepted"
             relaxation = self.rho.copy()
             try:
                 return self._iterations(result, start, max_iter, np.minimum(relaxation, self.settings.rho_schedule_floor))
@@ -993,7 +995,8 @@ class DDP:
                 result.costs.append(step.cost)
                 result.expected.append(step.expected)
                 result.actual.append(step.actual)
-            if floor is not None and step.alpha is not None and (step.alpha or self._tighten_on_rejection):
+            if floor is not None and step.alpha is not None and (
+                    self._tighten_on_rejection if step.alpha == 0.0 else self._tighten_on_acceptance):
                 self._tighten(floor)
             if step.stop is not None:
                 return self._finish(result, start, step.stop)

@@ -1055,7 +1055,7 @@ def test_explicit_knots_take_the_hard_gradient_there_and_the_relaxed_beyond(hopp
         solver.set_explicit_knots(ddp.N + 1)
 
 
-@pytest.mark.parametrize("on", ["accepted", "iteration"])
+@pytest.mark.parametrize("on", ["accepted", "iteration", "rejected"])
 def test_rho_schedule_on_every_iteration_tightens_after_a_rejected_step_too(hopper_ddp, on):
     ddp, weights, x0, U0, X_ref = hopper_ddp
     settings = dataclasses.replace(ddp.settings, rho_schedule_factor=2.0, rho_schedule_floor=1e-4, rho_schedule_on=on)
@@ -1070,6 +1070,9 @@ def test_rho_schedule_on_every_iteration_tightens_after_a_rejected_step_too(hopp
     if on == "iteration":   # every line search, the rejected one too, halves rho; each is linearized anew
         assert len(seen) == 4
         np.testing.assert_allclose(seen, [(0.1 / 2 ** j, 0.01 / 2 ** j) for j in range(4)])
-    else:                   # the rejected iteration neither halves rho nor linearizes again
+    elif on == "accepted":  # the rejected iteration neither halves rho nor linearizes again
         assert len(seen) == 3
         np.testing.assert_allclose(seen, [(0.1 / 2 ** j, 0.01 / 2 ** j) for j in (0, 1, 2)])
+    else:                   # only the rejection halves rho (and linearizes anew, at the same X, U)
+        assert len(seen) == 4
+        np.testing.assert_allclose(seen, [(0.1, 0.01), (0.1, 0.01), (0.05, 0.005), (0.05, 0.005)])
