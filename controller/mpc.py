@@ -37,7 +37,7 @@ import numpy as np
 
 from ciddp.controller.reference import Reference
 from ciddp.planner.ddp import DDP, horizon_setting
-from ciddp.planner.settings import run_time
+from ciddp.planner.settings import check_rule, run_time
 
 LATENCIES = ("none", "fixed", "measured")
 WARM_STARTS = ("reference", "static_first")
@@ -112,6 +112,7 @@ class MPC:
         self.period = 1.0 / settings.rate_hz
         self.clock = clock
         self.failed_updates = 0
+        check_rule("mpc.explicit_knots", settings.explicit_knots, f"in [0, {self.N}]")  # at most the horizon
         self._X_ref = np.zeros((self.N + 1, ddp.nx))
         self._U0 = np.zeros((self.N, ddp.nu))
         self._X0 = np.zeros((self.N + 1, ddp.nx)) if ddp.settings.shooting == "multiple" else None

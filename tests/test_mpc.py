@@ -214,3 +214,10 @@ def test_explicit_knots_apply_to_the_updates_not_the_start_up(experiment, monkey
     mpc.start(0.0, e.x0)  # a new start-up has no previous plan: hard knots off again
     assert calls[-1][1] == 0
     e.ddp.set_explicit_knots(0)
+
+
+def test_more_explicit_knots_than_the_horizon_is_refused_before_the_run(experiment):
+    e = experiment
+    with pytest.raises(ValueError, match=r"mpc.explicit_knots: must be in \[0, 50\], got 51"):
+        MPC(e.ddp, e.scenario.cost, dataclasses.replace(e.scenario.mpc, explicit_knots=51),
+            Reference(e.scenario.reference, 8))
