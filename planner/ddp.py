@@ -161,10 +161,10 @@ class DDPSettings:
     #   docs/design.md. Iterates without defects are single-shooting ones.
     # compile-time: "multiple" builds the gapped functions too
     shooting: str = compile_time("single", choices=SHOOTINGS)
-    # The relaxation tightened within a solve (docs/studies.md, "rho_schedule"): each solve starts
-    # at the model's (rho, rho_sep) and divides both by rho_schedule_factor after every accepted
-    # step, each down to rho_schedule_floor (or its start, if lower). The relaxed gradient then
-    # agrees more and more with the hard rollout the line search measures as the solve converges.
+    # The relaxation tightened within a solve (docs/studies.md, "1. Stalling"): each solve starts
+    # at the model's (rho, rho_sep) and divides both by rho_schedule_factor after the line searches
+    # rho_schedule_on names, each down to rho_schedule_floor (or its start, if lower), so that the
+    # relaxed gradient comes closer to the hard rollout the line search measures.
     # run-time (the "rho" argument): 1 = off, the relaxation fixed
     rho_schedule_factor: float = run_time(1.0, ">= 1")
     # run-time (the "rho" argument): the smallest rho the schedule reaches
@@ -789,9 +789,12 @@ class DDP:
         self.Gx[:k], self.Gu[:k] = self._hard_Gx[:k], self._hard_Gu[:k]
 
     def _tighten(self, floor: np.ndarray) -> None:
-        """rho_schedule: the relaxation after an accepted step (the next linearize uses it)."""
-        np.maximum(self.rho / self.settings.rho_schedule_factor, floor, out=self.rho)
-        self._linearized = False
+        """rho_schedule: rho divided by the factor, down to the floor; the next iteration linearizes
+        with it (again at the same X, U after a rejected step), unless rho sat at the floor already."""
+        tighter = np.maximum(self.rho / self.settings.rho_schedule_factor, floor)
+        if not np.array_equal(tighter, self.rho):
+            self.rho[:] = tighter
+            self._linearized = False
 
     # ------------------------------------------------------------ regularisation (Tassa 2012)
     def _increase_mu(self) -> None:
