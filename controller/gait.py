@@ -232,12 +232,13 @@ def last_half(values, times, t_end: float) -> np.ndarray:
 
 
 def repeat_period(values, tol: float) -> int | None:
-    """The smallest k with |v[i + k] - v[i]| <= tol for every i: the sequence repeats every k
-    events. None if no k does with at least two whole periods in the sequence (k <= len / 2):
-    one repetition of a pattern is not evidence of an orbit."""
+    """The smallest k for which the sequence repeats every k events: for each phase r, the values
+    v[r], v[r + k], v[r + 2k], ... lie within tol of each other (max - min <= tol; a slow drift,
+    each step below tol, is no orbit). None if no k does with at least two whole periods in the
+    sequence (k <= len / 2): one repetition of a pattern is not evidence of an orbit."""
     v = np.asarray(values, dtype=float)
     for k in range(1, len(v) // 2 + 1):
-        if np.all(np.abs(v[k:] - v[:-k]) <= tol):
+        if all(np.ptp(v[r::k]) <= tol for r in range(k)):
             return k
     return None
 

@@ -304,7 +304,8 @@ def _gait_lines(s: dict) -> list[str]:
     if g.get("period_source") is not None:
         what, tol = {"apex": ("apex", f"{1000 * gait.APEX_TOL_M:g} mm"),
                      "touchdown_interval": ("stride", f"{1000 * gait.INTERVAL_TOL_S:g} ms")}[g["period_source"]]
-        period = ("none" if g["period_strides"] is None else f"{g['period_strides']} strides")
+        k = g["period_strides"]
+        period = "none" if k is None else f"{k} stride" + ("s" if k > 1 else "")
         cv = _maybe(None if g["stride_cv"] is None else 100 * g["stride_cv"], ".1f")
         lines.append(f"  orbit             period {period} ({what} repeats within {tol}, second half), "
                      f"stride CV {cv} %")

@@ -415,6 +415,10 @@ def test_repeat_period_finds_a_known_period_and_none_where_there_is_none():
     # The hopper's stutter (hop_in_place, 10 s): the low hop every 6, 5, 5, 5, 6 hops is no orbit
     slipped = np.concatenate([[0.49] * (n - 1) + [0.42] for n in (6, 5, 5, 5, 6)])
     assert repeat_period(slipped, 0.005) is None
+    # A slow drift is no orbit, though each apex is within 5 mm of the next (hop in place's
+    # second half over 3 s, seed 0): 0.496 to 0.486 m
+    assert repeat_period([0.496, 0.491, 0.489, 0.487, 0.486], 0.005) is None
+    assert repeat_period([0.496, 0.491, 0.489, 0.487, 0.486], 0.011) == 1
     # One repetition is not an orbit: a period needs two whole periods in the sequence
     assert repeat_period([0.1, 0.2, 0.3, 0.1, 0.2], 0.005) is None
 
