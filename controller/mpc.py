@@ -58,10 +58,11 @@ import numpy as np
 
 from ciddp.controller.reference import Reference
 from ciddp.planner.ddp import DDP, horizon_setting
-from ciddp.planner.settings import run_time
+from ciddp.planner.settings import check_rule, run_time
 
 LATENCIES = ("none", "fixed", "measured")
 COMPENSATIONS = ("none", "predict")
+WARM_STARTS = ("reference", "static_first")
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,14 @@ class MPCSettings:
     # run-time: "predict" (plan from the state predicted for when the plan acts, over the MPC's delay and
     # the plant's latency_steps) | "none" (plan from the state as measured, applied late: the paper's)
     latency_compensation: str = run_time("predict", choices=COMPENSATIONS)
+    # run-time (Python): contact-explicit near the present: at every update after start-up, the
+    # first k knots take the hard gradient (rho = 0) of the mode the warm start (the previous
+    # plan) has there; beyond them the relaxed one (DDP.set_explicit_knots). 0: off
+    explicit_knots: int = run_time(0, ">= 0")
+    # run-time (Python): the start-up's first guess. "reference": the scenario's reference held
+    # at its start time (velocities zero), then moving; "static_first": a solve that holds the
+    # robot where it starts (its velocities zero) before those two
+    warm_start: str = run_time("reference", choices=WARM_STARTS)
 
 
 def predicts(settings: MPCSettings, actuation_delay: int) -> bool:
@@ -141,6 +150,7 @@ class MPC:
         self.period = 1.0 / settings.rate_hz
         self.clock = clock
         self.failed_updates = 0
+        check_rule("mpc.explicit_knots", settings.explicit_knots, f"in [0, {self.N}]")  # at most the horizon
         self._X_ref = np.zeros((self.N + 1, ddp.nx))
         self._U0 = np.zeros((self.N, ddp.nu))
         self._X0 = np.zeros((self.N + 1, ddp.nx)) if ddp.settings.shooting == "multiple" else None
@@ -168,9 +178,14 @@ class MPC:
         self._given = deque(np.zeros(self.ddp.nu) for _ in range(self.delay_steps if self.predict else 0))
         x_plan, t_plan = self._predicted(t, x, 0) if self.predict else (x, t)
         self._U0[:] = self.ddp.model.nominal_control()
+        self.ddp.set_explicit_knots(0)  # no previous plan has modes to keep yet
         iterations = 0
-        for static in (True, False):
+        for standing, static in ([(True, True)] if self.settings.warm_start == "static_first" else []) + [
+                (False, True), (False, False)]:
             self.reference.horizon(t_plan, self.N, self.dt, self._X_ref, static=static)
+            if standing:  # the start state held: the nominal control's neighbourhood, an easy problem
+                nq = self.ddp.model.nq
+                self._X_ref[:] = np.concatenate([x_plan[:nq], np.zeros(self.ddp.nx - nq)])
             result = self.ddp.solve(x_plan, self._U0, self._X_ref, self.weights, self.settings.startup_max_iter)
             iterations += result.iterations
             self._U0[:] = result.U
@@ -184,6 +199,7 @@ class MPC:
         With "predict" it plans from the state predicted for when the plan's first command acts, and
         the plan's time base starts there (see the module docstring)."""
         began = self.clock()
+        self.ddp.set_explicit_knots(self.settings.explicit_knots)
         x_plan, t_plan = self._predicted(t, x, self._mpc_delay_steps()) if self.predict else (x, t)
         self._shifted_controls(t_plan, self._U0)
         if self._X0 is not None:

@@ -34,6 +34,7 @@ from ciddp.planner.robot import Goal, Robot
 
 SATURATION_TOL = 1e-9         # a control this close to its limit is saturated
 LAST_WINDOW_S = 2.0           # the mean x velocity is taken over the run's last 2 s
+FIRST_WINDOW_S = 1.0          # tracking_rms_first_1s: over the run's first 1 s
 _EPS_S = 1e-9                 # k * dt compared with a threshold in seconds
 
 
@@ -63,6 +64,12 @@ def flights(trace: Trace, robot: Robot, height: np.ndarray | None = None) -> lis
             for a, b in gait.flight_runs(normal_force(trace), dt)]
 
 
+def _median_mean(values) -> dict | None:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return {"median": float(np.median(values)), "mean": float(np.mean(values))} if len(values) else None
+
+
 def _median_max(values: list[float]) -> dict | None:
     return {"median": float(np.median(values)), "max": float(np.max(values))} if values else None
 
@@ -90,6 +97,16 @@ def gait_figures(trace: Trace, robot: Robot) -> dict:
     """The gait table (controller.gait.gait_table) of the run's contact forces."""
     return gait.gait_table(normal_force(trace), trace.plant_dt, gait.contact_layout(robot),
                            [c.name for c in robot.contacts])
+
+
+def _orbit(trace: Trace, found: list[dict]) -> dict:
+    """period_strides, period_source, stride_cv (controller.gait.periodicity) of the run's flights
+    (found: flights()) and touchdowns, over its second half."""
+    dt, n = trace.plant_dt, trace.n_plant
+    normal = normal_force(trace)
+    touchdowns = [np.array([b for _, b in gait.swings(normal[:, k], dt) if b < n]) * dt
+                  for k in range(trace.n_contacts)]
+    return gait.periodicity([f["apex_m"] for f in found], [f["start_s"] for f in found], touchdowns, n * dt)
 
 
 def _wrapped(error: np.ndarray) -> np.ndarray:
@@ -142,10 +159,12 @@ def _prediction_error_rms(trace: Trace) -> float | None:
     return float(np.sqrt(np.mean(np.sum(error[reached] ** 2, axis=1))))
 
 
-def _tracking_rms(trace: Trace, nq: int) -> float | None:
-    if trace.n_plant == 0:
+def _tracking_rms(trace: Trace, nq: int, window_s: float = math.inf) -> float | None:
+    """RMS of |q - q_ref| over the plant steps with t < window_s (default: all)."""
+    n = int(np.searchsorted(trace.t, window_s - _EPS_S)) if math.isfinite(window_s) else trace.n_plant
+    if n == 0:
         return None
-    error = trace.x[:, :nq] - trace.x_ref[:, :nq]
+    error = trace.x[:n, :nq] - trace.x_ref[:n, :nq]
     return float(np.sqrt(np.mean(np.sum(error ** 2, axis=1))))
 
 
@@ -191,7 +210,8 @@ def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray
                     or (pitch is not None and np.max(np.abs(pitch)) > robot.fall_pitch))
     return {"hops": len(found), "flights": found, "flight_time_s": flight_time,
             "stance_time_s": duration - flight_time, "max_penetration_m": penetration,
-            "contacts": contact_figures(trace, robot), "gait": gait_figures(trace, robot), "fell": fell}
+            "contacts": contact_figures(trace, robot), "gait": {**gait_figures(trace, robot), **_orbit(trace, found)},
+            "fell": fell}
 
 
 def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) -> dict:
@@ -201,13 +221,16 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     tracking_rms (RMS of |q - q_ref|), saturation_fraction (of plant steps, 0..1), solve_ms
     {p50, p95, max} (wall ms per MPC update), real_time_factor, failed_updates of updates,
     prediction_error_rms (latency compensation's: RMS of |x(t_predicted) - x_predicted|, None
-    without it); with
+    without it), plan_cost {median, mean} (J of the updates' plans), startup_failed,
+    startup_iterations and startup_cost (update 0), tracking_rms_first_1s (the first 1 s); with
     contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m}] (every
     contact unloaded), max_penetration_m (from the heights), contacts {name: {touchdowns,
     stance_fraction, longest_swing_s, swings, clearance_m {median, max}}} and gait {stride_s,
     pattern, contacts {name: {duty_factor, phase, phase_coherence}}, support {front_only,
     hind_only, both, none} (fractions of the plant steps by which end is loaded; None without
-    front and hind contacts)}, the events from the plant's contact forces (controller.gait);
+    front and hind contacts), period_strides, period_source, stride_cv (the period and the stride's
+    coefficient of variation over the run's second half, None where there is none)}, the events
+    from the plant's contact forces (controller.gait);
     per goal of the robot, <goal>_at_s
     and <goal>_held_s (s). `interrupted` marks a run stopped early (trace.interrupted does too).
     """
@@ -232,6 +255,15 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
         "solve_ms": _solve_ms(trace),
         "real_time_factor": _real_time_factor(trace),
         "failed_updates": int(np.sum(trace.failed)),
+        # The start-up (update 0, its solves to convergence) and the first second after it:
+        # what the start-up's first guess ([mpc] warm_start) decides
+        # The cost J of each update's plan after the start-up (the hard rollout's: comparable
+        # across relaxations), its median and mean
+        "plan_cost": _median_mean(trace.cost[1:]),
+        "startup_failed": bool(trace.failed[0]) if trace.n_mpc else None,
+        "startup_iterations": int(trace.iterations[0]) if trace.n_mpc else None,
+        "startup_cost": float(trace.cost[0]) if trace.n_mpc else None,
+        "tracking_rms_first_1s": _tracking_rms(trace, robot.nq, FIRST_WINDOW_S),
         "updates": int(trace.n_mpc),
         "prediction_error_rms": _prediction_error_rms(trace),
     }
@@ -290,6 +322,14 @@ def _gait_lines(s: dict) -> list[str]:
         lines.append("  support           " + ", ".join(
             f"{label} {100 * support[key]:.0f} %" for key, label in
             (("front_only", "front only"), ("hind_only", "hind only"), ("both", "both"), ("none", "none"))))
+    if g.get("period_source") is not None:
+        what, tol = {"apex": ("apex", f"{1000 * gait.APEX_TOL_M:g} mm"),
+                     "touchdown_interval": ("stride", f"{1000 * gait.INTERVAL_TOL_S:g} ms")}[g["period_source"]]
+        k = g["period_strides"]
+        period = "none" if k is None else f"{k} stride" + ("s" if k > 1 else "")
+        cv = _maybe(None if g["stride_cv"] is None else 100 * g["stride_cv"], ".1f")
+        lines.append(f"  orbit             period {period} ({what} repeats within {tol}, second half), "
+                     f"stride CV {cv} %")
     return lines
 
 

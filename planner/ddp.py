@@ -63,6 +63,7 @@ from ciddp.planner.settings import check_rule, compile_time, run_time, same_comp
 DERIVATIVES = ("Gx", "Gu", "lx", "lu", "lxx", "luu")
 VALUE_GRADIENTS = ("model", "first_order")
 SHOOTINGS = ("single", "multiple")
+RHO_SCHEDULE_ON = ("accepted", "iteration", "rejected")
 # Multiple shooting: a step whose quadratic model predicts a cost increase
 # (closing gaps can cost) is accepted while the actual increase is below this
 # multiple of the predicted one (Crocoddyl's th_acceptnegstep).
@@ -160,6 +161,19 @@ class DDPSettings:
     #   docs/design.md. Iterates without defects are single-shooting ones.
     # compile-time: "multiple" builds the gapped functions too
     shooting: str = compile_time("single", choices=SHOOTINGS)
+    # The relaxation tightened within a solve (docs/studies.md, "1. Stalling"): each solve starts
+    # at the model's (rho, rho_sep) and divides both by rho_schedule_factor after the line searches
+    # rho_schedule_on names, each down to rho_schedule_floor (or its start, if lower), so that the
+    # relaxed gradient comes closer to the hard rollout the line search measures.
+    # run-time (the "rho" argument): 1 = off, the relaxation fixed
+    rho_schedule_factor: float = run_time(1.0, ">= 1")
+    # run-time (the "rho" argument): the smallest rho the schedule reaches
+    rho_schedule_floor: float = run_time(1e-4, ">= 0")
+    # run-time (Python): when the schedule divides rho: "accepted" after each accepted step (as the
+    # solve converges); "iteration" after every iteration with a line search, a rejected one too
+    # (then the stalled iteration is retried with a tighter, less wrong gradient); "rejected" after
+    # a rejected line search only (rho stays as it is while steps are accepted)
+    rho_schedule_on: str = run_time("accepted", choices=RHO_SCHEDULE_ON)
 
 
 @dataclass
@@ -664,6 +678,10 @@ class DDP:
         self.w, self.rho = z(cost.parameter_count(nx, nu, self.rocking)), np.array([model.rho, model.rho_sep])
         self.J = z(1)
         self.Gx, self.Gu = z((N, nq, nx)), z((N, nq, nu))
+        # explicit_knots (set_explicit_knots): the first k knots' hard dynamics rows, kept between
+        # the two linearize calls
+        self.explicit_knots = 0
+        self._hard_Gx, self._hard_Gu = z((N, nq, nx)), z((N, nq, nu))
         self.lx, self.lu, self.lxx, self.luu = z((N + 1, nx)), z((N, nu)), z((N + 1, nx)), z((N, nu))
         self.K, self.d, self.d_warm, self.dV, self.backward_ok, self.mu_in = (
             z((N, nu, nx)), z((N, nu)), z((N, nu)), z(2), z(1), z(1))
@@ -761,6 +779,36 @@ class DDP:
         self.rho[:] = (self.model.rho, self.model.rho_sep)
         self._linearized = False
 
+    def set_explicit_knots(self, k: int) -> None:
+        """Take the hard gradient (rho = 0) on the first k knots, the relaxed one beyond them.
+
+        The compiled linearize has one rho for all knots: with k > 0 it runs twice, with rho = 0
+        and with the model's rho, and the first k knots keep the rho = 0 dynamics rows (the
+        cost's derivatives do not depend on rho). One more linearize per iteration; the generated
+        C is the same. The hard gradient is that of each contact's mode along the current
+        iterate: at an MPC update's first iteration, the previous plan's (docs/design.md)."""
+        check_rule("explicit_knots", k, f"in [0, {self.N}]")
+        self.explicit_knots = int(k)
+        self._linearized = False
+
+    def _linearize_knots(self) -> None:
+        k = self.explicit_knots
+        relaxed = self.rho.copy()
+        self.rho[:] = 0.0
+        self._linearize()
+        self._hard_Gx[:k], self._hard_Gu[:k] = self.Gx[:k], self.Gu[:k]
+        self.rho[:] = relaxed
+        self._linearize()
+        self.Gx[:k], self.Gu[:k] = self._hard_Gx[:k], self._hard_Gu[:k]
+
+    def _tighten(self, floor: np.ndarray) -> None:
+        """rho_schedule: rho divided by the factor, down to the floor; the next iteration linearizes
+        with it (again at the same X, U after a rejected step), unless rho sat at the floor already."""
+        tighter = np.maximum(self.rho / self.settings.rho_schedule_factor, floor)
+        if not np.array_equal(tighter, self.rho):
+            self.rho[:] = tighter
+            self._linearized = False
+
     # ------------------------------------------------------------ regularisation (Tassa 2012)
     def _increase_mu(self) -> None:
         s = self.settings
@@ -839,7 +887,10 @@ class DDP:
 
     def linearize(self) -> None:
         """Step 1: dynamics and cost derivatives along (X, U) into Gx, Gu, lx, lu, lxx, luu."""
-        self._linearize()
+        if self.explicit_knots:
+            self._linearize_knots()
+        else:
+            self._linearize()
         self._linearized = True
 
     def backward_pass(self) -> bool:
@@ -937,6 +988,19 @@ class DDP:
         result = DDPResult(self.X, self.U, self.K, J, True, StopReason.MAX_ITER, 0, self.impulses, costs=[J])
         if not math.isfinite(J):
             return self._finish(result, start, StopReason.INITIAL_ROLLOUT_DIVERGED)
+        if self.settings.rho_schedule_factor > 1.0:
+            on = self.settings.rho_schedule_on
+            self._tighten_on_acceptance, self._tighten_on_rejection = on != "rejected", on != "accepted"
+            relaxation = self.rho.copy()
+            try:
+                return self._iterations(result, start, max_iter, np.minimum(relaxation, self.settings.rho_schedule_floor))
+            finally:  # the next solve starts from the model's relaxation again
+                self.rho[:] = relaxation
+                self._linearized = False
+        return self._iterations(result, start, max_iter, None)
+
+    def _iterations(self, result: DDPResult, start: float, max_iter: int, floor: np.ndarray | None) -> DDPResult:
+        """solve()'s loop; floor: rho_schedule's floor of (rho, rho_sep) (None: rho fixed)."""
         for _ in range(max_iter):
             step = self.iterate()
             result.iterations += 1
@@ -947,6 +1011,9 @@ class DDP:
                 result.costs.append(step.cost)
                 result.expected.append(step.expected)
                 result.actual.append(step.actual)
+            if floor is not None and step.alpha is not None and (
+                    self._tighten_on_rejection if step.alpha == 0.0 else self._tighten_on_acceptance):
+                self._tighten(floor)
             if step.stop is not None:
                 return self._finish(result, start, step.stop)
         return self._finish(result, start, StopReason.MAX_ITER)

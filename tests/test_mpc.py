@@ -303,3 +303,46 @@ def test_prediction_holds_hop_in_place_through_18_ms_on_mujoco():
     assert abs(predict["x_final_m"]) < 0.05
     assert sum(f["start_s"] > 2.0 for f in predict["flights"]) >= 2
     assert 1e-3 < predict["prediction_error_rms"] < 1.0
+
+
+def _recorded_solves(mpc, monkeypatch):
+    """(x_ref rows, explicit_knots) of each ddp.solve the MPC makes."""
+    calls, solve = [], mpc.ddp.solve
+    def recording(x0, U0, X_ref, *args, **kwargs):
+        calls.append((X_ref.copy(), mpc.ddp.explicit_knots))
+        return solve(x0, U0, X_ref, *args, **kwargs)
+    monkeypatch.setattr(mpc.ddp, "solve", recording)
+    return calls
+
+
+@pytest.mark.parametrize("warm_start, solves", [("reference", 2), ("static_first", 3)])
+def test_static_first_solves_the_standing_reference_before_the_scenarios(experiment, monkeypatch, warm_start, solves):
+    e = experiment
+    mpc = MPC(e.ddp, e.scenario.cost, dataclasses.replace(e.scenario.mpc, warm_start=warm_start),
+              Reference(e.scenario.reference, 8))
+    calls = _recorded_solves(mpc, monkeypatch)
+    info = mpc.start(0.0, e.x0)
+    assert len(calls) == solves and not info.failed
+    standing = np.concatenate([e.x0[:4], np.zeros(4)])
+    assert np.array_equal(calls[0][0], np.tile(standing, (mpc.N + 1, 1))) == (warm_start == "static_first")
+    assert np.array_equal(calls[-1][0], np.tile(e.scenario.reference.target, (mpc.N + 1, 1)))
+
+
+def test_explicit_knots_apply_to_the_updates_not_the_start_up(experiment, monkeypatch):
+    e = experiment
+    mpc = MPC(e.ddp, e.scenario.cost, dataclasses.replace(e.scenario.mpc, explicit_knots=5),
+              Reference(e.scenario.reference, 8))
+    calls = _recorded_solves(mpc, monkeypatch)
+    mpc.start(0.0, e.x0)
+    mpc.update(mpc.period, mpc.active.X[1])
+    assert [k for _, k in calls] == [0, 0, 5]
+    mpc.start(0.0, e.x0)  # a new start-up has no previous plan: hard knots off again
+    assert calls[-1][1] == 0
+    e.ddp.set_explicit_knots(0)
+
+
+def test_more_explicit_knots_than_the_horizon_is_refused_before_the_run(experiment):
+    e = experiment
+    with pytest.raises(ValueError, match=r"mpc.explicit_knots: must be in \[0, 50\], got 51"):
+        MPC(e.ddp, e.scenario.cost, dataclasses.replace(e.scenario.mpc, explicit_knots=51),
+            Reference(e.scenario.reference, 8))
