@@ -94,6 +94,7 @@ class Geom:
     pos: Vec3            # in the body frame (m)
     size: Vec3           # MuJoCo's geom_size (a sphere's radius is size[0])
     friction: float      # the sliding coefficient
+    quat: Quat = (1.0, 0.0, 0.0, 0.0)  # its frame in the body frame (a capsule lies along its z)
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,7 @@ class Tree:
     geoms: tuple[Geom, ...]
     actuators: tuple[Actuator, ...]
     gravity: Vec3        # m/s^2 in the world frame (zero if the MJCF disables gravity)
+    keyframes: tuple[tuple[str, tuple[float, ...], tuple[float, ...]], ...] = ()  # (name, qpos, qvel)
 
     @property
     def nq(self) -> int:
@@ -171,6 +173,8 @@ def tree_of_model(model) -> Tree:
         geoms=tuple(_geom(model, mujoco, g) for g in range(model.ngeom)),
         actuators=tuple(_actuator(model, mujoco, a) for a in range(model.nu)),
         gravity=gravity,
+        keyframes=tuple((_name(model, mujoco.mjtObj.mjOBJ_KEY, k), _vec(model.key_qpos[k]), _vec(model.key_qvel[k]))
+                        for k in range(model.nkey)),
     )
 
 
@@ -249,7 +253,8 @@ def _geom(model, mujoco, g: int) -> Geom:
     return Geom(name=_name(model, mujoco.mjtObj.mjOBJ_GEOM, g),
                 kind=mujoco.mjtGeom(model.geom_type[g]).name[7:].lower(),
                 body=int(model.geom_bodyid[g]) - 1, pos=_vec(model.geom_pos[g]),
-                size=_vec(model.geom_size[g]), friction=float(model.geom_friction[g][0]))
+                size=_vec(model.geom_size[g]), friction=float(model.geom_friction[g][0]),
+                quat=_vec(model.geom_quat[g]))
 
 
 def _actuator(model, mujoco, a: int) -> Actuator:

@@ -39,7 +39,7 @@ _EPS_S = 1e-9                 # k * dt compared with a threshold in seconds
 
 def base_height(trace: Trace, robot: Robot) -> np.ndarray:
     """Height z [T] of the robot's base point along the trace."""
-    return robot.points_along(trace.x[:, :robot.nq])[robot.base_point][:, 1]
+    return robot.points_along(trace.x[:, :robot.nq])[robot.base_point][:, -1]
 
 
 def normal_force(trace: Trace) -> np.ndarray:
@@ -169,15 +169,30 @@ def _velocity_window(s: dict) -> str:
     return f"the last {LAST_WINDOW_S:g} s"
 
 
+def _joint(trace: Trace, robot: Robot, name: str | None) -> np.ndarray | None:
+    return trace.x[:, robot.joint_index(name)] if name is not None else None
+
+
+def _attitude(roll: np.ndarray | None, pitch: np.ndarray | None) -> dict | None:
+    """{roll: {min, max}, pitch: {min, max}} (rad) of the base's roll and pitch joints; None without either."""
+    if roll is None and pitch is None:
+        return None
+    return {"roll": None if roll is None else _min_max(roll), "pitch": None if pitch is None else _min_max(pitch)}
+
+
 def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray,
-                 pitch: np.ndarray | None) -> dict:
+                 pitch: np.ndarray | None, roll: np.ndarray | None = None) -> dict:
     found = flights(trace, robot, height)
     flight_time = float(sum(f["duration_s"] for f in found))
     penetration = float(max(0.0, -np.min(trace.contact_height))) if trace.n_plant else None
     fell = None
     if trace.n_plant:
+        # The base's angles are joint coordinates (a six-joint base: yaw, pitch, roll Euler angles);
+        # beyond fall_pitch (1 rad) in pitch or roll the robot has fallen, long before the Euler
+        # angles' singularity at pitch +-90 deg (docs/design.md, "A 3-D robot from its MJCF").
         fell = bool(np.min(height) < robot.fall_height
-                    or (pitch is not None and np.max(np.abs(pitch)) > robot.fall_pitch))
+                    or (pitch is not None and np.max(np.abs(pitch)) > robot.fall_pitch)
+                    or (roll is not None and np.max(np.abs(roll)) > robot.fall_pitch))
     return {"hops": len(found), "flights": found, "flight_time_s": flight_time,
             "stance_time_s": duration - flight_time, "max_penetration_m": penetration,
             "contacts": contact_figures(trace, robot), "gait": gait_figures(trace, robot), "fell": fell}
@@ -201,20 +216,28 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     robot = scenario.robot_spec
     duration = trace.n_plant * trace.plant_dt
     base = robot.points_along(trace.x[:, :robot.nq])[robot.base_point]
-    pitch = trace.x[:, robot.joint_index(robot.pitch)] if robot.pitch is not None else None
+    pitch, roll = _joint(trace, robot, robot.pitch), _joint(trace, robot, robot.roll)
     n = trace.n_plant
+    height = base[:, -1]
+    lateral = base[:, 1] if robot.dim == 3 else None  # a planar robot has no y
     summary = {
         "scenario": scenario.name, "robot": robot.name, "plant": scenario.plant.kind,
         "seed": scenario.seed, "duration_s": duration,
         "interrupted": bool(interrupted or trace.interrupted),
         "hops": None, "flights": None, "stance_time_s": None, "flight_time_s": None,
         "max_penetration_m": None, "contacts": None, "gait": None, "fell": None,
-        "base_height_m": _min_max(base[:, 1]),
+        "base_height_m": _min_max(height),
         "pitch_rad": None if pitch is None else _min_max(pitch),
+        "attitude_rad": _attitude(roll, pitch) if n else None,
         "tracking_rms": _tracking_rms(trace, robot.nq),
         "x_drift_m": float(base[-1, 0] - base[0, 0]) if n else None,
         "x_final_m": float(base[-1, 0]) if n else None,
         "x_velocity_last_2s_mps": _mean_x_velocity(trace.t, base[:, 0], LAST_WINDOW_S),
+        "drift_m": {"x": float(base[-1, 0] - base[0, 0]),
+                    "y": None if lateral is None else float(lateral[-1] - lateral[0])} if n else None,
+        "velocity_last_2s_mps": {
+            "x": _mean_x_velocity(trace.t, base[:, 0], LAST_WINDOW_S),
+            "y": None if lateral is None else _mean_x_velocity(trace.t, lateral, LAST_WINDOW_S)},
         "saturation_fraction": _saturation_fraction(trace, robot.u_min, robot.u_max),
         "solve_ms": _solve_ms(trace),
         "real_time_factor": _real_time_factor(trace),
@@ -222,7 +245,7 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
         "updates": int(trace.n_mpc),
     }
     if robot.contacts:
-        summary.update(_legged_part(trace, robot, duration, base[:, 1], pitch))
+        summary.update(_legged_part(trace, robot, duration, height, pitch, roll))
     for goal in robot.goals:
         at, held = goal_reached(trace, robot, goal) if n else (None, None)
         summary[f"{goal.name}_at_s"], summary[f"{goal.name}_held_s"] = at, held
@@ -286,6 +309,9 @@ def _body_lines(s: dict) -> list[str]:
         lines.append(f"  base height       {h['min']:.3f} .. {h['max']:.3f} m" + ("   FELL" if s["fell"] else ""))
     if s.get("pitch_rad"):
         lines.append(f"  pitch             {s['pitch_rad']['min']:+.3f} .. {s['pitch_rad']['max']:+.3f} rad")
+    roll = (s.get("attitude_rad") or {}).get("roll")
+    if roll:
+        lines.append(f"  roll              {roll['min']:+.3f} .. {roll['max']:+.3f} rad")
     return lines
 
 
@@ -323,6 +349,11 @@ def format_summary(summary: dict) -> str:
         f"  tracking rms      {_maybe(s['tracking_rms'], '.4f')} (||q - q_ref||)",
         f"  x drift           {drift} m   (final x {_maybe(s['x_final_m'], '+.3f')} m, "
         f"mean x velocity {_maybe(s['x_velocity_last_2s_mps'], '+.3f')} m/s over {_velocity_window(s)})",
+    ]
+    if (s.get("drift_m") or {}).get("y") is not None:
+        lines.append(f"  y drift           {s['drift_m']['y']:+.4f} m   (mean y velocity "
+                     f"{_maybe(s['velocity_last_2s_mps']['y'], '+.3f')} m/s over {_velocity_window(s)})")
+    lines += [
         f"  saturation        {_maybe(saturation, '.1f')} % of plant steps",
         f"  solve ms          {solve_text}",
         f"  real-time factor  {_maybe(s['real_time_factor'], '.1f')}x",

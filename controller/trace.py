@@ -4,13 +4,14 @@ is computed from (so `ciddp run` and `ciddp replay` report the same numbers).
 
 Plant rate (one row per plant step i, at time t[i], state *before* the step):
     t[T], x[T, nx], u[T, nu] (applied, after clipping / noise / latency),
-    force[T, K, 2] (ground force on each of the K contacts over the step: normal, tangential, N),
+    force[T, K, dim] (ground force on each of the K contacts over the step: normal, tangential x[, y], N;
+        dim 2 for a planar robot, 3 for a 3-D one),
     contact_height[T, K] (m, each contact point's height after the step),
     x_ref[T, nx] (reference at t[i])
 MPC rate (one row per update j, at time mpc_t[j]):
     mpc_t[M], cost[M], iterations[M], alpha[M], regularization[M],
     solve_ms[M], failed[M] (bool), wall_s[M] (wall clock since the loop began),
-    X_plan[M, N+1, nx], U_plan[M, N, nu], impulse_plan[M, N, K, 2] (N s)
+    X_plan[M, N+1, nx], U_plan[M, N, nu], impulse_plan[M, N, K, dim] (N s)
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ class Trace:
     """
 
     def __init__(self, nx: int, nu: int, horizon: int, plant_dt: float, mpc_dt: float, *,
-                 n_contacts: int = 0, capacity_plant: int = 1024, capacity_mpc: int = 256):
+                 n_contacts: int = 0, capacity_plant: int = 1024, capacity_mpc: int = 256, dim: int = 2):
         self.nx, self.nu, self.horizon, self.n_contacts = nx, nu, horizon, n_contacts
+        self.dim = dim  # rows of a contact force or impulse: (normal, x) planar, (normal, x, y) in 3-D
         self.plant_dt, self.mpc_dt = plant_dt, mpc_dt
         self.n_plant = 0
         self.n_mpc = 0
@@ -54,12 +56,13 @@ class Trace:
         plant step and the MPC period."""
         robot = scenario.robot_spec
         return cls(robot.nx, robot.nu, scenario.mpc.horizon, scenario.plant.dt, 1.0 / scenario.mpc.rate_hz,
-                   n_contacts=len(robot.contacts), capacity_plant=capacity_plant, capacity_mpc=capacity_mpc)
+                   n_contacts=len(robot.contacts), capacity_plant=capacity_plant, capacity_mpc=capacity_mpc,
+                   dim=robot.dim)
 
     def _allocate_plant(self, n):
         nx, nu, K = self.nx, self.nu, self.n_contacts
         return {"t": np.zeros(n), "x": np.zeros((n, nx)), "u": np.zeros((n, nu)),
-                "force": np.zeros((n, K, 2)), "contact_height": np.zeros((n, K)), "x_ref": np.zeros((n, nx))}
+                "force": np.zeros((n, K, self.dim)), "contact_height": np.zeros((n, K)), "x_ref": np.zeros((n, nx))}
 
     def _allocate_mpc(self, n):
         nx, nu, N, K = self.nx, self.nu, self.horizon, self.n_contacts
@@ -67,7 +70,7 @@ class Trace:
                 "alpha": np.zeros(n), "regularization": np.zeros(n), "solve_ms": np.zeros(n),
                 "failed": np.zeros(n, dtype=bool), "wall_s": np.zeros(n),
                 "X_plan": np.zeros((n, N + 1, nx)), "U_plan": np.zeros((n, N, nu)),
-                "impulse_plan": np.zeros((n, N, K, 2))}
+                "impulse_plan": np.zeros((n, N, K, self.dim))}
 
     def bytes_for(self, n_plant: int, n_mpc: int) -> int:
         """Bytes the arrays of n_plant plant rows and n_mpc MPC rows take."""
@@ -117,8 +120,9 @@ class Trace:
         """A Trace holding the given arrays (every field of PLANT_FIELDS and MPC_FIELDS)."""
         x, U_plan = np.asarray(arrays["x"]), np.asarray(arrays["U_plan"])
         K = np.asarray(arrays["contact_height"]).shape[1]
+        force = np.asarray(arrays["force"])
         trace = cls(x.shape[1], U_plan.shape[2], U_plan.shape[1], plant_dt, mpc_dt, n_contacts=K,
-                    capacity_plant=1, capacity_mpc=1)
+                    capacity_plant=1, capacity_mpc=1, dim=force.shape[2] if force.ndim == 3 else 2)
         trace._plant = {k: np.asarray(arrays[k]).copy() for k in PLANT_FIELDS}
         trace._mpc = {k: np.asarray(arrays[k]).copy() for k in MPC_FIELDS}
         trace.n_plant, trace.n_mpc = len(trace._plant["t"]), len(trace._mpc["mpc_t"])

@@ -406,15 +406,15 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
     names = ["x0", "X", "U", "K", "d", "X_ref", "alphas", "w", "armijo"]
     if gapped:
         inputs, names = inputs + [gaps, Sf], names + ["gaps", "Sf"]
-    impulses_new = _impulse_rows(lam_new)
+    impulses_new = _impulse_rows(lam_new, model.contact_dim)
     return ca.Function(name, inputs, [X_new, U_new, step, J_ls, impulses_new], names,
                        ["X_new", "U_new", "step", "J_alphas", "impulses_new"])
 
 
-def _impulse_rows(lam):
-    """(2K, N) impulses, column k = (n_0, t_0, n_1, ...) at step k, as the (2, K N) whose memory is numpy
-    [N, K, 2]."""
-    return ca.reshape(lam, 2, lam.shape[0] // 2 * lam.shape[1])
+def _impulse_rows(lam, dim: int):
+    """(dim K, N) impulses, column k = (n_0, t_0, n_1, ...) at step k (dim rows per contact), as the
+    (dim, K N) whose memory is numpy [N, K, dim]."""
+    return ca.reshape(lam, dim, lam.shape[0] // dim * lam.shape[1])
 
 
 def line_search_batches(settings: DDPSettings) -> list[int]:
@@ -463,7 +463,7 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None, ro
     X_next, l, lam = roll(x0, U_clipped, Xref[:, :N], ca.repmat(w, 1, N))
     X_roll = ca.horzcat(x0, X_next)
     J_roll = ca.sum2(l) + terminal(X_roll[:, N], Xref[:, N], w)[0]
-    rollout = ca.Function("rollout", [x0, U0, Xref, w], [X_roll, U_clipped, J_roll, _impulse_rows(lam)],
+    rollout = ca.Function("rollout", [x0, U0, Xref, w], [X_roll, U_clipped, J_roll, _impulse_rows(lam, model.contact_dim)],
                           ["x0", "U0", "X_ref", "w"], ["X", "U", "J", "impulses"])
 
     rho = sym("rho", 2)
@@ -561,7 +561,7 @@ def _defects_function(model: Model, N: int, roll_step, terminal, rocking: bool =
     X_next, l, lam = roll_step.map("defect_map", "serial", N, [3], [])(X[:, :N], U, Xref[:, :N], w)
     gaps = ca.horzcat(x0 - X[:, 0], X_next - X[:, 1:])  # (M1)
     J = ca.sum2(l) + terminal(X[:, N], Xref[:, N], w)[0]
-    return ca.Function("defects", [x0, X, U0, Xref, w], [J, gaps, U, _impulse_rows(lam)],
+    return ca.Function("defects", [x0, X, U0, Xref, w], [J, gaps, U, _impulse_rows(lam, model.contact_dim)],
                        ["x0", "X", "U0", "X_ref", "w"], ["J", "gaps", "U", "impulses"])
 
 
@@ -572,7 +572,7 @@ def _bounded(X: np.ndarray) -> bool:
 
 def impulse_shape(model: Model, N: int) -> tuple[int, int, int]:
     """The numpy shape of the impulses along a plan: [N, K, 2], (normal, tangential) per contact."""
-    return (N, model.n_contacts, 2)
+    return (N, model.n_contacts, model.contact_dim)
 
 
 # ---------------------------------------------------------------- the solver

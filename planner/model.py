@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ciddp.planner import contact
+from ciddp.planner import contact, contact3d
 from ciddp.planner.settings import check as check_settings
 from ciddp.planner.settings import compile_time, run_time, same_compiled_code
 
@@ -40,8 +40,10 @@ class ContactGeometry:
     """K point contacts on flat ground: heights phi(q) and Jacobian rows (normal, tangential) per contact."""
 
     phi: ca.SX        # (K,) height of each contact point above the ground
-    jacobian: ca.SX   # 2K x nq, rows (n_0, t_0, n_1, t_1, ...): normal (+z), then tangential (+x)
-    mu: tuple[float, ...]  # friction coefficient of each contact
+    jacobian: ca.SX   # dim K x nq, rows (n_0, t_0, n_1, t_1, ...): normal (+z), then tangential (+x);
+                      # in 3-D (n_0, t1_0, t2_0, ...): normal (+z), then +x, +y
+    mu: tuple[float, ...]  # friction coefficient of each contact (3-D: the box pyramid's half-width)
+    dim: int = 2      # rows per contact: 2 planar (planner.contact), 3 in 3-D (planner.contact3d)
 
     @property
     def count(self) -> int:
@@ -63,6 +65,8 @@ class RigidBodySystem:
 def rigid_body_system(robot) -> RigidBodySystem:
     """M, c, B and the contact geometry of a :class:`ciddp.planner.robot.Robot`, derived from its data."""
     q, qd = robot.symbols()
+    if robot.tree is not None:
+        return _tree_system(robot, q, qd)
     points, angles = robot.points(q), robot.angles(q)
     bodies = [(b.mass, points[b.com], b.inertia, None if b.angle is None else ca.jacobian(angles[b.angle], q))
               for b in robot.bodies]
@@ -81,6 +85,19 @@ def rigid_body_system(robot) -> RigidBodySystem:
                 for c, p in zip(robot.contacts, feet)]
         contact = ContactGeometry(phi=phi, jacobian=ca.vertcat(*rows), mu=tuple(c.mu for c in robot.contacts))
     return RigidBodySystem(q, qd, M, bias, robot.actuation(), contact)
+
+
+def _tree_system(robot, q, qd) -> RigidBodySystem:
+    """A robot from its MJCF: M by CRBA, c by RNEA (planner.tree), three contact rows per contact."""
+    from ciddp.planner.mjcf_robot import contact_point, contact_rows
+    from ciddp.planner.tree import RigidBodyTree
+    tree = RigidBodyTree(robot.tree, q, qd)
+    contact = None
+    if robot.contacts:
+        phi = ca.vertcat(*[contact_point(tree, robot.tree, c)[2] for c in robot.contacts])
+        J = ca.vertcat(*[contact_rows(tree, robot.tree, c) for c in robot.contacts])
+        contact = ContactGeometry(phi=phi, jacobian=J, mu=tuple(c.mu for c in robot.contacts), dim=3)
+    return RigidBodySystem(q, qd, tree.mass_matrix(), tree.bias(), robot.actuation(), contact)
 
 
 # robot -> its fingerprint, with the robot kept so that its id stays its own
@@ -107,6 +124,15 @@ def robot_fingerprint(robot) -> str:
     fingerprint = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
     _fingerprints[id(robot)] = (robot, fingerprint)
     return fingerprint
+
+
+def contact3d_mode_codes(closed, signs) -> ca.SX:
+    """planner.contact's mode codes (OPEN, STICK, SLIP) of 3-D modes: a closed contact slips if either
+    tangential direction does."""
+    K = closed.numel()
+    return ca.vertcat(*[ca.if_else(closed[i] == contact3d.OPEN, contact.OPEN,
+                                   ca.if_else(ca.fabs(signs[2 * i]) + ca.fabs(signs[2 * i + 1]) > 0,
+                                              contact.SLIP, contact.STICK)) for i in range(K)])
 
 
 def _tangential_row(contact, point, angles, q):
@@ -203,6 +229,7 @@ class Model:
         self.u_max = np.asarray(u_max, dtype=float).reshape(self.nu)
         self.has_contact = system.contact is not None
         self.n_contacts = system.contact.count if self.has_contact else 0
+        self.contact_dim = system.contact.dim if self.has_contact else 2  # impulse rows per contact
         self.contact_names = tuple(contact_names) if contact_names is not None else tuple(
             f"contact{i}" for i in range(self.n_contacts))
         if len(self.contact_names) != self.n_contacts:
@@ -229,7 +256,8 @@ class Model:
         q, qd = s.q, s.qd
         x = ca.vertcat(q, qd)
         u = ca.SX.sym("u", self.nu)
-        lam = ca.SX.sym("lam", 2 * self.n_contacts)
+        K, dim = self.n_contacts, self.contact_dim
+        lam = ca.SX.sym("lam", dim * K)
         rho = ca.SX.sym("rho")
         rho_sep = ca.SX.sym("rho_sep")
 
@@ -240,10 +268,15 @@ class Model:
             J = s.contact.jacobian
             Minv_JT = symmetric_solve(s.mass_matrix, J.T)
             A = ca.mtimes(J, Minv_JT)
-            drift = ca.vertcat(*[ca.vertcat(s.contact.phi[i] / dt, 0) for i in range(self.n_contacts)])
+            drift = ca.vertcat(*[ca.vertcat(s.contact.phi[i] / dt, ca.SX.zeros(dim - 1)) for i in range(K)])
             b = ca.mtimes(J, qd_free) + drift
-            lam_hard, mode, slip_sign = contact.hard_impulse(A, b, s.contact.mu)
-            lam_relaxed, S = contact.relaxed_sensitivity(A, b, s.contact.mu, mode, slip_sign, rho, rho_sep)
+            if dim == 2:
+                lam_hard, mode, slip_sign = contact.hard_impulse(A, b, s.contact.mu)
+                lam_relaxed, S = contact.relaxed_sensitivity(A, b, s.contact.mu, mode, slip_sign, rho, rho_sep)
+            else:  # design.md, "Contact in 3-D": the same (C1)-(C3) with the box friction pyramid
+                lam_hard, closed, slip_sign = contact3d.hard_impulse(A, b, s.contact.mu)
+                lam_relaxed, S = contact3d.relaxed_sensitivity(A, b, s.contact.mu, closed, slip_sign, rho, rho_sep)
+                mode = contact3d_mode_codes(closed, slip_sign)
             qd_next = qd_free + ca.mtimes(Minv_JT, lam)
             # d lam_rho / d(x, u) = S dv'/d(x, u), eq. (17) at the relaxed root (design.md, C3),
             # with dv'/d(x, u) of v' = J(q) qd' + phi/dt at fixed lam, evaluated at lam_rho:
@@ -349,11 +382,11 @@ class Model:
         return Fx.copy(), Fu.copy()
 
     def impulse(self, x, u) -> tuple[np.ndarray, tuple[str, ...]]:
-        """The hard impulse [K, 2] (normal, tangential per contact, N s) over one step from x (nx,)
-        under u (nu,), and the mode names."""
+        """The hard impulse [K, dim] (normal, tangential (x[, y]) per contact, N s) over one step from
+        x (nx,) under u (nu,), and the mode names."""
         lam, mode = self.impulse_function(np.asarray(x, dtype=float), np.asarray(u, dtype=float))
         modes = np.asarray(mode).ravel()
-        return (np.asarray(lam).reshape(self.n_contacts, 2),
+        return (np.asarray(lam).reshape(self.n_contacts, self.contact_dim),
                 tuple(contact.MODE_NAMES[int(m)] for m in modes))
 
     def nominal_control(self) -> np.ndarray:

@@ -164,6 +164,11 @@ class Robot:
     scenario_defaults: dict = field(default_factory=dict)  # {"mpc.horizon": 50, ...}
     params: object = None                      # the parameter table the robot was built from
     file: Path | None = None                   # set by the registry: where the robot was loaded from
+    roll: str | None = None                    # the joint that is the base's roll, if any (fell: |roll| > fall_pitch)
+    # A 3-D robot from its MJCF (planner.mjcf_robot): the compiled tree as plain data. Then M, c and
+    # the points come from planner.tree, points are (x, y, z), contacts have 3 rows (n, x, y) and
+    # `bodies` and `angles` are unused (empty).
+    tree: object = None
 
     def __post_init__(self):
         check_robot_data(self)
@@ -172,6 +177,12 @@ class Robot:
     @property
     def nq(self) -> int:
         return len(self.joints)
+
+    @property
+    def dim(self) -> int:
+        """Coordinates of a point, and rows per contact: 2 for a planar robot (x, z; normal, x),
+        3 for a robot from its MJCF tree (x, y, z; normal, x, y). A point's height is its last entry."""
+        return 2 if self.tree is None else 3
 
     @property
     def nx(self) -> int:
@@ -207,6 +218,8 @@ class Robot:
 
     @property
     def total_mass(self) -> float:
+        if self.tree is not None:
+            return float(sum(b.mass for b in self.tree.bodies))
         return float(sum(b.mass for b in self.bodies))
 
     def joint_index(self, name: str) -> int:
@@ -227,6 +240,9 @@ class Robot:
         """The same robot with the base body's mass and inertia scaled (a plant perturbation)."""
         if scale == 1.0:
             return self
+        if self.tree is not None:
+            from ciddp.planner.mjcf_robot import tree_with_mass_scale
+            return dataclasses.replace(self, tree=tree_with_mass_scale(self.tree, self.base_body, scale))
         bodies = tuple(dataclasses.replace(b, mass=b.mass * scale, inertia=b.inertia * scale)
                        if b.name == self.base_body else b for b in self.bodies)
         return dataclasses.replace(self, bodies=bodies)
@@ -259,7 +275,7 @@ class Robot:
         return PointEvaluator(self)
 
     def point_array(self, Q: np.ndarray) -> np.ndarray:
-        """Every named point along a trajectory: Q[T, nq] -> [T, P, 2] (x, z in m), `point_names` order."""
+        """Every named point along a trajectory: Q[T, nq] -> [T, P, dim] ((x, z) or (x, y, z), m), `point_names` order."""
         return self._point_evaluator(np.asarray(Q, dtype=float))
 
     def points_along(self, Q: np.ndarray) -> dict[str, np.ndarray]:
@@ -276,8 +292,12 @@ class Robot:
         from ciddp.planner.model import rigid_body_system
         system = rigid_body_system(self)
         q, qd = system.q, system.qd
-        points = self.points(q)
-        potential = sum(b.mass * self.gravity * points[b.com][1] for b in self.bodies)
+        if self.tree is not None:
+            from ciddp.planner.mjcf_robot import potential_energy
+            potential = potential_energy(self.tree, q)
+        else:
+            points = self.points(q)
+            potential = sum(b.mass * self.gravity * points[b.com][1] for b in self.bodies)
         kinetic = 0.5 * ca.dot(qd, ca.mtimes(system.mass_matrix, qd))
         return ca.Function("energy", [ca.vertcat(q, qd)], [kinetic + potential])
 
@@ -318,12 +338,13 @@ def check_robot_data(robot: Robot) -> None:
     unique("contacts", robot.contact_names)
     q = ca.SX.sym("q", robot.nq)
     points, angles = robot.points(q), robot.angles(q)
-    bad_points = [n for n, v in points.items() if not (isinstance(v, ca.SX) and v.numel() == 2)]
+    dim = robot.dim
+    bad_points = [n for n, v in points.items() if not (isinstance(v, ca.SX) and v.numel() == dim)]
     if bad_points:
         value = points[bad_points[0]]
         got = f"{type(value).__name__} of shape {getattr(value, 'shape', '?')}"
-        fail(f"point {bad_points[0]!r}: points(q) must map each name to an SX of 2 entries (x, z), got a {got} "
-             f"(a constant point is ca.SX(ca.DM([x, z])))")
+        fail(f"point {bad_points[0]!r}: points(q) must map each name to an SX of {dim} entries "
+             f"({'x, z' if dim == 2 else 'x, y, z'}), got a {got} (a constant point is ca.SX(ca.DM([x, z])))")
     point_names, angle_names = tuple(points), tuple(angles)
     for j in robot.joints:
         if not j.lower < j.upper:
@@ -346,17 +367,20 @@ def check_robot_data(robot: Robot) -> None:
             fail(f"contact {c.name!r}: mu must be >= 0, got {c.mu}")
         if not (c.radius >= 0 and math.isfinite(c.radius)):
             fail(f"contact {c.name!r}: radius must be a finite number >= 0, got {c.radius}")
-        if (c.radius > 0) != (c.angle is not None):
+        if robot.tree is None and (c.radius > 0) != (c.angle is not None):
             fail(f"contact {c.name!r}: a sphere foot needs both its radius and its body's angle "
                  f"(got radius {c.radius}, angle {c.angle!r})")
         if c.angle is not None:
             known(f"contact {c.name!r} angle", c.angle, angle_names, "angles")
-    known("base_body", robot.base_body, [b.name for b in robot.bodies], "bodies")
+    body_names = [b.name for b in (robot.tree.bodies if robot.tree is not None else robot.bodies)]
+    known("base_body", robot.base_body, body_names, "bodies")
     known("base_point", robot.base_point, point_names, "points")
-    if robot.pitch is not None:
-        known("pitch", robot.pitch, robot.joint_names, "joints")
-        if not robot.joints[robot.joint_index(robot.pitch)].angle:
-            fail(f"pitch: joint {robot.pitch!r} is not an angle (angle=True): the fall test reads it in rad")
+    for role in ("pitch", "roll"):
+        joint = getattr(robot, role)
+        if joint is not None:
+            known(role, joint, robot.joint_names, "joints")
+            if not robot.joints[robot.joint_index(joint)].angle:
+                fail(f"{role}: joint {joint!r} is not an angle (angle=True): the fall test reads it in rad")
     if not (math.isfinite(robot.fall_height) and robot.fall_pitch > 0):
         fail(f"fall_height must be finite and fall_pitch > 0, got {robot.fall_height}, {robot.fall_pitch}")
     for field_name, n in (("standing", robot.nx), ("nominal_control", robot.nu)):
@@ -372,7 +396,7 @@ def check_robot_data(robot: Robot) -> None:
 
 
 class PointEvaluator:
-    """Every named point of a robot for many states: Q[T, nq] -> [T, P, 2] (x, z in m).
+    """Every named point of a robot for many states: Q[T, nq] -> [T, P, dim] ((x, z) or (x, y, z), m).
 
     One CasADi map over CHUNK states bound once to numpy buffers
     (Function.buffer): converting arguments per call would cost ten times the
@@ -384,22 +408,23 @@ class PointEvaluator:
         q = ca.SX.sym("q", robot.nq)
         points = robot.points(q)
         self.names = tuple(points)
-        stacked = ca.densify(ca.horzcat(*points.values()))             # (2, P)
+        stacked = ca.densify(ca.horzcat(*points.values()))             # (dim, P)
+        self.dim = dim = robot.dim
         self.function = ca.Function("points", [q], [stacked], ["q"], ["points"])
-        mapped = self.function.map(self.CHUNK)                          # (nq, CHUNK) -> (2, CHUNK * P)
-        # C-order [CHUNK, nq] is CasADi's column-major (nq, CHUNK); [CHUNK * P, 2] is (2, CHUNK * P).
+        mapped = self.function.map(self.CHUNK)                          # (nq, CHUNK) -> (dim, CHUNK * P)
+        # C-order [CHUNK, nq] is CasADi's column-major (nq, CHUNK); [CHUNK * P, dim] is (dim, CHUNK * P).
         self._q = np.zeros((self.CHUNK, robot.nq))
-        self._p = np.zeros((self.CHUNK * len(self.names), 2))
+        self._p = np.zeros((self.CHUNK * len(self.names), dim))
         self._buffer, self._evaluate = mapped.buffer()
         self._buffer.set_arg(0, memoryview(self._q))
         self._buffer.set_res(0, memoryview(self._p))
 
     def __call__(self, Q: np.ndarray) -> np.ndarray:
-        T, P = len(Q), len(self.names)
-        out = np.empty((T, P, 2))
+        T, P, dim = len(Q), len(self.names), self.dim
+        out = np.empty((T, P, dim))
         for a in range(0, T, self.CHUNK):
             b = min(a + self.CHUNK, T)
             self._q[:b - a] = Q[a:b]
             self._evaluate()
-            out[a:b] = self._p.reshape(self.CHUNK, P, 2)[:b - a]
+            out[a:b] = self._p.reshape(self.CHUNK, P, dim)[:b - a]
         return out

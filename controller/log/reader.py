@@ -282,7 +282,8 @@ def _flat(lists: list[pa.Array], dtype) -> np.ndarray:
 def _rebuild_trace(path: Path, header: dict, batches) -> Trace:
     # The Trace's own layout (each field's per-row shape and dtype), from an empty Trace of the header's sizes.
     layout = Trace(header["nx"], header["nu"], header["horizon"], header["plant_dt"], header["mpc_dt"],
-                   n_contacts=header["n_contacts"], capacity_plant=0, capacity_mpc=0)
+                   n_contacts=header["n_contacts"], capacity_plant=0, capacity_mpc=0,
+                   dim=int(header.get("contact_dim", 2)))  # 3 for a 3-D robot; older logs are planar
     plant = batches.get("/raw/plant", [])
     mpc = batches.get("/raw/mpc", [])
     try:

@@ -18,8 +18,16 @@ _EYE_ELEVATION_DEG = 4.0     # the 3D view's camera looks this much down at the 
 
 
 def _xz(points: np.ndarray) -> np.ndarray:
-    """Planar (..., 2) points (x, z) in the world's x-z plane (y = 0): (..., 3)."""
+    """Planar (..., 2) points (x, z) in the world's x-z plane (y = 0): (..., 3); 3-D points as they are."""
+    if points.shape[-1] == 3:
+        return points
     return np.stack([points[..., 0], np.zeros(points.shape[:-1]), points[..., 1]], axis=-1)
+
+
+def _force_vectors(force: np.ndarray) -> np.ndarray:
+    """Contact forces (..., K, 2) (normal, x) or (..., K, 3) (normal, x, y) as world (x, y, z) vectors."""
+    y = force[..., 2] if force.shape[-1] == 3 else np.zeros(force.shape[:-1])
+    return np.stack([force[..., 1], y, force[..., 0]], axis=-1)
 
 
 class Drawing:
@@ -30,6 +38,7 @@ class Drawing:
         self.nq = robot.nq
         self.state_names, self.control_names = robot.state_names, robot.control_names
         self.contact_names = robot.contact_names
+        self.force_parts = ("normal", "tangential") if robot.dim == 2 else ("normal", "x", "y")
         spec = robot.drawing
         index = {name: k for k, name in enumerate(robot.point_names)}
         self._link_points = np.array([index[name] for link in spec.links for name in link], dtype=np.int64)
@@ -56,7 +65,7 @@ class Drawing:
                  "plant/u": list(self.control_names),
                  "planner/solver": list(SOLVER_SERIES)}
         if self.contact_names:
-            both = [f"{c} {part}" for c in self.contact_names for part in ("normal", "tangential")]
+            both = [f"{c} {part}" for c in self.contact_names for part in self.force_parts]
             names.update({"plant/force": both, "plant/contact_height": list(self.contact_names),
                           "planner/impulse": both})
         return names
@@ -71,7 +80,7 @@ class Drawing:
         return tuple(panels)
 
     def log_static(self, rec) -> None:
-        rec.log("world/ground", rr.Boxes3D(centers=[[0.0, 0.0, -0.005]], half_sizes=[[5.0, 0.3, 0.005]],
+        rec.log("world/ground", rr.Boxes3D(centers=[[0.0, 0.0, -0.005]], half_sizes=[[5.0, 0.3 if self.robot.dim == 2 else 5.0, 0.005]],
                                            colors=[[120, 120, 120]], fill_mode="solid"), static=True)
         rec.log("world/reference", rr.Points3D.from_fields(colors=[[40, 200, 40]], radii=[0.015]), static=True)
         for entity, names in self.series_names().items():
@@ -115,7 +124,7 @@ class Drawing:
                                  look_target=target, eye_up=[0.0, 0.0, 1.0])
 
     def log_scene(self, rec, t, x, force, x_ref) -> None:
-        """The 3D scene at times t[T] (s): x[T, nx], force[T, K, 2] (N), x_ref[T, nx]."""
+        """The 3D scene at times t[T] (s): x[T, nx], force[T, K, dim] (N), x_ref[T, nx]."""
         times = [rr.TimeColumn("sim_time", duration=t)]
         world = self._world(x)
         if self.boxes:
@@ -125,7 +134,7 @@ class Drawing:
         send_vec3(rec, "world/reference", times, positions=(POSITIONS, marker))
         if self.contact_names:
             feet = world[:, self._contact_points]
-            arrows = _xz(force[:, :, ::-1]) * FORCE_ARROW_M_PER_N  # (tangential -> x, normal -> z)
+            arrows = _force_vectors(force) * FORCE_ARROW_M_PER_N
             send_vec3(rec, "world/robot/contacts", times, positions=(POSITIONS, feet))
             send_vec3(rec, "world/robot/forces", times, origins=(ARROW_ORIGINS, feet),
                        vectors=(ARROW_VECTORS, arrows))

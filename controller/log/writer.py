@@ -314,7 +314,7 @@ def _header(trace: Trace, scenario_dict: dict, drawing: Drawing) -> dict:
             "robot": scenario_dict["robot"], "name": scenario_dict.get("name"),
             "seed": scenario_dict.get("seed"),
             "nx": trace.nx, "nu": trace.nu, "horizon": trace.horizon,
-            "n_contacts": trace.n_contacts, "plant_dt": trace.plant_dt, "mpc_dt": trace.mpc_dt,
+            "n_contacts": trace.n_contacts, "contact_dim": trace.dim, "plant_dt": trace.plant_dt, "mpc_dt": trace.mpc_dt,
             "state_names": list(drawing.state_names),
             "control_names": list(drawing.control_names),
             "contact_names": list(drawing.contact_names)}

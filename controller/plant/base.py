@@ -48,7 +48,7 @@ class Push:
     """An impulse (N s) on the robot's base body at a time (s)."""
 
     time: float = setting(rule=">= 0")
-    impulse: tuple[float, float] = setting()  # (x, z)
+    impulse: tuple[float, ...] = setting()  # (x, z) for a planar robot, (x, y, z) for a 3-D one
 
 
 @dataclass(frozen=True)
@@ -106,7 +106,7 @@ class Kinematics:
     def __init__(self, robot: Robot):
         q = ca.SX.sym("q", robot.nq)
         points = robot.points(q)
-        heights = ca.vertcat(*[points[c.point][1] for c in robot.contacts]) if robot.contacts else ca.SX(0, 1)
+        heights = ca.vertcat(*[points[c.point][-1] for c in robot.contacts]) if robot.contacts else ca.SX(0, 1)
         self.heights_function = ca.Function("contact_heights", [q], [ca.densify(heights)])
         self._heights = FastCall(self.heights_function, [robot.nq], [len(robot.contacts)])
         # d(base point)/dq, transposed: a push p (N s) on the base is J^T p in joint space.
@@ -121,11 +121,11 @@ class Kinematics:
         return f()[0].copy()
 
     def push_map(self, q) -> np.ndarray:
-        """J_base(q)^T, (nq, 2): the generalised impulse of a push (px, pz) on the base."""
+        """J_base(q)^T, (nq, dim): the generalised impulse of a push (px, pz) or (px, py, pz) on the base."""
         return np.asarray(self._push_map(np.asarray(q, float)))
 
     def points(self, q) -> dict[str, np.ndarray]:
-        """Every named point's (x, z) at q."""
+        """Every named point's (x, z) (or (x, y, z)) at q."""
         P = np.asarray(self._points(np.asarray(q, float)))
         return {name: P[:, k] for k, name in enumerate(self.point_names)}
 
@@ -143,18 +143,20 @@ def _validate(robot: Robot, settings: PlantSettings, nu: int) -> None:
     if settings.actuator_noise is not None and len(settings.actuator_noise) != nu:
         raise ValueError(f"plant.actuator_noise: must be {nu} amplitudes for {robot.name!r}, "
                          f"got {settings.actuator_noise!r}")
+    axes = "(px, pz)" if robot.dim == 2 else "(px, py, pz)"
     for push in settings.pushes:
-        if not isinstance(push, Push) or len(push.impulse) != 2:
-            raise ValueError(f"plant.pushes: {push!r} is not a Push(time >= 0, impulse=(px, pz))")
+        if not isinstance(push, Push) or len(push.impulse) != robot.dim:
+            raise ValueError(f"plant.pushes: {push!r} is not a Push(time >= 0, impulse={axes}) "
+                             f"for the {robot.dim}-D robot {robot.name!r}")
         check_settings(push, "plant.pushes")
 
 
-def _push_schedule(pushes, dt: float) -> dict[int, np.ndarray]:
-    """{plant step index: summed impulse (px, pz)}: a push acts in the step nearest its time."""
+def _push_schedule(pushes, dt: float, dim: int = 2) -> dict[int, np.ndarray]:
+    """{plant step index: summed impulse (px, pz) or (px, py, pz)}: a push acts in the step nearest its time."""
     schedule: dict[int, np.ndarray] = {}
     for push in pushes:
         i = int(round(push.time / dt))
-        schedule[i] = schedule.get(i, np.zeros(2)) + np.asarray(push.impulse, dtype=float)
+        schedule[i] = schedule.get(i, np.zeros(dim)) + np.asarray(push.impulse, dtype=float)
     return schedule
 
 
@@ -174,7 +176,8 @@ class PlantBase:
         _validate(robot, settings, self.nu)
         self.kinematics = Kinematics(robot)
         self._noise = None if settings.actuator_noise is None else np.asarray(settings.actuator_noise, float)
-        self._pushes = _push_schedule(settings.pushes, self.dt)
+        self.dim = robot.dim  # rows of a contact force and entries of a push: 2 (x, z) or 3 (x, y, z)
+        self._pushes = _push_schedule(settings.pushes, self.dt, self.dim)
         self.steps = 0
         self.saturated_steps = 0
 

@@ -190,7 +190,7 @@ class MujocoPlant(PlantBase):
             site = self.map.site(name)
             if site < 0:
                 continue
-            error = np.abs(d.site_xpos[site][[0, 2]] - point).max()
+            error = np.abs(d.site_xpos[site][[0, 2] if self.dim == 2 else [0, 1, 2]] - point).max()
             if error > 1e-9:
                 raise PlantError(f"{self.path}: site {name!r} is {error:.3g} m from the planner's point "
                                  f"{name!r} at q = {q.tolist()} (joint axes, signs or lengths differ)")
@@ -247,7 +247,7 @@ class MujocoPlant(PlantBase):
             self._ctrl[self.map.actuator_ids] = u / self.map.ctrl_scale
         base = self.map.base_body
         if push is not None:  # an impulse delivered as a force at the base's COM over exactly one step
-            d.xfrc_applied[base, [0, 2]] = push / self.dt
+            d.xfrc_applied[base, [0, 2] if self.dim == 2 else [0, 1, 2]] = push / self.dt
         self._mj.mj_step(m, d)
         if push is not None:
             d.xfrc_applied[base, :] = 0.0
@@ -276,7 +276,7 @@ class MujocoPlant(PlantBase):
         return ContactReading(native.force.copy(), native.height.copy())
 
     def _read_contact(self) -> ContactReading:
-        force = np.zeros((self.n_contacts, 2))
+        force = np.zeros((self.n_contacts, self.dim))
         if self.n_contacts == 0:
             return ContactReading(force, np.zeros(0))
         m, d, index = self.model, self.data, self._geom_to_contact
@@ -298,6 +298,8 @@ class MujocoPlant(PlantBase):
                 sign = 1.0 if g2 in index else -1.0  # the force acts on geom2 along +normal
                 force[k, 0] += sign * (f[0] * axes[2] + f[1] * axes[5] + f[2] * axes[8])
                 force[k, 1] += sign * (f[0] * axes[0] + f[1] * axes[3] + f[2] * axes[6])
+                if self.dim == 3:
+                    force[k, 2] += sign * (f[0] * axes[1] + f[1] * axes[4] + f[2] * axes[7])
         q = self._qpos if self.map.identity else self.state()[: self.nq]
         return ContactReading(force, self.kinematics.contact_heights(q[: self.nq]))
 

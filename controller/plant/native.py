@@ -21,7 +21,7 @@ class _Context(ctypes.Structure):
 
     _i, _pi, _pd = ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_double)
     _fields_ = [("m", ctypes.c_void_p), ("d", ctypes.c_void_p),
-                ("nu", _i), ("nq", _i), ("n_contacts", _i), ("identity", _i), ("plain_ctrl", _i),
+                ("nu", _i), ("nq", _i), ("n_contacts", _i), ("dim", _i), ("identity", _i), ("plain_ctrl", _i),
                 ("base_body", _i), ("latency_steps", _i), ("queue_head", _i), ("has_noise", _i),
                 ("has_push", _i), ("saturated", _i),
                 ("qpos_index", _pi), ("dof_index", _pi), ("actuator_ids", _pi), ("geom_contact", _pi),
@@ -82,8 +82,9 @@ class NativeStep:
         geom_contact = np.full(model.ngeom, -1, dtype=np.intc)
         geom_contact[mj_map.contact_geoms] = np.arange(K)
         z = np.zeros
-        self.u, self.noise, self.push, self.applied = z(nu), z(nu), z(2), z(nu)
-        self.x, self.force, self.height = z(2 * nq), z((K, 2)), z(K)
+        dim = plant.dim
+        self.u, self.noise, self.push, self.applied = z(nu), z(nu), z(dim), z(nu)
+        self.x, self.force, self.height = z(2 * nq), z((K, dim)), z(K)
         self._queue = z((max(plant.settings.latency_steps, 1), nu))
         ints = {"qpos_index": mj_map.qpos_index, "dof_index": mj_map.dof_index,
                 "actuator_ids": mj_map.actuator_ids, "geom_contact": geom_contact}
@@ -96,7 +97,7 @@ class NativeStep:
                         **{k: np.ascontiguousarray(v, dtype=np.float64) for k, v in doubles.items()},
                         "heights_iw": z(max(heights.sz_iw(), 1), dtype=np.longlong)}
         pointers = {k: a.ctypes.data_as(dict(_Context._fields_)[k]) for k, a in self._arrays.items()}
-        self.context = _Context(m=plant.model._address, d=plant.data._address, nu=nu, nq=nq, n_contacts=K,
+        self.context = _Context(m=plant.model._address, d=plant.data._address, nu=nu, nq=nq, n_contacts=K, dim=dim,
                                 identity=int(mj_map.identity), plain_ctrl=int(plant._plain_ctrl),
                                 base_body=mj_map.base_body, latency_steps=plant.settings.latency_steps,
                                 **pointers)

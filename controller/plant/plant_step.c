@@ -30,7 +30,7 @@ enum { STEP_OK = 0, CONTROL_NOT_FINITE = 1, ACCELERATION_DIVERGED = 2, STATE_DIV
 typedef struct {
   const mjModel *m;
   mjData *d;
-  int nu, nq, n_contacts;
+  int nu, nq, n_contacts, dim;  /* dim: 2 planar (force (n, x), push (x, z)), 3 (n, x, y), (x, y, z) */
   int identity;            /* qpos / qvel are the planner's q / qd: no gather, no signs */
   int plain_ctrl;          /* ctrl = applied; else ctrl[actuator_ids] = applied / ctrl_scale */
   int base_body;
@@ -83,7 +83,8 @@ static void read_state(const Context *c, double *x) {
 void ciddp_read_contact(Context *c) {
   const mjModel *m = c->m;
   mjData *d = c->d;
-  for (int k = 0; k < 2 * c->n_contacts; k++) c->force[k] = 0.0;
+  int dim = c->dim;
+  for (int k = 0; k < dim * c->n_contacts; k++) c->force[k] = 0.0;
   if (c->n_contacts == 0) return;
   double f[6];
   for (int i = 0; i < d->ncon; i++) {
@@ -96,8 +97,9 @@ void ciddp_read_contact(Context *c) {
     mj_contactForce(m, d, i, f);
     const double *a = con->frame;  /* rows: normal, tangent 1, tangent 2 */
     double sign = k2 >= 0 ? 1.0 : -1.0;  /* the force acts on geom 2 along +normal */
-    c->force[2 * k] += sign * (f[0] * a[2] + f[1] * a[5] + f[2] * a[8]);
-    c->force[2 * k + 1] += sign * (f[0] * a[0] + f[1] * a[3] + f[2] * a[6]);
+    c->force[dim * k] += sign * (f[0] * a[2] + f[1] * a[5] + f[2] * a[8]);
+    c->force[dim * k + 1] += sign * (f[0] * a[0] + f[1] * a[3] + f[2] * a[6]);
+    if (dim == 3) c->force[dim * k + 2] += sign * (f[0] * a[1] + f[1] * a[4] + f[2] * a[7]);
   }
   for (int i = 0; i < c->nq; i++)
     c->q_work[i] = c->identity ? d->qpos[i] : c->signs[i] * d->qpos[c->qpos_index[i]];
@@ -137,7 +139,12 @@ int ciddp_plant_step(Context *c) {
   double *push = d->xfrc_applied + 6 * c->base_body;
   if (c->has_push) {
     push[0] = c->push[0];
-    push[2] = c->push[1];
+    if (c->dim == 3) {
+      push[1] = c->push[1];
+      push[2] = c->push[2];
+    } else {
+      push[2] = c->push[1];
+    }
   }
   mj_step(m, d);
   if (c->has_push)

@@ -19,7 +19,7 @@ class ModelPlant(PlantBase):
         super().__init__(robot, settings, seed, self.model.u_min, self.model.u_max)
         # model.impulse() through Python CasADi costs ~100 us; bound buffers cost ~1 us.
         self._impulse = FastCall(self.model.impulse_function, [self.nx, self.nu],
-                                 [2 * self.n_contacts, self.n_contacts])
+                                 [self.dim * self.n_contacts, self.n_contacts])
         self.reset()
 
     def set_state(self, x) -> None:
@@ -44,9 +44,9 @@ class ModelPlant(PlantBase):
     def contact(self) -> ContactReading:
         """The hard impulse of the last step divided by dt, and the contact heights now."""
         if self.n_contacts == 0:
-            return ContactReading(np.zeros((0, 2)), np.zeros(0))
+            return ContactReading(np.zeros((0, self.dim)), np.zeros(0))
         f = self._impulse
         f.inputs[0][:], f.inputs[1][:] = self._last
-        lam = f()[0].reshape(self.n_contacts, 2)  # (normal, tangential) impulse per contact, N s
+        lam = f()[0].reshape(self.n_contacts, self.dim)  # (normal, tangential (x[, y])) impulse per contact, N s
         return ContactReading(lam / self.dt, self.kinematics.contact_heights(self._x[: self.nq]))
 

@@ -14,6 +14,7 @@ import pkgutil
 import sys
 from pathlib import Path
 
+from ciddp.planner.mjcf_robot import RobotFromMJCF
 from ciddp.planner.robot import Robot
 
 PACKAGE_DIR = Path(__file__).resolve().parent  # the registered robots' folder
@@ -61,9 +62,13 @@ def _load_file(path: Path) -> Robot:
     if cached is not None and cached[0] == digest:
         return cached[1]
     robot = getattr(_import_file(path, source, digest), "ROBOT", None)
-    if not isinstance(robot, Robot):
-        raise RobotError(f"{path}: a robot file must define ROBOT = planner.robot.Robot(...)")
-    robot = robot.located(path)
+    if not isinstance(robot, (Robot, RobotFromMJCF)):
+        raise RobotError(f"{path}: a robot file must define ROBOT = planner.robot.Robot(...) "
+                         f"or planner.mjcf_robot.RobotFromMJCF(...)")
+    try:
+        robot = robot.located(path)  # a RobotFromMJCF reads its MJCF here
+    except ValueError as exc:  # MJCFRobotError, or a Robot's own data check: one line
+        raise RobotError(" ".join(str(exc).split())) from None
     _loaded[str(path)] = (digest, robot)
     return robot
 
