@@ -88,6 +88,8 @@ class _Comparison:
         self.M = ca.Function("M", [q], [system.mass_matrix])
         self.c = ca.Function("c", [q, qd], [system.bias])
         self.points, self.point_names = robot.point_function(), robot.point_names
+        # the world axes of a planner point: (x, z) for a planar robot, (x, y, z) for a 3-D one
+        self.axes = [0, 2] if robot.dim == 2 else [0, 1, 2]
         # rows (normal z, tangential x) per contact, as the planner uses them
         self.J = ca.Function("J", [q], [ca.densify(system.contact.jacobian)]) if system.contact else None
 
@@ -105,10 +107,10 @@ class _Comparison:
         return self.map.id(self.mj.mjtObj.mjOBJ_BODY, name, "body")
 
     def site_jacobian(self, site: int) -> np.ndarray:
-        """d(site x, z)/dq in planner coordinates, (2, nq)."""
+        """d(site x, z)/dq (or x, y, z) in planner coordinates, (dim, nq)."""
         jacp = np.zeros((3, self.model.nv))
         self.mj.mj_jacSite(self.model, self.data, jacp, None, site)
-        return jacp[[0, 2]][:, self.map.dof_index] * self.map.signs
+        return jacp[self.axes][:, self.map.dof_index] * self.map.signs
 
     def points_at(self, q) -> dict[str, np.ndarray]:
         """The robot file's named points at q: {name: (x, z)}."""
@@ -118,9 +120,10 @@ class _Comparison:
         """d(x, z)/dq in planner coordinates, (2, nq), of the material point of the site's body
         that is at point_xz now (for a rolling sphere's lowest point, not the site)."""
         jacp = np.zeros((3, self.model.nv))
-        point = np.array([point_xz[0], self.data.site_xpos[site][1], point_xz[1]])
+        point = (np.array([point_xz[0], self.data.site_xpos[site][1], point_xz[1]]) if len(point_xz) == 2
+                 else np.asarray(point_xz, float))
         self.mj.mj_jac(self.model, self.data, jacp, None, point, int(self.model.site_bodyid[site]))
-        return jacp[[0, 2]][:, self.map.dof_index] * self.map.signs
+        return jacp[self.axes][:, self.map.dof_index] * self.map.signs
 
     def inertia_about_y(self, body: int) -> float:
         """The body's rotational inertia about its frame's y axis (the planar axis)."""
@@ -213,7 +216,7 @@ def _contact_geom_items(cmp, robot: Robot, add) -> None:
         if planes:
             fromto = np.zeros(6)
             cmp.mj.mj_geomDistance(cmp.model, cmp.data, geom, planes[0], 1e3, fromto)
-            lowest = fromto[[0, 2]]  # the geom's point nearest the plane: (x, z)
+            lowest = fromto[cmp.axes]  # the geom's point nearest the plane: (x, z) or (x, y, z)
             add(f"contact {contact.name!r} point at its geom's lowest point",
                 {f"{where} at the standing pose, lowest point {np.round(lowest, 6).tolist()}":
                  float(np.abs(lowest - point_at[contact.point]).max())})
@@ -447,8 +450,12 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
                                                                    (actuator.lower, actuator.upper))})
     for k, contact in enumerate(robot.contacts):  # the contact geoms have priority: their friction is the plant's
         geom = cmp.map.contact_geoms[k]
-        add(f"contact {contact.name!r} friction",
-            {f"contact {contact.name!r} (geom {contact.geom!r})": abs(cmp.model.geom_friction[geom, 0] - contact.mu)})
+        mu = float(cmp.model.geom_friction[geom, 0])
+        if robot.dim == 2:
+            error = abs(mu - contact.mu)
+        else:  # a 3-D contact's box pyramid lies between the cone's inscribed (mu/sqrt 2) and circumscribed (mu) boxes
+            error = max(0.0, mu / math.sqrt(2) - contact.mu - 1e-3, contact.mu - mu)
+        add(f"contact {contact.name!r} friction", {f"contact {contact.name!r} (geom {contact.geom!r})": error})
     # Every body of the MJCF, so that one the robot file does not know of shows here.
     add("total mass", {"all bodies": abs(float(cmp.model.body_mass.sum()) - robot.total_mass)})
     if robot.contacts:
@@ -470,16 +477,19 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
         for body in robot.bodies:
             b = cmp.body_id(body.name)
             _keep_worst(errors["com"], f"body {body.name!r} (com point {body.com!r})",
-                        np.abs(cmp.data.xipos[b][[0, 2]] - point_at[body.com]).max())
+                        np.abs(cmp.data.xipos[b][cmp.axes] - point_at[body.com]).max())
         for name, site in sites.items():
             if site >= 0:
                 _keep_worst(errors["points"], f"point {name!r}",
-                            np.abs(cmp.data.site_xpos[site][[0, 2]] - point_at[name]).max())
+                            np.abs(cmp.data.site_xpos[site][cmp.axes] - point_at[name]).max())
         if cmp.J is not None:
             J = np.asarray(cmp.J(q))
             for i, contact in enumerate(robot.contacts):
                 site_name = contact.site or contact.point
                 site = cmp.map.site(site_name)
+                if site < 0 and robot.tree is not None:  # a sphere contact of a 3-D robot: any site on its body
+                    body = robot.tree.geom(contact.geom).body
+                    site = next((i for i, st in enumerate(robot.tree.sites) if st.body == body), -1)
                 if site < 0:  # the contact's kinematics would go unchecked: a mismatch, not a pass
                     errors["jacobian"][f"contact {contact.name!r} (the MJCF has no site {site_name!r})"] = math.inf
                     continue
@@ -487,9 +497,10 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
                 # material point at the contact
                 rows = (cmp.material_point_jacobian(site, point_at[contact.point]) if contact.radius > 0
                         else cmp.site_jacobian(site))
-                mj_rows = rows[[1, 0]]
+                dim = robot.dim
+                mj_rows = rows[[1, 0]] if dim == 2 else rows[[2, 0, 1]]  # normal, then x (, y)
                 _keep_worst(errors["jacobian"], f"contact {contact.name!r}",
-                            np.abs(mj_rows - J[2 * i:2 * i + 2]).max())
+                            np.abs(mj_rows - J[dim * i:dim * i + dim]).max())
     add("body centres of mass", errors["com"])
     add("mass matrix M(q)", errors["M"])
     add("bias c(q, qd)", errors["bias"])

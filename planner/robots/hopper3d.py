@@ -17,7 +17,10 @@ ROBOT = RobotFromMJCF(
     name="hopper3d",
     mjcf="../../mjcf/hopper3d.xml",
     base_body="base",
-    contacts=(GroundContact("foot", geom="foot", mu=0.8),),
+    # The planner's friction box is the one inscribed in the MJCF's circular cone (mu 0.8 / sqrt 2):
+    # with the circumscribed box (0.8) plans slid the foot along a box corner, a force the
+    # plant's cone cannot give, and every run drifted diagonally (0.3 m in 3 s).
+    contacts=(GroundContact("foot", geom="foot", mu=0.566),),
     standing="stand",
     # Standing: no hip torques, the leg carrying base and thigh (the ground carries the shank).
     nominal_control=(0.0, 0.0, (BASE_MASS + THIGH_MASS) * GRAVITY),
