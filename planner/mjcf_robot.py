@@ -178,7 +178,13 @@ def _geom_points(tree):
 
 
 def tree_points(tree, contacts, q) -> dict:
-    """Every named point (x, y, z) as SX of q: sites, the contacts' lowest points, the geoms' drawing points."""
+    """Every named point (x, y, z) as SX of q: sites, the contacts' lowest points, the geoms' drawing points
+    (numbers, DM, for a numeric q)."""
+    if not isinstance(q, ca.SX):
+        q_sym = ca.SX.sym("q", len(tree.joints))
+        points = tree_points(tree, contacts, q_sym)
+        values = ca.Function("points", [q_sym], list(points.values()))(ca.DM(q))
+        return dict(zip(points, values if isinstance(values, (list, tuple)) else [values]))
     model = RigidBodyTree(tree, q)
     points = {s.name: model.site_position(s.name) for s in tree.sites}
     for c in contacts:
