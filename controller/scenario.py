@@ -246,6 +246,14 @@ def _check_initial_state(s: Scenario) -> None:
                 raise Invalid("initial_state", f"contact {contact.name!r} starts {-height:.3g} m below the ground")
 
 
+def _check_pushes(s: Scenario) -> None:
+    # A push is (px, pz) on a planar robot, (px, py, pz) on a 3-D one (robot.dim).
+    dim = s.robot_spec.dim
+    for i, push in enumerate(s.plant.pushes):
+        if len(push.impulse) != dim:
+            raise Invalid(f"plant.pushes[{i}].impulse", f"expected {dim} numbers, got {len(push.impulse)}")
+
+
 def _check_duration(s: Scenario) -> None:
     if s.duration < s.plant.dt or s.duration < 1.0 / s.mpc.rate_hz:
         raise Invalid("duration", f"must be at least one plant step ({s.plant.dt:g} s) and one MPC period "
@@ -281,7 +289,7 @@ def _check_mpc_latency(s: Scenario) -> None:
 
 
 CROSS_CHECKS = (_check_duration, _check_mpc_period, _check_cost, _check_reference, _check_ddp,
-                _check_plant_latency, _check_mpc_latency, _check_initial_state)
+                _check_plant_latency, _check_mpc_latency, _check_initial_state, _check_pushes)
 # Only for a scenario about to run: a log's scenario replays without the files it ran with.
 RUN_CHECKS = (_check_plant_mjcf,)
 
