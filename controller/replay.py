@@ -335,8 +335,9 @@ def _plot_controls(plt, run: RunLog, flights: list[dict]):
 def _plot_impulse(plt, run: RunLog, flights: list[dict]):
     trace, names = run.trace, run.header["contact_names"]
     planner_dt = float(run.scenario_dict["model"]["dt"])
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
-    for j, label in enumerate(("normal", "tangential")):
+    parts = ("normal", "tangential") if trace.dim == 2 else ("normal", "tangential x", "tangential y")
+    fig, axes = plt.subplots(len(parts), 1, sharex=True, figsize=(8, 2.5 * len(parts)))
+    for j, label in enumerate(parts):
         ax = axes[j]
         _shade_flight(ax, flights)
         # Both over one planner step, so that they compare: the plant's ground force
