@@ -118,7 +118,6 @@ def build_robot(spec: RobotFromMJCF, tree, file: Path | None = None, path: Path 
         contacts.append(Contact(name=c.name, point=f"{c.name}_contact", geom=c.geom,
                                 mu=float(geom.friction if c.mu is None else c.mu),
                                 site=c.site, radius=radius))
-    nq = len(tree.joints)
     if isinstance(spec.standing, str):
         keys = {k[0]: k for k in getattr(tree, "keyframes", ())}
         if spec.standing not in keys:
