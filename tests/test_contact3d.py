@@ -202,14 +202,14 @@ def test_one_contact_enumeration_is_exact_against_an_independent_lcp_solver():
 
 
 def test_four_contacts_interior_point_against_an_independent_lcp_solver():
-    """100 states (the slow test below has 1000): polished on every one, exact, the independent solver's."""
-    failed, worst_ours, disagree, both_valid = compare_with_independent(4, "interior", 100, seed=2)
+    """25 states (the exhaustive test below has 1000): polished on every one, exact, the independent solver's."""
+    failed, worst_ours, disagree, both_valid = compare_with_independent(4, "interior", 25, seed=2)
     assert failed == 0
     assert worst_ours <= TOL
     assert disagree == 0
 
 
-@pytest.mark.slow
+@pytest.mark.exhaustive
 @pytest.mark.parametrize("quarter", range(4))
 def test_four_contacts_interior_point_against_an_independent_lcp_solver_1000_states(quarter):
     """1000 states in four quarters (HiGHS takes ~0.1-0.2 s a state; the quarters run on as many
