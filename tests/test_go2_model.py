@@ -180,3 +180,19 @@ def test_the_frictionloss_variant_is_go2_with_joint_friction_only():
         '<joint armature="0.01" damping="2"/>', '<joint armature="0.01" damping="2" frictionloss="0.2"/>')
     model = mujoco.MjModel.from_xml_path(str(VARIANT))
     assert list(model.dof_frictionloss) == [0.0] * 6 + [0.2] * 12
+
+
+def test_the_probes_jacobians_agree_and_its_table_prints(capsys):
+    """controller/go2_probe.py: every way to G gives naive G's numbers (checked inside measure), and the table has
+    every row; instruction counts only (compiling the large Jacobians takes minutes)."""
+    from ciddp.controller import go2_probe
+    go2_probe.main(["--no-time", "--models", "go2", "hopper3d"])
+    out = capsys.readouterr().out
+    for name in ("go2", "hopper3d"):
+        agreement = next(line for line in out.splitlines() if line.startswith(f"{name}: the G variants agree"))
+        assert float(agreement.rsplit(" ", 1)[1]) < 1e-9
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in out.splitlines() if line.startswith("| ")}
+    assert set(go2_probe.ROWS) <= set(rows)
+    counts = {row: int(rows[row].split(" | ")[1]) for row in go2_probe.ROWS}
+    assert counts["G, RNEA partials"] < counts["G, LDL leaves first, forward"] < counts["G naive, forward"]
+    assert counts["G naive, forward"] < counts["G naive"]
