@@ -208,12 +208,12 @@ def sweep_rows(name: str, tmp_path: Path) -> list[dict]:
 @pytest.mark.slow
 def test_hop_in_place_meets_its_criteria_on_enough_seeds(tmp_path):
     """runs/sweeps/hopper3d_in_place_seeds.toml: >= 5 flights, every apex >= 0.45 m, a flight after
-    2.5 s, |roll|, |pitch| < 0.3 rad, drift < 5 cm in x and y. The brief asked 9 of 10; measured 7
-    (seeds 1, 2, 4-8; 18 of seeds 0-29; the others miss only the apex, 0.41-0.42 m, a low hop after the
-    first): the floor guards that."""
+    2.5 s, |roll|, |pitch| < 0.3 rad, drift < 5 cm in x and y. The brief asked 9 of 10; measured 9
+    (all but seed 4: a 0.37 rad roll, a 0.405 m hop, y drift 5.6 cm; 22 of seeds 0-29): the floor, one
+    seed below, guards that."""
     met = sorted(r["seed"] for r in sweep_rows("hopper3d_in_place_seeds", tmp_path) if r["success"] is True)
     print(f"hopper3d_in_place: criteria met on seeds {met}")
-    assert len(met) >= 5
+    assert len(met) >= 8
 
 
 @pytest.mark.slow
