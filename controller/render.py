@@ -117,13 +117,23 @@ def _default_plant(robot):
 
 def _side_camera(mujoco, robot):
     """A side view of the x-z plane (looking along +y, +x to the right), held at the robot
-    file's fixed height so that a hop is seen as a hop."""
+    file's fixed height so that a hop is seen as a hop; a 3-D robot is seen from a quarter
+    (its sideways motion and its roll show too)."""
     height, distance = robot.drawing.camera_height, robot.drawing.camera_distance
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_FREE
     camera.lookat[:] = (0.0, 0.0, height)
-    camera.distance, camera.azimuth, camera.elevation = distance, 90.0, -4.0
+    camera.distance, camera.azimuth, camera.elevation = distance, (90.0 if robot.dim == 2 else 135.0), (
+        -4.0 if robot.dim == 2 else -15.0)
     return camera
+
+
+def follow(camera, base) -> None:
+    """Aim the camera at the base's ground position (base: (x, z) or (x, y, z), m): it follows the
+    robot over the ground, never up and down, so heights stay readable."""
+    camera.lookat[0] = base[0]
+    if len(base) == 3:
+        camera.lookat[1] = base[1]
 
 
 def render_frames(trace: Trace, robot, fps: float = 30, width: int = 480, height: int = 360,
@@ -147,10 +157,10 @@ def render_frames(trace: Trace, robot, fps: float = 30, width: int = 480, height
     renderer = mujoco.Renderer(model, height, width)
     try:
         rows = frame_indices(trace.t, fps)
-        base_x = robot.points_along(trace.x[rows, :robot.nq])[robot.base_point][:, 0]
-        for i, x in zip(rows, base_x):
+        bases = robot.points_along(trace.x[rows, :robot.nq])[robot.base_point]
+        for i, base in zip(rows, bases):
             plant.set_state(trace.x[i])
-            camera.lookat[0] = x  # follow the base along x only: heights stay readable
+            follow(camera, base)
             renderer.update_scene(plant.data, camera=camera)
             # Shadows triple the cost of a frame under software GL (llvmpipe) and add little
             # to a side view of a planar robot.

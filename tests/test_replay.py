@@ -571,3 +571,20 @@ def test_replay_reads_only_the_log(hopper_log, tmp_path):
     fresh = hopping_trace()
     assert first_difference(run.trace, fresh) is None
     assert run.trace.X_plan.tobytes() == fresh.X_plan.tobytes()
+
+
+def test_the_video_camera_follows_a_3d_robot_over_the_ground_and_a_planar_one_along_x():
+    import mujoco
+
+    from ciddp.controller.render import _side_camera, follow
+    from ciddp.planner import robots
+    planar, spatial = robots.load("hopper"), robots.load("hopper3d")
+    camera = _side_camera(mujoco, spatial)
+    height = camera.lookat[2]
+    follow(camera, np.array([0.4, -0.3, 0.55]))
+    assert tuple(camera.lookat) == (0.4, -0.3, height)       # x and y followed, the height held
+    assert camera.azimuth != _side_camera(mujoco, planar).azimuth   # a quarter view, not the x-z side view
+    camera = _side_camera(mujoco, planar)
+    planar_height = camera.lookat[2]
+    follow(camera, np.array([0.7, 0.5]))                       # (x, z): x followed, z is not a y
+    assert tuple(camera.lookat) == (0.7, 0.0, planar_height)
