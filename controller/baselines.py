@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 FD_SCENARIO = "hop_in_place"
+FD_SCENARIO_3D = "hopper3d_in_place"  # the same baseline on the 3-D hopper (nq 9)
 SWINGUP_SCENARIO, SWINGUP_U0 = "cartpole_swingup_ocp", 0.1
 
 FD_EPS = 1e-6
@@ -62,19 +63,22 @@ def transition_fd(m, d, x, u, A, B) -> None:
     mujoco.mjd_transitionFD(m, d, FD_EPS, FD_CENTERED, A, B, None, None)
 
 
-def fd_linearize(repetitions: int = 50) -> dict:
-    """Finite differences on the MJCF against the compiled linearisation, one planner horizon."""
+def fd_linearize(repetitions: int = 50, scenario: str | None = None) -> dict:
+    """Finite differences on the MJCF against the compiled linearisation, one planner horizon of
+    `scenario` (default FD_SCENARIO; its planner coordinates must be MuJoCo's qpos, as they are
+    for the shipped robots)."""
     from ciddp.controller.bench import startup_problem
     from ciddp.controller.scenario import load_scenario
 
-    p = startup_problem(FD_SCENARIO)
+    scenario = scenario or FD_SCENARIO
+    p = startup_problem(scenario)
     ddp = p.solver()
     weights, x0, U0, X_ref = p.inputs()
     plan = ddp.solve(x0, U0, X_ref, weights, max_iter=3)  # a realistic horizon: a few iterations in
     ddp.load(x0, plan.U, X_ref, weights)
     X, U, N = ddp.X.copy(), ddp.U.copy(), ddp.N
 
-    m, d = mjcf_at_planner_step(load_scenario(FD_SCENARIO).robot_spec.mjcf_path, ddp.model.dt)
+    m, d = mjcf_at_planner_step(load_scenario(scenario).robot_spec.mjcf_path, ddp.model.dt)
     n = 2 * m.nv + m.na
     A, B = np.zeros((n, n)), np.zeros((n, m.nu))
 
@@ -89,7 +93,7 @@ def fd_linearize(repetitions: int = 50) -> dict:
     for _ in range(max(repetitions // 5, 3)):
         timings["model"].append(_ms(lambda: ddp.model.linearize(X, U)))
     hot_ms, fd_ms, model_ms = (statistics.median(timings[k]) for k in ("hot", "fd", "model"))
-    return {"scenario": FD_SCENARIO, "fd_ms": fd_ms, "hot_ms": hot_ms, "ratio": fd_ms / hot_ms,
+    return {"scenario": scenario, "fd_ms": fd_ms, "hot_ms": hot_ms, "ratio": fd_ms / hot_ms,
             "model_linearize_ms": model_ms,
             "N": N, "dt": ddp.model.dt, "eps": FD_EPS, "centered": FD_CENTERED, "repetitions": repetitions}
 
@@ -100,6 +104,7 @@ def run(quick: bool = False) -> dict:
 
     return {
         "fd_linearize": fd_linearize(repetitions=20 if quick else 100),
+        "fd_linearize_3d": fd_linearize(repetitions=10 if quick else 50, scenario=FD_SCENARIO_3D),
         "ipopt_swingup": {"scenario": SWINGUP_SCENARIO, "U0": SWINGUP_U0,
                           **ipopt_swingup(swingup_problem(), repetitions=3 if quick else 9)},
         "logging": logging_baseline(quick),

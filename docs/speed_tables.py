@@ -139,6 +139,10 @@ def baselines_table(bench: dict) -> str:
         rows.append(f"| linearising {f['N']} hopper steps | hot path {g(f['hot_ms'])} ms | MuJoCo finite "
                     f"differences (`mjd_transitionFD` on the MJCF at {g(1000 * f['dt'])} ms) {g(f['fd_ms'])} ms | "
                     f"{g(f['ratio'])}x faster (the public `Model.linearize`: {g(f['model_linearize_ms'])} ms) |")
+    if "fd_linearize_3d" in b:
+        f = b["fd_linearize_3d"]
+        rows.append(f"| linearising {f['N']} steps of the 3-D hopper (`{f['scenario']}`) | hot path {g(f['hot_ms'])} ms | "
+                    f"MuJoCo finite differences at {g(1000 * f['dt'])} ms: {g(f['fd_ms'])} ms | {g(f['ratio'])}x faster |")
     if "ipopt_swingup" in b:
         s = b["ipopt_swingup"]
         rows.append(f"| cart-pole swing-up OCP (`runs/{s['scenario']}.toml`, N = {s['N']}) | DDP, `value_gradient = "

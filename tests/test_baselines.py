@@ -1,5 +1,7 @@
 """The MuJoCo finite-difference baseline measures the same thing as the planner's linearisation."""
 
+import dataclasses
+
 import numpy as np
 
 from ciddp.controller import baselines
@@ -33,3 +35,31 @@ def test_the_baseline_reports_its_ratio():
     r = baselines.fd_linearize(repetitions=2)
     assert r["N"] == 50 and r["dt"] == 0.005 and r["scenario"] == "hop_in_place"
     assert r["ratio"] == r["fd_ms"] / r["hot_ms"] and r["fd_ms"] > 0 and r["hot_ms"] > 0
+
+
+def test_on_the_3d_hopper_finite_differences_are_the_planners_jacobians_in_flight():
+    """The same check on the 3-D hopper, whose model comes from its MJCF: in flight, MuJoCo's
+    step at the planner's dt is the planner's semi-implicit step."""
+    from ciddp.controller.scenario import load_scenario
+
+    scenario = load_scenario(baselines.FD_SCENARIO_3D)
+    robot = scenario.robot_spec
+    model = robot.model(dataclasses.replace(scenario.model, rho=0.0, rho_sep=0.0))
+    m, d = baselines.mjcf_at_planner_step(robot.mjcf_path, model.dt)
+    nq, nu = robot.nq, robot.nu
+    rng = np.random.default_rng(0)
+    x = np.array(robot.standing, dtype=float)
+    x[2] = 0.8                                                  # the base high up: the foot in flight
+    x[3:6] += rng.uniform(-0.2, 0.2, 3)                         # yaw, pitch, roll
+    x[nq:] = rng.normal(size=nq) * 0.3
+    u = rng.uniform(-0.5, 0.5, nu) * np.asarray(model.u_max)
+    A, B = np.zeros((2 * m.nv, 2 * m.nv)), np.zeros((2 * m.nv, nu))
+    baselines.transition_fd(m, d, x, u, A, B)
+    Fx, Fu = model.linearize(x[None, :], u[None, :])
+    np.testing.assert_allclose(A, Fx[0], atol=1e-4)
+    np.testing.assert_allclose(B, Fu[0], atol=1e-4 * np.abs(Fu).max())
+
+
+def test_the_3d_baseline_reports_its_ratio():
+    r = baselines.fd_linearize(repetitions=2, scenario=baselines.FD_SCENARIO_3D)
+    assert r["scenario"] == "hopper3d_in_place" and r["fd_ms"] > 0 and r["hot_ms"] > 0
