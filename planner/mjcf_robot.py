@@ -211,6 +211,68 @@ def contact_rows(model: RigidBodyTree, tree, contact: Contact) -> ca.SX:
     return ca.vertcat(J[2, :], J[0, :], J[1, :])
 
 
+_planar_trees: dict[tuple[str, int, int], object] = {}  # (path, mtime_ns, size) -> tree
+
+
+def read_planar_tree(path: Path, robot_name: str):
+    """A planar robot's MJCF as plain tree data (dynamics_from_mjcf), read once per file content."""
+    path = Path(path)
+    if _reader is None:
+        raise MJCFRobotError(f"robot {robot_name!r}: its dynamics come from {path}, which ciddp.controller "
+                             f"reads (MuJoCo compiles it); import ciddp.controller first")
+    if not path.is_file():
+        raise MJCFRobotError(f"{path}: MJCF file not found (robot {robot_name!r})")
+    stat = path.stat()
+    key = (str(path), stat.st_mtime_ns, stat.st_size)
+    if key not in _planar_trees:
+        try:
+            _planar_trees[key] = _reader(path)
+        except ValueError as exc:
+            raise MJCFRobotError(f"{path}: {' '.join(str(exc).split())}") from None
+    return _planar_trees[key]
+
+
+def _planar_map(robot: Robot, tree) -> list[tuple[int, float]]:
+    """Per planner coordinate: (the tree joint of the same name, the sign of +q along its qpos)."""
+    names = [j.name for j in tree.joints]
+    if sorted(names) != sorted(robot.joint_names):
+        raise MJCFRobotError(f"{robot.mjcf_path}: joints {names} are not the robot's {list(robot.joint_names)} "
+                             f"(robot {robot.name!r}: its dynamics come from the MJCF)")
+    axes = {j.name: np.asarray(j.axis) for j in _joints(tree)}
+    out = []
+    for joint in robot.joints:
+        s = float(np.dot(axes[joint.name], joint.axis))
+        if abs(abs(s) - 1.0) > 1e-9:
+            raise MJCFRobotError(f"{robot.mjcf_path}: joint {joint.name!r} moves along {axes[joint.name].tolist()} "
+                                 f"at qpos0, not +-{list(joint.axis)} (robot {robot.name!r})")
+        out.append((names.index(joint.name), 1.0 if s > 0 else -1.0))
+    return out
+
+
+def planar_tree_coordinates(robot: Robot, tree, q: ca.SX) -> ca.SX:
+    """The tree's qpos as SX of the planner's q (the plant's sign map: qpos_k = sign_i q_i)."""
+    qm = [None] * len(tree.joints)
+    for i, (k, s) in enumerate(_planar_map(robot, tree)):
+        qm[k] = s * q[i]
+    return ca.vertcat(*qm)
+
+
+def planar_tree_dynamics(robot: Robot, tree, q: ca.SX, qd: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """M(q), c(q, qd) of a planar robot in its own coordinates from its MJCF's tree: CRBA and RNEA
+    (planner.tree) in the tree's, M_ij = s_i s_j M_tree[k_i, k_j], c_i = s_i c_tree[k_i]."""
+    index = _planar_map(robot, tree)
+    model = RigidBodyTree(tree, planar_tree_coordinates(robot, tree, q), planar_tree_coordinates(robot, tree, qd))
+    M_tree, c_tree = model.mass_matrix(), model.bias()
+    n = len(index)
+    M = ca.SX.zeros(n, n)
+    c = ca.SX.zeros(n)
+    for i, (k, s) in enumerate(index):
+        c[i] = s * c_tree[k]
+        for j, (l, t) in enumerate(index):
+            M[i, j] = s * t * M_tree[k, l]
+    return M, c
+
+
 def tree_with_mass_scale(tree, body_name: str, scale: float):
     """The tree with one body's mass and inertia scaled."""
     bodies = tuple(dataclasses.replace(b, mass=b.mass * scale,

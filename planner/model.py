@@ -68,12 +68,16 @@ def rigid_body_system(robot) -> RigidBodySystem:
     if robot.tree is not None:
         return _tree_system(robot, q, qd)
     points, angles = robot.points(q), robot.angles(q)
-    bodies = [(b.mass, points[b.com], b.inertia, None if b.angle is None else ca.jacobian(angles[b.angle], q))
-              for b in robot.bodies]
-    M, bias = planar_bodies(q, qd, bodies, robot.gravity)
-    for i, joint in enumerate(robot.joints):
-        if joint.armature:  # a geared motor's rotor adds inertia on its joint alone
-            M[i, i] += joint.armature
+    if robot.dynamics_from_mjcf:  # M by CRBA, c by RNEA on the MJCF's tree (its armature included)
+        from ciddp.planner.mjcf_robot import planar_tree_dynamics
+        M, bias = planar_tree_dynamics(robot, robot.planar_tree, q, qd)
+    else:
+        bodies = [(b.mass, points[b.com], b.inertia, None if b.angle is None else ca.jacobian(angles[b.angle], q))
+                  for b in robot.bodies]
+        M, bias = planar_bodies(q, qd, bodies, robot.gravity)
+        for i, joint in enumerate(robot.joints):
+            if joint.armature:  # a geared motor's rotor adds inertia on its joint alone
+                M[i, i] += joint.armature
     contact = None
     if robot.contacts:
         feet = [points[c.point] for c in robot.contacts]

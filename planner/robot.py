@@ -169,6 +169,11 @@ class Robot:
     # the points come from planner.tree, points are (x, y, z), contacts have 3 rows (n, x, y) and
     # `bodies` and `angles` are unused (empty).
     tree: object = None
+    # A planar robot whose M(q) and c(q, qd) come from its MJCF's kinematic tree (planner.tree, read
+    # when first needed through the reader ciddp.controller registers): its `bodies` are then empty and
+    # its masses, inertias and the COM offsets live in the MJCF alone; points, angles and contacts stay its own.
+    dynamics_from_mjcf: bool = False
+    mass_scales: tuple[tuple[str, float], ...] = ()  # (body, scale): with_mass_scale of such a robot
 
     def __post_init__(self):
         check_robot_data(self)
@@ -220,7 +225,18 @@ class Robot:
     def total_mass(self) -> float:
         if self.tree is not None:
             return float(sum(b.mass for b in self.tree.bodies))
+        if self.dynamics_from_mjcf:
+            return float(sum(b.mass for b in self.planar_tree.bodies))
         return float(sum(b.mass for b in self.bodies))
+
+    @property
+    def planar_tree(self):
+        """A dynamics_from_mjcf robot's MJCF tree (plain data), its mass_scales applied."""
+        from ciddp.planner.mjcf_robot import read_planar_tree, tree_with_mass_scale
+        tree = read_planar_tree(self.mjcf_path, self.name)
+        for body, scale in self.mass_scales:
+            tree = tree_with_mass_scale(tree, body, scale)
+        return tree
 
     def joint_index(self, name: str) -> int:
         return self.joint_names.index(name)
@@ -243,6 +259,8 @@ class Robot:
         if self.tree is not None:
             from ciddp.planner.mjcf_robot import tree_with_mass_scale
             return dataclasses.replace(self, tree=tree_with_mass_scale(self.tree, self.base_body, scale))
+        if self.dynamics_from_mjcf:
+            return dataclasses.replace(self, mass_scales=self.mass_scales + ((self.base_body, float(scale)),))
         bodies = tuple(dataclasses.replace(b, mass=b.mass * scale, inertia=b.inertia * scale)
                        if b.name == self.base_body else b for b in self.bodies)
         return dataclasses.replace(self, bodies=bodies)
@@ -295,6 +313,10 @@ class Robot:
         if self.tree is not None:
             from ciddp.planner.mjcf_robot import potential_energy
             potential = potential_energy(self.tree, q)
+        elif self.dynamics_from_mjcf:
+            from ciddp.planner.mjcf_robot import planar_tree_coordinates, potential_energy
+            tree = self.planar_tree
+            potential = potential_energy(tree, planar_tree_coordinates(self, tree, q))
         else:
             points = self.points(q)
             potential = sum(b.mass * self.gravity * points[b.com][1] for b in self.bodies)
@@ -373,7 +395,10 @@ def check_robot_data(robot: Robot) -> None:
         if c.angle is not None:
             known(f"contact {c.name!r} angle", c.angle, angle_names, "angles")
     body_names = [b.name for b in (robot.tree.bodies if robot.tree is not None else robot.bodies)]
-    known("base_body", robot.base_body, body_names, "bodies")
+    if not robot.dynamics_from_mjcf:  # else the MJCF's bodies: ciddp check-robot reads them
+        known("base_body", robot.base_body, body_names, "bodies")
+    elif robot.bodies:
+        fail("bodies: a robot whose dynamics come from its MJCF (dynamics_from_mjcf) lists none")
     known("base_point", robot.base_point, point_names, "points")
     for role in ("pitch", "roll"):
         joint = getattr(robot, role)

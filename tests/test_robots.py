@@ -18,18 +18,18 @@ import pytest
 from ciddp.controller.check_robot import check_robot
 from ciddp.planner import robots
 from ciddp.planner.model import rigid_body_system
-from ciddp.planner.robot import Robot
+from ciddp.planner.robot import Body, Robot
 
 REPO = Path(__file__).resolve().parent.parent
 GENERIC_CODE = sorted([*REPO.glob("controller/*.py"), *REPO.glob("controller/*/*.py"), *REPO.glob("planner/*.py")])
 
 USER_ROBOT = '''
-"""A hopper with a heavier base, kept in the user's own folder."""
+"""A hopper with a heavier base (its MJCF's 3.5 kg), kept in the user's own folder."""
 import dataclasses
 
 from ciddp.planner.robots.hopper import HopperParams, make_robot
 
-ROBOT = dataclasses.replace(make_robot(HopperParams(base_mass=3.5)), name="heavy_hopper", mjcf="heavy_hopper.xml")
+ROBOT = dataclasses.replace(make_robot(HopperParams(carried_mass=3.8)), name="heavy_hopper", mjcf="heavy_hopper.xml")
 '''
 
 USER_SCENARIO = '''
@@ -98,8 +98,8 @@ INCONSISTENT_ROBOTS = [
     (dict(base_point=lambda r: "nowhere"), "base_point: 'nowhere' is not one of the points"),
     (dict(actuators=lambda r: r.actuators[:1] + (dataclasses.replace(r.actuators[1], limit=(5.0, -5.0)),)),
      "actuator 'f': limit must be a finite L > 0 or a pair lower < upper"),
-    (dict(bodies=lambda r: (dataclasses.replace(r.bodies[0], mass=0.0),) + r.bodies[1:]),
-     "body 'base': mass must be > 0"),
+    (dict(bodies=lambda r: (Body("base", 3.0, 0.0, com="base"),)),
+     "bodies: a robot whose dynamics come from its MJCF (dynamics_from_mjcf) lists none"),
     (dict(joints=lambda r: r.joints + (r.joints[0],)), "two joints named 'x'"),
     (dict(standing=lambda r: r.standing[:-1]), "standing: must be 8 finite numbers"),
     (dict(nominal_control=lambda r: (0.0, float("nan"))), "nominal_control: must be 2 finite numbers"),
@@ -240,7 +240,9 @@ def test_verify_of_a_log_whose_mjcf_was_edited_names_the_file(user_folder, tmp_p
     assert "robot_file" not in note
 
 
-def test_one_changed_mass_fails_check_robot_naming_the_body(user_folder, tmp_path):
+def test_a_changed_mass_in_the_mjcf_is_the_planners_too(user_folder, tmp_path):
+    """The hopper's masses live in its MJCF alone (dynamics_from_mjcf): an edited mass moves the planner's
+    M(q) with the plant's, and check-robot still agrees."""
     folder = tmp_path / "changed"
     folder.mkdir()
     (folder / "heavy_hopper.py").write_text(USER_ROBOT)
@@ -249,10 +251,19 @@ def test_one_changed_mass_fails_check_robot_naming_the_body(user_folder, tmp_pat
     assert changed != mjcf
     (folder / "heavy_hopper.xml").write_text(changed)
     result = ciddp("check-robot", str(folder / "heavy_hopper.py"), cwd=tmp_path)
-    assert result.returncode == 1
-    last = result.stdout.strip().splitlines()[-1]
-    assert last.startswith("first mismatch: body 'thigh' mass"), result.stdout
-    assert "MISMATCH" in result.stdout and "mass matrix M(q)" in result.stdout
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert re.search(r"mass matrix M\(q\) +worst .* ok", result.stdout), result.stdout
+    before, after = robots.load(str(user_folder / "heavy_hopper.py")), robots.load(str(folder / "heavy_hopper.py"))
+    assert after.total_mass - before.total_mass == pytest.approx(0.05, abs=1e-12)
+    standing = np.asarray(before.standing[:before.nq])
+    assert after.model().mass_matrix(standing)[1, 1] - before.model().mass_matrix(standing)[1, 1] == \
+        pytest.approx(0.05, abs=1e-12)
+
+
+def test_the_hoppers_nominal_control_carries_its_mjcf_base_and_thigh():
+    hopper = robots.load("hopper")
+    masses = {b.name: b.mass for b in hopper.planar_tree.bodies}
+    assert hopper.nominal_control[1] == pytest.approx((masses["base"] + masses["thigh"]) * hopper.gravity, abs=1e-12)
 
 
 def check_with_edited_mjcf(robot, folder: Path, old: str, new: str, samples: int = 5) -> dict:
@@ -409,13 +420,13 @@ def test_check_robot_given_an_mjcf_with_a_nan_exits_1_naming_it(tmp_path):
 HOPPER_FILE = (REPO / "planner" / "robots" / "hopper.py").read_text()
 BROKEN_ROBOT_FILES = [
     ("import math\n\nROBOT = (\n", "(line 3): cannot load robot file: SyntaxError: '(' was never closed"),
-    (HOPPER_FILE.replace("base_mass: float = 3.0", "base_mass: float = -1.0"),
+    (HOPPER_FILE.replace("mu: float = 0.8", "mu: float = -1.0"),
      f"(line {HOPPER_FILE.splitlines().index('    return Robot(') + 1}): cannot load robot file: ValueError: "
-     "robot 'hopper': body 'base': mass must be > 0 and inertia >= 0, got -1.0, 0.0"),
+     "robot 'hopper': contact 'foot': mu must be >= 0, got -1.0"),
 ]
 
 
-@pytest.fixture(params=BROKEN_ROBOT_FILES, ids=["syntax error", "negative mass"])
+@pytest.fixture(params=BROKEN_ROBOT_FILES, ids=["syntax error", "negative friction"])
 def registry(request, tmp_path, monkeypatch):
     """(registry folder, the broken file's error line): a copy of the hopper as `good_bot` and a `broken_bot`."""
     folder = tmp_path / "robots"
@@ -588,36 +599,42 @@ def test_an_edited_robot_file_loads_again_in_the_same_process(user_folder, tmp_p
     path.write_text(USER_ROBOT)
     os.utime(path, (1e9, 1e9))
     first = robots.load(str(path))
-    assert first.params.base_mass == 3.5 and robots.load(str(path)) is first  # unchanged: loaded once
+    assert first.params.carried_mass == 3.8 and robots.load(str(path)) is first  # unchanged: loaded once
     # The same length and mtime: neither the path nor the bytecode cache's (mtime, size) tells them apart.
-    path.write_text(USER_ROBOT.replace("base_mass=3.5", "base_mass=3.6"))
+    path.write_text(USER_ROBOT.replace("carried_mass=3.8", "carried_mass=3.9"))
     os.utime(path, (1e9, 1e9))
     edited = robots.load(str(path))
-    assert edited.params.base_mass == 3.6 and robots.load(str(path)) is edited
+    assert edited.params.carried_mass == 3.9 and robots.load(str(path)) is edited
     assert not (tmp_path / "__pycache__").exists(), "loading wrote into the user's folder"
 
 
 def test_an_edited_registered_robot_file_loads_again(registry):
     folder, _ = registry
-    assert robots.load("good_bot").params.base_mass == 3.0
+    assert robots.load("good_bot").params.carried_mass == 3.3
     path = folder / "good_bot.py"
-    path.write_text(path.read_text().replace("base_mass: float = 3.0", "base_mass: float = 3.1"))
-    assert robots.load("good_bot").params.base_mass == 3.1
-    assert sys.modules["ciddp.planner.robots.good_bot"].HopperParams().base_mass == 3.1
+    path.write_text(path.read_text().replace("carried_mass: float = 3.3", "carried_mass: float = 3.4"))
+    assert robots.load("good_bot").params.carried_mass == 3.4
+    assert sys.modules["ciddp.planner.robots.good_bot"].HopperParams().carried_mass == 3.4
 
 
 # ----------------------------------------------------------------------------- the tolerance and the first mismatch
-@pytest.mark.parametrize("old, new, item", [
-    ('<inertial pos="0 0 -0.10" mass="0.3"', '<inertial pos="0 0 -0.10" mass="0.3000001"', "body 'thigh' mass"),
-    ('<inertial pos="0 0 -0.10" mass="0.3"', '<inertial pos="0 0 -0.1000001" mass="0.3"', "body centres of mass"),
-    ('<site name="thigh_com" pos="0 0 -0.10"', '<site name="thigh_com" pos="0 0 -0.1000001"', "sites of named points"),
+# (the edit, the item it fails, the bounds of its error). The hopper's dynamics come from its own MJCF, so
+# against an edited copy (--mjcf) a mass shows in the total mass and a COM offset in c(q, qd).
+@pytest.mark.parametrize("old, new, item, lo, hi", [
+    ('<inertial pos="0 0 -0.10" mass="0.3"', '<inertial pos="0 0 -0.10" mass="0.3000001"', "total mass",
+     0.99e-7, 1.001e-7),
+    # gravity and the velocity terms on the thigh's COM: 0.3 kg times 1e-7 m times (g, speeds^2 of a few rad/s)
+    ('<inertial pos="0 0 -0.10" mass="0.3"', '<inertial pos="0 0 -0.1000001" mass="0.3"', "bias c(q, qd)",
+     1e-8, 1e-5),
+    # 1e-7 along the leg: its x or z part, at most 1e-7, at least 1e-7 cos(0.8) (the hip's range)
+    ('<site name="thigh_com" pos="0 0 -0.10"', '<site name="thigh_com" pos="0 0 -0.1000001"', "sites of named points",
+     0.69e-7, 1.001e-7),
 ], ids=["mass", "com", "site"])
-def test_a_mismatch_of_a_ten_millionth_is_a_mismatch(old, new, item, tmp_path, capsys):
+def test_a_mismatch_of_a_ten_millionth_is_a_mismatch(old, new, item, lo, hi, tmp_path, capsys):
     """The tolerance is 1e-9: every other mismatch test has a large error, so one loosened to 1e-6 passed them."""
     from ciddp.controller.cli import main
     items = check_with_edited_mjcf(robots.load("hopper"), tmp_path, old, new, samples=20)
-    # 1e-7 along the leg: its x or z part, at most 1e-7, at least 1e-7 cos(0.8) (the hip's range)
-    assert not items[item].ok and 0.69e-7 < items[item].worst < 1.001e-7
+    assert not items[item].ok and lo < items[item].worst < hi, items[item]
     assert main(["check-robot", "hopper", "--mjcf", str(tmp_path / "hopper.xml"), "--samples", "20", "--json"]) == 1
     report = json.loads(capsys.readouterr().out)
     assert report["tolerance"] == 1e-9 and not report["ok"] and item in [i["name"] for i in report["items"] if not i["ok"]]
