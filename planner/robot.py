@@ -13,7 +13,10 @@ module-level ``ROBOT = Robot(...)``. Everything robot-specific is in it:
   heights and Jacobians, pushes, drawings, summaries and the MuJoCo checks;
 - ``bodies``: mass, rotational inertia (about y, at the COM), the point that is
   the COM and the angle the body turns with: M(q) and c(q, qd) follow from
-  Lagrange's equations (:func:`ciddp.planner.model.planar_bodies`);
+  Lagrange's equations (:func:`ciddp.planner.model.planar_bodies`); or, with
+  ``dynamics_from_mjcf=True`` and no bodies, M and c from the MJCF's
+  kinematic tree (:mod:`ciddp.planner.tree`), so the masses live in the MJCF
+  alone (the three planar robots);
 - ``contacts``: point contacts with the ground z = 0, by point name, with the
   MJCF geom that touches the floor and the friction coefficient;
 - the MJCF file (relative to the robot file), the body that ``mass_scale``

@@ -30,3 +30,18 @@ control = [1e-2, 1e-4]
 [reference]
 target = [0.0, 0.6, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]
 """
+
+
+def mjcf_numbers(robot):
+    """A planar robot's parameter table plus its MJCF's body numbers (the robot's masses live there alone):
+    ``<body>_mass`` and ``<body>_inertia`` (about y, at the COM) of every body, and the MJCF's gravity."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    tree = robot.planar_tree
+    fields = dataclasses.asdict(robot.params)
+    for body in tree.bodies:
+        fields[f"{body.name}_mass"] = body.mass
+        fields[f"{body.name}_inertia"] = body.inertia[1][1]
+    fields["gravity"] = -tree.gravity[2]
+    return SimpleNamespace(**fields)

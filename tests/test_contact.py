@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 from ciddp.planner.model import ModelSettings
-from ciddp.planner.robots import hopper, load
+from ciddp.planner.robots import load
+from samples import mjcf_numbers
 
 DT = 0.005
-HP = hopper.HopperParams()
+HP = mjcf_numbers(load("hopper"))
 MU = HP.mu
 W_LEG = (HP.base_mass + HP.thigh_mass) * HP.gravity
 HOPPER = load("hopper")

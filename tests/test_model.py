@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from ciddp.planner.model import ModelSettings, planar_bodies, symmetric_solve
-from ciddp.planner.robots import cartpole, hopper, load
+from ciddp.planner.robots import load
+from samples import mjcf_numbers
 
 HOPPER, CARTPOLE = load("hopper"), load("cartpole")
-HP, CP = hopper.HopperParams(), cartpole.CartPoleParams()
+HP, CP = mjcf_numbers(HOPPER), mjcf_numbers(CARTPOLE)
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +58,7 @@ def lagrangian_reference(positions, q, qd, gravity):
     return ca.Function("reference", [q, qd], [M, c])
 
 
-def hopper_reference(p: hopper.HopperParams):
+def hopper_reference(p):  # p: mjcf_numbers(HOPPER)
     q, qd = ca.SX.sym("q", 4), ca.SX.sym("qd", 4)
     x, z, th, r = q[0], q[1], q[2], q[3]
     bodies = [
@@ -68,7 +69,7 @@ def hopper_reference(p: hopper.HopperParams):
     return lagrangian_reference(bodies, q, qd, p.gravity)
 
 
-def cartpole_reference(p: cartpole.CartPoleParams):
+def cartpole_reference(p):  # p: mjcf_numbers(CARTPOLE)
     q, qd = ca.SX.sym("q", 2), ca.SX.sym("qd", 2)
     x, th = q[0], q[1]
     bodies = [

@@ -14,12 +14,12 @@ from ciddp.controller.plant import (ContactReading, ModelPlant, MujocoPlant, Pla
                               Push, make_plant)
 from ciddp.planner import compiled
 from ciddp.planner.model import ModelSettings
-from ciddp.planner.robots import cartpole, hopper, load
+from ciddp.planner.robots import load
+from samples import mjcf_numbers
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 HOPPER, CARTPOLE = load("hopper"), load("cartpole")
-HP = hopper.HopperParams()
-CP = cartpole.CartPoleParams()
+HP, CP = mjcf_numbers(HOPPER), mjcf_numbers(CARTPOLE)
 G = 9.81
 SUPPORTED = (HP.base_mass + HP.thigh_mass) * G   # the leg carries base + thigh; the shank rests on the ground
 TOTAL_WEIGHT = HOPPER.total_mass * G

@@ -4,26 +4,30 @@
 theta = 0 hanging and pi upright (theta > 0 swings the pole's tip towards +x
 from hanging). ``u = (F,)``: horizontal force on the cart. The rail is at
 z = 0 (the MJCF's floor is a metre below it, for looks only).
+
+The masses and the pole's inertia live in ``mjcf/cartpole.xml`` alone: M(q)
+and c(q, qd) come from its kinematic tree (``dynamics_from_mjcf``). This file
+keeps the planar coordinates, the named points, the force limit, the goal and
+the drawing; ``ciddp check-robot cartpole`` holds the points and limits
+against the MJCF.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 
-from ciddp.planner.robot import Actuator, Body, Drawing, Goal, Joint, Robot
+from ciddp.planner.robot import Actuator, Drawing, Goal, Joint, Robot
 
 
 @dataclass(frozen=True)
 class CartPoleParams:
-    """The cart-pole's physical numbers, shared with mjcf/cartpole.xml."""
+    """The cart-pole's numbers the planner's points and limits need (its masses: mjcf/cartpole.xml)."""
 
-    cart_mass: float = 1.0        # kg
-    pole_mass: float = 0.3        # kg, uniform rod
-    pole_com: float = 0.3         # m, pivot to COM (rod length 0.6 m)
-    pole_inertia: float = 0.009   # kg m^2 about its COM (= m L^2 / 12)
+    pole_com: float = 0.3         # m, pivot to the pole's COM (site pole_com; the tip at twice it)
     gravity: float = 9.81         # m/s^2
     force_max: float = 30.0       # N
 
@@ -43,8 +47,7 @@ def make_robot(p: CartPoleParams = CartPoleParams()) -> Robot:
         joints=(Joint("x", (1, 0, 0)), Joint("theta", (0, -1, 0), angle=True)),
         actuators=(Actuator("F", "x", p.force_max),),
         points=points, angles=angles,
-        bodies=(Body("cart", p.cart_mass, 0.0, com="cart"),
-                Body("pole", p.pole_mass, p.pole_inertia, com="pole_com", angle="pole")),
+        bodies=(), dynamics_from_mjcf=True,
         contacts=(),
         mjcf="../../mjcf/cartpole.xml",
         base_body="cart", base_point="cart",
@@ -56,6 +59,7 @@ def make_robot(p: CartPoleParams = CartPoleParams()) -> Robot:
         goals=(Goal("upright", (("theta", math.pi, 0.1), ("x", 0.0, 0.1)), hold_s=1.0),),
         scenario_defaults={"model.dt": 0.01, "mpc.horizon": 100, "mpc.rate_hz": 100.0},
         params=p,
+        file=Path(__file__),  # the MJCF (its dynamics) resolves next to this file before the registry locates it
     )
 
 
