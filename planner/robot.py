@@ -16,7 +16,7 @@ module-level ``ROBOT = Robot(...)``. Everything robot-specific is in it:
   Lagrange's equations (:func:`ciddp.planner.model.planar_bodies`); or, with
   ``dynamics_from_mjcf=True`` and no bodies, M and c from the MJCF's
   kinematic tree (:mod:`ciddp.planner.tree`), so the masses live in the MJCF
-  alone (the three planar robots);
+  alone (the hopper and the cart-pole);
 - ``contacts``: point contacts with the ground z = 0, by point name, with the
   MJCF geom that touches the floor and the friction coefficient;
 - the MJCF file (relative to the robot file), the body that ``mass_scale``

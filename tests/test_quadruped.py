@@ -63,9 +63,8 @@ def test_mjcf_options_and_ranges_are_the_tables():
     for contact in ROBOT.contacts:
         geom = m.geom(contact.geom)
         assert geom.friction[0] == contact.mu and geom.size[0] == QP.foot_radius
-    # The masses are the MJCF's alone (dynamics_from_mjcf); a variant table varies the rest.
-    assert ROBOT.total_mass == pytest.approx(float(m.body_mass.sum()), abs=1e-12) == pytest.approx(6.0)
-    assert make_robot(QuadrupedParams(stand_hip=0.6)).standing[3] == 0.6
+    # A variant table gives a variant robot (the MJCF is not regenerated: only the planner side).
+    assert make_robot(QuadrupedParams(trunk_mass=6.0)).total_mass == pytest.approx(7.0)
 
 
 def test_nominal_control_holds_the_standing_posture_in_the_planner_model():

@@ -12,12 +12,8 @@ points along ``(sin(p + hip), -cos(p + hip))`` and its shank along
 ``(sin(p + hip + knee), -cos(p + hip + knee))``. The foot is a sphere at the
 shank's end; its lowest point (centre - (0, foot_radius)) touches the ground.
 
-The masses and inertias live in ``mjcf/quadruped.xml`` alone: M(q) and
-c(q, qd) come from its kinematic tree (``dynamics_from_mjcf``; the joints'
-armature is the MJCF's too, compared by check-robot with the joints' own).
-This file keeps the planar coordinates, the link lengths of the named points,
-limits, the standing posture and the drawing; ``ciddp check-robot quadruped``
-holds the points, limits and contact Jacobians against the MJCF.
+The MJCF replica is ``mjcf/quadruped.xml``; ``ciddp check-robot quadruped``
+holds the two together.
 
 Besides the links, ``joint_armature``: the reflected rotor
 inertia of each hip and knee motor (a geared motor's rotor turns gear-ratio
@@ -34,12 +30,11 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from ciddp.planner.robot import Actuator, Contact, Drawing, Joint, Robot
+from ciddp.planner.robot import Actuator, Body, Contact, Drawing, Joint, Robot
 
 LEGS = ("front", "hind")
 # standing_control: a Jacobian entry below this (m per unit of q) is a structural zero, not a
@@ -52,11 +47,17 @@ _HELD_RESIDUAL = 1e-9
 
 @dataclass(frozen=True)
 class QuadrupedParams:
-    """The quadruped's numbers the planner's points, limits and posture need (its masses: mjcf/quadruped.xml)."""
+    """The quadruped's physical numbers: the one table the planner and mjcf/quadruped.xml share."""
 
+    trunk_mass: float = 5.0           # kg
+    trunk_inertia: float = 0.07       # kg m^2 about the COM (pitch)
     hip_offset: float = 0.2           # m, hips at +- this along the trunk axis (trunk length 0.4 m)
-    thigh_length: float = 0.2         # m, hip to knee; COM at mid-length (site *_thigh_com)
-    shank_length: float = 0.2         # m, knee to foot centre; COM at mid-length (site *_shank_com)
+    thigh_mass: float = 0.4           # kg, each leg
+    thigh_length: float = 0.2         # m, hip to knee; COM at mid-length
+    thigh_inertia: float = 0.0013     # kg m^2 about its COM
+    shank_mass: float = 0.1           # kg, each leg
+    shank_length: float = 0.2         # m, knee to foot centre; COM at mid-length
+    shank_inertia: float = 0.0003     # kg m^2 about its COM
     foot_radius: float = 0.02         # m, massless sphere at the shank's end
     mu: float = 0.8                   # foot-ground friction
     gravity: float = 9.81             # m/s^2
@@ -144,6 +145,7 @@ def make_robot(p: QuadrupedParams = QuadrupedParams()) -> Robot:
               # hip swings its leg towards +x, a negative knee folds the shank back.
               Joint("pitch", (0, -1, 0), angle=True))
     actuators = []
+    bodies = [Body("trunk", p.trunk_mass, p.trunk_inertia, com="base", angle="trunk")]
     for leg in LEGS:
         joints += (Joint(f"hip_{leg}", (0, -1, 0), -p.hip_max, p.hip_max, angle=True,
                          armature=p.joint_armature),
@@ -151,6 +153,8 @@ def make_robot(p: QuadrupedParams = QuadrupedParams()) -> Robot:
                          armature=p.joint_armature))
         actuators += [Actuator(f"hip_{leg}", f"hip_{leg}", p.hip_torque_max),
                       Actuator(f"knee_{leg}", f"knee_{leg}", p.knee_torque_max)]
+        bodies += [Body(f"{leg}_thigh", p.thigh_mass, p.thigh_inertia, com=f"{leg}_thigh_com", angle=f"{leg}_thigh"),
+                   Body(f"{leg}_shank", p.shank_mass, p.shank_inertia, com=f"{leg}_shank_com", angle=f"{leg}_shank")]
 
     standing_q = (0.0, p.stand_height, 0.0, p.stand_hip, p.stand_knee, p.stand_hip, p.stand_knee)
     robot = Robot(
@@ -158,7 +162,7 @@ def make_robot(p: QuadrupedParams = QuadrupedParams()) -> Robot:
         joints=joints,
         actuators=tuple(actuators),
         points=points, angles=angles,
-        bodies=(), dynamics_from_mjcf=True,
+        bodies=tuple(bodies),
         # The toe (the sphere's lowest point) touches the ground; it moves with the
         # sphere's centre, so the centre's site has the contact's Jacobian.
         contacts=tuple(Contact(leg, point=f"{leg}_toe", geom=f"{leg}_foot", mu=p.mu, site=f"{leg}_foot")
@@ -176,7 +180,6 @@ def make_robot(p: QuadrupedParams = QuadrupedParams()) -> Robot:
         fall_height=0.15, fall_pitch=1.0,  # below half its standing height, or tipped past ~57 degrees
         scenario_defaults={"model.dt": 0.01, "mpc.horizon": 40, "mpc.rate_hz": 100.0},
         params=p,
-        file=Path(__file__),  # the MJCF (its dynamics) resolves next to this file before the registry locates it
     )
     return dataclasses.replace(robot, nominal_control=tuple(float(v) for v in standing_control(robot)))
 
