@@ -1,10 +1,11 @@
 <!--
-  Cart-pole: the MuJoCo replica of planner.cartpole.CartPoleParams.
+  Cart-pole: the model of planner/robots/cartpole.py; its masses and inertias live here
+  alone (the planner's M(q) and c(q, qd) come from this tree: dynamics_from_mjcf).
   qpos = the planner's q = (x, theta), no offsets, no sign flips:
     x      cart slide joint along +x, frictionless, unlimited
     theta  pole hinge about -y: theta = 0 hanging (the pole body points down),
            theta > 0 swings the tip towards +x, theta = pi upright
-  `ciddp check-robot cartpole` holds masses, M(q), c(q, qd) and the sites against the planner.
+  `ciddp check-robot cartpole` holds the limits, M(q), c(q, qd) and the sites against the planner.
 -->
 <mujoco model="cartpole">
   <compiler angle="radian" autolimits="true"/>

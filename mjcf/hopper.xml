@@ -1,8 +1,8 @@
 <!--
-  RP hopper: the MuJoCo replica of planner/robots/hopper.py (HopperParams).
-  Every mass, inertia, length, limit and friction here is a number of that table;
-  `ciddp check-robot hopper` holds masses, M(q), c(q, qd), the sites and the foot
-  Jacobian against the planner to 1e-9.
+  RP hopper: the model of planner/robots/hopper.py. Its masses and inertias live
+  here alone: the planner's M(q) and c(q, qd) come from this tree (dynamics_from_mjcf).
+  The limits, friction and the lengths of the named points are also in HopperParams;
+  `ciddp check-robot hopper` holds them, the sites and the foot Jacobian to 1e-9.
 
   Coordinates (qpos = the planner's q, no offsets, no sign flips):
     x, z   slide joints of the base (no rotation joint: the base translates only)
