@@ -112,18 +112,20 @@ _CURVATURE_FLOOR = 1e-12
 _TO_BOUNDARY = 0.9    # interior-point steps stop 10 % short of lam_n = 0 or v_n = 0
 
 
-def _friction(mu, K):
+def friction_per_contact(mu, K: int) -> tuple[float, ...]:
+    """mu (one number, or one per contact) as K floats; ValueError on a count that is not K."""
     mu = (float(mu),) if isinstance(mu, (int, float)) else tuple(float(m) for m in mu)
     if len(mu) != K:
         raise ValueError(f"{len(mu)} friction coefficients for {K} contacts")
     return mu
 
 
-def _contact_count(A, b):
+def contact_count(A, b, rows: int = 2) -> int:
+    """K of an (A, b) with `rows` rows per contact (2 planar, 3 in 3-D); ValueError otherwise."""
     n = b.numel()
-    if n % 2 or A.shape != (n, n) or n == 0:
-        raise ValueError(f"A must be 2K x 2K and b 2K, got {A.shape} and {b.shape}")
-    return n // 2
+    if n % rows or A.shape != (n, n) or n == 0:
+        raise ValueError(f"A must be {rows}K x {rows}K and b {rows}K, got {A.shape} and {b.shape}")
+    return n // rows
 
 
 # ----------------------------------------------------------------- one contact
@@ -193,8 +195,8 @@ def hard_impulse(A, b, mu):
     modes: OPEN, STICK or SLIP per contact; signs: the slip direction
     (lam_t = s mu lam_n) of a slipping contact, finite elsewhere.
     """
-    K = _contact_count(A, b)
-    mu = _friction(mu, K)
+    K = contact_count(A, b)
+    mu = friction_per_contact(mu, K)
     if K == 1:
         return _hard_impulse_single(A, b, mu[0])
     lam, modes, signs, _ = _hard_impulse_enumerated(A, b, mu)
@@ -209,8 +211,8 @@ def relaxed_impulse(A, b, mu, modes, signs, rho, rho_sep):
     derivative of this expression is the same, a longer expression; for K >= 2
     it differentiates through the centring steps).
     """
-    K = _contact_count(A, b)
-    mu = _friction(mu, K)
+    K = contact_count(A, b)
+    mu = friction_per_contact(mu, K)
     if K == 1:
         return _relaxed_impulse_single(A, b, mu[0], modes, signs, rho, rho_sep)
     return _relaxed_coupled(A, b, mu, modes, signs, rho, rho_sep)[0]
@@ -225,8 +227,8 @@ def relaxed_jacobian(A, b, mu, modes, signs, rho, rho_sep, wrt):
     """
     many = isinstance(wrt, (list, tuple))
     wrts = list(wrt) if many else [wrt]
-    K = _contact_count(A, b)
-    mu = _friction(mu, K)
+    K = contact_count(A, b)
+    mu = friction_per_contact(mu, K)
     jacobians = _implicit_jacobians(A, b, mu, modes, signs, rho, rho_sep, wrts)
     return jacobians if many else jacobians[0]
 
@@ -242,8 +244,8 @@ def relaxed_sensitivity(A, b, mu, modes, signs, rho, rho_sep):
     The same gradient as :func:`relaxed_jacobian`, which is S times dv'/dxi
     formed from A(xi) and b(xi).
     """
-    K = _contact_count(A, b)
-    mu = _friction(mu, K)
+    K = contact_count(A, b)
+    mu = friction_per_contact(mu, K)
     if K == 1:
         lam_rho = _relaxed_impulse_single(A, b, mu[0], modes, signs, rho, rho_sep)
         v = ca.mtimes(A, lam_rho) + b

@@ -105,6 +105,8 @@ import math
 
 import casadi as ca
 
+from ciddp.planner.contact import contact_count, friction_per_contact
+
 OPEN, CLOSED = 0, 1
 MAX_ENUMERATED = 2          # 10^K combinations: 100 for K = 2, 1000 for K = 3 is too large an expression
 INTERIOR_STEPS = 25         # Newton steps: K = 4 polishes exactly after <= 20 (tests/test_contact3d.py)
@@ -160,20 +162,6 @@ def inscribed_mu(mu):
     return mu / math.sqrt(2)
 
 
-def _friction(mu, K):
-    mu = (float(mu),) if isinstance(mu, (int, float)) else tuple(float(m) for m in mu)
-    if len(mu) != K:
-        raise ValueError(f"{len(mu)} friction coefficients for {K} contacts")
-    return mu
-
-
-def _contact_count(A, b):
-    n = b.numel()
-    if n % 3 or A.shape != (n, n) or n == 0:
-        raise ValueError(f"A must be 3K x 3K and b 3K, got {A.shape} and {b.shape}")
-    return n // 3
-
-
 def _scales(A, b, K):
     """(velocity scale max|b| m/s, mass scale mean diag A 1/kg), both floored."""
     v_scale = ca.fmax(ca.mmax(ca.fabs(b)), _SCALE_FLOOR)
@@ -201,8 +189,8 @@ def hard_impulse_checked(A, b, mu, method=None):
     mode-free check; 0 when the iteration jammed (lam is then the last
     iterate, feasible only to about its complementarity gap).
     """
-    K = _contact_count(A, b)
-    mu = _friction(mu, K)
+    K = contact_count(A, b, rows=3)
+    mu = friction_per_contact(mu, K)
     method = method or ("enumerate" if K <= MAX_ENUMERATED else "interior")
     if method == "enumerate":
         return _hard_impulse_enumerated(A, b, mu)
@@ -216,8 +204,8 @@ def relaxed_impulse(A, b, mu, modes, signs, rho, rho_sep):
 
     rho, rho_sep: scalars (N s m/s), for the closed and the open contacts.
     """
-    K = _contact_count(A, b)
-    return _relaxed_root(A, b, _friction(mu, K), modes, signs, rho, rho_sep)[0]
+    K = contact_count(A, b, rows=3)
+    return _relaxed_root(A, b, friction_per_contact(mu, K), modes, signs, rho, rho_sep)[0]
 
 
 def relaxed_sensitivity(A, b, mu, modes, signs, rho, rho_sep):
@@ -226,8 +214,8 @@ def relaxed_sensitivity(A, b, mu, modes, signs, rho, rho_sep):
     ``dv'/dxi`` is the derivative of ``v' = A lam + b`` at fixed lam = lam_rho
     (the caller forms it however is cheapest, as the model does for the planar code).
     """
-    K = _contact_count(A, b)
-    mu = _friction(mu, K)
+    K = contact_count(A, b, rows=3)
+    mu = friction_per_contact(mu, K)
     lam_rho, v = _relaxed_root(A, b, mu, modes, signs, rho, rho_sep)
     return lam_rho, _implicit_sensitivity(A, lam_rho, v, mu, modes, signs)
 
