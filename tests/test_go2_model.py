@@ -21,7 +21,7 @@ import pytest
 
 from ciddp.controller.mjcf_tree import read_tree
 from ciddp.planner.tree import RigidBodyTree
-from test_tree import RTOL, STATES, Compared, relative_error
+from test_tree import RTOL, Compared, worst_errors
 
 REPO = Path(__file__).resolve().parents[1]
 GO2 = REPO / "mjcf" / "go2.xml"
@@ -161,14 +161,7 @@ def test_the_tree_matches_mujoco_at_random_states():
     feet and the trunk's) and mj_jacSite, the bodies' poses: 100 random states, 1e-9 of the largest entry."""
     compared = Compared(GO2)
     assert [s.name for s in compared.tree.sites] == ["base"] + [f"{leg}_foot" for leg in LEGS]
-    rng = np.random.default_rng(25)
-    worst = dict.fromkeys(compared.names, 0.0)
-    for _ in range(STATES):
-        q, qd = compared.random_state(rng)
-        ours, theirs = compared.ours(q, qd), compared.mujoco(q, qd)
-        for k in compared.names:
-            assert ours[k].shape == theirs[k].shape, k
-            worst[k] = max(worst[k], relative_error(ours[k], theirs[k]))
+    worst = worst_errors(compared, np.random.default_rng(25))
     assert max(worst.values()) <= RTOL, worst
 
 

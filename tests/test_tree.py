@@ -107,15 +107,20 @@ def relative_error(ours: np.ndarray, theirs: np.ndarray) -> float:
     return float(np.abs(ours - theirs).max() / np.abs(theirs).max())
 
 
-def test_every_quantity_matches_mujoco_at_random_states(compared):
-    rng = np.random.default_rng(24)
+def worst_errors(compared: Compared, rng, states: int = STATES) -> dict:
+    """{quantity: worst relative error of ours against MuJoCo's} over `states` random states."""
     worst = dict.fromkeys(compared.names, 0.0)
-    for _ in range(STATES):
+    for _ in range(states):
         q, qd = compared.random_state(rng)
         ours, theirs = compared.ours(q, qd), compared.mujoco(q, qd)
         for k in compared.names:
             assert ours[k].shape == theirs[k].shape, k
             worst[k] = max(worst[k], relative_error(ours[k], theirs[k]))
+    return worst
+
+
+def test_every_quantity_matches_mujoco_at_random_states(compared):
+    worst = worst_errors(compared, np.random.default_rng(24))
     assert max(worst.values()) <= RTOL, worst
 
 
