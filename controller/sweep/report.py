@@ -442,13 +442,7 @@ def write_plots(report: dict, directory: Path) -> list[Path]:
         rate = np.array([[np.nan if v is None else v for v in row] for row in h["rate"]], dtype=float)
         fig, ax = plt.subplots(figsize=(max(5, 0.9 * len(h["x_values"]) + 2), max(3.5, 0.5 * len(h["y_values"]) + 1.5)))
         image = ax.imshow(rate, vmin=0, vmax=1, cmap="RdYlGn", origin="lower", aspect="auto")
-        for i, j in itertools.product(range(rate.shape[0]), range(rate.shape[1])):
-            if h["runs"][i][j]:
-                ax.text(j, i, f"{h['passed'][i][j]}/{h['runs'][i][j]}", ha="center", va="center", fontsize=8)
-        ax.set_xticks(range(len(h["x_values"])), h["x_values"], rotation=30, ha="right")
-        ax.set_yticks(range(len(h["y_values"])), h["y_values"])
-        ax.set_xlabel(h["x"])
-        ax.set_ylabel(h["y"])
+        _label_cells(ax, h, h["passed"])
         fig.colorbar(image, ax=ax, label="success rate")
         ax.set_title(f"{report['sweep']}: success rate")
         fig.tight_layout()
@@ -456,6 +450,18 @@ def write_plots(report: dict, directory: Path) -> list[Path]:
     if report.get("categorical"):
         save(_categorical_figure(report["sweep"], report["categorical"], plt))
     return written
+
+
+def _label_cells(ax, grid: dict, counted) -> None:
+    """A heat map's axes and, in each cell with runs, `counted[i][j]`/runs (a grid dict of the report)."""
+    runs = grid["runs"]
+    for i, j in itertools.product(range(len(runs)), range(len(runs[0]) if runs else 0)):
+        if runs[i][j]:
+            ax.text(j, i, f"{counted[i][j]}/{runs[i][j]}", ha="center", va="center", fontsize=8)
+    ax.set_xticks(range(len(grid["x_values"])), grid["x_values"], rotation=30, ha="right")
+    ax.set_yticks(range(len(grid["y_values"])), grid["y_values"])
+    ax.set_xlabel(grid["x"])
+    ax.set_ylabel(grid["y"])
 
 
 def _categorical_figure(sweep: str, c: dict, plt):
@@ -469,13 +475,7 @@ def _categorical_figure(sweep: str, c: dict, plt):
     grid = np.array([[np.nan if m is None else index[m] for m in line] for line in c["mode"]], dtype=float)
     fig, ax = plt.subplots(figsize=(max(5, 0.9 * len(c["x_values"]) + 3.5), max(3.5, 0.5 * len(c["y_values"]) + 1.5)))
     ax.imshow(grid, cmap=ListedColormap(colours), vmin=-0.5, vmax=len(values) - 0.5, origin="lower", aspect="auto")
-    for i, j in itertools.product(range(grid.shape[0]), range(grid.shape[1])):
-        if c["runs"][i][j]:
-            ax.text(j, i, f"{c['mode_runs'][i][j]}/{c['runs'][i][j]}", ha="center", va="center", fontsize=8)
-    ax.set_xticks(range(len(c["x_values"])), c["x_values"], rotation=30, ha="right")
-    ax.set_yticks(range(len(c["y_values"])), c["y_values"])
-    ax.set_xlabel(c["x"])
-    ax.set_ylabel(c["y"])
+    _label_cells(ax, c, c["mode_runs"])
     ax.legend(handles=[Patch(color=colours[i], label=v) for i, v in enumerate(values)], title=c["key"],
               loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.set_title(f"{sweep}: the most common {c['key']}")
