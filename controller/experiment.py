@@ -86,14 +86,12 @@ def pitch_rate_state(scenario: Scenario) -> int | None:
 def planner(scenario: Scenario) -> DDP:
     """A new solver for the scenario (DDP.fresh() of one built before in this process, if any)."""
     robot = scenario.robot_spec
-    ranged = cost.bounded_states(scenario.cost, robot.nx)
-    rocking = pitch_rate_state(scenario)
     key = _planner_key(scenario)
     if key in _planners:
         _planners.move_to_end(key)
         return _planners[key][1].fresh(scenario.model, scenario.ddp)
-    ddp = DDP(robot.model(scenario.model), scenario.mpc.horizon, scenario.ddp, ranged_states=ranged,
-              pitch_rate_state=rocking)
+    ddp = DDP(robot.model(scenario.model), scenario.mpc.horizon, scenario.ddp,
+              ranged_states=cost.bounded_states(scenario.cost, robot.nx), pitch_rate_state=pitch_rate_state(scenario))
     _planners[key] = (robot, ddp)  # fresh() reads only what no run changes: model, settings, functions
     while len(_planners) > PLANNERS_KEPT:
         _planners.popitem(last=False)

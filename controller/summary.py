@@ -181,8 +181,8 @@ def _real_time_factor(trace: Trace) -> float | None:
     return float(trace.mpc_t[-1] / trace.wall_s[-1])
 
 
-def _mean_x_velocity(t: np.ndarray, x: np.ndarray, window_s: float) -> float | None:
-    """Mean base x velocity over the last window_s of the run: displacement / time."""
+def _mean_velocity(t: np.ndarray, x: np.ndarray, window_s: float) -> float | None:
+    """Mean velocity of one coordinate x[T] over the last window_s of the run: displacement / time."""
     if len(t) < 2:
         return None
     first = int(np.searchsorted(t, t[-1] - window_s - _EPS_S))
@@ -256,6 +256,12 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     n = trace.n_plant
     height = base[:, -1]
     lateral = base[:, 1] if robot.dim == 3 else None  # a planar robot has no y
+    # The planar keys (x_drift_m, x_velocity_last_2s_mps, pitch_rad) are the x and pitch parts of
+    # the 3-D ones, computed once.
+    drift = {"x": float(base[-1, 0] - base[0, 0]),
+             "y": None if lateral is None else float(lateral[-1] - lateral[0])} if n else None
+    velocity = {"x": _mean_velocity(trace.t, base[:, 0], LAST_WINDOW_S),
+                "y": None if lateral is None else _mean_velocity(trace.t, lateral, LAST_WINDOW_S)}
     summary = {
         "scenario": scenario.name, "robot": robot.name, "plant": scenario.plant.kind,
         "seed": scenario.seed, "duration_s": duration,
@@ -266,20 +272,15 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
         "pitch_rad": None if pitch is None else _min_max(pitch),
         "attitude_rad": _attitude(roll, pitch) if n else None,
         "tracking_rms": _tracking_rms(trace, robot.nq),
-        "x_drift_m": float(base[-1, 0] - base[0, 0]) if n else None,
+        "x_drift_m": drift["x"] if n else None,
         "x_final_m": float(base[-1, 0]) if n else None,
-        "x_velocity_last_2s_mps": _mean_x_velocity(trace.t, base[:, 0], LAST_WINDOW_S),
-        "drift_m": {"x": float(base[-1, 0] - base[0, 0]),
-                    "y": None if lateral is None else float(lateral[-1] - lateral[0])} if n else None,
-        "velocity_last_2s_mps": {
-            "x": _mean_x_velocity(trace.t, base[:, 0], LAST_WINDOW_S),
-            "y": None if lateral is None else _mean_x_velocity(trace.t, lateral, LAST_WINDOW_S)},
+        "x_velocity_last_2s_mps": velocity["x"],
+        "drift_m": drift,
+        "velocity_last_2s_mps": velocity,
         "saturation_fraction": _saturation_fraction(trace, robot.u_min, robot.u_max),
         "solve_ms": _solve_ms(trace),
         "real_time_factor": _real_time_factor(trace),
         "failed_updates": int(np.sum(trace.failed)),
-        # The start-up (update 0, its solves to convergence) and the first second after it:
-        # what the start-up's first guess ([mpc] warm_start) decides
         # The cost J of each update's plan after the start-up (the hard rollout's: comparable
         # across relaxations), its median and mean
         "plan_cost": _median_mean(trace.cost[1:]),
