@@ -39,7 +39,10 @@ def test_the_baseline_reports_its_ratio():
 
 def test_on_the_3d_hopper_finite_differences_are_the_planners_jacobians_in_flight():
     """The same check on the 3-D hopper, whose model comes from its MJCF: in flight, MuJoCo's
-    step at the planner's dt is the planner's semi-implicit step."""
+    step at the planner's dt is the planner's semi-implicit step (centred differences here, so
+    the tolerance is well below the Jacobian's small entries)."""
+    import mujoco
+
     from ciddp.controller.scenario import load_scenario
 
     scenario = load_scenario(baselines.FD_SCENARIO_3D)
@@ -48,18 +51,26 @@ def test_on_the_3d_hopper_finite_differences_are_the_planners_jacobians_in_fligh
     m, d = baselines.mjcf_at_planner_step(robot.mjcf_path, model.dt)
     nq, nu = robot.nq, robot.nu
     rng = np.random.default_rng(0)
-    x = np.array(robot.standing, dtype=float)
-    x[2] = 0.8                                                  # the base high up: the foot in flight
-    x[3:6] += rng.uniform(-0.2, 0.2, 3)                         # yaw, pitch, roll
-    x[nq:] = rng.normal(size=nq) * 0.3
-    u = rng.uniform(-0.5, 0.5, nu) * np.asarray(model.u_max)
-    A, B = np.zeros((2 * m.nv, 2 * m.nv)), np.zeros((2 * m.nv, nu))
-    baselines.transition_fd(m, d, x, u, A, B)
-    Fx, Fu = model.linearize(x[None, :], u[None, :])
-    np.testing.assert_allclose(A, Fx[0], atol=1e-4)
-    np.testing.assert_allclose(B, Fu[0], atol=1e-4 * np.abs(Fu).max())
+    for _ in range(5):
+        x = np.array(robot.standing, dtype=float)
+        x[2] = 0.8                                              # the base high up: the foot in flight
+        x[3:nq] += rng.uniform(-0.4, 0.4, nq - 3)               # yaw, pitch, roll, the hip angles, ...
+        x[nq - 1] = rng.uniform(0.2, 0.4)                       # the leg's length
+        x[nq:] = rng.normal(size=nq) * 0.3
+        assert robot.points_along(x[None, :nq])[robot.contacts[0].point][0, -1] > 0.2, "in flight"
+        u = rng.uniform(-0.5, 0.5, nu) * np.asarray(model.u_max)
+        A, B = np.zeros((2 * m.nv, 2 * m.nv)), np.zeros((2 * m.nv, nu))
+        d.qpos[:], d.qvel[:], d.ctrl[:] = x[:nq], x[nq:], u
+        mujoco.mjd_transitionFD(m, d, 1e-6, True, A, B, None, None)
+        Fx, Fu = model.linearize(x[None, :], u[None, :])
+        np.testing.assert_allclose(A, Fx[0], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(B, Fu[0], rtol=1e-6, atol=1e-7 * np.abs(Fu).max())
 
 
 def test_the_3d_baseline_reports_its_ratio():
+    from ciddp.controller.scenario import load_scenario
+
     r = baselines.fd_linearize(repetitions=2, scenario=baselines.FD_SCENARIO_3D)
-    assert r["scenario"] == "hopper3d_in_place" and r["fd_ms"] > 0 and r["hot_ms"] > 0
+    scenario = load_scenario(baselines.FD_SCENARIO_3D)
+    assert r["scenario"] == baselines.FD_SCENARIO_3D and r["N"] == scenario.mpc.horizon
+    assert r["dt"] == scenario.model.dt and r["ratio"] == r["fd_ms"] / r["hot_ms"] and r["hot_ms"] > 0

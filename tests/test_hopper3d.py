@@ -80,13 +80,17 @@ def test_a_sideways_sliding_foot_feels_friction_along_minus_y():
 
 def test_a_push_along_y_moves_both_plants_along_y():
     push = (Push(time=0.0, impulse=(0.0, 0.35, 0.0)),)
+    reached = []
     for plant in (MujocoPlant(ROBOT, PlantSettings(pushes=push)), ModelPlant(ROBOT, PlantSettings(pushes=push))):
         plant.reset(STANDING)
         for _ in range(5):
             plant.step(ROBOT.nominal_control)
         x = plant.state()
-        assert x[NQ + 1] > 0.03 and abs(x[NQ]) < 1e-3, type(plant).__name__  # the base: about 0.1 m/s
+        # 0.35 N s on the base: 0.11 m/s of it along y (measured 0.1106 on both), none along x
+        assert x[NQ + 1] == pytest.approx(0.1106, rel=0.02) and abs(x[NQ]) < 1e-3, type(plant).__name__
         assert plant.contact().force.shape == (1, 3)
+        reached.append(x[NQ + 1])
+    assert reached[0] == pytest.approx(reached[1], abs=1e-3)   # the plant and its twin agree
 
 
 def test_a_planar_push_on_the_3d_robot_is_one_line():

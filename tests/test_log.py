@@ -500,13 +500,17 @@ def test_a_malformed_status_is_one_line(tmp_path, monkeypatch):
 
 
 def test_serving_uses_rerun_sink_names_that_are_not_deprecated():
+    """rerun 0.47 deprecates GrpcServerSink (an alias of RelayServerSink): reaching for it warns,
+    which is an error here. The class name alone cannot tell the two apart."""
     import warnings
 
     from ciddp.controller.log import live
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", DeprecationWarning)
-        sink = live._relay_server_sink(bind_ip="127.0.0.1", port=0)
-    assert type(sink).__name__ in ("RelayServerSink", "GrpcServerSink")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        live._relay_server_sink(bind_ip="127.0.0.1", port=0)
+    assert not [w for w in caught if issubclass(w.category, DeprecationWarning)], [str(w.message) for w in caught]
+
+
 def test_hand_built_columns_have_the_arrow_types_of_rerun_s_own_archetypes(tmp_path, monkeypatch):
     """Every viewer column controller/log/ builds by hand has the arrow type rerun's SDK gives the same
     archetype field for the same values. The viewer draws only the types it expects: a strip list

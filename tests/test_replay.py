@@ -583,7 +583,9 @@ def test_the_video_camera_follows_a_3d_robot_over_the_ground_and_a_planar_one_al
     height = camera.lookat[2]
     follow(camera, np.array([0.4, -0.3, 0.55]))
     assert tuple(camera.lookat) == (0.4, -0.3, height)       # x and y followed, the height held
-    assert camera.azimuth != _side_camera(mujoco, planar).azimuth   # a quarter view, not the x-z side view
+    side = _side_camera(mujoco, planar)
+    assert (camera.azimuth - side.azimuth) % 90 == 45 and camera.elevation < side.elevation   # a quarter view, from above
+    assert camera.distance == spatial.drawing.camera_distance
     camera = _side_camera(mujoco, planar)
     planar_height = camera.lookat[2]
     follow(camera, np.array([0.7, 0.5]))                       # (x, z): x followed, z is not a y

@@ -115,6 +115,7 @@ def worst_errors(compared: Compared, rng, states: int = STATES) -> dict:
         ours, theirs = compared.ours(q, qd), compared.mujoco(q, qd)
         for k in compared.names:
             assert ours[k].shape == theirs[k].shape, k
+            assert np.all(np.isfinite(ours[k])), k   # max() would drop a NaN error silently
             worst[k] = max(worst[k], relative_error(ours[k], theirs[k]))
     return worst
 
