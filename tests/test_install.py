@@ -87,9 +87,10 @@ def test_the_wheel_holds_ciddp_alone_with_its_data(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert top == {"ciddp"}, top
-    for shipped in ("ciddp/runs/hop_in_place.toml", "ciddp/runs/sweeps/rho_ablation.toml", "ciddp/mjcf/hopper.xml",
-                    "ciddp/controller/plant/plant_step.c", "ciddp/planner/robots/hopper.py", "ciddp/__main__.py"):
-        assert shipped in names, shipped
+    shipped = [*REPO.glob("mjcf/*.xml"), *REPO.glob("runs/*.toml"), *REPO.glob("runs/sweeps/*.toml"),
+               *REPO.glob("planner/robots/*.py"), REPO / "controller" / "plant" / "plant_step.c", REPO / "__main__.py"]
+    missing = [p.relative_to(REPO).as_posix() for p in shipped if f"ciddp/{p.relative_to(REPO).as_posix()}" not in names]
+    assert len(shipped) > 40 and not missing, missing
 
 
 @pytest.mark.slow
