@@ -92,6 +92,11 @@ class _Comparison:
         self.axes = [0, 2] if robot.dim == 2 else [0, 1, 2]
         # rows (normal z, tangential x) per contact, as the planner uses them
         self.J = ca.Function("J", [q], [ca.densify(system.contact.jacobian)]) if system.contact else None
+        # A model from its MJCF's tree has that MJCF's joint springs and dampers in c
+        # (planner.tree.passive_force): {joint: (stiffness, damping, springref)}, empty for hand-written dynamics.
+        tree = robot.tree if robot.tree is not None else robot.planar_tree if robot.dynamics_from_mjcf else None
+        self.planner_passive = ({j.name: (j.stiffness, j.damping, j.springref) for j in tree.joints}
+                                if tree is not None else {})
 
     def set(self, q, qd) -> None:
         self.map.set_state(self.data, np.concatenate([q, qd]))
@@ -101,7 +106,19 @@ class _Comparison:
         idx, s = self.map.dof_index, self.map.signs
         M = np.zeros((self.model.nv, self.model.nv))
         self.mj.mj_fullM(self.model, self.data, M)
-        return M[np.ix_(idx, idx)] * np.outer(s, s), s * self.data.qfrc_bias[idx]
+        return M[np.ix_(idx, idx)] * np.outer(s, s), s * (self.data.qfrc_bias - self._modelled_passive())[idx]
+
+    def _modelled_passive(self) -> np.ndarray:
+        """(nv,) the planner's own springs and dampers at MuJoCo's state: what its c holds beyond qfrc_bias
+        (a spring or damper it lacks is the passive-forces item's, not the bias's)."""
+        m, d, force = self.model, self.data, np.zeros(self.model.nv)
+        for j in range(m.njnt):
+            name = self.mj.mj_id2name(m, self.mj.mjtObj.mjOBJ_JOINT, j)
+            if name in self.planner_passive:
+                stiffness, damping, springref = self.planner_passive[name]
+                dof, adr = int(m.jnt_dofadr[j]), int(m.jnt_qposadr[j])
+                force[dof] = -damping * d.qvel[dof] - stiffness * (d.qpos[adr] - springref)
+        return force
 
     def body_id(self, name: str) -> int:
         return self.map.id(self.mj.mjtObj.mjOBJ_BODY, name, "body")
@@ -368,16 +385,19 @@ def _equality_errors(cmp) -> dict[str, float]:
 
 
 def _passive_errors(cmp) -> dict[str, float]:
-    """Joint and tendon springs, dampers and dry friction (each unless its flag is disabled)."""
+    """Joint and tendon springs, dampers and dry friction (each unless its flag is disabled) that the
+    planner lacks: a joint spring or damper of a model from its MJCF's tree counts by its difference."""
     m, errors = cmp.model, {}
     springs, dampers = not _disabled(cmp, "SPRING"), not _disabled(cmp, "DAMPER")
     friction = not (_disabled(cmp, "FRICTIONLOSS") or _disabled(cmp, "CONSTRAINT"))
     for j in range(m.njnt):
-        joint, dof = f"joint {_name(cmp, 'JOINT', j)}", int(m.jnt_dofadr[j])
-        for used, what, value in ((springs, "stiffness", m.jnt_stiffness[j]), (dampers, "damping", m.dof_damping[dof]),
-                                  (friction, "frictionloss", m.dof_frictionloss[dof])):
-            if used and value != 0:
-                errors[f"{joint} {what} {value:g}"] = abs(float(value))
+        name, dof = cmp.mj.mj_id2name(m, cmp.mj.mjtObj.mjOBJ_JOINT, j), int(m.jnt_dofadr[j])
+        modelled_stiffness, modelled_damping, _ = cmp.planner_passive.get(name, (0.0, 0.0, 0.0))
+        for used, what, value, modelled in ((springs, "stiffness", m.jnt_stiffness[j], modelled_stiffness),
+                                            (dampers, "damping", m.dof_damping[dof], modelled_damping),
+                                            (friction, "frictionloss", m.dof_frictionloss[dof], 0.0)):
+            if used and value != modelled:
+                errors[f"joint {_name(cmp, 'JOINT', j)} {what} {value:g}"] = abs(float(value) - modelled)
     for t in range(m.ntendon):
         tendon = f"tendon {_name(cmp, 'TENDON', t)}"
         for used, what, value in ((springs, "stiffness", m.tendon_stiffness[t]),

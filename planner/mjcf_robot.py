@@ -3,7 +3,8 @@
 ``RobotFromMJCF(...)`` is what such a robot file assigns to ``ROBOT`` (see
 ``planner/robots/hopper3d.py``): the MJCF, which geoms touch the ground and with
 what friction, the base body, the standing state (a keyframe's name, or numbers),
-the nominal control, the fall limits, the summary's pitch and roll joints and the
+the nominal control (numbers, or ``"standing"``: the torques that hold the standing
+state on its contacts, :func:`ciddp.planner.statics.standing_control`), the fall limits, the summary's pitch and roll joints and the
 scenario defaults. Everything else is read from the compiled MJCF's kinematic tree
 (``controller/mjcf_tree.py``: plain data) and built by :mod:`ciddp.planner.tree`:
 
@@ -31,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from ciddp.planner.robot import Actuator, Contact, Drawing, Goal, Joint, Robot
+from ciddp.planner.statics import standing_control
 from ciddp.planner.tree import RigidBodyTree, quat_to_matrix
 
 _reader = None  # path -> tree (plain data); set by ciddp.controller (MuJoCo compiles the MJCF)
@@ -65,7 +67,7 @@ class RobotFromMJCF:
     mjcf: str                                  # relative to the robot file
     base_body: str
     contacts: tuple[GroundContact, ...]
-    nominal_control: tuple[float, ...]
+    nominal_control: tuple[float, ...] | str   # u, or "standing": the torques that hold it (planner.statics)
     standing: str | tuple[float, ...] = "stand"  # a keyframe's name (its qpos, qvel) or the state x
     base_point: str | None = None              # default: the site named as the base body
     pitch: str | None = None
@@ -135,14 +137,22 @@ def build_robot(spec: RobotFromMJCF, tree, file: Path | None = None, path: Path 
         actuators.append(Actuator(a.name, tree.joints[a.joint].name, (lo, hi)))
     base_point = spec.base_point or spec.base_body
     drawing = spec.drawing or _drawing(tree, base_point, spec)
-    return Robot(
+    held = spec.nominal_control == "standing"
+    robot = Robot(
         name=spec.name, joints=joints, actuators=tuple(actuators),
         points=lambda q: tree_points(tree, contacts, q), angles=lambda q: {},
         bodies=(), contacts=tuple(contacts), mjcf=str(Path(spec.mjcf)), base_body=spec.base_body,
-        base_point=base_point, standing=standing, nominal_control=tuple(spec.nominal_control),
+        base_point=base_point, standing=standing,
+        nominal_control=(0.0,) * len(actuators) if held else tuple(spec.nominal_control),
         drawing=drawing, gravity=float(-tree.gravity[2]), pitch=spec.pitch, roll=spec.roll,
         fall_height=spec.fall_height, fall_pitch=spec.fall_pitch, goals=spec.goals,
         scenario_defaults=dict(spec.scenario_defaults), params=spec.params, file=file, tree=tree)
+    if not held:
+        return robot
+    try:
+        return dataclasses.replace(robot, nominal_control=tuple(float(v) for v in standing_control(robot)))
+    except ValueError as exc:
+        fail(str(exc))
 
 
 def _joints(tree) -> tuple[Joint, ...]:

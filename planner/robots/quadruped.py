@@ -34,15 +34,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ciddp.planner.statics import standing_control
 from ciddp.planner.robot import Actuator, Body, Contact, Drawing, Joint, Robot
 
 LEGS = ("front", "hind")
-# standing_control: a Jacobian entry below this (m per unit of q) is a structural zero, not a
-# row the normal forces act on (the x row's, exactly 0 up to the round-off of sin/cos).
-_NO_ROW = 1e-12
-# ... and a residual of the unactuated rows above this (N, N m; the weight is ~60 N) means the
-# posture needs friction forces to be held: 1e-9 is round-off of the 2x2 solve, with margin.
-_HELD_RESIDUAL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -94,34 +89,6 @@ def leg_points(p: QuadrupedParams, leg: str, hip_point, pitch, hip, knee) -> dic
             f"{leg}_shank_com": knee_point + 0.5 * p.shank_length * shank_dir,
             f"{leg}_foot": foot,                                      # the sphere's centre
             f"{leg}_toe": foot - ca.vertcat(0, p.foot_radius)}       # its lowest point
-
-
-def standing_control(robot: Robot) -> np.ndarray:
-    """Joint torques (nu,) that hold `robot.standing` at rest on both feet, with no friction force.
-
-    Statics at qd = 0: B u + J^T f = g(q). The base rows (x, z, pitch) are
-    unactuated: with no tangential force they fix the two normal forces
-    (the whole weight, and the moment about the trunk's COM). The legs'
-    masses sit ahead of the hips, so the front foot carries a little more
-    than half. The joint rows then give u.
-    """
-    from ciddp.planner.model import rigid_body_system
-
-    system = rigid_body_system(robot)
-    q = np.asarray(robot.standing[:robot.nq], float)
-    gravity = np.asarray(ca.Function("g", [system.q, system.qd], [system.bias])(q, np.zeros(robot.nq))).ravel()
-    J = np.asarray(ca.Function("J", [system.q], [system.contact.jacobian])(q))  # rows (n_0, t_0, n_1, t_1)
-    normal_rows = J[0::2]                                                       # K x nq
-    B = robot.actuation()
-    unactuated = np.flatnonzero(~B.any(axis=1))
-    # Unactuated rows: normal_rows^T f_n = g there; z and pitch determine the two f_n (x has no normal part).
-    rows = [i for i in unactuated if np.abs(normal_rows[:, i]).max() > _NO_ROW]
-    f_n = np.linalg.solve(normal_rows[:, rows].T, gravity[rows])
-    residual = normal_rows.T @ f_n - gravity
-    if np.abs(residual[unactuated]).max() > _HELD_RESIDUAL:
-        raise ValueError("the standing posture cannot be held without friction forces")
-    # Actuated rows: B u = g - J^T f.
-    return np.linalg.lstsq(B, -residual, rcond=None)[0]
 
 
 def make_robot(p: QuadrupedParams = QuadrupedParams()) -> Robot:
