@@ -7,6 +7,9 @@ that into the discrete step, semi-implicit Euler by default (docs/design.md, (6'
 
     qd' = qd + dt M^-1 (B u - c) + M^-1 J^T lam,     q' = q + dt qd'
 
+with M + dt D in place of M for a robot whose joints have damping D (implicit in the
+damping, as MuJoCo's Euler; (6''))
+
 with the hard impulse ``lam`` of :mod:`ciddp.planner.contact` (C1, C2), and into
 the Jacobians (Fx, Fu) built from the *relaxed* impulse (Kim et al.; (17), G1, G2).
 
@@ -60,6 +63,8 @@ class RigidBodySystem:
     bias: ca.SX
     actuation: np.ndarray  # B, nq x nu
     contact: ContactGeometry | None = None
+    # Joint damping D (nq,), included in `bias` as D qd; the step takes it implicitly (Model._build)
+    damping: np.ndarray | None = None
 
 
 def rigid_body_system(robot) -> RigidBodySystem:
@@ -101,7 +106,8 @@ def _tree_system(robot, q, qd) -> RigidBodySystem:
         phi = ca.vertcat(*[contact_point(tree, robot.tree, c)[2] for c in robot.contacts])
         J = ca.vertcat(*[contact_rows(tree, robot.tree, c) for c in robot.contacts])
         contact = ContactGeometry(phi=phi, jacobian=J, mu=tuple(c.mu for c in robot.contacts), dim=3)
-    return RigidBodySystem(q, qd, tree.mass_matrix(), tree.bias(), robot.actuation(), contact)
+    damping = np.array([j.damping for j in robot.tree.joints], dtype=float)
+    return RigidBodySystem(q, qd, tree.mass_matrix(), tree.bias(), robot.actuation(), contact, damping)
 
 
 # robot -> its fingerprint, with the robot kept so that its id stays its own
@@ -265,12 +271,13 @@ class Model:
         rho = ca.SX.sym("rho")
         rho_sep = ca.SX.sym("rho_sep")
 
-        free_acc = symmetric_solve(s.mass_matrix, ca.mtimes(s.actuation, u) - s.bias)
+        M = self._step_mass_matrix()
+        free_acc = symmetric_solve(M, ca.mtimes(s.actuation, u) - s.bias)
         qd_free = qd + dt * free_acc
         if self.has_contact:
             # Contact velocity after the step: v' = A lam + b (design.md, eq. C1).
             J = s.contact.jacobian
-            Minv_JT = symmetric_solve(s.mass_matrix, J.T)
+            Minv_JT = symmetric_solve(M, J.T)
             A = ca.mtimes(J, Minv_JT)
             drift = ca.vertcat(*[ca.vertcat(s.contact.phi[i] / dt, ca.SX.zeros(dim - 1)) for i in range(K)])
             b = ca.mtimes(J, qd_free) + drift
@@ -319,6 +326,18 @@ class Model:
                                             ["x", "u"], ["lam", "mode"])
         self.relaxed_impulse_function = ca.Function(
             "relaxed_impulse", [x, u, rho, rho_sep], [ca.densify(lam_relaxed)])
+
+    def _step_mass_matrix(self) -> ca.SX:
+        """M + dt D: the joint damping taken implicitly, as MuJoCo's Euler integrator does (design.md (6'')).
+
+        M (qd' - qd) = dt (B u - c0 - D qd') + J^T lam, with c = c0 + D qd, is
+        (M + dt D)(qd' - qd) = dt (B u - c) + J^T lam. Explicitly (M alone) a light link on a
+        strong damper is unstable once dt D / M > 2: Go2's calf (about 0.016 kg m^2 on 2 N m s/rad)
+        at dt = 20 ms is at 2.5."""
+        s = self.system
+        if s.damping is None or not np.any(s.damping):
+            return s.mass_matrix
+        return s.mass_matrix + self.dt * ca.diag(ca.DM(s.damping))
 
     def integrator_structure(self) -> tuple[np.ndarray, np.ndarray]:
         """(E, T) with Fx = E + T Gx, Fu = T Gu, G = d qd'/d(x, u) (nq rows).
