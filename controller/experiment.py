@@ -83,6 +83,15 @@ def pitch_rate_state(scenario: Scenario) -> int | None:
     return robot.nq + robot.joint_index(robot.pitch)
 
 
+def height_shaping(scenario: Scenario) -> cost.HeightShaping:
+    """The contacts (indices) of the height terms (planner.cost (H1), (H4)) that the scenario's cost has on."""
+    c = scenario.cost
+    index = [k.name for k in scenario.robot_spec.contacts].index
+    return cost.HeightShaping(
+        pairs=tuple((index(a), index(b)) for a, b in c.height_pairs) if c.pairing else (),
+        clearance=tuple(index(n) for n in c.clearance_contacts) if c.clearing else ())
+
+
 def planner(scenario: Scenario) -> DDP:
     """A new solver for the scenario (DDP.fresh() of one built before in this process, if any)."""
     robot = scenario.robot_spec
@@ -91,7 +100,8 @@ def planner(scenario: Scenario) -> DDP:
         _planners.move_to_end(key)
         return _planners[key][1].fresh(scenario.model, scenario.ddp)
     ddp = DDP(robot.model(scenario.model), scenario.mpc.horizon, scenario.ddp,
-              ranged_states=cost.bounded_states(scenario.cost, robot.nx), pitch_rate_state=pitch_rate_state(scenario))
+              ranged_states=cost.bounded_states(scenario.cost, robot.nx), pitch_rate_state=pitch_rate_state(scenario),
+              height_shaping=height_shaping(scenario))
     _planners[key] = (robot, ddp)  # fresh() reads only what no run changes: model, settings, functions
     while len(_planners) > PLANNERS_KEPT:
         _planners.popitem(last=False)

@@ -145,7 +145,7 @@ class MPC:
         planner's model at the plant's step, ``model.with_settings(dt=plant_dt)``) are what
         ``latency_compensation = "predict"`` needs where there is a latency; otherwise not used."""
         self.ddp, self.settings, self.reference = ddp, settings, reference
-        self.weights = weights.vector(ddp.nx, ddp.nu, ddp.rocking)
+        self.weights = weights.vector(ddp.nx, ddp.nu, ddp.rocking, ddp.shaping)
         self.dt, self.N = ddp.model.dt, ddp.N
         self.period = 1.0 / settings.rate_hz
         self.clock = clock

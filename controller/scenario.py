@@ -194,10 +194,25 @@ def _check_cost(s: Scenario) -> None:
     if c.rocking and s.robot_spec.pitch is None:
         raise Invalid("cost.pitch_rate_weight", f"the pitch-rate term needs a robot with a pitch joint; "
                                                  f"{s.robot_spec.name} has none")
+    _check_contact_groups(s, "cost.height_pairs", c.height_pairs, size=2)
+    _check_contact_groups(s, "cost.clearance_contacts", [c.clearance_contacts] if c.clearance_contacts else [])
     try:  # the cost's own rules, as a backstop to the ones above
         c.check(s.nx, s.nu)
     except ValueError as e:
         raise Invalid("cost", str(e)) from None
+
+
+def _check_contact_groups(s: Scenario, key: str, groups, size: int | None = None) -> None:
+    """Each group a list of the robot's contact names, distinct within it (of `size` names, if given)."""
+    contacts = [k.name for k in s.robot_spec.contacts]
+    for i, group in enumerate(groups):
+        for name in group:
+            if name not in contacts:
+                raise Invalid(f"{key}[{i}]", f"unknown contact {name!r} (robot {s.robot_spec.name} "
+                                             f"has {', '.join(contacts) or 'none'})")
+        if not group or len(set(group)) != len(group) or (size is not None and len(group) != size):
+            wanted = f"{size} different contacts" if size else "different contacts, at least one"
+            raise Invalid(f"{key}[{i}]", f"{wanted}, got {list(group)}")
 
 
 def _check_reference(s: Scenario) -> None:

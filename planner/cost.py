@@ -1,4 +1,4 @@
-"""Quadratic tracking cost with soft state ranges, and an optional pitch-rate term.
+"""Quadratic tracking cost with soft state ranges, and two optional gait-shaping terms.
 
 Stage cost  l(x, u) = 1/2 (x - x_ref)^T P (x - x_ref) + 1/2 u^T R u + pen(x) [+ rock(x)]
 terminal    l_N(x)  = 1/2 (x - x_ref)^T P_N (x - x_ref) + pen(x)
@@ -36,6 +36,40 @@ The term exists in the generated code only when a planner is built for it
 two parameters (w_p, W) then follow the others in the parameter vector.
 Without it the functions, the parameter vector and the generated C are
 exactly those of the cost without the term.
+
+The height-pair term (optional; docs/design.md, "The height-pair term", (H1)-(H3)):
+for chosen pairs (a, b) of contacts, the difference of their heights above the
+ground, phi_a(q) - phi_b(q), is asked to be zero:
+
+    r_k(q)  = phi_a(q) - phi_b(q)             (pair k = (a, b))              (H1)
+    pair(x) = w_h/2 sum_k r_k^2
+
+a time-free cost that shapes a gait without naming one: the diagonal pairs of a
+quadruped (FL-RR, FR-RL) held level with each other make feet move as a trot's do,
+the left-right pairs a bound's, all four a pronk's. Its derivatives are Gauss-Newton,
+
+    pair_x  = w_h sum_k r_k j_k,   j_k = d r_k / dx (zero on the velocities)  (H2)
+    pair_xx ~ sum_k (sqrt(w_h) j_k)(sqrt(w_h) j_k)^T                        (H3)
+
+a dense but low-rank Hessian (rank <= the number of pairs): the stage functions
+give its factor, the rows sqrt(w_h) j_k^T ("lxr", rows x nx), and the backward
+pass adds lxr^T lxr to Q_xx.
+
+The clearance term (optional; (H4)-(H5)) asks each of chosen contacts to be at
+least H above the ground:
+
+    c_i(q)  = min(phi_i(q) - H, 0)                                              (H4)
+    clear(x) = w_c/2 sum_i c_i^2,  clear_x = w_c sum_i c_i dphi_i/dx,
+    factor rows sqrt(w_c) [phi_i < H] dphi_i/dx                                 (H5)
+
+a pull on every foot that is down, strongest on the ground, that the weight the
+feet must carry resists: it prices stance, so that the planner keeps stances short
+and lifts its feet in swing. It has a gradient with every foot down, where a
+symmetric term in the feet's height differences has none. With the diagonal pairs
+held level (H1) the feet lift in diagonal pairs.
+Both terms are in the stage cost only (not the terminal), and in the code only for
+a planner built with them (HeightShaping): their weights are run-time parameters
+after the others.
 """
 
 from __future__ import annotations
@@ -47,7 +81,7 @@ import casadi as ca
 import numpy as np
 
 from ciddp.planner.settings import check as check_settings
-from ciddp.planner.settings import length_of, run_time
+from ciddp.planner.settings import compile_time, length_of, run_time
 
 # Bounds beyond this are "no bound"; kept finite so 0 * bound is never NaN.
 NO_BOUND = 1e9
@@ -61,6 +95,50 @@ def _ranged(weights: "CostWeights") -> tuple[int, ...]:
 def _rocking(weights: "CostWeights") -> bool:
     """The compiled part of the pitch-rate term: whether it is in the code at all."""
     return weights.pitch_rate_weight > 0
+
+
+def _pairing(weights: "CostWeights") -> bool:
+    """The compiled part of the height-pair term's weight: whether the term is on at all."""
+    return weights.height_pair_weight > 0
+
+
+def _clearing(weights: "CostWeights") -> bool:
+    """The compiled part of the clearance term's weight: whether the term is on at all."""
+    return weights.clearance_weight > 0
+
+
+@dataclass(frozen=True)
+class HeightShaping:
+    """The compiled part of the height terms: the contacts (indices) they compare.
+
+    pairs: (a, b) per term (H1); clearance: the contacts of (H4), () for none."""
+
+    pairs: tuple[tuple[int, int], ...] = ()
+    clearance: tuple[int, ...] = ()
+
+    @property
+    def rows(self) -> int:
+        """Rows of the Gauss-Newton factor lxr: one per pair, one per cleared contact."""
+        return len(self.pairs) + len(self.clearance)
+
+    @property
+    def parameters(self) -> int:
+        """Entries of the parameter vector: w_h with pairs, (w_c, H) with the clearance."""
+        return (PAIR_PARAMETERS if self.pairs else 0) + (CLEARANCE_PARAMETERS if self.clearance else 0)
+
+    def __bool__(self) -> bool:
+        return self.rows > 0
+
+    def check(self, n_contacts: int) -> None:
+        """ValueError naming a pair or group that is not made of distinct contacts among n_contacts."""
+        for pair in self.pairs:
+            if len(pair) != 2 or pair[0] == pair[1] or not all(0 <= c < n_contacts for c in pair):
+                raise ValueError(f"height pair {pair}: not two different contacts of {n_contacts}")
+        if len(set(self.clearance)) != len(self.clearance) or not all(0 <= c < n_contacts for c in self.clearance):
+            raise ValueError(f"clearance contacts {self.clearance}: not distinct contacts of {n_contacts}")
+
+
+NO_SHAPING = HeightShaping()
 
 
 @dataclass(frozen=True)
@@ -86,6 +164,27 @@ class CostWeights:
     pitch_rate_weight: float = run_time(0.0, ">= 0", compiled=_rocking)
     # run-time: W (rad/s), the pitch rate either way round that the term asks for
     pitch_rate_target: float = run_time(4.0, "> 0")
+    # run-time: w_h of the height-pair term (H1); compiled part: whether it is on (absent at 0)
+    height_pair_weight: float = run_time(0.0, ">= 0", compiled=_pairing)
+    # compile-time: the pairs of contacts (by name) whose heights (H1) asks equal, e.g. [["FL", "RR"]]
+    height_pairs: tuple[tuple[str, str], ...] = compile_time(())
+
+    # run-time: w_c of the clearance term (H4); compiled part: whether it is on (absent at 0)
+    clearance_weight: float = run_time(0.0, ">= 0", compiled=_clearing)
+    # run-time: H (m), the height above the ground that (H4) asks of each of its contacts
+    clearance_target: float = run_time(0.05, "> 0")
+    # compile-time: the contacts (by name) of (H4), e.g. ["FL", "FR", "RL", "RR"]
+    clearance_contacts: tuple[str, ...] = compile_time(())
+
+    @property
+    def pairing(self) -> bool:
+        """Whether the height-pair term is on (its planner must be built with the pairs)."""
+        return self.height_pair_weight > 0 and bool(self.height_pairs)
+
+    @property
+    def clearing(self) -> bool:
+        """Whether the clearance term is on (its planner must be built with its contacts)."""
+        return self.clearance_weight > 0 and bool(self.clearance_contacts)
 
     @property
     def rocking(self) -> bool:
@@ -101,24 +200,34 @@ class CostWeights:
                 raise ValueError(f"cost.{f.name}: must have {n} entries, got {len(value)}")
         check_settings(self, "cost")
 
-    def vector(self, nx: int, nu: int, rocking: bool = False) -> np.ndarray:
+    def vector(self, nx: int, nu: int, rocking: bool = False, shaping: HeightShaping = NO_SHAPING) -> np.ndarray:
         """The flat parameter vector the compiled functions take: [P, R, P_N, lo, hi, w]
-        (rocking: for a planner built with the pitch-rate term, [..., w_p, W])."""
+        (rocking: for a planner built with the pitch-rate term, [..., w_p, W]; shaping: with the
+        height terms, [..., w_h] with pairs, then [..., w_c, H] with the clearance)."""
         self.check(nx, nu)
         if self.rocking and not rocking:
             raise ValueError("cost.pitch_rate_weight > 0 needs a planner built with the pitch-rate term")
+        if self.pairing and not shaping.pairs:
+            raise ValueError("cost.height_pair_weight > 0 needs a planner built with the height pairs")
+        if self.clearing and not shaping.clearance:
+            raise ValueError("cost.clearance_weight > 0 needs a planner built with the clearance contacts")
         lo = np.full(nx, -NO_BOUND) if self.state_lower is None else np.clip(self.state_lower, -NO_BOUND, NO_BOUND)
         hi = np.full(nx, NO_BOUND) if self.state_upper is None else np.clip(self.state_upper, -NO_BOUND, NO_BOUND)
         terminal = self.state if self.terminal is None else self.terminal
         rock = [self.pitch_rate_weight, self.pitch_rate_target] if rocking else []
-        return np.concatenate([self.state, self.control, terminal, lo, hi, [self.range_weight], rock]).astype(float)
+        pair = [self.height_pair_weight] if shaping.pairs else []
+        clear = [self.clearance_weight, self.clearance_target] if shaping.clearance else []
+        return np.concatenate([self.state, self.control, terminal, lo, hi, [self.range_weight], rock,
+                               pair, clear]).astype(float)
 
 
-ROCK_PARAMETERS = 2  # w_p, W
+ROCK_PARAMETERS = 2         # w_p, W
+PAIR_PARAMETERS = 1         # w_h
+CLEARANCE_PARAMETERS = 2    # w_c, H
 
 
-def parameter_count(nx: int, nu: int, rocking: bool = False) -> int:
-    return 4 * nx + nu + 1 + (ROCK_PARAMETERS if rocking else 0)
+def parameter_count(nx: int, nu: int, rocking: bool = False, shaping: HeightShaping = NO_SHAPING) -> int:
+    return 4 * nx + nu + 1 + (ROCK_PARAMETERS if rocking else 0) + shaping.parameters
 
 
 def split(w, nx: int, nu: int):
@@ -166,6 +275,33 @@ def pitch_rate_term(x, w, nx: int, nu: int, state: int):
     grad[state] = weight * r * g                             # (S2)
     hess[state] = weight * g * g                             # (S3)
     return 0.5 * weight * r * r, grad, hess
+
+
+def height_terms(x, w, nx: int, nu: int, heights, shaping: HeightShaping, rocking: bool = False):
+    """Value, gradient and Gauss-Newton factor (rows, shaping.rows x nx) of the height terms (H1)-(H5), as SX.
+
+    heights: the contacts' heights phi (K,) as SX of x; w: a parameter vector with the terms'
+    parameters last (after the pitch-rate term's, when rocking)."""
+    at = parameter_count(nx, nu, rocking)
+    value, grad, rows = 0, ca.SX.zeros(nx), []
+    if shaping.pairs:
+        weight, at = w[at], at + PAIR_PARAMETERS
+        for a, b in shaping.pairs:
+            r = heights[a] - heights[b]                              # (H1)
+            j = ca.jacobian(r, x).T
+            value += 0.5 * weight * r * r
+            grad += weight * r * j                                   # (H2)
+            rows.append(ca.sqrt(weight) * j.T)                       # (H3)
+    if shaping.clearance:
+        weight, target = w[at], w[at + 1]
+        for i in shaping.clearance:
+            below = heights[i] < target
+            c = ca.fmin(heights[i] - target, 0)                      # (H4)
+            j = ca.jacobian(heights[i], x).T
+            value += 0.5 * weight * c * c
+            grad += weight * c * j                                   # (H5)
+            rows.append(ca.sqrt(weight) * below * j.T)
+    return value, grad, ca.vertcat(*rows)
 
 
 def stage(x, u, x_ref, w, nx: int, nu: int, ranged=None, rocking=None):

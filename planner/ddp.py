@@ -54,6 +54,7 @@ import numpy as np
 
 from ciddp.planner import boxqp, cost
 from ciddp.planner.compiled import FastCall, compile_functions
+from ciddp.planner.cost import NO_SHAPING
 from ciddp.planner.model import CSE, Model
 from ciddp.planner.settings import check as check_settings
 from ciddp.planner.settings import check_rule, compile_time, run_time, same_compiled_code
@@ -61,6 +62,8 @@ from ciddp.planner.settings import check_rule, compile_time, run_time, same_comp
 # The six derivative arrays of linearize, in this order everywhere (function
 # arguments, DDP attributes): dynamics velocity rows, then the cost's.
 DERIVATIVES = ("Gx", "Gu", "lx", "lu", "lxx", "luu")
+# With the height-pair term (planner.cost (H3)) a seventh: the Gauss-Newton factor of its Hessian.
+PAIR_FACTOR = "lxr"
 VALUE_GRADIENTS = ("model", "first_order")
 SHOOTINGS = ("single", "multiple")
 RHO_SCHEDULE_ON = ("accepted", "iteration", "rejected")
@@ -228,11 +231,31 @@ class SolverState:
 
 
 # ---------------------------------------------------------------- symbolic pieces
-def _stage_functions(model: Model, ranged, rocking=None):
+def derivative_names(shaped: bool = False) -> tuple[str, ...]:
+    """The arrays linearize gives and backward takes: DERIVATIVES, and lxr with height terms."""
+    return DERIVATIVES + ((PAIR_FACTOR,) if shaped else ())
+
+
+def _parameters(model: Model, rocking, shaping) -> ca.SX:
+    return ca.SX.sym("w", cost.parameter_count(model.nx, model.nu, rocking is not None, shaping))
+
+
+def _stage_cost(model: Model, x, u, xr, w, ranged, rocking, shaping):
+    """(l, l_x, l_u, diag l_xx, diag l_uu, lxr) of the stage cost with its optional terms; lxr:
+    the height terms' Gauss-Newton factor (shaping.rows x nx; None without them)."""
+    l, lx, lu, lxx, luu = cost.stage(x, u, xr, w, model.nx, model.nu, ranged, rocking)
+    if not shaping:
+        return l, lx, lu, lxx, luu, None
+    heights = ca.substitute(model.system.contact.phi, model.system.q, x[:model.nq])
+    value, grad, rows = cost.height_terms(x, w, model.nx, model.nu, heights, shaping, rocking is not None)
+    return l + value, lx + grad, lu, lxx, luu, rows
+
+
+def _stage_functions(model: Model, ranged, rocking=None, shaping=NO_SHAPING):
     nx, nu = model.nx, model.nu
     x, u, xr = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("x_ref", nx)
-    w = ca.SX.sym("w", cost.parameter_count(nx, nu, rocking is not None))
-    l, lx, lu, lxx, luu = cost.stage(x, u, xr, w, nx, nu, ranged, rocking)
+    w = _parameters(model, rocking, shaping)
+    l, lx, lu, lxx, luu, lxr = _stage_cost(model, x, u, xr, w, ranged, rocking, shaping)
     lN, lNx, lNxx = cost.terminal(x, xr, w, nx, nu, ranged)
     x_next = model.step_function(x, u)
     # The hard impulse is an intermediate of the step: with CSE, outputting it costs a store.
@@ -243,19 +266,22 @@ def _stage_functions(model: Model, ranged, rocking=None):
                            ["x", "x_ref", "w"], ["l", "lx", "lxx"], CSE)
     rho = ca.SX.sym("rho", 2)
     Gx, Gu = model.velocity_jacobian_function(x, u, rho[0], rho[1])
-    lin_step = ca.Function("lin_step", [x, u, xr, w, rho],
-                           [Gx.T, Gu.T, ca.densify(lx), ca.densify(lu), ca.densify(lxx), ca.densify(luu)],
-                           ["x", "u", "x_ref", "w", "rho"], list(DERIVATIVES), CSE)
+    outputs = [Gx.T, Gu.T, ca.densify(lx), ca.densify(lu), ca.densify(lxx), ca.densify(luu)]
+    if shaping:  # transposed: the numpy view comes out as [N, rows, nx]
+        outputs.append(ca.densify(lxr.T))
+    lin_step = ca.Function("lin_step", [x, u, xr, w, rho], outputs,
+                           ["x", "u", "x_ref", "w", "rho"], list(derivative_names(bool(shaping))), CSE)
     return roll_step, terminal, lin_step
 
 
-def backward_step(model: Model, settings: DDPSettings) -> ca.Function:
+def backward_step(model: Model, settings: DDPSettings, n_rows: int = 0) -> ca.Function:
     """One step of the backward pass, as the compiled backward unrolls it N times.
 
-    (Vx_next, Vxx_next, Gx, Gu, lx, lu, lxx, luu, u, d_warm, mu) -> (Vx, Vxx, K, d, dV1, dV2, pd):
+    (Vx_next, Vxx_next, Gx, Gu, lx, lu, lxx, luu, u, d_warm, mu[, lxr]) -> (Vx, Vxx, K, d, dV1, dV2, pd):
     Vx_next (nx), Vxx_next (nx x nx): the value function at the next step;
     Gx, Gu: the velocity rows of Fx, Fu; lxx, luu: diagonals; u: the current
-    control; d_warm: the box QP's warm start; mu: the regularisation. Gx, Gu
+    control; d_warm: the box QP's warm start; mu: the regularisation; lxr (n_rows > 0): the
+    height terms' Gauss-Newton factor, transposed (nx x n_rows), whose lxr lxr^T Q_xx adds. Gx, Gu
     and K are in the hot path's memory layout, as CasADi matrices transposed
     (nx x nq, nu x nq, nx x nu), so that their C-order numpy views are
     Gx[nq, nx], Gu[nq, nu], K[nu, nx].
@@ -266,6 +292,7 @@ def backward_step(model: Model, settings: DDPSettings) -> ca.Function:
     GxT, GuT = ca.SX.sym("GxT", nx, nq), ca.SX.sym("GuT", nu, nq)
     lx, lu, lxx, luu = ca.SX.sym("lx", nx), ca.SX.sym("lu", nu), ca.SX.sym("lxx", nx), ca.SX.sym("luu", nu)
     u, d_warm, mu = ca.SX.sym("u", nu), ca.SX.sym("d_warm", nu), ca.SX.sym("mu")
+    lxrT = ca.SX.sym("lxr", nx, n_rows)
     # Fx = E + T Gx and Fu = T Gu with constant E, T (the integrator's
     # position rows). Multiplying through T and E by hand instead of forming
     # Fx removes about 40 % of the products below.
@@ -286,6 +313,8 @@ def backward_step(model: Model, settings: DDPSettings) -> ca.Function:
     for i in range(nx):
         for j in range(i, nx):
             Qxx[i, j] = Et_V_Fx[i, j] + ca.dot(Gx[:, i], Tt_V_Fx[:, j]) + (lxx[i] if i == j else 0)
+            if n_rows:  # (H3): the height terms' low-rank Gauss-Newton Hessian
+                Qxx[i, j] += ca.dot(lxrT[i, :], lxrT[j, :])
             Qxx[j, i] = Qxx[i, j]
     # (24) Q_uu = l_uu + Fu^T V_xx Fu;  (23), corrected: Q_ux = l_ux + Fu^T V_xx Fx (l_ux = 0)
     Quu = ca.diag(luu) + ca.mtimes([Gu.T, T.T, VT, Gu])
@@ -312,13 +341,13 @@ def backward_step(model: Model, settings: DDPSettings) -> ca.Function:
         for j in range(i, nx):
             Vxx_new[i, j] = Qxx[i, j] + ca.dot(K[:, i], QuuK_Qux[:, j]) + ca.dot(Qux[:, i], K[:, j])
             Vxx_new[j, i] = Vxx_new[i, j]
-    return ca.Function("back_step", [Vx, Vxx, GxT, GuT, lx, lu, lxx, luu, u, d_warm, mu],
-                       [ca.densify(v) for v in (Vx_new, Vxx_new, K.T, d, dV1, dV2, pd)],
-                       ["Vx_next", "Vxx_next", "Gx", "Gu", "lx", "lu", "lxx", "luu", "u", "d_warm", "mu"],
-                       ["Vx", "Vxx", "K", "d", "dV1", "dV2", "pd"], CSE)
+    inputs = [Vx, Vxx, GxT, GuT, lx, lu, lxx, luu, u, d_warm, mu] + ([lxrT] if n_rows else [])
+    names = ["Vx_next", "Vxx_next", "Gx", "Gu", "lx", "lu", "lxx", "luu", "u", "d_warm", "mu"]
+    return ca.Function("back_step", inputs, [ca.densify(v) for v in (Vx_new, Vxx_new, K.T, d, dV1, dV2, pd)],
+                       names + ([PAIR_FACTOR] if n_rows else []), ["Vx", "Vxx", "K", "d", "dV1", "dV2", "pd"], CSE)
 
 
-def _policy_step(model: Model, ranged, gapped: bool = False, rocking=None):
+def _policy_step(model: Model, ranged, gapped: bool = False, rocking=None, shaping=NO_SHAPING):
     """x_next, u, l and the hard impulse lam (2K) at (x, u) of the policy u = ubar + alpha d + K (x - xbar),
     clipped.
 
@@ -329,10 +358,10 @@ def _policy_step(model: Model, ranged, gapped: bool = False, rocking=None):
     nx, nu = model.nx, model.nu
     x, xbar, ubar = ca.SX.sym("x", nx), ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu)
     KT, d, xr = ca.SX.sym("KT", nx, nu), ca.SX.sym("d", nu), ca.SX.sym("x_ref", nx)
-    alpha, w = ca.SX.sym("alpha"), ca.SX.sym("w", cost.parameter_count(nx, nu, rocking is not None))
+    alpha, w = ca.SX.sym("alpha"), _parameters(model, rocking, shaping)
     u = ubar + alpha * d + ca.mtimes(KT.T, x - xbar)
     u = ca.fmin(ca.fmax(u, model.u_min), model.u_max)
-    l = cost.stage(x, u, xr, w, nx, nu, ranged, rocking)[0]
+    l = _stage_cost(model, x, u, xr, w, ranged, rocking, shaping)[0]
     lam = model.impulse_function(x, u)[0]
     if not gapped:
         return ca.Function("policy_step", [x, xbar, ubar, KT, d, xr, alpha, w],
@@ -343,13 +372,13 @@ def _policy_step(model: Model, ranged, gapped: bool = False, rocking=None):
                        [x_next, u, l, lam, ca.dot(x - xbar, Sf)], CSE)
 
 
-def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False, rocking=None):
+def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False, rocking=None, shaping=NO_SHAPING):
     """The policy step for n_alpha trajectories at once: states (nx, n_alpha)."""
     nx, nu = model.nx, model.nu
-    single = _policy_step(model, ranged, gapped, rocking)
+    single = _policy_step(model, ranged, gapped, rocking, shaping)
     Xs, xbar, ubar = ca.SX.sym("Xs", nx, n_alpha), ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu)
     KT, d, xr = ca.SX.sym("KT", nx, nu), ca.SX.sym("d", nu), ca.SX.sym("x_ref", nx)
-    alphas, w = ca.SX.sym("alphas", n_alpha), ca.SX.sym("w", cost.parameter_count(nx, nu, rocking is not None))
+    alphas, w = ca.SX.sym("alphas", n_alpha), _parameters(model, rocking, shaping)
     inputs = [Xs, xbar, ubar, KT, d, xr, alphas, w]
     extra = [ca.SX.sym("gap_next", nx), ca.SX.sym("Sf", nx)] if gapped else []
     steps = [single(Xs[:, a], xbar, ubar, KT, d, xr, alphas[a], w, *extra) for a in range(n_alpha)]
@@ -359,7 +388,7 @@ def _policy_step_batch(model: Model, n_alpha: int, ranged, gapped: bool = False,
 
 
 def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, name: str,
-                          gapped: bool = False, rocking=None) -> ca.Function:
+                          gapped: bool = False, rocking=None, shaping=NO_SHAPING) -> ca.Function:
     """Rollouts for n_alpha step sizes and the choice of the largest passing Armijo's test.
 
     gapped (multiple shooting): two more arguments, the defects "gaps" and
@@ -370,11 +399,11 @@ def _line_search_function(model: Model, N: int, n_alpha: int, ranged, terminal, 
     nx, nu = model.nx, model.nu
     sym = ca.MX.sym
     x0, X, U, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U", nu, N), sym("X_ref", nx, N + 1)
-    w = sym("w", cost.parameter_count(nx, nu, rocking is not None))
+    w = sym("w", cost.parameter_count(nx, nu, rocking is not None, shaping))
     # All alphas advance together, one time step per call of the batched
     # step: the n_alpha independent dependency chains interleave in the C,
     # which runs several times faster than n_alpha rollouts one after another.
-    policy = _policy_step_batch(model, n_alpha, ranged, gapped, rocking).mapaccum("policy", N)
+    policy = _policy_step_batch(model, n_alpha, ranged, gapped, rocking, shaping).mapaccum("policy", N)
     KT, D, alphas = sym("K", nx, nu * N), sym("d", nu, N), sym("alphas", n_alpha)
     if gapped:
         gaps, Sf = sym("gaps", nx, N + 1), sym("Sf", nx, N + 1)
@@ -440,13 +469,17 @@ def line_search_batches(settings: DDPSettings) -> list[int]:
     return [first] + [min(later, rest - start) for start in range(0, rest, later)] if rest else [first]
 
 
-def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None, rocking=None) -> list[ca.Function]:
+def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None, rocking=None,
+                    shaping=NO_SHAPING) -> list[ca.Function]:
     """The hot-path functions for horizon N, as CasADi MX graphs (arguments named).
 
     ranged: the state indices with a soft range penalty (None: all states).
     rocking: the index of the pitch rate in x for the pitch-rate term (planner.cost (S1)); None:
     no term, and the functions are exactly those without it. With it, w has the term's two
     parameters (cost.parameter_count(nx, nu, True)); its Hessian is diagonal, in lxx.
+    shaping: the height terms (planner.cost.HeightShaping: the contacts of (H1) and (H4)); NO_SHAPING
+    none. With them w has their parameters last, linearize gives one more array, lxr [N, rows, nx]
+    (their Gauss-Newton factor, (H3)), and backward (and gapped_backward) takes it after luu.
 
     rollout(x0, U0, X_ref, w) -> (X, U, J, impulses)
         U = U0 clipped to the limits; impulses: the hard impulses along (X, U), numpy [N, K, 2]
@@ -465,8 +498,8 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None, ro
     numpy view come out as [N, rows, cols] (compiled.casadi_shape).
     """
     nx, nu = model.nx, model.nu
-    n_w = cost.parameter_count(nx, nu, rocking is not None)
-    roll_step, terminal, lin_step = _stage_functions(model, ranged, rocking)
+    n_w = cost.parameter_count(nx, nu, rocking is not None, shaping)
+    roll_step, terminal, lin_step = _stage_functions(model, ranged, rocking, shaping)
     sym = ca.MX.sym
     x0, U, Xref, w = sym("x0", nx), sym("U", nu, N), sym("X_ref", nx, N + 1), sym("w", n_w)
     X = sym("X", nx, N + 1)
@@ -482,24 +515,24 @@ def build_functions(model: Model, N: int, settings: DDPSettings, ranged=None, ro
 
     rho = sym("rho", 2)
     lin_map = lin_step.map("lin_map", "serial", N, [3, 4], [])
-    Gx, Gu, lx, lu, lxx, luu = lin_map(X[:, :N], U, Xref[:, :N], w, rho)
+    Gx, Gu, lx, lu, lxx, luu, *lxr = lin_map(X[:, :N], U, Xref[:, :N], w, rho)
     _, lNx, lNxx = terminal(X[:, N], Xref[:, N], w)
     linearize = ca.Function("linearize", [X, U, Xref, w, rho],
-                            [Gx, Gu, ca.horzcat(lx, lNx), lu, ca.horzcat(lxx, lNxx), luu],
-                            ["X", "U", "X_ref", "w", "rho"], list(DERIVATIVES))
+                            [Gx, Gu, ca.horzcat(lx, lNx), lu, ca.horzcat(lxx, lNxx), luu, *lxr],
+                            ["X", "U", "X_ref", "w", "rho"], list(derivative_names(bool(shaping))))
 
-    back_step = backward_step(model, settings)
-    backward = _backward_function(model, N, back_step)
+    back_step = backward_step(model, settings, shaping.rows)
+    backward = _backward_function(model, N, back_step, n_rows=shaping.rows)
 
     sizes = sorted(set(line_search_batches(settings)))
-    searches = [_line_search_function(model, N, n, ranged, terminal, f"line_search_{n}", rocking=rocking)
+    searches = [_line_search_function(model, N, n, ranged, terminal, f"line_search_{n}", rocking=rocking, shaping=shaping)
                 for n in sizes]
     gapped = []
     if settings.shooting == "multiple":
-        gapped = [_line_search_function(model, N, n, ranged, terminal, f"gapped_line_search_{n}", True, rocking)
+        gapped = [_line_search_function(model, N, n, ranged, terminal, f"gapped_line_search_{n}", True, rocking, shaping)
                   for n in sizes]
-        gapped += [_defects_function(model, N, roll_step, terminal, rocking is not None),
-                   _backward_function(model, N, back_step, gapped=True)]
+        gapped += [_defects_function(model, N, roll_step, terminal, rocking is not None, shaping),
+                   _backward_function(model, N, back_step, gapped=True, n_rows=shaping.rows)]
 
     return [rollout, linearize, backward, *searches, *gapped]
 
@@ -510,7 +543,7 @@ def _clipped(model: Model, U0):
     return ca.fmax(ca.fmin(U0, ca.repmat(ca.DM(model.u_max), 1, N)), ca.repmat(ca.DM(model.u_min), 1, N))
 
 
-def _backward_function(model: Model, N: int, back_step, gapped: bool = False) -> ca.Function:
+def _backward_function(model: Model, N: int, back_step, gapped: bool = False, n_rows: int = 0) -> ca.Function:
     """The backward pass, N steps of (20)-(26') unrolled at build time (the C has no Python in it).
 
     backward(Gx, Gu, lx, lu, lxx, luu, U, d_warm, mu) -> (K, d, dV, ok), dV = (dV1, dV2);
@@ -523,6 +556,7 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False) ->
     bGx, bGu = sym("Gx", nx, nq * N), sym("Gu", nu, nq * N)
     blx, blu, blxx, bluu = sym("lx", nx, N + 1), sym("lu", nu, N), sym("lxx", nx, N + 1), sym("luu", nu, N)
     U, d_warm, mu, gaps = sym("U", nu, N), sym("d_warm", nu, N), sym("mu"), sym("gaps", nx, N + 1)
+    blxr = sym(PAIR_FACTOR, nx, n_rows * N)
     Sf_cols = [None] * (N + 1)
     gap_terms = []  # per step: (V_x,k + V_xx,k fbar_k)^T fbar_k and fbar_k^T V_xx,k fbar_k, for (M5)
 
@@ -541,17 +575,18 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False) ->
     dV1 = dV2 = 0
     pd_all = 1
     for k in reversed(range(N)):
+        pair_factor = {PAIR_FACTOR: blxr[:, k * n_rows:(k + 1) * n_rows]} if n_rows else {}
         out = back_step(Vx_next=Vx, Vxx_next=Vxx, Gx=bGx[:, k * nq:(k + 1) * nq], Gu=bGu[:, k * nq:(k + 1) * nq],
                         lx=blx[:, k], lu=blu[:, k], lxx=blxx[:, k], luu=bluu[:, k], u=U[:, k],
-                        d_warm=d_warm[:, k], mu=mu)
+                        d_warm=d_warm[:, k], mu=mu, **pair_factor)
         Vx, Vxx, KT_cols[k], d_cols[k] = out["Vx"], out["Vxx"], out["K"], out["d"]
         if gapped:
             Vx = close_gap(k, Vx, ca.mtimes(Vxx, gaps[:, k]))
         dV1, dV2, pd_all = dV1 + out["dV1"], dV2 + out["dV2"], pd_all * out["pd"]
     d_all = ca.horzcat(*d_cols)
     ok = pd_all * (ca.sum1(ca.sum2(ca.fabs(d_all))) < STEP_OVERFLOW)  # false for NaN and Inf too
-    inputs = [bGx, bGu, blx, blu, blxx, bluu, U, d_warm, mu]
-    names = [*DERIVATIVES, "U", "d_warm", "mu"]
+    inputs = [bGx, bGu, blx, blu, blxx, bluu] + ([blxr] if n_rows else []) + [U, d_warm, mu]
+    names = [*derivative_names(n_rows > 0), "U", "d_warm", "mu"]
     if not gapped:
         return ca.Function("backward", inputs, [ca.horzcat(*KT_cols), d_all, ca.vertcat(dV1, dV2), ok],
                            names, ["K", "d", "dV", "ok"])
@@ -563,14 +598,15 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False) ->
                        names + ["gaps"], ["K", "d", "dV", "Sf", "ok"])
 
 
-def _defects_function(model: Model, N: int, roll_step, terminal, rocking: bool = False) -> ca.Function:
+def _defects_function(model: Model, N: int, roll_step, terminal, rocking: bool = False,
+                      shaping=NO_SHAPING) -> ca.Function:
     """defects(x0, X, U0, X_ref, w) -> (J, gaps, U, impulses): U0 clipped to the limits (U), J(X, U)
     without a rollout, the defects (M1), numpy [N+1, nx]: gaps[0] = x0 - X_0, gaps[k+1] = f(X_k, U_k) - X_k+1,
     and the hard impulses along (X, U)."""
     nx, nu = model.nx, model.nu
     sym = ca.MX.sym
     x0, X, U0, Xref = sym("x0", nx), sym("X", nx, N + 1), sym("U0", nu, N), sym("X_ref", nx, N + 1)
-    w = sym("w", cost.parameter_count(nx, nu, rocking))
+    w = sym("w", cost.parameter_count(nx, nu, rocking, shaping))
     U = _clipped(model, U0)
     X_next, l, lam = roll_step.map("defect_map", "serial", N, [3], [])(X[:, :N], U, Xref[:, :N], w)
     gaps = ca.horzcat(x0 - X[:, 0], X_next - X[:, 1:])  # (M1)
@@ -602,20 +638,24 @@ class DDP:
     """
 
     def __init__(self, model: Model, N: int, settings: DDPSettings = DDPSettings(),
-                 ranged_states: tuple[int, ...] | None = None, pitch_rate_state: int | None = None):
+                 ranged_states: tuple[int, ...] | None = None, pitch_rate_state: int | None = None,
+                 height_shaping: cost.HeightShaping = NO_SHAPING):
         """ranged_states: the states whose soft range penalty the weights may
         use (cost.bounded_states(weights, nx)); None allows all, at some cost.
         pitch_rate_state: the index in x of the pitch rate, for a planner with the pitch-rate
-        term (planner.cost (S1)); None: no term (the generated code is that of a planner without it)."""
+        term (planner.cost (S1)); None: no term (the generated code is that of a planner without it).
+        height_shaping: the contacts of the height terms (planner.cost (H1), (H4)); NO_SHAPING: none."""
         check_rule("horizon", N, HORIZON_RULE)  # MPCSettings.horizon's rule
         check_settings(settings, "ddp")  # each field's rule, as the scenario loader applies them
         if pitch_rate_state is not None and not model.nq <= pitch_rate_state < model.nx:
             raise ValueError(f"pitch_rate_state must be a velocity index in [{model.nq}, {model.nx}), "
                              f"got {pitch_rate_state}")
+        height_shaping.check(model.n_contacts)
         self._built_model = model  # what fresh() starts from (set_relaxation changes self.model only)
         self._configure(model, N, settings, tuple(range(model.nx)) if ranged_states is None else ranged_states,
-                        pitch_rate_state)
-        functions = build_functions(model, N, settings, self.ranged_states, self.pitch_rate_state)
+                        pitch_rate_state, height_shaping)
+        functions = build_functions(model, N, settings, self.ranged_states, self.pitch_rate_state,
+                                    self.shaping)
         t0 = time.perf_counter()
         f, self.compile_info = compile_functions(functions, f"ciddp_{model.name}_N{N}")
         self.compile_info["load_s"] = time.perf_counter() - t0
@@ -639,7 +679,7 @@ class DDP:
         check_settings(settings, "ddp")
         other = object.__new__(DDP)
         other._built_model = model
-        other._configure(model, self.N, settings, self.ranged_states, self.pitch_rate_state)
+        other._configure(model, self.N, settings, self.ranged_states, self.pitch_rate_state, self.shaping)
         # The same library, nothing compiled or loaded for it ("reused": in this process).
         other.compile_info = {**self.compile_info, "cached": self.compile_info["compiled"], "seconds": 0.0,
                               "load_s": 0.0, "reused": True}
@@ -647,12 +687,13 @@ class DDP:
         return other
 
     def _configure(self, model: Model, N: int, settings: DDPSettings, ranged_states,
-                   pitch_rate_state: int | None = None) -> None:
+                   pitch_rate_state: int | None = None, shaping=NO_SHAPING) -> None:
         self.model, self.N, self.settings = model, N, settings
         self.nx, self.nu = model.nx, model.nu
         self.ranged_states = tuple(ranged_states)
         self.pitch_rate_state = None if pitch_rate_state is None else int(pitch_rate_state)
         self.rocking = self.pitch_rate_state is not None  # built with the pitch-rate term
+        self.shaping = shaping                            # the height terms it is built with
 
     def compiled_calls(self) -> list[FastCall]:
         """Every compiled call this solver has bound (for a profiler to time, see planner.bench)."""
@@ -675,7 +716,8 @@ class DDP:
         self.U, self.X = z((N, nu)), z((N + 1, nx))
         # The relaxation's buffer: a copy of model.settings' (rho, rho_sep), the one owner, written
         # only here and by set_relaxation (which replaces the model with one of the new settings).
-        self.w, self.rho = z(cost.parameter_count(nx, nu, self.rocking)), np.array([model.rho, model.rho_sep])
+        self.w = z(cost.parameter_count(nx, nu, self.rocking, self.shaping))
+        self.rho = np.array([model.rho, model.rho_sep])
         self.J = z(1)
         self.Gx, self.Gu = z((N, nq, nx)), z((N, nq, nu))
         # explicit_knots (set_explicit_knots): the first k knots' hard dynamics rows, kept between
@@ -683,6 +725,7 @@ class DDP:
         self.explicit_knots = 0
         self._hard_Gx, self._hard_Gu = z((N, nq, nx)), z((N, nq, nu))
         self.lx, self.lu, self.lxx, self.luu = z((N + 1, nx)), z((N, nu)), z((N + 1, nx)), z((N, nu))
+        self.lxr = z((N, self.shaping.rows, nx))  # (H3)'s factor; used only with height terms
         self.K, self.d, self.d_warm, self.dV, self.backward_ok, self.mu_in = (
             z((N, nu, nx)), z((N, nu)), z((N, nu)), z(2), z(1), z(1))
         self.alphas = np.geomspace(1.0, settings.min_alpha, n_a)
@@ -694,7 +737,7 @@ class DDP:
         self._gapped = False  # (X, U) has a nonzero defect: the iteration takes the gapped functions
 
         problem = {"x0": self.x0, "U0": self.U0, "X_ref": self.X_ref, "w": self.w}
-        derivatives = {name: getattr(self, name) for name in DERIVATIVES}
+        derivatives = {name: getattr(self, name) for name in derivative_names(bool(self.shaping))}
         self._rollout = FastCall(f["rollout"], problem,
                                  {"X": self.X, "U": self.U, "J": self.J, "impulses": self.impulses})
         self._linearize = FastCall(f["linearize"], {"X": self.X, "U": self.U, "X_ref": self.X_ref, "w": self.w,
@@ -881,7 +924,7 @@ class DDP:
             if unsupported:
                 raise ValueError(f"soft ranges on states {sorted(unsupported)} need a DDP built "
                                  f"with ranged_states including them")
-            self._weights_vector = weights.vector(self.nx, self.nu, self.rocking)
+            self._weights_vector = weights.vector(self.nx, self.nu, self.rocking, self.shaping)
             self._weights_seen = weights
         return self._weights_vector
 

@@ -182,3 +182,75 @@ def test_the_pitch_rate_term_is_a_reward_for_rocking():
     assert rock_alone(3.0)[0] == 0.0 and rock_alone(-3.0)[0] == 0.0
     assert rock_alone(0.0)[0] == pytest.approx(7.0 * 9.0 / 8)
     assert rock_alone(0.0)[2] == pytest.approx(-3.5)
+
+
+# ----------------------------------------------------------------------------- the height terms (H1)-(H5)
+SHAPED = dataclasses.replace(WEIGHTS, height_pair_weight=40.0, height_pairs=(("a", "b"), ("a", "c")),
+                             clearance_weight=25.0, clearance_target=0.3, clearance_contacts=("b", "c"))
+SHAPING = cost.HeightShaping(pairs=((0, 1), (0, 2)), clearance=(1, 2))
+
+
+def toy_heights(x):
+    """Three 'contact heights' of a 4-state x, nonlinear in the positions x0, x1 only (as phi is of q)."""
+    return ca.vertcat(ca.sin(x[0]) + 0.5 * x[1], x[1] ** 2 - 0.2 * x[0], 0.4 * ca.cos(x[0] * x[1]))
+
+
+def height_terms_by_hand(x):
+    """(value, gradient, Gauss-Newton Hessian) of (H1) + (H4), with numpy and central differences."""
+    def h(z):
+        return np.asarray(ca.Function("h", [xs := ca.SX.sym("x", NX)], [toy_heights(xs)])(z)).ravel()
+
+    def dh(z):
+        return np.array([(h(z + H * e) - h(z - H * e)) / (2 * H) for e in np.eye(NX)]).T  # (3, NX)
+
+    heights, J = h(x), dh(x)
+    value, grad, hess = 0.0, np.zeros(NX), np.zeros((NX, NX))
+    for a, b in ((0, 1), (0, 2)):
+        r, j = heights[a] - heights[b], J[a] - J[b]
+        value += 0.5 * 40.0 * r * r
+        grad += 40.0 * r * j
+        hess += 40.0 * np.outer(j, j)
+    for i in (1, 2):
+        c = min(heights[i] - 0.3, 0.0)
+        value += 0.5 * 25.0 * c * c
+        grad += 25.0 * c * J[i]
+        hess += 25.0 * (heights[i] < 0.3) * np.outer(J[i], J[i])
+    return value, grad, hess
+
+
+def test_the_height_terms_by_hand_their_gradient_and_gauss_newton_factor():
+    rng = np.random.default_rng(7)
+    x = ca.SX.sym("x", NX)
+    w = ca.DM(SHAPED.vector(NX, NU, shaping=SHAPING))
+    function = ca.Function("f", [x], list(cost.height_terms(x, w, NX, NU, toy_heights(x), SHAPING)))
+    cleared = 0
+    for _ in range(20):
+        z = rng.uniform(-1.5, 1.5, NX)
+        value, grad, rows = (np.asarray(v) for v in function(z))
+        rows = rows.reshape(SHAPING.rows, NX)
+        v_hand, g_hand, hess_hand = height_terms_by_hand(z)
+        h = np.asarray(ca.Function("h", [x], [toy_heights(x)])(z)).ravel()
+        if np.min(np.abs(h[1:] - 0.3)) < 10 * H:
+            continue  # a central difference across the clearance's kink
+        cleared += int(np.any(h[1:] >= 0.3))
+        assert value.item() == pytest.approx(v_hand, rel=1e-12)
+        np.testing.assert_allclose(grad.ravel(), g_hand, rtol=1e-7, atol=1e-8)
+        np.testing.assert_allclose(rows.T @ rows, hess_hand, rtol=1e-7, atol=1e-8)  # (H3): lxr^T lxr
+        assert np.all(rows[:, 2:] == 0)  # the velocities: no height, no row
+    assert cleared > 0  # some points had a contact above H, where (H4) is flat
+
+
+def test_the_height_terms_parameters_follow_the_others_and_each_needs_its_build():
+    n = cost.parameter_count(NX, NU)
+    vector = SHAPED.vector(NX, NU, shaping=SHAPING)
+    assert len(vector) == n + 3 == cost.parameter_count(NX, NU, shaping=SHAPING)
+    np.testing.assert_array_equal(vector[n:], [40.0, 25.0, 0.3])
+    assert SHAPED.pairing and SHAPED.clearing and not WEIGHTS.pairing and not WEIGHTS.clearing
+    with pytest.raises(ValueError, match="height_pair_weight"):
+        SHAPED.vector(NX, NU, shaping=cost.HeightShaping(clearance=(1, 2)))
+    with pytest.raises(ValueError, match="clearance_weight"):
+        SHAPED.vector(NX, NU, shaping=cost.HeightShaping(pairs=((0, 1),)))
+    for bad in (cost.HeightShaping(pairs=((0, 0),)), cost.HeightShaping(pairs=((0, 3),)),
+                cost.HeightShaping(clearance=(1, 1))):
+        with pytest.raises(ValueError):
+            bad.check(3)

@@ -1019,14 +1019,15 @@ def test_a_solve_from_a_large_regularisation_converges_only_once_mu_is_back_at_i
 # ----------------------------------------------------------------------------- the pitch-rate term
 def _hot_path_source(scenario_name: str, *overrides: str, N: int = 3) -> str:
     """The generated C of the planner controller.experiment builds for a scenario (horizon N)."""
-    from ciddp.controller.experiment import pitch_rate_state
+    from ciddp.controller.experiment import height_shaping, pitch_rate_state
     from ciddp.controller.scenario import load_scenario
     from ciddp.planner import compiled
     from ciddp.planner.ddp import build_functions
 
     s = load_scenario(scenario_name, overrides=list(overrides))
     model = s.robot_spec.model(s.model)
-    functions = build_functions(model, N, s.ddp, cost.bounded_states(s.cost, model.nx), pitch_rate_state(s))
+    functions = build_functions(model, N, s.ddp, cost.bounded_states(s.cost, model.nx), pitch_rate_state(s),
+                                height_shaping(s))
     return compiled.generate_source(functions, "probe")
 
 
@@ -1063,6 +1064,55 @@ def test_the_pitch_rate_term_needs_a_pitch_joint_and_a_planner_built_for_it():
     model = robot.model(ModelSettings(dt=0.01))
     with pytest.raises(ValueError, match="pitch_rate_state"):
         DDP(model, 3, pitch_rate_state=0)  # a position index, not a velocity
+
+
+# ----------------------------------------------------------------------------- the height terms
+def test_without_the_height_terms_the_generated_code_is_the_plain_cost():
+    """Weights of 0 (the defaults) build exactly the plain cost's C, pairs or contacts named or not;
+    a weight puts its term in the code (planner.cost (H1), (H4))."""
+    plain = _hot_path_source("quadruped_stand")
+    named = ('cost.height_pairs=[["front", "hind"]]', 'cost.clearance_contacts=["front"]')
+    assert _hot_path_source("quadruped_stand", *named) == plain
+    assert _hot_path_source("quadruped_stand", *named, "cost.height_pair_weight=5.0") != plain
+    assert _hot_path_source("quadruped_stand", *named, "cost.clearance_weight=5.0") != plain
+
+
+def test_the_height_terms_at_zero_weight_plan_as_the_plain_cost_and_at_a_weight_do_their_job():
+    """Built with both terms, weights 0: the plain planner's plan. With the pair weight, the two
+    feet's heights closer over the plan; with the clearance weight, the feet higher."""
+    from ciddp.controller.experiment import height_shaping
+    from ciddp.controller.scenario import load_scenario
+
+    on = ['cost.height_pairs=[["front", "hind"]]', 'cost.clearance_contacts=["front", "hind"]',
+          "cost.height_pair_weight=1e-9", "cost.clearance_weight=1e-9"]
+    s = load_scenario("quadruped_stand")
+    shaped = load_scenario("quadruped_stand", overrides=on)
+    shaping = height_shaping(shaped)
+    assert shaping == cost.HeightShaping(pairs=((0, 1),), clearance=(0, 1))
+    model = s.robot_spec.model(s.model)
+    N = 12
+    plain_ddp = DDP(model, N, s.ddp, cost.bounded_states(s.cost, model.nx))
+    shaped_ddp = DDP(model, N, s.ddp, cost.bounded_states(s.cost, model.nx), height_shaping=shaping)
+    x0 = np.array(s.initial_state, float)
+    x0[model.nq + 2] = 2.0   # pitching: the plan must act, and the feet move
+    X_ref = np.tile(np.array(s.reference.target, float), (N + 1, 1))
+    U0 = np.tile(model.nominal_control(), (N, 1))
+    zero = dataclasses.replace(shaped.cost, height_pair_weight=0.0, clearance_weight=0.0)
+    a = plain_ddp.solve(x0, U0, X_ref, s.cost, max_iter=15)
+    b = shaped_ddp.solve(x0, U0, X_ref, zero, max_iter=15)
+    np.testing.assert_allclose(b.X, a.X, rtol=0, atol=1e-12)
+
+    heights = ca.Function("phi", [model.system.q], [model.system.contact.phi])
+
+    def foot_heights(X):
+        return np.array([np.asarray(heights(x[:model.nq])).ravel() for x in X])
+
+    paired = shaped_ddp.solve(x0, U0, X_ref, dataclasses.replace(zero, height_pair_weight=1e5), max_iter=15)
+    lifted = shaped_ddp.solve(x0, U0, X_ref, dataclasses.replace(zero, clearance_weight=1e4,
+                                                                   clearance_target=0.05), max_iter=15)
+    gap = lambda X: np.abs(np.diff(foot_heights(X), axis=1)).sum()  # noqa: E731
+    assert gap(paired.X) < 0.5 * gap(a.X)
+    assert foot_heights(lifted.X).sum() > foot_heights(a.X).sum() + 0.01
 
 
 # ------------------------------------------------------------------ the open questions' options (docs/studies.md)

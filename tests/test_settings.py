@@ -40,9 +40,9 @@ def test_the_compile_time_fields_are_these():
     assert marked(DDPSettings, True) == ["n_alphas", "first_batch", "later_batch", "boxqp_enumeration_max",
                                          "boxqp_iterations", "value_gradient", "shooting"]
     assert marked(MPCSettings, True) == ["horizon"]
-    assert marked(CostWeights, True) == [] and marked(ReferenceSettings, True) == []
+    assert marked(CostWeights, True) == ["height_pairs", "clearance_contacts"] and marked(ReferenceSettings, True) == []
     assert [f.name for f in dataclasses.fields(CostWeights) if callable(compile_mark(f))] == [
-        "state_lower", "state_upper", "pitch_rate_weight"]
+        "state_lower", "state_upper", "pitch_rate_weight", "height_pair_weight", "clearance_weight"]
 
 
 def test_compile_key_holds_the_compile_time_fields_only():
@@ -75,9 +75,9 @@ def _generated_c(scenario) -> str:
     robot = scenario.robot_spec
     model = robot.model(scenario.model)
     N = scenario.mpc.horizon
-    from ciddp.controller.experiment import pitch_rate_state
+    from ciddp.controller.experiment import height_shaping, pitch_rate_state
     functions = build_functions(model, N, scenario.ddp, cost.bounded_states(scenario.cost, robot.nx),
-                                pitch_rate_state(scenario))
+                                pitch_rate_state(scenario), height_shaping(scenario))
     return hashlib.sha256(compiled.generate_source(functions, f"ciddp_{model.name}_N{N}").encode()).hexdigest()
 
 
