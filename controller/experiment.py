@@ -84,12 +84,13 @@ def pitch_rate_state(scenario: Scenario) -> int | None:
 
 
 def height_shaping(scenario: Scenario) -> cost.HeightShaping:
-    """The contacts (indices) of the height terms (planner.cost (H1), (H4)) that the scenario's cost has on."""
+    """The contacts (indices) of the height terms (planner.cost (H1), (H4), (H6)) the scenario's cost names."""
     c = scenario.cost
     index = [k.name for k in scenario.robot_spec.contacts].index
     return cost.HeightShaping(
-        pairs=tuple((index(a), index(b)) for a, b in c.height_pairs) if c.pairing else (),
-        clearance=tuple(index(n) for n in c.clearance_contacts) if c.clearing else ())
+        pairs=tuple((index(a), index(b)) for a, b in c.height_pairs),
+        clearance=tuple(index(n) for n in c.clearance_contacts),
+        support=tuple(tuple(index(n) for n in group) for group in c.support_groups))
 
 
 def planner(scenario: Scenario) -> DDP:

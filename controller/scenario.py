@@ -196,6 +196,11 @@ def _check_cost(s: Scenario) -> None:
                                                  f"{s.robot_spec.name} has none")
     _check_contact_groups(s, "cost.height_pairs", c.height_pairs, size=2)
     _check_contact_groups(s, "cost.clearance_contacts", [c.clearance_contacts] if c.clearance_contacts else [])
+    _check_contact_groups(s, "cost.support_groups", c.support_groups)
+    if c.support_groups and len(c.support_groups) != 2:
+        raise Invalid("cost.support_groups", f"two groups of contacts, got {len(c.support_groups)}")
+    if len({n for g in c.support_groups for n in g}) != sum(len(g) for g in c.support_groups):
+        raise Invalid("cost.support_groups", "a contact is in both groups (or twice in one)")
     try:  # the cost's own rules, as a backstop to the ones above
         c.check(s.nx, s.nu)
     except ValueError as e:

@@ -51,7 +51,7 @@ the left-right pairs a bound's, all four a pronk's. Its derivatives are Gauss-Ne
     pair_x  = w_h sum_k r_k j_k,   j_k = d r_k / dx (zero on the velocities)  (H2)
     pair_xx ~ sum_k (sqrt(w_h) j_k)(sqrt(w_h) j_k)^T                        (H3)
 
-a dense but low-rank Hessian (rank <= the number of pairs): the stage functions
+with w_h one weight per pair; a dense but low-rank Hessian (rank <= the number of pairs): the stage functions
 give its factor, the rows sqrt(w_h) j_k^T ("lxr", rows x nx), and the backward
 pass adds lxr^T lxr to Q_xx.
 
@@ -67,9 +67,19 @@ feet must carry resists: it prices stance, so that the planner keeps stances sho
 and lifts its feet in swing. It has a gradient with every foot down, where a
 symmetric term in the feet's height differences has none. With the diagonal pairs
 held level (H1) the feet lift in diagonal pairs.
-Both terms are in the stage cost only (not the terminal), and in the code only for
-a planner built with them (HeightShaping): their weights are run-time parameters
-after the others.
+
+The support term (optional; (H6)) asks that of two groups of contacts A and B
+(a trot's two diagonal pairs) one is always down: the mean height of the lower
+group,
+
+    s(q) = min(mean_A phi, mean_B phi),   support(x) = w_s/2 s^2               (H6)
+
+prices a flight of both. With (H4) pricing each stance, the cheapest way to move
+is then one group down at a time, the groups taking turns as the legs' reach ends
+each stance.
+The terms are in the stage cost only (not the terminal), and in the code only when
+their contacts are named (compile-time: HeightShaping); their weights are run-time
+parameters after the others, so one build serves every weighting, zeros included.
 """
 
 from __future__ import annotations
@@ -97,34 +107,27 @@ def _rocking(weights: "CostWeights") -> bool:
     return weights.pitch_rate_weight > 0
 
 
-def _pairing(weights: "CostWeights") -> bool:
-    """The compiled part of the height-pair term's weight: whether the term is on at all."""
-    return weights.height_pair_weight > 0
-
-
-def _clearing(weights: "CostWeights") -> bool:
-    """The compiled part of the clearance term's weight: whether the term is on at all."""
-    return weights.clearance_weight > 0
-
-
 @dataclass(frozen=True)
 class HeightShaping:
     """The compiled part of the height terms: the contacts (indices) they compare.
 
-    pairs: (a, b) per term (H1); clearance: the contacts of (H4), () for none."""
+    pairs: (a, b) per term (H1); clearance: the contacts of (H4); support: the two groups (A, B)
+    of (H6); () for none."""
 
     pairs: tuple[tuple[int, int], ...] = ()
     clearance: tuple[int, ...] = ()
+    support: tuple[tuple[int, ...], ...] = ()
 
     @property
     def rows(self) -> int:
-        """Rows of the Gauss-Newton factor lxr: one per pair, one per cleared contact."""
-        return len(self.pairs) + len(self.clearance)
+        """Rows of the Gauss-Newton factor lxr: one per pair, one per cleared contact, one for support."""
+        return len(self.pairs) + len(self.clearance) + (1 if self.support else 0)
 
     @property
     def parameters(self) -> int:
-        """Entries of the parameter vector: w_h with pairs, (w_c, H) with the clearance."""
-        return (PAIR_PARAMETERS if self.pairs else 0) + (CLEARANCE_PARAMETERS if self.clearance else 0)
+        """Entries of the parameter vector: w_h per pair, (w_c, H) with the clearance, w_s with support."""
+        return (PAIR_PARAMETERS * len(self.pairs) + (CLEARANCE_PARAMETERS if self.clearance else 0)
+                + (SUPPORT_PARAMETERS if self.support else 0))
 
     def __bool__(self) -> bool:
         return self.rows > 0
@@ -136,6 +139,12 @@ class HeightShaping:
                 raise ValueError(f"height pair {pair}: not two different contacts of {n_contacts}")
         if len(set(self.clearance)) != len(self.clearance) or not all(0 <= c < n_contacts for c in self.clearance):
             raise ValueError(f"clearance contacts {self.clearance}: not distinct contacts of {n_contacts}")
+        if self.support:
+            members = [c for group in self.support for c in group]
+            if (len(self.support) != 2 or not all(self.support) or len(set(members)) != len(members)
+                    or not all(0 <= c < n_contacts for c in members)):
+                raise ValueError(f"support groups {self.support}: not two disjoint, non-empty groups of the "
+                                 f"{n_contacts} contacts")
 
 
 NO_SHAPING = HeightShaping()
@@ -164,27 +173,29 @@ class CostWeights:
     pitch_rate_weight: float = run_time(0.0, ">= 0", compiled=_rocking)
     # run-time: W (rad/s), the pitch rate either way round that the term asks for
     pitch_rate_target: float = run_time(4.0, "> 0")
-    # run-time: w_h of the height-pair term (H1); compiled part: whether it is on (absent at 0)
-    height_pair_weight: float = run_time(0.0, ">= 0", compiled=_pairing)
-    # compile-time: the pairs of contacts (by name) whose heights (H1) asks equal, e.g. [["FL", "RR"]]
+    # run-time: w_h of the height-pair term (H1), one per pair of height_pairs
+    height_pair_weights: tuple[float, ...] = run_time((), ">= 0")
+    # compile-time: the pairs of contacts (by name) whose heights (H1) asks equal, e.g. [["FL", "RR"]];
+    # the term is in the code when any is named
     height_pairs: tuple[tuple[str, str], ...] = compile_time(())
 
-    # run-time: w_c of the clearance term (H4); compiled part: whether it is on (absent at 0)
-    clearance_weight: float = run_time(0.0, ">= 0", compiled=_clearing)
+    # run-time: w_c of the clearance term (H4)
+    clearance_weight: float = run_time(0.0, ">= 0")
     # run-time: H (m), the height above the ground that (H4) asks of each of its contacts
     clearance_target: float = run_time(0.05, "> 0")
-    # compile-time: the contacts (by name) of (H4), e.g. ["FL", "FR", "RL", "RR"]
+    # compile-time: the contacts (by name) of (H4), e.g. ["FL", "FR", "RL", "RR"]; in the code when named
     clearance_contacts: tuple[str, ...] = compile_time(())
 
-    @property
-    def pairing(self) -> bool:
-        """Whether the height-pair term is on (its planner must be built with the pairs)."""
-        return self.height_pair_weight > 0 and bool(self.height_pairs)
+    # run-time: w_s of the support term (H6)
+    support_weight: float = run_time(0.0, ">= 0")
+    # compile-time: the two groups of contacts (by name) of (H6), e.g. [["FL", "RR"], ["FR", "RL"]]; in the
+    # code when named
+    support_groups: tuple[tuple[str, ...], ...] = compile_time(())
 
     @property
-    def clearing(self) -> bool:
-        """Whether the clearance term is on (its planner must be built with its contacts)."""
-        return self.clearance_weight > 0 and bool(self.clearance_contacts)
+    def shaped(self) -> bool:
+        """Whether any height term is named (its planner is built with them: controller.experiment.height_shaping)."""
+        return bool(self.height_pairs or self.clearance_contacts or self.support_groups)
 
     @property
     def rocking(self) -> bool:
@@ -193,6 +204,9 @@ class CostWeights:
 
     def check(self, nx: int, nu: int) -> None:
         """Raise ValueError naming the field when a length or a rule is broken."""
+        if len(self.height_pair_weights) != len(self.height_pairs):
+            raise ValueError(f"cost.height_pair_weights: one per pair of cost.height_pairs "
+                             f"({len(self.height_pairs)}), got {len(self.height_pair_weights)}")
         lengths = {"nx": nx, "nu": nu}
         for f in dataclasses.fields(self):
             value, n = getattr(self, f.name), lengths.get(length_of(f))
@@ -203,27 +217,31 @@ class CostWeights:
     def vector(self, nx: int, nu: int, rocking: bool = False, shaping: HeightShaping = NO_SHAPING) -> np.ndarray:
         """The flat parameter vector the compiled functions take: [P, R, P_N, lo, hi, w]
         (rocking: for a planner built with the pitch-rate term, [..., w_p, W]; shaping: with the
-        height terms, [..., w_h] with pairs, then [..., w_c, H] with the clearance)."""
+        height terms, [..., w_h] with pairs, then [..., w_c, H] with the clearance, then [..., w_s]
+        with the support term)."""
         self.check(nx, nu)
         if self.rocking and not rocking:
             raise ValueError("cost.pitch_rate_weight > 0 needs a planner built with the pitch-rate term")
-        if self.pairing and not shaping.pairs:
-            raise ValueError("cost.height_pair_weight > 0 needs a planner built with the height pairs")
-        if self.clearing and not shaping.clearance:
-            raise ValueError("cost.clearance_weight > 0 needs a planner built with the clearance contacts")
+        built = (len(shaping.pairs), len(shaping.clearance), len(shaping.support))
+        named = (len(self.height_pairs), len(self.clearance_contacts), len(self.support_groups))
+        if built != named:
+            raise ValueError(f"cost: height terms on {named[0]} pairs, {named[1]} clearance contacts and "
+                             f"{named[2]} support groups need a planner built with them (built: {built})")
         lo = np.full(nx, -NO_BOUND) if self.state_lower is None else np.clip(self.state_lower, -NO_BOUND, NO_BOUND)
         hi = np.full(nx, NO_BOUND) if self.state_upper is None else np.clip(self.state_upper, -NO_BOUND, NO_BOUND)
         terminal = self.state if self.terminal is None else self.terminal
         rock = [self.pitch_rate_weight, self.pitch_rate_target] if rocking else []
-        pair = [self.height_pair_weight] if shaping.pairs else []
+        pair = list(self.height_pair_weights) if shaping.pairs else []
         clear = [self.clearance_weight, self.clearance_target] if shaping.clearance else []
+        support = [self.support_weight] if shaping.support else []
         return np.concatenate([self.state, self.control, terminal, lo, hi, [self.range_weight], rock,
-                               pair, clear]).astype(float)
+                               pair, clear, support]).astype(float)
 
 
 ROCK_PARAMETERS = 2         # w_p, W
-PAIR_PARAMETERS = 1         # w_h
+PAIR_PARAMETERS = 1         # w_h, per pair
 CLEARANCE_PARAMETERS = 2    # w_c, H
+SUPPORT_PARAMETERS = 1      # w_s
 
 
 def parameter_count(nx: int, nu: int, rocking: bool = False, shaping: HeightShaping = NO_SHAPING) -> int:
@@ -278,20 +296,19 @@ def pitch_rate_term(x, w, nx: int, nu: int, state: int):
 
 
 def height_terms(x, w, nx: int, nu: int, heights, shaping: HeightShaping, rocking: bool = False):
-    """Value, gradient and Gauss-Newton factor (rows, shaping.rows x nx) of the height terms (H1)-(H5), as SX.
+    """Value, gradient and Gauss-Newton factor (rows, shaping.rows x nx) of the height terms (H1)-(H6), as SX.
 
     heights: the contacts' heights phi (K,) as SX of x; w: a parameter vector with the terms'
     parameters last (after the pitch-rate term's, when rocking)."""
     at = parameter_count(nx, nu, rocking)
     value, grad, rows = 0, ca.SX.zeros(nx), []
-    if shaping.pairs:
+    for a, b in shaping.pairs:
         weight, at = w[at], at + PAIR_PARAMETERS
-        for a, b in shaping.pairs:
-            r = heights[a] - heights[b]                              # (H1)
-            j = ca.jacobian(r, x).T
-            value += 0.5 * weight * r * r
-            grad += weight * r * j                                   # (H2)
-            rows.append(ca.sqrt(weight) * j.T)                       # (H3)
+        r = heights[a] - heights[b]                                  # (H1)
+        j = ca.jacobian(r, x).T
+        value += 0.5 * weight * r * r
+        grad += weight * r * j                                       # (H2)
+        rows.append(ca.sqrt(weight) * j.T)                           # (H3)
     if shaping.clearance:
         weight, target = w[at], w[at + 1]
         for i in shaping.clearance:
@@ -301,6 +318,17 @@ def height_terms(x, w, nx: int, nu: int, heights, shaping: HeightShaping, rockin
             value += 0.5 * weight * c * c
             grad += weight * c * j                                   # (H5)
             rows.append(ca.sqrt(weight) * below * j.T)
+        at += CLEARANCE_PARAMETERS
+    if shaping.support:
+        weight = w[at]
+        group_a, group_b = shaping.support
+        mean_a = sum(heights[c] for c in group_a) / len(group_a)
+        mean_b = sum(heights[c] for c in group_b) / len(group_b)
+        s = ca.fmin(mean_a, mean_b)                                  # (H6)
+        j = ca.if_else(mean_a < mean_b, ca.jacobian(mean_a, x), ca.jacobian(mean_b, x)).T
+        value += 0.5 * weight * s * s
+        grad += weight * s * j
+        rows.append(ca.sqrt(weight) * j.T)
     return value, grad, ca.vertcat(*rows)
 
 

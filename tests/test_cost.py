@@ -185,9 +185,10 @@ def test_the_pitch_rate_term_is_a_reward_for_rocking():
 
 
 # ----------------------------------------------------------------------------- the height terms (H1)-(H5)
-SHAPED = dataclasses.replace(WEIGHTS, height_pair_weight=40.0, height_pairs=(("a", "b"), ("a", "c")),
-                             clearance_weight=25.0, clearance_target=0.3, clearance_contacts=("b", "c"))
-SHAPING = cost.HeightShaping(pairs=((0, 1), (0, 2)), clearance=(1, 2))
+SHAPED = dataclasses.replace(WEIGHTS, height_pair_weights=(40.0, 15.0), height_pairs=(("a", "b"), ("a", "c")),
+                             clearance_weight=25.0, clearance_target=0.3, clearance_contacts=("b", "c"),
+                             support_weight=9.0, support_groups=(("a",), ("b", "c")))
+SHAPING = cost.HeightShaping(pairs=((0, 1), (0, 2)), clearance=(1, 2), support=((0,), (1, 2)))
 
 
 def toy_heights(x):
@@ -205,16 +206,21 @@ def height_terms_by_hand(x):
 
     heights, J = h(x), dh(x)
     value, grad, hess = 0.0, np.zeros(NX), np.zeros((NX, NX))
-    for a, b in ((0, 1), (0, 2)):
+    for (a, b), w in (((0, 1), 40.0), ((0, 2), 15.0)):
         r, j = heights[a] - heights[b], J[a] - J[b]
-        value += 0.5 * 40.0 * r * r
-        grad += 40.0 * r * j
-        hess += 40.0 * np.outer(j, j)
+        value += 0.5 * w * r * r
+        grad += w * r * j
+        hess += w * np.outer(j, j)
     for i in (1, 2):
         c = min(heights[i] - 0.3, 0.0)
         value += 0.5 * 25.0 * c * c
         grad += 25.0 * c * J[i]
         hess += 25.0 * (heights[i] < 0.3) * np.outer(J[i], J[i])
+    lower = 0 if heights[0] < (heights[1] + heights[2]) / 2 else None
+    s, j = (heights[0], J[0]) if lower == 0 else ((heights[1] + heights[2]) / 2, (J[1] + J[2]) / 2)
+    value += 0.5 * 9.0 * s * s
+    grad += 9.0 * s * j
+    hess += 9.0 * np.outer(j, j)
     return value, grad, hess
 
 
@@ -230,8 +236,8 @@ def test_the_height_terms_by_hand_their_gradient_and_gauss_newton_factor():
         rows = rows.reshape(SHAPING.rows, NX)
         v_hand, g_hand, hess_hand = height_terms_by_hand(z)
         h = np.asarray(ca.Function("h", [x], [toy_heights(x)])(z)).ravel()
-        if np.min(np.abs(h[1:] - 0.3)) < 10 * H:
-            continue  # a central difference across the clearance's kink
+        if np.min(np.abs(h[1:] - 0.3)) < 10 * H or abs(h[0] - (h[1] + h[2]) / 2) < 10 * H:
+            continue  # a central difference across the clearance's or the support's kink
         cleared += int(np.any(h[1:] >= 0.3))
         assert value.item() == pytest.approx(v_hand, rel=1e-12)
         np.testing.assert_allclose(grad.ravel(), g_hand, rtol=1e-7, atol=1e-8)
@@ -243,14 +249,15 @@ def test_the_height_terms_by_hand_their_gradient_and_gauss_newton_factor():
 def test_the_height_terms_parameters_follow_the_others_and_each_needs_its_build():
     n = cost.parameter_count(NX, NU)
     vector = SHAPED.vector(NX, NU, shaping=SHAPING)
-    assert len(vector) == n + 3 == cost.parameter_count(NX, NU, shaping=SHAPING)
-    np.testing.assert_array_equal(vector[n:], [40.0, 25.0, 0.3])
-    assert SHAPED.pairing and SHAPED.clearing and not WEIGHTS.pairing and not WEIGHTS.clearing
-    with pytest.raises(ValueError, match="height_pair_weight"):
+    assert len(vector) == n + 5 == cost.parameter_count(NX, NU, shaping=SHAPING)
+    np.testing.assert_array_equal(vector[n:], [40.0, 15.0, 25.0, 0.3, 9.0])
+    assert SHAPED.shaped and not WEIGHTS.shaped
+    with pytest.raises(ValueError, match="built with them"):
         SHAPED.vector(NX, NU, shaping=cost.HeightShaping(clearance=(1, 2)))
-    with pytest.raises(ValueError, match="clearance_weight"):
-        SHAPED.vector(NX, NU, shaping=cost.HeightShaping(pairs=((0, 1),)))
+    with pytest.raises(ValueError, match="one per pair"):
+        dataclasses.replace(SHAPED, height_pair_weights=(1.0,)).vector(NX, NU, shaping=SHAPING)
     for bad in (cost.HeightShaping(pairs=((0, 0),)), cost.HeightShaping(pairs=((0, 3),)),
-                cost.HeightShaping(clearance=(1, 1))):
+                cost.HeightShaping(clearance=(1, 1)), cost.HeightShaping(support=((0,), (0, 1))),
+                cost.HeightShaping(support=((0,),))):
         with pytest.raises(ValueError):
             bad.check(3)

@@ -1068,13 +1068,15 @@ def test_the_pitch_rate_term_needs_a_pitch_joint_and_a_planner_built_for_it():
 
 # ----------------------------------------------------------------------------- the height terms
 def test_without_the_height_terms_the_generated_code_is_the_plain_cost():
-    """Weights of 0 (the defaults) build exactly the plain cost's C, pairs or contacts named or not;
-    a weight puts its term in the code (planner.cost (H1), (H4))."""
+    """No contacts named (the default): exactly the plain cost's C; each term's contacts named put
+    it in the code, and its weights do not change the code (planner.cost (H1), (H4), (H6))."""
     plain = _hot_path_source("quadruped_stand")
-    named = ('cost.height_pairs=[["front", "hind"]]', 'cost.clearance_contacts=["front"]')
-    assert _hot_path_source("quadruped_stand", *named) == plain
-    assert _hot_path_source("quadruped_stand", *named, "cost.height_pair_weight=5.0") != plain
-    assert _hot_path_source("quadruped_stand", *named, "cost.clearance_weight=5.0") != plain
+    pairs = ('cost.height_pairs=[["front", "hind"]]', "cost.height_pair_weights=[0.0]")
+    assert _hot_path_source("quadruped_stand", *pairs) != plain
+    assert _hot_path_source("quadruped_stand", *pairs) == _hot_path_source("quadruped_stand", pairs[0],
+                                                                          "cost.height_pair_weights=[5.0]")
+    assert _hot_path_source("quadruped_stand", 'cost.clearance_contacts=["front"]') != plain
+    assert _hot_path_source("quadruped_stand", 'cost.support_groups=[["front"], ["hind"]]') != plain
 
 
 def test_the_height_terms_at_zero_weight_plan_as_the_plain_cost_and_at_a_weight_do_their_job():
@@ -1083,8 +1085,8 @@ def test_the_height_terms_at_zero_weight_plan_as_the_plain_cost_and_at_a_weight_
     from ciddp.controller.experiment import height_shaping
     from ciddp.controller.scenario import load_scenario
 
-    on = ['cost.height_pairs=[["front", "hind"]]', 'cost.clearance_contacts=["front", "hind"]',
-          "cost.height_pair_weight=1e-9", "cost.clearance_weight=1e-9"]
+    on = ['cost.height_pairs=[["front", "hind"]]', "cost.height_pair_weights=[0.0]",
+          'cost.clearance_contacts=["front", "hind"]']
     s = load_scenario("quadruped_stand")
     shaped = load_scenario("quadruped_stand", overrides=on)
     shaping = height_shaping(shaped)
@@ -1097,7 +1099,7 @@ def test_the_height_terms_at_zero_weight_plan_as_the_plain_cost_and_at_a_weight_
     x0[model.nq + 2] = 2.0   # pitching: the plan must act, and the feet move
     X_ref = np.tile(np.array(s.reference.target, float), (N + 1, 1))
     U0 = np.tile(model.nominal_control(), (N, 1))
-    zero = dataclasses.replace(shaped.cost, height_pair_weight=0.0, clearance_weight=0.0)
+    zero = shaped.cost
     a = plain_ddp.solve(x0, U0, X_ref, s.cost, max_iter=15)
     b = shaped_ddp.solve(x0, U0, X_ref, zero, max_iter=15)
     np.testing.assert_allclose(b.X, a.X, rtol=0, atol=1e-12)
@@ -1107,7 +1109,7 @@ def test_the_height_terms_at_zero_weight_plan_as_the_plain_cost_and_at_a_weight_
     def foot_heights(X):
         return np.array([np.asarray(heights(x[:model.nq])).ravel() for x in X])
 
-    paired = shaped_ddp.solve(x0, U0, X_ref, dataclasses.replace(zero, height_pair_weight=1e5), max_iter=15)
+    paired = shaped_ddp.solve(x0, U0, X_ref, dataclasses.replace(zero, height_pair_weights=(1e5,)), max_iter=15)
     lifted = shaped_ddp.solve(x0, U0, X_ref, dataclasses.replace(zero, clearance_weight=1e4,
                                                                    clearance_target=0.05), max_iter=15)
     gap = lambda X: np.abs(np.diff(foot_heights(X), axis=1)).sum()  # noqa: E731
