@@ -285,3 +285,47 @@ def test_dropped_hopper_comes_to_rest_without_penetrating(hop):
     assert np.abs(X[-100:, 4:]).max() < 1e-3  # at rest over the last 0.5 s
     assert abs(X[-1, 3] - r_hold) < 1e-3 and abs(X[-1, 2]) < 1e-3
     assert abs(feet[-1]) < 1e-6          # standing on the ground
+
+
+@pytest.fixture(scope="module")
+def go2_model():
+    return load("go2").model(ModelSettings(dt=0.02))
+
+
+def _airborne_go2(model, knee_rate):
+    """Go2 1 m above the ground (no contact), every knee turning at knee_rate."""
+    robot = load("go2")
+    x = np.array(robot.standing, dtype=float)
+    x[robot.joint_index("z")] += 1.0
+    for leg in ("FL", "FR", "RL", "RR"):
+        x[model.nq + robot.joint_index(f"{leg}_knee")] = knee_rate
+    return x
+
+
+def test_the_step_takes_joint_damping_implicitly(go2_model):
+    """(M + dt D)(qd' - qd) = dt (B u - c) in free flight (docs/design.md (6'')), to round-off."""
+    model, robot = go2_model, load("go2")
+    x = _airborne_go2(model, 3.0)
+    u = np.linspace(-5.0, 5.0, model.nu)
+    nq = model.nq
+    x_next = model.step(x, u)
+    D = np.diag(model.system.damping)
+    assert D[robot.joint_index("FL_knee"), robot.joint_index("FL_knee")] == 2.0 and D[0, 0] == 0.0
+    M, c = model.mass_matrix(x[:nq]), model.bias(x[:nq], x[nq:])
+    lhs = (M + model.dt * D) @ (x_next[nq:] - x[nq:])
+    rhs = model.dt * (model.system.actuation @ u - c)
+    np.testing.assert_allclose(lhs, rhs, rtol=0, atol=1e-10 * np.abs(rhs).max())
+
+
+def test_a_swinging_leg_on_its_damper_decays_at_a_long_step(go2_model):
+    """At dt = 20 ms a knee on 2 N m s/rad is beyond explicit Euler's stability (dt D / M ~ 2.5):
+    the implicit step slows it every step instead of blowing up."""
+    model, robot = go2_model, load("go2")
+    knee = model.nq + robot.joint_index("FL_knee")
+    x = _airborne_go2(model, 10.0)
+    rates = []
+    for _ in range(10):
+        x = model.step(x, np.zeros(model.nu))
+        rates.append(abs(x[knee]))
+    assert all(later < earlier for earlier, later in zip(rates, rates[1:]))
+    assert rates[-1] < 0.1 * 10.0
