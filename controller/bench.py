@@ -43,7 +43,7 @@ def startup_problem(name: str, **ddp_changes) -> Problem:
     initial state, the robot's nominal control held, the reference at t = 0. What ``ciddp bench`` times."""
     scenario: Scenario = load_scenario(name)
     model, N = scenario.robot_spec.model(scenario.model), scenario.mpc.horizon  # as build() makes them
-    X_ref = Reference(scenario.reference, model.nx).horizon(0.0, N, model.dt, np.zeros((N + 1, model.nx)),
+    X_ref = Reference(scenario.reference, model.nx, scenario.robot_spec.joint_names).horizon(0.0, N, model.dt, np.zeros((N + 1, model.nx)),
                                                             static=True)
     return Problem(model, N, scenario.cost, np.asarray(scenario.initial_state, float),
                    np.tile(model.nominal_control(), (N, 1)), X_ref,

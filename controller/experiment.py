@@ -135,7 +135,7 @@ def build(scenario: Scenario, clock=time.perf_counter, *, native_plant: bool = T
     robot = scenario.robot_spec
     ddp = planner(scenario)
     model = ddp.model
-    reference = Reference(scenario.reference, model.nx)
+    reference = Reference(scenario.reference, model.nx, scenario.robot_spec.joint_names)
     # The plant's actuation delay is known to the controller, as a real robot's would be measured.
     delay = scenario.plant.latency_steps
     mpc = MPC(ddp, scenario.cost, scenario.mpc, reference, clock=clock, plant_dt=scenario.plant.dt,

@@ -349,3 +349,24 @@ def test_more_explicit_knots_than_the_horizon_is_refused_before_the_run(experime
     with pytest.raises(ValueError, match=r"mpc.explicit_knots: must be in \[0, 50\], got 51"):
         MPC(e.ddp, e.scenario.cost, dataclasses.replace(e.scenario.mpc, explicit_knots=51),
             Reference(e.scenario.reference, 8))
+
+
+def test_a_turn_reference_drives_an_arc_at_its_speed_and_yaw_rate():
+    """kind = "turn": the heading joints on a circle of radius v / w, their rates v cos yaw, v sin yaw, w."""
+    names = ("x", "y", "z", "yaw", "a", "b")
+    target = (0.5, -0.2, 0.3, 0.4, 0.1, 0.0) + (0.0,) * 6
+    ref = Reference(ReferenceSettings(kind="turn", target=target, speed=0.3, yaw_rate=0.5), 12, names)
+    for t in (0.0, 1.0, 2.7):
+        x = ref.at(t)
+        yaw = 0.4 + 0.5 * t
+        centre = np.array([0.5, -0.2]) + 0.6 * np.array([-np.sin(0.4), np.cos(0.4)])
+        assert np.hypot(*(x[:2] - centre)) == pytest.approx(0.6, abs=1e-12)   # radius v / w
+        assert x[3] == pytest.approx(yaw) and x[2] == 0.3 and x[4] == 0.1
+        np.testing.assert_allclose(x[6:10], [0.3 * np.cos(yaw), 0.3 * np.sin(yaw), 0.0, 0.5], atol=1e-12)
+    out = np.zeros((4, 12))
+    ref.horizon(1.0, 3, 0.1, out)
+    np.testing.assert_allclose(out[2], ref.at(1.2), atol=1e-12)
+    straight = Reference(ReferenceSettings(kind="turn", target=target, speed=0.3), 12, names)
+    np.testing.assert_allclose(straight.at(2.0)[:2], [0.5 + 0.6 * np.cos(0.4), -0.2 + 0.6 * np.sin(0.4)])
+    with pytest.raises(ValueError, match="turn_joints.*'yaw'"):
+        Reference(ReferenceSettings(kind="turn", target=target, speed=0.3), 12, ("x", "y", "z", "q", "a", "b"))
