@@ -1,0 +1,83 @@
+"""Go2: the robot from its MJCF with four feet, its derived nominal control, and its scenarios' rates.
+
+The closed-loop rates are marked exhaustive: each go2 planner's first build compiles for one to two
+minutes, beyond the default suite's budget (CI runs them in its second step, `-m exhaustive`)."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ciddp.controller  # noqa: F401  (registers the MJCF reader a RobotFromMJCF needs)
+from ciddp.controller.scenario import REPO_ROOT, load_scenario
+from ciddp.planner.model import ModelSettings
+from ciddp.planner.robots import load
+
+ROBOT = load("go2")
+LEGS = ("FL", "FR", "RL", "RR")
+
+
+def test_the_robot_is_read_from_its_mjcf_with_four_feet():
+    assert (ROBOT.nq, ROBOT.nu, ROBOT.dim) == (18, 12, 3)
+    assert [c.name for c in ROBOT.contacts] == list(LEGS)
+    assert all(c.mu == pytest.approx(0.8 / np.sqrt(2), abs=1e-3) and c.radius == 0.022 for c in ROBOT.contacts)
+    assert sum(b.mass for b in ROBOT.tree.bodies) == pytest.approx(15.205, abs=1e-9)
+    limits = dict(zip((a.name for a in ROBOT.actuators), ROBOT.u_max))
+    assert limits["FL_abduct"] == 23.7 and limits["RR_flex"] == 23.7 and limits["RL_knee"] == 45.43
+
+
+def test_the_derived_nominal_control_holds_the_standing_pose_in_the_model():
+    """planner.statics: the torques that hold the keyframe on four feet, with no friction force.
+    Stepped from rest under them, the model stays within a millimetre and a milliradian for 0.5 s;
+    with no torque it sinks."""
+    model = ROBOT.model(ModelSettings(dt=0.01))
+    x0 = np.array(ROBOT.standing, dtype=float)
+    x0[ROBOT.joint_index("z")] += 1e-5  # on the ground, not in it
+    u = np.array(ROBOT.nominal_control)
+    knees = [ROBOT.joint_index(f"{leg}_knee") for leg in LEGS]
+    assert np.all(u[[ROBOT.actuators.index(a) for a in ROBOT.actuators if a.joint.endswith("knee")]] > 5.0)
+    x = x0.copy()
+    for _ in range(50):
+        x = model.step(x, u)
+    assert np.abs(x[:model.nq] - x0[:model.nq]).max() < 1e-3
+    sunk = x0.copy()
+    for _ in range(50):
+        sunk = model.step(sunk, np.zeros(model.nu))
+    assert sunk[ROBOT.joint_index("z")] < x0[ROBOT.joint_index("z")] - 0.01
+    assert all(abs(sunk[k] - x0[k]) > 0.01 for k in knees)
+
+
+def test_a_scenario_naming_a_foot_the_robot_lacks_is_one_line():
+    from ciddp.controller.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match=r"cost.height_pairs\[0\]: unknown contact 'LF'"):
+        load_scenario("go2_stand", overrides=['cost.height_pairs=[["LF", "RR"]]', "cost.height_pair_weights=[1.0]"])
+    with pytest.raises(ScenarioError, match=r"one per pair"):
+        load_scenario("go2_stand", overrides=['cost.height_pairs=[["FL", "RR"]]'])
+    with pytest.raises(ScenarioError, match=r"cost.support_groups.*both groups"):
+        load_scenario("go2_stand", overrides=['cost.support_groups=[["FL", "RR"], ["FL", "RL"]]'])
+
+
+# ---------------------------------------------------------------------- the scenarios' rates
+SEEDS = 10
+
+
+def sweep_rows(name: str, tmp_path: Path) -> list[dict]:
+    from ciddp.controller import sweep as sw
+
+    path = REPO_ROOT / f"runs/sweeps/{name}.toml"
+    result = sw.run_sweep(str(path), out=str(tmp_path / name), workers=2, seeds=SEEDS, stream=io.StringIO())
+    return sw.RunTable(result.directory / sw.TABLE_NAME).rows()
+
+
+@pytest.mark.exhaustive
+def test_stand_meets_its_criteria_on_enough_seeds(tmp_path):
+    """runs/sweeps/go2_stand_seeds.toml: four feet loaded throughout, |roll|, |pitch| < 0.15 rad, drift
+    < 5 cm, against 3 N s sideways and 3 N s forward. Measured 20 of seeds 0-19; the issue's floor is
+    16 of 20, so 8 of 10 here."""
+    met = sorted(r["seed"] for r in sweep_rows("go2_stand_seeds", tmp_path) if r["success"] is True)
+    print(f"go2_stand: criteria met on seeds {met}")
+    assert len(met) >= 8
