@@ -1,4 +1,4 @@
-"""References for the tracking cost: constant, step, waypoints, an integrated base velocity, or a turn."""
+"""References for the tracking cost: constant, step, waypoints, an integrated base velocity, or a heading."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 
 from ciddp.planner.settings import run_time
 
-KINDS = ("constant", "step", "waypoints", "velocity", "turn")
+KINDS = ("constant", "step", "waypoints", "velocity", "heading")
 
 
 @dataclass(frozen=True)
@@ -30,8 +30,8 @@ class ReferenceSettings:
     kind = "velocity": x_ref(t) = target with its position entries advanced by
                        velocity * t and its velocity entries set to velocity
                        (the paper's integrated desired coordinate velocity).
-    kind = "turn":     a floating base driving an arc: target with its heading joints
-                       (turn_joints: x, y, yaw) moved at `speed` along the heading,
+    kind = "heading":  a floating base driving along its heading: target with its heading joints
+                       (heading_joints: x, y, yaw) moved at `speed` along the heading,
                        which turns at `yaw_rate`:
                        yaw = yaw0 + w t, x = x0 + v/w (sin yaw - sin yaw0),
                        y = y0 - v/w (cos yaw - cos yaw0), their rates v cos yaw,
@@ -45,24 +45,24 @@ class ReferenceSettings:
     step_time: float = run_time(0.0, ">= 0")                         # run-time; step only, s
     velocity: tuple[float, ...] | None = run_time(None, length="nq")  # run-time; velocity only: desired qd
     waypoints: tuple[Waypoint, ...] = run_time(default_factory=tuple)  # run-time; waypoints only, in time order
-    speed: float = run_time(0.0)                                     # run-time; turn only, m/s along the heading
-    yaw_rate: float = run_time(0.0)                                  # run-time; turn only, rad/s
-    turn_joints: tuple[str, str, str] = run_time(("x", "y", "yaw"))  # run-time; turn only: the base's x, y, yaw
+    speed: float = run_time(0.0)                                     # run-time; heading only, m/s along the heading
+    yaw_rate: float = run_time(0.0)                                  # run-time; heading only, rad/s
+    heading_joints: tuple[str, str, str] = run_time(("x", "y", "yaw"))  # run-time; heading only: the base's x, y, yaw
 
 
 class Reference:
     """x_ref(t) for one scenario, and its samples over a planning horizon."""
 
     def __init__(self, settings: ReferenceSettings, nx: int, joint_names: tuple[str, ...] = ()):
-        """joint_names: the robot's, in q's order (a turn finds its heading joints among them)."""
+        """joint_names: the robot's, in q's order (a heading reference finds its joints among them)."""
         self.settings = settings
         self.nx, self.nq = nx, nx // 2
         self.heading = None
-        if settings.kind == "turn":
-            missing = [n for n in settings.turn_joints if n not in joint_names]
+        if settings.kind == "heading":
+            missing = [n for n in settings.heading_joints if n not in joint_names]
             if missing:
-                raise ValueError(f"reference.turn_joints: no joint {missing[0]!r} (joints: {', '.join(joint_names)})")
-            self.heading = [list(joint_names).index(n) for n in settings.turn_joints]
+                raise ValueError(f"reference.heading_joints: no joint {missing[0]!r} (joints: {', '.join(joint_names)})")
+            self.heading = [list(joint_names).index(n) for n in settings.heading_joints]
         self.target = np.asarray(settings.target, dtype=float)
         self.initial = None if settings.initial is None else np.asarray(settings.initial, dtype=float)
         self.velocity = np.zeros(self.nq) if settings.velocity is None else np.asarray(settings.velocity, float)
@@ -82,7 +82,7 @@ class Reference:
             x[:self.nq] += self.velocity * t
             x[self.nq:] = self.velocity
             return x
-        if s.kind == "turn":
+        if s.kind == "heading":
             out = np.tile(self.target, (1, 1))
             self._turn(np.array([t]), out, static=False)
             return out[0]
@@ -119,6 +119,6 @@ class Reference:
         elif s.kind == "velocity":
             out[:, :self.nq] += times[:, None] * self.velocity
             out[:, self.nq:] = 0.0 if static else self.velocity
-        elif s.kind == "turn":
+        elif s.kind == "heading":
             self._turn(times, out, static)
         return out

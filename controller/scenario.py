@@ -237,14 +237,14 @@ def _check_reference(s: Scenario) -> None:
     times = [w.time for w in r.waypoints]
     if times != sorted(times):
         raise Invalid("reference.waypoints", f"must be in time order, got times {times}")
-    if r.kind != "turn" and (r.speed != 0 or r.yaw_rate != 0):
+    if r.kind != "heading" and (r.speed != 0 or r.yaw_rate != 0):
         raise Invalid("reference.speed" if r.speed != 0 else "reference.yaw_rate",
-                      f'only used with kind = "turn", not {r.kind!r}')
+                      f'only used with kind = "heading", not {r.kind!r}')
     joints = s.robot_spec.joint_names
-    if r.kind == "turn":
-        for i, name in enumerate(r.turn_joints):
+    if r.kind == "heading":
+        for i, name in enumerate(r.heading_joints):
             if name not in joints:
-                raise Invalid(f"reference.turn_joints[{i}]", f"no joint {name!r} (robot {s.robot_spec.name}: "
+                raise Invalid(f"reference.heading_joints[{i}]", f"no joint {name!r} (robot {s.robot_spec.name}: "
                                                              f"{', '.join(joints)})")
 
 

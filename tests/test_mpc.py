@@ -351,11 +351,11 @@ def test_more_explicit_knots_than_the_horizon_is_refused_before_the_run(experime
             Reference(e.scenario.reference, 8))
 
 
-def test_a_turn_reference_drives_an_arc_at_its_speed_and_yaw_rate():
-    """kind = "turn": the heading joints on a circle of radius v / w, their rates v cos yaw, v sin yaw, w."""
+def test_a_heading_reference_drives_an_arc_at_its_speed_and_yaw_rate():
+    """kind = "heading": the heading joints on a circle of radius v / w, their rates v cos yaw, v sin yaw, w."""
     names = ("x", "y", "z", "yaw", "a", "b")
     target = (0.5, -0.2, 0.3, 0.4, 0.1, 0.0) + (0.0,) * 6
-    ref = Reference(ReferenceSettings(kind="turn", target=target, speed=0.3, yaw_rate=0.5), 12, names)
+    ref = Reference(ReferenceSettings(kind="heading", target=target, speed=0.3, yaw_rate=0.5), 12, names)
     for t in (0.0, 1.0, 2.7):
         x = ref.at(t)
         yaw = 0.4 + 0.5 * t
@@ -366,7 +366,7 @@ def test_a_turn_reference_drives_an_arc_at_its_speed_and_yaw_rate():
     out = np.zeros((4, 12))
     ref.horizon(1.0, 3, 0.1, out)
     np.testing.assert_allclose(out[2], ref.at(1.2), atol=1e-12)
-    straight = Reference(ReferenceSettings(kind="turn", target=target, speed=0.3), 12, names)
+    straight = Reference(ReferenceSettings(kind="heading", target=target, speed=0.3), 12, names)
     np.testing.assert_allclose(straight.at(2.0)[:2], [0.5 + 0.6 * np.cos(0.4), -0.2 + 0.6 * np.sin(0.4)])
-    with pytest.raises(ValueError, match="turn_joints.*'yaw'"):
-        Reference(ReferenceSettings(kind="turn", target=target, speed=0.3), 12, ("x", "y", "z", "q", "a", "b"))
+    with pytest.raises(ValueError, match="heading_joints.*'yaw'"):
+        Reference(ReferenceSettings(kind="heading", target=target, speed=0.3), 12, ("x", "y", "z", "q", "a", "b"))
