@@ -20,12 +20,16 @@ and a pattern name decided from them (:func:`gait_pattern`), and the support
 fractions (:func:`support_fractions`): of all plant steps, those with only front
 contacts loaded, only hind ones, both ends, none.
 
-Which contacts are front or hind comes from the robot's data, never its name:
-:func:`contact_layout` places each contact's point at the robot's standing
-pose; contacts ahead of the contacts' mean x are the front. The robots are
-planar (points are x, z), so left and right are unknown and trot and pace are
-never named for them; :func:`gait_pattern` takes a layout with sides for a
-robot that has them.
+Which contacts are front or hind, left or right, comes from the robot's data, never its
+name: :func:`contact_layout` places each contact's point at the robot's standing pose;
+contacts ahead of the contacts' mean x are the front, and for a 3-D robot those beside
+the mean y on its +y side are the left. A planar robot (points are x, z) has no sides, so
+trot and pace are never named for it. :func:`contact_groups` names the sets of contacts
+the per-group figures are about (front, hind, left, right, the two diagonals, all):
+:func:`touchdown_offset` (how far apart in strides the touchdowns of two groups, or of
+the members of one, lie), :func:`longest_unloaded` (the longest stretch with a whole
+group off the ground) and, per flight, :func:`flight_spreads` (how far apart the
+contacts left the ground and landed again).
 
 Time conventions: event indices are plant steps (force[i] acts over step i,
 from t[i] to t[i] + dt), so an event at step i happens at t[i].
@@ -97,16 +101,108 @@ def clearance(height: np.ndarray, contact_swings: list[tuple[int, int]]) -> list
 
 # ----------------------------------------------------------------------------- gait
 def contact_layout(robot) -> dict:
-    """Where the robot's contacts sit at its standing pose: {"x": [K] m, "front": [K] bool, "left": None}.
+    """Where the robot's contacts sit at its standing pose: {"x": [K] m, "front": [K] bool, "left": [K] bool | None}.
 
-    front: ahead of the contacts' mean x (a single contact, or contacts level in x,
-    have no front). left: None, the robots being planar (no lateral coordinate).
+    front: ahead of the contacts' mean x (a single contact, or contacts level in x, have no
+    front). left: on the +y side of the contacts' mean y, for a 3-D robot whose contacts are
+    spread in y; None for a planar robot (no lateral coordinate) or contacts level in y.
     """
     q = np.asarray(robot.standing[:robot.nq], dtype=float)[None, :]
     points = robot.points_along(q)
-    x = np.array([points[c.point][0, 0] for c in robot.contacts])
+    at = np.array([points[c.point][0] for c in robot.contacts]).reshape(len(robot.contacts), -1)
+    x = at[:, 0]
     front = x > np.mean(x) + 1e-9 if len(x) else np.zeros(0, dtype=bool)
-    return {"x": x.tolist(), "front": front.tolist(), "left": None}
+    left = None
+    if robot.dim == 3 and len(x):
+        beside = at[:, 1] > np.mean(at[:, 1]) + 1e-9
+        left = beside.tolist() if beside.any() else None
+    return {"x": x.tolist(), "front": front.tolist(), "left": left}
+
+
+# The groups the per-group figures name, and the pairs of opposite groups compared.
+GROUPS = ("all", "front", "hind", "left", "right", "front_left_diagonal", "front_right_diagonal")
+OPPOSITE_GROUPS = {"front_vs_hind": ("front", "hind"), "left_vs_right": ("left", "right"),
+                   "diagonal_vs_diagonal": ("front_left_diagonal", "front_right_diagonal")}
+
+
+def contact_groups(layout: dict) -> dict[str, list[int]]:
+    """The contacts of each of GROUPS, as indices, from contact_layout.
+
+    front and hind are empty when the contacts have no front; left, right and the diagonals
+    (front_left_diagonal: the front-left contacts with the hind-right ones; front_right_diagonal:
+    front-right with hind-left) are empty without sides.
+    """
+    K = len(layout["front"])
+    front = [bool(f) for f in layout["front"]]
+    ends = any(front)
+    groups = {"all": list(range(K)),
+              "front": [k for k in range(K) if ends and front[k]],
+              "hind": [k for k in range(K) if ends and not front[k]]}
+    left = layout.get("left")
+    sides = left is not None and ends
+    groups.update({
+        "left": [k for k in range(K) if left is not None and left[k]],
+        "right": [k for k in range(K) if left is not None and not left[k]],
+        "front_left_diagonal": [k for k in range(K) if sides and front[k] == left[k]],
+        "front_right_diagonal": [k for k in range(K) if sides and front[k] != left[k]]})
+    return groups
+
+
+def touchdown_offset(times: list[np.ndarray], group_a: list[int], group_b: list[int],
+                     stride: float | None) -> float | None:
+    """How far apart the touchdowns of two groups lie, in strides: for every ordered pair of
+    distinct contacts, one from each group (both ways), each touchdown of the first against the
+    nearest touchdown of the second in time; the median of all those distances over `stride`.
+
+    Called with one group twice, it says how closely its members land together. The distance
+    is not wrapped: a contact that skips a stride is a whole stride from its partner there.
+    None without a stride, with fewer than two contacts, or when a contact of the pairs never
+    touches down (the groups cannot be said to land together or apart).
+    """
+    pairs = {(i, j) for i in group_a for j in group_b if i != j} | {(j, i) for i in group_a for j in group_b if i != j}
+    if stride is None or not pairs or any(len(times[k]) == 0 for pair in pairs for k in pair):
+        return None
+    distances = np.concatenate([np.min(np.abs(times[i][:, None] - times[j][None, :]), axis=1) for i, j in sorted(pairs)])
+    return float(np.median(distances) / stride)
+
+
+def touchdown_offsets(times: list[np.ndarray], groups: dict[str, list[int]], stride: float | None) -> dict:
+    """touchdown_offset within each group (its members against each other) and between the
+    OPPOSITE_GROUPS, in strides; None where a group has fewer than two contacts or is empty."""
+    within = {name: touchdown_offset(times, members, members, stride) for name, members in groups.items()}
+    between = {name: touchdown_offset(times, groups[a], groups[b], stride) if groups[a] and groups[b] else None
+               for name, (a, b) in OPPOSITE_GROUPS.items()}
+    return within | between
+
+
+def longest_unloaded(normal: np.ndarray, dt: float, groups: dict[str, list[int]]) -> dict:
+    """Per group, the longest run of steps (s) with every member unloaded (< LOADED_N); 0.0 if
+    never, None for an empty group. A single loaded step ends a run: "at a stretch"."""
+    unloaded = ~loaded(normal)
+    return {name: None if not members else
+            float(max(((b - a) * dt for a, b in true_runs(np.all(unloaded[:, members], axis=1))), default=0.0))
+            for name, members in groups.items()}
+
+
+def flight_spreads(normal: np.ndarray, dt: float, flight: tuple[int, int]) -> dict:
+    """How together the contacts left the ground and landed for one flight (start, stop), in s.
+
+    liftoff_spread_s: the last contact's lift-off (the flight's start) less the first one's,
+    a contact's lift-off being the start of its unloaded run (< LOADED_N) that the flight is in;
+    touchdown_spread_s: the last contact's touchdown after the flight (its first step > TOUCHDOWN_N)
+    less the first one's, None when some contact has not landed by the end of the run.
+    """
+    normal = np.asarray(normal)
+    a, b = flight
+    liftoffs, touchdowns = [], []
+    for k in range(normal.shape[1]):
+        before = np.flatnonzero(normal[:a, k] >= LOADED_N)
+        liftoffs.append(int(before[-1]) + 1 if len(before) else 0)
+        after = np.flatnonzero(normal[b:, k] > TOUCHDOWN_N)
+        touchdowns.append(b + int(after[0]) if len(after) else None)
+    landed = None not in touchdowns
+    return {"liftoff_spread_s": float((max(liftoffs) - min(liftoffs)) * dt),
+            "touchdown_spread_s": float((max(touchdowns) - min(touchdowns)) * dt) if landed else None}
 
 
 def _circular_mean(phases: np.ndarray) -> tuple[float, float]:
@@ -154,6 +250,11 @@ def _pairs_alternate(phases, group_a, group_b) -> bool:
     return _in_phase(phases, group_a) and _in_phase(phases, group_b) and _half_apart(phases, group_a, group_b)
 
 
+# Two groups each in phase within itself, the two half a stride apart, in the order tried.
+ALTERNATING_PATTERNS = {"bound": ("front", "hind"), "trot": ("front_left_diagonal", "front_right_diagonal"),
+                        "pace": ("left", "right")}
+
+
 def gait_pattern(phases: list, coherence: list, n_swings: list[int], n_flights: int, layout: dict,
                  n_touchdowns: list[int] | None = None) -> str:
     """Name the gait, one of PATTERNS.
@@ -175,22 +276,12 @@ def gait_pattern(phases: list, coherence: list, n_swings: list[int], n_flights: 
     n_touchdowns = n_swings if n_touchdowns is None else n_touchdowns
     if min(n_touchdowns) < MIN_TOUCHDOWNS or any(p is None for p in phases) or min(coherence) < MIN_COHERENCE:
         return "other"
-    everyone = list(range(K))
-    if _in_phase(phases, everyone):
+    groups = contact_groups(layout)
+    if _in_phase(phases, groups["all"]):
         return "pronk"
-    front = [k for k in everyone if layout["front"][k]]
-    hind = [k for k in everyone if not layout["front"][k]]
-    if _pairs_alternate(phases, front, hind):
-        return "bound"
-    if layout.get("left") is not None:
-        left = [k for k in everyone if layout["left"][k]]
-        right = [k for k in everyone if not layout["left"][k]]
-        diagonal = [k for k in everyone if layout["front"][k] == layout["left"][k]]
-        other_diagonal = [k for k in everyone if k not in diagonal]
-        if _pairs_alternate(phases, diagonal, other_diagonal):
-            return "trot"
-        if _pairs_alternate(phases, left, right):
-            return "pace"
+    for pattern, (a, b) in ALTERNATING_PATTERNS.items():
+        if _pairs_alternate(phases, groups[a], groups[b]):
+            return pattern
     return "other"
 
 
@@ -211,13 +302,15 @@ def support_fractions(normal: np.ndarray, layout: dict) -> dict | None:
 
 def gait_table(normal: np.ndarray, dt: float, layout: dict, names: list[str]) -> dict:
     """The gait of a run: normal[T, K] (N) -> {stride_s, pattern, contacts: {name: {duty_factor, phase,
-    phase_coherence}}, support: support_fractions}.
+    phase_coherence}}, support: support_fractions, touchdown_offset_strides, longest_unloaded_s}.
 
     stride_s: median touchdown interval (s, None with no contact touching down twice);
     duty_factor: loaded fraction of the steps from the run's first touchdown to its last
     (the whole run with fewer than two touchdowns); phase: the contact's touchdowns after
     the first contact's nearest one, in strides, circular mean in [0, 1) (None without
-    touchdowns); phase_coherence: that mean's resultant length (1: every stride alike).
+    touchdowns); phase_coherence: that mean's resultant length (1: every stride alike);
+    touchdown_offset_strides: touchdown_offsets of the contact_groups (keys GROUPS and
+    OPPOSITE_GROUPS); longest_unloaded_s: longest_unloaded of the groups (keys GROUPS).
     """
     normal = np.asarray(normal)
     T, K = normal.shape
@@ -231,9 +324,26 @@ def gait_table(normal: np.ndarray, dt: float, layout: dict, names: list[str]) ->
     phases, coherence = zip(*[_phase(times[k], times[0], stride) for k in range(K)]) if K else ((), ())
     pattern = gait_pattern(list(phases), list(coherence), [len(s) for s in contact_swings],
                            len(flight_runs(normal, dt)), layout, [len(s) for s in steps])
+    groups = contact_groups(layout)
     return {"stride_s": stride, "pattern": pattern, "support": support_fractions(normal, layout),
             "contacts": {names[k]: {"duty_factor": _duty_factor(is_loaded[:, k], span), "phase": phases[k],
-                                    "phase_coherence": coherence[k]} for k in range(K)}}
+                                    "phase_coherence": coherence[k]} for k in range(K)},
+            "touchdown_offset_strides": touchdown_offsets(times, groups, stride),
+            "longest_unloaded_s": longest_unloaded(normal, dt, groups)}
+
+
+RECENT_KEYS = ("pattern", "stride_s", "support", "touchdown_offset_strides")
+
+
+def recent_gait(normal: np.ndarray, dt: float, layout: dict, names: list[str], window_s: float) -> dict | None:
+    """RECENT_KEYS of the gait_table of the run's last window_s only (what the gait settled into,
+    or whether it still holds at the end); None for a run shorter than the window."""
+    normal = np.asarray(normal)
+    steps = int(round(window_s / dt))
+    if normal.shape[0] < steps or steps == 0:
+        return None
+    table = gait_table(normal[-steps:], dt, layout, names)
+    return {key: table[key] for key in RECENT_KEYS}
 
 
 # ----------------------------------------------------------------------------- periodicity

@@ -52,16 +52,19 @@ def flights(trace: Trace, robot: Robot, height: np.ndarray | None = None) -> lis
     """Each flight: a maximal run of plant steps with every contact unloaded (< 1 N), lasting >= 0.02 s.
 
     start_s: t of the flight's first step (the force acts over the step); duration_s;
-    apex_m: the highest base height among the states bracketing the flight's steps.
+    apex_m: the highest base height among the states bracketing the flight's steps;
+    liftoff_spread_s, touchdown_spread_s: how far apart the contacts left the ground before it
+    and landed after it (controller.gait.flight_spreads; the latter None if one never landed).
     `height`: the base height [T] (m) if the caller has it already (default: base_height).
     """
     if trace.n_contacts == 0 or trace.n_plant == 0:
         return []
     dt, n = trace.plant_dt, trace.n_plant
     height = base_height(trace, robot) if height is None else height
+    normal = normal_force(trace)
     return [{"start_s": float(trace.t[a]), "duration_s": float((b - a) * dt),
-             "apex_m": float(np.max(height[a:min(b + 1, n)]))}
-            for a, b in gait.flight_runs(normal_force(trace), dt)]
+             "apex_m": float(np.max(height[a:min(b + 1, n)])), **gait.flight_spreads(normal, dt, (a, b))}
+            for a, b in gait.flight_runs(normal, dt)]
 
 
 def _median_mean(values) -> dict | None:
@@ -94,9 +97,12 @@ def contact_figures(trace: Trace, robot: Robot) -> dict[str, dict]:
 
 
 def gait_figures(trace: Trace, robot: Robot) -> dict:
-    """The gait table (controller.gait.gait_table) of the run's contact forces."""
-    return gait.gait_table(normal_force(trace), trace.plant_dt, gait.contact_layout(robot),
-                           [c.name for c in robot.contacts])
+    """The gait table (controller.gait.gait_table) of the run's contact forces, with last_2s: the
+    same pattern, stride, support and touchdown offsets over the run's last 2 s alone
+    (controller.gait.recent_gait; None for a shorter run)."""
+    normal, layout, names = normal_force(trace), gait.contact_layout(robot), [c.name for c in robot.contacts]
+    return {**gait.gait_table(normal, trace.plant_dt, layout, names),
+            "last_2s": gait.recent_gait(normal, trace.plant_dt, layout, names, LAST_WINDOW_S)}
 
 
 def _orbit(trace: Trace, found: list[dict]) -> dict:
@@ -203,11 +209,12 @@ def _joint(trace: Trace, robot: Robot, name: str | None) -> np.ndarray | None:
     return trace.x[:, robot.joint_index(name)] if name is not None else None
 
 
-def _attitude(roll: np.ndarray | None, pitch: np.ndarray | None) -> dict | None:
-    """{roll: {min, max}, pitch: {min, max}} (rad) of the base's roll and pitch joints; None without either."""
-    if roll is None and pitch is None:
+def _attitude(angles: dict[str, np.ndarray | None]) -> dict | None:
+    """{roll: {min, max}, pitch: ..., yaw: ...} (rad) of the base's attitude joints (None for one the
+    robot does not name); None without any."""
+    if all(a is None for a in angles.values()):
         return None
-    return {"roll": None if roll is None else _min_max(roll), "pitch": None if pitch is None else _min_max(pitch)}
+    return {name: None if a is None else _min_max(a) for name, a in angles.items()}
 
 
 def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray,
@@ -253,6 +260,7 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     duration = trace.n_plant * trace.plant_dt
     base = robot.points_along(trace.x[:, :robot.nq])[robot.base_point]
     pitch, roll = _joint(trace, robot, robot.pitch), _joint(trace, robot, robot.roll)
+    yaw = _joint(trace, robot, robot.yaw)
     n = trace.n_plant
     height = base[:, -1]
     lateral = base[:, 1] if robot.dim == 3 else None  # a planar robot has no y
@@ -265,12 +273,16 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     summary = {
         "scenario": scenario.name, "robot": robot.name, "plant": scenario.plant.kind,
         "seed": scenario.seed, "duration_s": duration,
+        "mpc_rate_hz": float(scenario.mpc.rate_hz), "horizon": int(scenario.mpc.horizon),
+        "planner_dt_s": float(scenario.model.dt),
         "interrupted": bool(interrupted or trace.interrupted),
         "hops": None, "flights": None, "stance_time_s": None, "flight_time_s": None,
         "max_penetration_m": None, "contacts": None, "gait": None, "fell": None,
         "base_height_m": _min_max(height),
         "pitch_rad": None if pitch is None else _min_max(pitch),
-        "attitude_rad": _attitude(roll, pitch) if n else None,
+        "attitude_rad": _attitude({"roll": roll, "pitch": pitch, "yaw": yaw}) if n else None,
+        # a joint coordinate, never wrapped: a turn of more than pi reads as such
+        "yaw_rate_last_2s_rad_s": None if yaw is None else _mean_velocity(trace.t, yaw, LAST_WINDOW_S),
         "tracking_rms": _tracking_rms(trace, robot.nq),
         "x_drift_m": drift["x"] if n else None,
         "x_final_m": float(base[-1, 0]) if n else None,
@@ -315,6 +327,10 @@ def _hop_lines(s: dict) -> list[str]:
     if len(apexes) > MAX_APEXES_SHOWN:
         shown += f" ... (max {max(apexes):.3f})"
     lines = [f"  hops              {s['hops']}" + (f"   apex m: {shown}" if apexes else "")]
+    spreads = [f["liftoff_spread_s"] for f in s["flights"]]
+    if spreads and len(s.get("contacts") or {}) > 1:
+        lines.append(f"  lift-off spread   {1000 * np.median(spreads):.0f} ms median, {1000 * max(spreads):.0f} max "
+                     f"(first to last contact leaving, per flight)")
     lines.append(f"  flight / stance   {s['flight_time_s']:.3f} s / {s['stance_time_s']:.3f} s")
     penetration = None if s["max_penetration_m"] is None else 1000 * s["max_penetration_m"]
     lines.append(f"  penetration       {_maybe(penetration, '.1f')} mm (max)")
@@ -346,6 +362,10 @@ def _gait_lines(s: dict) -> list[str]:
         lines.append("  support           " + ", ".join(
             f"{label} {100 * support[key]:.0f} %" for key, label in
             (("front_only", "front only"), ("hind_only", "hind only"), ("both", "both"), ("none", "none"))))
+    offsets = {name: value for name, value in (g.get("touchdown_offset_strides") or {}).items() if value is not None}
+    if offsets:
+        lines.append("  touchdown offset  " + ", ".join(f"{name.replace('_', ' ')} {value:.2f}"
+                                                        for name, value in offsets.items()) + " (strides, median)")
     if g.get("period_source") is not None:
         what, tol = {"apex": ("apex", f"{1000 * gait.APEX_TOL_M:g} mm"),
                      "touchdown_interval": ("stride", f"{1000 * gait.INTERVAL_TOL_S:g} ms")}[g["period_source"]]
@@ -367,6 +387,10 @@ def _body_lines(s: dict) -> list[str]:
     roll = (s.get("attitude_rad") or {}).get("roll")
     if roll:
         lines.append(f"  roll              {roll['min']:+.3f} .. {roll['max']:+.3f} rad")
+    yaw = (s.get("attitude_rad") or {}).get("yaw")
+    if yaw:
+        lines.append(f"  yaw               {yaw['min']:+.3f} .. {yaw['max']:+.3f} rad   (mean rate "
+                     f"{_maybe(s.get('yaw_rate_last_2s_rad_s'), '+.3f')} rad/s over {_velocity_window(s)})")
     return lines
 
 

@@ -72,6 +72,7 @@ class RobotFromMJCF:
     base_point: str | None = None              # default: the site named as the base body
     pitch: str | None = None
     roll: str | None = None
+    yaw: str | None = None
     fall_height: float = 0.15
     fall_pitch: float = 1.0
     goals: tuple[Goal, ...] = ()
@@ -144,7 +145,7 @@ def build_robot(spec: RobotFromMJCF, tree, file: Path | None = None, path: Path 
         bodies=(), contacts=tuple(contacts), mjcf=str(Path(spec.mjcf)), base_body=spec.base_body,
         base_point=base_point, standing=standing,
         nominal_control=(0.0,) * len(actuators) if held else tuple(spec.nominal_control),
-        drawing=drawing, gravity=float(-tree.gravity[2]), pitch=spec.pitch, roll=spec.roll,
+        drawing=drawing, gravity=float(-tree.gravity[2]), pitch=spec.pitch, roll=spec.roll, yaw=spec.yaw,
         fall_height=spec.fall_height, fall_pitch=spec.fall_pitch, goals=spec.goals,
         scenario_defaults=dict(spec.scenario_defaults), params=spec.params, file=file, tree=tree)
     if not held:

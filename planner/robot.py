@@ -168,6 +168,7 @@ class Robot:
     params: object = None                      # the parameter table the robot was built from
     file: Path | None = None                   # set by the registry: where the robot was loaded from
     roll: str | None = None                    # the joint that is the base's roll, if any (fell: |roll| > fall_pitch)
+    yaw: str | None = None                     # the joint that is the base's yaw, if any (the summary's turn rate)
     # A 3-D robot from its MJCF (planner.mjcf_robot): the compiled tree as plain data. Then M, c and
     # the points come from planner.tree, points are (x, y, z), contacts have 3 rows (n, x, y) and
     # `bodies` and `angles` are unused (empty).
@@ -403,12 +404,12 @@ def check_robot_data(robot: Robot) -> None:
     elif robot.bodies:
         fail("bodies: a robot whose dynamics come from its MJCF (dynamics_from_mjcf) lists none")
     known("base_point", robot.base_point, point_names, "points")
-    for role in ("pitch", "roll"):
+    for role in ("pitch", "roll", "yaw"):
         joint = getattr(robot, role)
         if joint is not None:
             known(role, joint, robot.joint_names, "joints")
             if not robot.joints[robot.joint_index(joint)].angle:
-                fail(f"{role}: joint {joint!r} is not an angle (angle=True): the fall test reads it in rad")
+                fail(f"{role}: joint {joint!r} is not an angle (angle=True): the summary reads it in rad")
     if not (math.isfinite(robot.fall_height) and robot.fall_pitch > 0):
         fail(f"fall_height must be finite and fall_pitch > 0, got {robot.fall_height}, {robot.fall_pitch}")
     for field_name, n in (("standing", robot.nx), ("nominal_control", robot.nu)):
