@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ciddp.controller.trace import Trace
+from ciddp.controller.world import FORCE_ARROW_M_PER_N, contact_points, force_vectors
 
 HEADLESS_BACKENDS = ("egl", "osmesa")
 
@@ -136,6 +137,27 @@ def follow(camera, base) -> None:
         camera.lookat[1] = base[1]
 
 
+FORCE_RGBA = np.array([0.9, 0.63, 0.0, 1.0], dtype=np.float32)  # the 3-D view's force colour
+ARROW_WIDTH_M = 0.012
+MIN_ARROW_M = 1e-3  # a contact without force (a foot in the air) gets no arrow
+
+
+def add_arrows(mujoco, scene, origins: np.ndarray, vectors: np.ndarray) -> int:
+    """Append an arrow geom to the scene for each (origin, vector) pair (m) longer than MIN_ARROW_M,
+    while the scene has room; returns how many were drawn. The logged force, not MuJoCo's own
+    contact visualisation: that would be the force of a re-run mj_forward, not of the run."""
+    drawn = 0
+    for origin, vector in zip(origins, vectors):
+        if np.linalg.norm(vector) < MIN_ARROW_M or scene.ngeom >= scene.maxgeom:
+            continue
+        geom = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3), np.zeros(9), FORCE_RGBA)
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_ARROW, ARROW_WIDTH_M, origin, origin + vector)
+        scene.ngeom += 1
+        drawn += 1
+    return drawn
+
+
 def render_frames(trace: Trace, robot, fps: float = 30, width: int = 480, height: int = 360,
                   plant=None):
     """Yield RGB frames (height, width, 3 uint8) of the logged motion.
@@ -158,10 +180,13 @@ def render_frames(trace: Trace, robot, fps: float = 30, width: int = 480, height
     try:
         rows = frame_indices(trace.t, fps)
         bases = robot.points_along(trace.x[rows, :robot.nq])[robot.base_point]
-        for i, base in zip(rows, bases):
+        feet = contact_points(robot, trace.x[rows])
+        arrows = force_vectors(trace.force[rows]) * FORCE_ARROW_M_PER_N
+        for frame, (i, base) in enumerate(zip(rows, bases)):
             plant.set_state(trace.x[i])
             follow(camera, base)
             renderer.update_scene(plant.data, camera=camera)
+            add_arrows(mujoco, renderer.scene, feet[frame], arrows[frame])
             # Shadows triple the cost of a frame under software GL (llvmpipe) and add little
             # to a side view of a planar robot.
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False

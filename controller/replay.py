@@ -16,8 +16,9 @@ from ciddp.controller.log import LogError, RunLog, read_run, run_versions
 from ciddp.controller.outputs import OutputError, check_distinct, claim, claim_directory, release, write_json
 from ciddp.controller.trace import MPC_FIELDS, PLANT_FIELDS, Trace
 
-PLOT_NAMES = ("configuration", "controls", "impulse", "gait", "solve_time")
+PLOT_NAMES = ("configuration", "controls", "impulse", "gait", "attitude", "solve_time")
 CONTACT_PLOTS = ("impulse", "gait")  # only for robots with contacts
+ATTITUDE_ROLES = ("roll", "pitch", "yaw")  # the Robot fields naming the base's attitude joints
 
 
 class ReplayError(Exception):
@@ -225,10 +226,17 @@ def _scalar(row: np.ndarray, index: tuple[int, ...]):
 
 
 def plot_names(run: RunLog) -> tuple[str, ...]:
-    # A robot without contacts has no impulse and no gait to show.
-    if run.trace.n_contacts:
-        return PLOT_NAMES
-    return tuple(n for n in PLOT_NAMES if n not in CONTACT_PLOTS)
+    # A robot without contacts has no impulse and no gait to show; a planar one no attitude
+    # beyond the pitch its configuration plot has.
+    names = PLOT_NAMES if run.trace.n_contacts else tuple(n for n in PLOT_NAMES if n not in CONTACT_PLOTS)
+    return tuple(n for n in names if n != "attitude" or _attitude_joints(run.robot_spec))
+
+
+def _attitude_joints(robot) -> list[tuple[str, str]]:
+    """(role, joint name) of the base's roll, pitch and yaw joints a 3-D robot names."""
+    if robot.dim != 3:
+        return []
+    return [(role, getattr(robot, role)) for role in ATTITUDE_ROLES if getattr(robot, role) is not None]
 
 
 def write_plots(run: RunLog, directory: Path, *, claimed: bool = False) -> list[Path]:
@@ -241,7 +249,8 @@ def write_plots(run: RunLog, directory: Path, *, claimed: bool = False) -> list[
 
     directory.mkdir(parents=True, exist_ok=True)
     makers = {"configuration": _plot_configuration, "controls": _plot_controls,
-              "impulse": _plot_impulse, "gait": _plot_gait, "solve_time": _plot_solve_time}
+              "impulse": _plot_impulse, "gait": _plot_gait, "attitude": _plot_attitude,
+              "solve_time": _plot_solve_time}
     found = _flights(run)
     written = []
     for name in plot_names(run):
@@ -319,6 +328,21 @@ def _plot_gait(plt, run: RunLog, flights: list[dict]):
     ax.set_ylim(-0.6, len(names) - 0.4)
     ax.invert_yaxis()
     return _titled(fig, ax, run, "gait (loaded >= 1 N per contact, touchdowns, flights shaded)")
+
+
+def _plot_attitude(plt, run: RunLog, flights: list[dict]):
+    """The trunk's roll, pitch and yaw joints over time against their reference, one panel each."""
+    trace, robot = run.trace, run.robot_spec
+    joints = _attitude_joints(robot)
+    fig, axes = plt.subplots(len(joints), 1, sharex=True, figsize=(8, 1.4 + 1.6 * len(joints)), squeeze=False)
+    for ax, (role, joint) in zip(axes[:, 0], joints):
+        k = robot.joint_index(joint)
+        _shade_flight(ax, flights)
+        ax.plot(trace.t, np.degrees(trace.x[:, k]), lw=0.9, label=role)
+        ax.plot(trace.t, np.degrees(trace.x_ref[:, k]), "--", color="0.4", lw=0.8, label="reference")
+        ax.set_ylabel(f"{role} (deg)")
+    axes[0, 0].legend(loc="upper right", fontsize="small")
+    return _titled(fig, axes[-1, 0], run, "trunk attitude (flight phases shaded)")
 
 
 def _plot_controls(plt, run: RunLog, flights: list[dict]):

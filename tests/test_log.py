@@ -568,3 +568,27 @@ def test_the_browser_link_opens_the_served_run():
     assert live.browser_link() == "http://[::1]:9091/?url=rerun%2Bhttp%3A%2F%2F%5B%3A%3A1%5D%3A9877%2Fproxy"
     with pytest.raises(LogError, match=r"--web-port 0: expected a port in \[1, 65535\]"):
         log.LiveViewer("serve", "rerun+http://127.0.0.1:9876/proxy", web_port=0)
+
+
+def test_the_3d_view_draws_go2_s_four_legs_and_an_arrow_on_each_foot():
+    """go2's drawing, derived from its MJCF's geoms (planner.mjcf_robot): per leg three links (hip,
+    thigh, calf) in one chain from the trunk down to its foot, and the force arrows at the feet."""
+    from ciddp.controller.world import FORCE_ARROW_M_PER_N, force_vectors
+    from ciddp.planner import robots
+    robot = robots.load("go2")
+    drawing = log.Drawing(robot)
+    world = drawing._world(np.asarray(robot.standing, dtype=np.float64)[None])[0]
+    index = {name: k for k, name in enumerate(robot.point_names)}
+    links = robot.drawing.links
+    assert len(links) == 12 and [name for name, _ in robot.drawing.boxes] == ["trunk"]
+    for k, contact in enumerate(robot.contacts):
+        leg = [link for link in links if link[0].startswith(contact.name + "_")]
+        assert len(leg) == 3, contact.name
+        ends = [(world[index[a]], world[index[b]]) for a, b in leg]
+        for (_, end), (start, _) in zip(ends, ends[1:]):
+            assert np.linalg.norm(end - start) < 1e-9   # one chain: each link starts where the last ended
+        foot = world[drawing._contact_points[k]]
+        assert np.linalg.norm(ends[-1][1] - foot) < 0.05   # the calf's end, just above the foot's contact point
+    force = np.tile([40.0, 1.0, -2.0], (1, 4, 1))
+    arrows = force_vectors(force)[0] * FORCE_ARROW_M_PER_N
+    assert arrows.shape == (4, 3) and np.allclose(arrows[:, 2], 0.2) and np.allclose(arrows[:, 1], -0.01)

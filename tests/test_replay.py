@@ -590,3 +590,91 @@ def test_the_video_camera_follows_a_3d_robot_over_the_ground_and_a_planar_one_al
     planar_height = camera.lookat[2]
     follow(camera, np.array([0.7, 0.5]))                       # (x, z): x followed, z is not a y
     assert tuple(camera.lookat) == (0.7, 0.0, planar_height)
+
+
+# ----------------------------------------------------------------------------- four feet: plots, arrows
+def go2_trot_trace(robot, seconds=2.0, dt=0.001, mpc_dt=0.025) -> Trace:
+    """go2 trotting in place (diagonal pairs loaded in turn, 0.3 s stride), rolling and turning."""
+    n = int(round(seconds / dt))
+    trace = Trace(robot.nx, robot.nu, 25, dt, mpc_dt, n_contacts=4, dim=3, capacity_plant=64, capacity_mpc=16)
+    standing = np.asarray(robot.standing, dtype=float)
+    yaw, roll = robot.joint_index("yaw"), robot.joint_index(robot.roll)
+    diagonal = np.array([0, 1, 1, 0])   # FL and RR, then FR and RL
+    for i in range(n):
+        t = i * dt
+        x = standing.copy()
+        x[yaw], x[roll] = 0.5 * t, 0.05 * np.sin(2 * np.pi * t)
+        force = np.zeros((4, 3))
+        force[:, 0] = np.where(diagonal == int(t / 0.15) % 2, 75.0, 0.0)
+        if i % int(round(mpc_dt / dt)) == 0:
+            trace.append_mpc(t, 1.0, 2, 1.0, 1e-6, 10.0, False, t, np.tile(x, (26, 1)), np.zeros((25, robot.nu)),
+                             np.zeros((25, 4, 3)))
+        trace.append_plant(t, x, np.zeros(robot.nu), force, np.zeros(4), standing)
+    return trace
+
+
+def go2_with_yaw(tmp_path):
+    """go2_stand on a go2 whose file also names its yaw joint."""
+    go2 = load_scenario("go2_stand")
+    mjcf = (Path(go2.robot_spec.file).parent / go2.robot_spec.mjcf).resolve()
+    robot_file = tmp_path / "go2_yaw.py"
+    robot_file.write_text("import dataclasses\nfrom ciddp.planner.robots.go2 import ROBOT as GO2\n"
+                          f"ROBOT = dataclasses.replace(GO2, name='go2_yaw', yaw='yaw', mjcf={str(mjcf)!r})\n")
+    return load_scenario("go2_stand", overrides=[f"robot={str(robot_file)!r}", "duration=2.0"])
+
+
+def test_a_3d_robot_s_plots_draw_four_feet_and_the_trunk_s_attitude(tmp_path, capsys):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ciddp.controller.replay import _plot_attitude, _plot_gait
+    scenario = go2_with_yaw(tmp_path)
+    path = tmp_path / "trot.rrd"
+    write_log(path, go2_trot_trace(scenario.robot_spec), scenario)
+    plots = tmp_path / "plots"
+    assert replay_main(path, plots_dir=plots) == 0
+    assert sorted(p.name for p in plots.iterdir()) == ["attitude.png", "configuration.png", "controls.png",
+                                                        "gait.png", "impulse.png", "solve_time.png"]
+    assert "gait              trot" in capsys.readouterr().out
+    run = read_run(path)
+    fig = _plot_attitude(plt, run, [])
+    assert [ax.get_ylabel() for ax in fig.axes] == ["roll (deg)", "pitch (deg)", "yaw (deg)"]
+    yaw_line = fig.axes[2].get_lines()[0]
+    np.testing.assert_allclose(yaw_line.get_ydata(), np.degrees(0.5 * run.trace.t))
+    plt.close(fig)
+    fig = _plot_gait(plt, run, [])
+    assert [label.get_text() for label in fig.axes[0].get_yticklabels()] == ["FL", "FR", "RL", "RR"]
+    # each foot's stance bars: 0.15 s on, 0.15 s off, FL's first at 0
+    bars = fig.axes[0].collections
+    assert len(bars) == 4 and len(bars[0].get_paths()) == 7
+    plt.close(fig)
+
+
+def test_a_planar_robot_has_no_attitude_plot(hopper_log):
+    from ciddp.controller.replay import plot_names
+    assert "attitude" not in plot_names(read_run(hopper_log))
+
+
+def test_the_video_draws_one_force_arrow_per_loaded_foot():
+    import mujoco
+
+    from ciddp.controller.render import add_arrows
+    from ciddp.controller.world import FORCE_ARROW_M_PER_N, contact_points, force_vectors
+    from ciddp.planner import robots
+    go2 = robots.load("go2")
+    model = mujoco.MjModel.from_xml_path(str(go2.mjcf_path))
+    scene = mujoco.MjvScene(model, maxgeom=100)
+    x = np.asarray(go2.standing, dtype=float)
+    feet = contact_points(go2, x)[0]
+    force = np.array([[40.0, 2.0, -1.0], [38.0, 0.0, 0.0], [0.0, 0.0, 0.0], [35.0, 0.0, 0.0]])
+    vectors = force_vectors(force) * FORCE_ARROW_M_PER_N
+    assert add_arrows(mujoco, scene, feet, vectors) == 3 and scene.ngeom == 3   # RL carries nothing
+    first = scene.geoms[0]
+    assert first.type == mujoco.mjtGeom.mjGEOM_ARROW
+    np.testing.assert_allclose(first.pos, feet[0], atol=1e-12)
+    assert first.size[2] == pytest.approx(np.linalg.norm(vectors[0]))   # the arrow's length: the force's
+    np.testing.assert_allclose(vectors[0], [0.01, -0.005, 0.2])
+    # the feet at the standing pose, on the ground at the four corners
+    assert np.all(np.abs(feet[:, 2]) < 1e-3) and np.all(np.sign(feet[:, 0]) == [1, 1, -1, -1])
+    assert np.all(np.sign(feet[:, 1]) == [1, -1, 1, -1])

@@ -12,22 +12,9 @@ import rerun.blueprint as rrb
 from ciddp.controller.log.columns import (ARROW_ORIGINS, ARROW_VECTORS, BOX_CENTERS, POSITIONS, send_strips,
                                           send_vec3)
 from ciddp.controller.log.layout import SOLVER_SERIES
+from ciddp.controller.world import FORCE_ARROW_M_PER_N, force_vectors, world_points
 
-FORCE_ARROW_M_PER_N = 0.005  # contact-force arrow length in the 3D scene
 _EYE_ELEVATION_DEG = 4.0     # the 3D view's camera looks this much down at the robot (the video's)
-
-
-def _xz(points: np.ndarray) -> np.ndarray:
-    """Planar (..., 2) points (x, z) in the world's x-z plane (y = 0): (..., 3); 3-D points as they are."""
-    if points.shape[-1] == 3:
-        return points
-    return np.stack([points[..., 0], np.zeros(points.shape[:-1]), points[..., 1]], axis=-1)
-
-
-def _force_vectors(force: np.ndarray) -> np.ndarray:
-    """Contact forces (..., K, 2) (normal, x) or (..., K, 3) (normal, x, y) as world (x, y, z) vectors."""
-    y = force[..., 2] if force.shape[-1] == 3 else np.zeros(force.shape[:-1])
-    return np.stack([force[..., 1], y, force[..., 0]], axis=-1)
 
 
 class Drawing:
@@ -54,7 +41,7 @@ class Drawing:
 
     def _world(self, x: np.ndarray) -> np.ndarray:
         """[T, P, 3] world positions of every named point for states x[T, nx]."""
-        return _xz(self.robot.point_array(x[:, :self.nq]))
+        return world_points(self.robot.point_array(x[:, :self.nq]))
 
     def series_names(self) -> dict[str, list[str]]:
         """The viewer's scalar entities and the names of their series."""
@@ -134,7 +121,7 @@ class Drawing:
         send_vec3(rec, "world/reference", times, positions=(POSITIONS, marker))
         if self.contact_names:
             feet = world[:, self._contact_points]
-            arrows = _force_vectors(force) * FORCE_ARROW_M_PER_N
+            arrows = force_vectors(force) * FORCE_ARROW_M_PER_N
             send_vec3(rec, "world/robot/contacts", times, positions=(POSITIONS, feet))
             send_vec3(rec, "world/robot/forces", times, origins=(ARROW_ORIGINS, feet),
                        vectors=(ARROW_VECTORS, arrows))
