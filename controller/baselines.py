@@ -3,7 +3,8 @@
 - ``fd_linearize``: MJPC-style finite-difference linearisation
   (``mujoco.mjd_transitionFD``, forward differences, eps = 1e-6) of the
   robot's MJCF at the planner's step, at the states and controls of a
-  planner horizon (hop in place: the hopper, 5 ms, N = 50), against the hot path's ``DDP.linearize()`` of the same
+  planner horizon (hop in place: the hopper, 5 ms, N = 50; ``fd_linearize_3d``: the 3-D hopper;
+  ``fd_linearize_go2``: go2's stand, 20 ms, N = 25), against the hot path's ``DDP.linearize()`` of the same
   horizon (and the public, interpreted ``Model.linearize`` for reference).
   Each gives what its planner needs: MuJoCo all of A, B; the hot path the
   velocity rows of Fx, Fu (the rest follows from the integrator) and the
@@ -28,6 +29,7 @@ import numpy as np
 
 FD_SCENARIO = "hop_in_place"
 FD_SCENARIO_3D = "hopper3d_in_place"  # the same baseline on the 3-D hopper (nq 9)
+FD_SCENARIO_GO2 = "go2_stand"         # and on the Go2-class quadruped (nq 18, nu 12, four feet)
 SWINGUP_SCENARIO, SWINGUP_U0 = "cartpole_swingup_ocp", 0.1
 
 FD_EPS = 1e-6
@@ -105,6 +107,7 @@ def run(quick: bool = False) -> dict:
     return {
         "fd_linearize": fd_linearize(repetitions=20 if quick else 100),
         "fd_linearize_3d": fd_linearize(repetitions=10 if quick else 50, scenario=FD_SCENARIO_3D),
+        "fd_linearize_go2": fd_linearize(repetitions=10 if quick else 50, scenario=FD_SCENARIO_GO2),
         "ipopt_swingup": {"scenario": SWINGUP_SCENARIO, "U0": SWINGUP_U0,
                           **ipopt_swingup(swingup_problem(), repetitions=3 if quick else 9)},
         "logging": logging_baseline(quick),

@@ -33,9 +33,10 @@ from ciddp.planner.bench import (Problem, machine, problem_entry, time_solves_fr
 from ciddp.planner.compiled import cpu_model
 from ciddp.planner.ddp import DDP
 
-BENCH_SCENARIOS = ("hop_in_place", "cartpole_swingup", "quadruped_stand", "hopper3d_in_place")
+BENCH_SCENARIOS = ("hop_in_place", "cartpole_swingup", "quadruped_stand", "hopper3d_in_place", "go2_stand")
 VARIANTS_SCENARIO = "hop_in_place"   # the line-search and box-QP variants are compared on this one
-CLOSED_LOOP_SCENARIOS = ("hop_in_place", "quadruped_stand", "hopper3d_in_place")  # the first one's figures head the output
+# the first one's figures head the output
+CLOSED_LOOP_SCENARIOS = ("hop_in_place", "quadruped_stand", "hopper3d_in_place", "go2_stand")
 
 
 def startup_problem(name: str, **ddp_changes) -> Problem:

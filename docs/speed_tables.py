@@ -18,7 +18,10 @@ import sys
 from pathlib import Path
 
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
-ROBOTS = (("hopper", "hopper"), ("cartpole", "cart-pole"), ("quadruped", "quadruped"))
+ROBOTS = (("hopper", "hopper"), ("cartpole", "cart-pole"), ("quadruped", "quadruped"), ("hopper3d", "3-D hopper"),
+          ("go2", "go2"))
+# The finite-difference baselines: (key in the JSON's baselines, what the horizon is of).
+FD_BASELINES = (("fd_linearize_3d", "the 3-D hopper"), ("fd_linearize_go2", "go2"))
 
 # The targets the project set itself: (what, test on the bench JSON, what this run has).
 TARGET_SWINGUP_SPEEDUP, TARGET_SWINGUP_COST = 20.0, 1.001
@@ -139,10 +142,11 @@ def baselines_table(bench: dict) -> str:
         rows.append(f"| linearising {f['N']} hopper steps | hot path {g(f['hot_ms'])} ms | MuJoCo finite "
                     f"differences (`mjd_transitionFD` on the MJCF at {g(1000 * f['dt'])} ms) {g(f['fd_ms'])} ms | "
                     f"{g(f['ratio'])}x faster (the public `Model.linearize`: {g(f['model_linearize_ms'])} ms) |")
-    if "fd_linearize_3d" in b:
-        f = b["fd_linearize_3d"]
-        rows.append(f"| linearising {f['N']} steps of the 3-D hopper (`{f['scenario']}`) | hot path {g(f['hot_ms'])} ms | "
-                    f"MuJoCo finite differences at {g(1000 * f['dt'])} ms: {g(f['fd_ms'])} ms | {g(f['ratio'])}x faster |")
+    for key, label in FD_BASELINES:
+        if key in b:
+            f = b[key]
+            rows.append(f"| linearising {f['N']} steps of {label} (`{f['scenario']}`) | hot path {g(f['hot_ms'])} ms | "
+                        f"MuJoCo finite differences at {g(1000 * f['dt'])} ms: {g(f['fd_ms'])} ms | {g(f['ratio'])}x faster |")
     if "ipopt_swingup" in b:
         s = b["ipopt_swingup"]
         rows.append(f"| cart-pole swing-up OCP (`runs/{s['scenario']}.toml`, N = {s['N']}) | DDP, `value_gradient = "

@@ -3,6 +3,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from ciddp.controller import baselines
 from ciddp.planner.model import ModelSettings
@@ -37,27 +38,34 @@ def test_the_baseline_reports_its_ratio():
     assert r["ratio"] == r["fd_ms"] / r["hot_ms"] and r["fd_ms"] > 0 and r["hot_ms"] > 0
 
 
-def test_on_the_3d_hopper_finite_differences_are_the_planners_jacobians_in_flight():
-    """The same check on the 3-D hopper, whose model comes from its MJCF: in flight, MuJoCo's
-    step at the planner's dt is the planner's semi-implicit step (centred differences here, so
-    the tolerance is well below the Jacobian's small entries)."""
+@pytest.mark.parametrize("scenario_name", [baselines.FD_SCENARIO_3D, baselines.FD_SCENARIO_GO2])
+def test_on_3d_robots_finite_differences_are_the_planners_jacobians_in_flight(scenario_name):
+    """The same check on the 3-D hopper and on go2, whose models come from their MJCFs: in flight,
+    MuJoCo's step at the planner's dt is the planner's semi-implicit step (centred differences
+    here, so the tolerance is well below the Jacobian's small entries). MuJoCo's Euler step
+    takes joint damping implicitly, the planner explicitly: go2's damped joints are compared
+    with that switched off (the timing baseline keeps MuJoCo's own step)."""
     import mujoco
 
     from ciddp.controller.scenario import load_scenario
 
-    scenario = load_scenario(baselines.FD_SCENARIO_3D)
+    scenario = load_scenario(scenario_name)
     robot = scenario.robot_spec
     model = robot.model(dataclasses.replace(scenario.model, rho=0.0, rho_sep=0.0))
     m, d = baselines.mjcf_at_planner_step(robot.mjcf_path, model.dt)
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_EULERDAMP
     nq, nu = robot.nq, robot.nu
     rng = np.random.default_rng(0)
     for _ in range(5):
         x = np.array(robot.standing, dtype=float)
-        x[2] = 0.8                                              # the base high up: the foot in flight
-        x[3:nq] += rng.uniform(-0.4, 0.4, nq - 3)               # yaw, pitch, roll, the hip angles, ...
-        x[nq - 1] = rng.uniform(0.2, 0.4)                       # the leg's length
+        x[2] = 0.8                                              # the base high up: the feet in flight
+        x[3:nq] += rng.uniform(-0.3, 0.3, nq - 3)               # yaw, pitch, roll, the leg joints
+        for k, joint in enumerate(robot.joints[6:], start=6):  # a slide leg: inside its range
+            if not joint.angle:
+                x[k] = joint.lower + rng.uniform(0.2, 0.8) * (joint.upper - joint.lower)
         x[nq:] = rng.normal(size=nq) * 0.3
-        assert robot.points_along(x[None, :nq])[robot.contacts[0].point][0, -1] > 0.2, "in flight"
+        points = robot.points_along(x[None, :nq])
+        assert all(points[c.point][0, -1] > 0.2 for c in robot.contacts), "in flight"
         u = rng.uniform(-0.5, 0.5, nu) * np.asarray(model.u_max)
         A, B = np.zeros((2 * m.nv, 2 * m.nv)), np.zeros((2 * m.nv, nu))
         d.qpos[:], d.qvel[:], d.ctrl[:] = x[:nq], x[nq:], u
@@ -74,3 +82,4 @@ def test_the_3d_baseline_reports_its_ratio():
     scenario = load_scenario(baselines.FD_SCENARIO_3D)
     assert r["scenario"] == baselines.FD_SCENARIO_3D and r["N"] == scenario.mpc.horizon
     assert r["dt"] == scenario.model.dt and r["ratio"] == r["fd_ms"] / r["hot_ms"] and r["hot_ms"] > 0
+
