@@ -335,14 +335,13 @@ def gait_table(normal: np.ndarray, dt: float, layout: dict, names: list[str]) ->
 RECENT_KEYS = ("pattern", "stride_s", "support", "touchdown_offset_strides")
 
 
-def recent_gait(normal: np.ndarray, dt: float, layout: dict, names: list[str], window_s: float) -> dict | None:
+def recent_gait(normal: np.ndarray, dt: float, layout: dict, names: list[str], window_s: float) -> dict:
     """RECENT_KEYS of the gait_table of the run's last window_s only (what the gait settled into,
-    or whether it still holds at the end); None for a run shorter than the window."""
+    or whether it still holds at the end); of the whole run when it is shorter, as the summary's
+    mean velocities are."""
     normal = np.asarray(normal)
-    steps = int(round(window_s / dt))
-    if normal.shape[0] < steps or steps == 0:
-        return None
-    table = gait_table(normal[-steps:], dt, layout, names)
+    steps = min(int(round(window_s / dt)), normal.shape[0])
+    table = gait_table(normal[normal.shape[0] - steps:], dt, layout, names)
     return {key: table[key] for key in RECENT_KEYS}
 
 

@@ -99,7 +99,7 @@ def contact_figures(trace: Trace, robot: Robot) -> dict[str, dict]:
 def gait_figures(trace: Trace, robot: Robot) -> dict:
     """The gait table (controller.gait.gait_table) of the run's contact forces, with last_2s: the
     same pattern, stride, support and touchdown offsets over the run's last 2 s alone
-    (controller.gait.recent_gait; None for a shorter run)."""
+    (controller.gait.recent_gait; the whole run when it is shorter)."""
     normal, layout, names = normal_force(trace), gait.contact_layout(robot), [c.name for c in robot.contacts]
     return {**gait.gait_table(normal, trace.plant_dt, layout, names),
             "last_2s": gait.recent_gait(normal, trace.plant_dt, layout, names, LAST_WINDOW_S)}

@@ -197,3 +197,14 @@ def test_the_summary_says_the_rate_and_horizon_it_ran_at():
     assert (s["mpc_rate_hz"], s["horizon"], s["planner_dt_s"]) == (40.0, 25, 0.02)
     assert math.isclose(s["horizon"] * s["planner_dt_s"], 0.5)
     assert s["gait"]["pattern"] == "stand"
+
+
+def test_the_last_two_seconds_are_the_whole_of_a_shorter_run_and_only_the_end_of_a_longer_one():
+    # 1.5 s of trot: last_2s is the whole run's
+    short = go2_run(periodic((0.0, 0.15, 0.15, 0.0), n=1500))
+    assert short["gait"]["last_2s"]["pattern"] == short["gait"]["pattern"] == "trot"
+    assert short["gait"]["last_2s"]["touchdown_offset_strides"] == offsets(short)
+    # 1 s of a pace, then 2 s of trot: the run is no pattern as a whole, its last 2 s a trot
+    normal = np.concatenate([periodic((0.0, 0.15, 0.0, 0.15), n=1000), periodic((0.0, 0.15, 0.15, 0.0), n=2000)])
+    s = go2_run(normal)
+    assert s["gait"]["pattern"] == "other" and s["gait"]["last_2s"]["pattern"] == "trot"
