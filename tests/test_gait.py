@@ -199,6 +199,19 @@ def test_the_summary_says_the_rate_and_horizon_it_ran_at():
     assert s["gait"]["pattern"] == "stand"
 
 
+@pytest.mark.parametrize("name, rate_hz, horizon, dt", [
+    ("hop_in_place", 200.0, 50, 0.005), ("cartpole_swingup", 100.0, 100, 0.01),
+    ("quadruped_stand", 100.0, 40, 0.01), ("hopper3d_in_place", 100.0, 60, 0.01)])
+def test_every_robot_s_summary_says_its_rate_and_horizon(name, rate_hz, horizon, dt):
+    scenario = load_scenario(name)
+    s = summarize(Trace.for_run(scenario, capacity_plant=1, capacity_mpc=1), scenario)
+    assert (s["mpc_rate_hz"], s["horizon"], s["planner_dt_s"]) == (rate_hz, horizon, dt)
+    # another rate and horizon, set as a sweep's axis would
+    changed = load_scenario(name, overrides=[f"mpc.rate_hz={rate_hz / 2}", f"mpc.horizon={horizon // 2}"])
+    s = summarize(Trace.for_run(changed, capacity_plant=1, capacity_mpc=1), changed)
+    assert (s["mpc_rate_hz"], s["horizon"]) == (rate_hz / 2, horizon // 2)
+
+
 def test_the_last_two_seconds_are_the_whole_of_a_shorter_run_and_only_the_end_of_a_longer_one():
     # 1.5 s of trot: last_2s is the whole run's
     short = go2_run(periodic((0.0, 0.15, 0.15, 0.0), n=1500))
