@@ -159,11 +159,12 @@ def touchdown_offset(times: list[np.ndarray], group_a: list[int], group_b: list[
     None without a stride, with fewer than two contacts, or when a contact of the pairs never
     touches down (the groups cannot be said to land together or apart).
     """
-    pairs = {(i, j) for i in group_a for j in group_b if i != j} | {(j, i) for i in group_a for j in group_b if i != j}
+    one_way = {(i, j) for i in group_a for j in group_b if i != j}
+    pairs = sorted(one_way | {(j, i) for i, j in one_way})
     if stride is None or not pairs or any(len(times[k]) == 0 for pair in pairs for k in pair):
         return None
-    distances = np.concatenate([np.min(np.abs(times[i][:, None] - times[j][None, :]), axis=1) for i, j in sorted(pairs)])
-    return float(np.median(distances) / stride)
+    nearest = [np.min(np.abs(times[i][:, None] - times[j][None, :]), axis=1) for i, j in pairs]
+    return float(np.median(np.concatenate(nearest)) / stride)
 
 
 def touchdown_offsets(times: list[np.ndarray], groups: dict[str, list[int]], stride: float | None) -> dict:

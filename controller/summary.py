@@ -246,16 +246,17 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     prediction_error_rms (latency compensation's: RMS of |x(t_predicted) - x_predicted|, None
     without it), plan_cost {median, mean} (J of the updates' plans), startup_failed,
     startup_iterations and startup_cost (update 0), tracking_rms_first_1s (the first 1 s); with
-    contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m}] (every
-    contact unloaded; with liftoff_spread_s, touchdown_spread_s), max_penetration_m (from the heights), contacts {name: {touchdowns,
-    stance_fraction, longest_swing_s, swings, clearance_m {median, max}}} and gait {stride_s,
-    pattern, contacts {name: {duty_factor, phase, phase_coherence}}, support {front_only,
-    hind_only, both, none} (fractions of the plant steps by which end is loaded; None without
-    front and hind contacts), period_strides, period_source, stride_cv (the period and the stride's
-    coefficient of variation over the run's second half, None where there is none),
-    touchdown_offset_strides and longest_unloaded_s per contact group, last_2s}, the events
-    from the plant's contact forces (controller.gait); attitude_rad {roll, pitch, yaw} and
-    yaw_rate_last_2s_rad_s for the joints the robot names;
+    contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m,
+    liftoff_spread_s, touchdown_spread_s}] (every contact unloaded), max_penetration_m (from the
+    heights), contacts {name: {touchdowns, stance_fraction, longest_swing_s, swings, clearance_m
+    {median, max}}} and gait {stride_s, pattern, contacts {name: {duty_factor, phase,
+    phase_coherence}}, support {front_only, hind_only, both, none} (fractions of the plant steps
+    by which end is loaded; None without front and hind contacts), touchdown_offset_strides and
+    longest_unloaded_s per contact group, last_2s (the same over the last 2 s), period_strides,
+    period_source, stride_cv (the period and the stride's coefficient of variation over the run's
+    second half, None where there is none)}, the events from the plant's contact forces
+    (controller.gait); attitude_rad {roll, pitch, yaw} and yaw_rate_last_2s_rad_s for the joints
+    the robot names;
     per goal of the robot, <goal>_at_s
     and <goal>_held_s (s). `interrupted` marks a run stopped early (trace.interrupted does too).
     """
