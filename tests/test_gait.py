@@ -221,3 +221,32 @@ def test_the_last_two_seconds_are_the_whole_of_a_shorter_run_and_only_the_end_of
     normal = np.concatenate([periodic((0.0, 0.15, 0.0, 0.15), n=1000), periodic((0.0, 0.15, 0.15, 0.0), n=2000)])
     s = go2_run(normal)
     assert s["gait"]["pattern"] == "other" and s["gait"]["last_2s"]["pattern"] == "trot"
+
+
+# ----------------------------------------------------------------------------- as sweep criteria
+def criteria_pass(conditions: list[str], summary: dict) -> bool:
+    from ciddp.controller.conditions import Condition, judge
+    return judge([Condition(text) for text in conditions], summary)["success"]
+
+
+TROT = ["gait.touchdown_offset_strides.front_left_diagonal <= 0.1",
+        "gait.touchdown_offset_strides.front_right_diagonal <= 0.1",
+        "abs(gait.touchdown_offset_strides.diagonal_vs_diagonal - 0.5) <= 0.15"]
+BOUND = ["gait.touchdown_offset_strides.front <= 0.1", "gait.touchdown_offset_strides.hind <= 0.1",
+         "abs(gait.touchdown_offset_strides.front_vs_hind - 0.5) <= 0.2",
+         "gait.support.front_only > 0", "gait.support.hind_only > 0"]
+PRONK = ["count(flights.duration_s > 0) >= 5", "max(flights.liftoff_spread_s) <= 0.02"]
+REAR = ["gait.longest_unloaded_s.front >= 0.5"]
+
+
+def test_the_go2_criteria_are_sweep_conditions_that_tell_the_gaits_from_their_near_misses():
+    trot, bound = go2_run(periodic((0.0, 0.15, 0.16, 0.01))), go2_run(periodic((0.0, 0.01, 0.15, 0.16)))
+    assert criteria_pass(TROT, trot) and not criteria_pass(TROT, bound)
+    assert criteria_pass(BOUND, bound) and not criteria_pass(BOUND, trot)
+    assert not criteria_pass(TROT, go2_run(periodic((0.0, 0.15, 0.15, 0.045))))    # a diagonal 0.15 apart
+    assert not criteria_pass(BOUND, go2_run(periodic((0.0, 0.0, 0.06, 0.06))))     # ends 0.2 apart
+    assert criteria_pass(PRONK, go2_run(periodic((0.0, 0.005, 0.01, 0.015), stance_s=0.15)))
+    assert not criteria_pass(PRONK, go2_run(periodic((0.0, 0.025, 0.01, 0.02), stance_s=0.15)))
+    assert not criteria_pass(PRONK, trot)                                           # no flights
+    assert criteria_pass(REAR, go2_run(stand_with({FL: [(1.0, 1.6)], FR: [(0.98, 1.62)]})))
+    assert not criteria_pass(REAR, go2_run(stand_with({FL: [(1.0, 1.6)], FR: [(1.0, 1.3), (1.31, 1.6)]})))
