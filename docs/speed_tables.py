@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -27,16 +28,21 @@ FD_BASELINES = (("fd_linearize_3d", "the 3-D hopper"), ("fd_linearize_go2", "go2
 TARGET_SWINGUP_SPEEDUP, TARGET_SWINGUP_COST = 20.0, 1.001
 TARGET_LOGGING_RATIO = 0.85
 TARGET_HOPPER_ITERATION_MS, TARGET_HOPPER_UPDATE_MS, TARGET_HOPPER_RTF = 0.06, 0.13, 20.0
+# Issue 25's for go2: at least 40 Hz with an update's p95 below its period, the loop at 0.5x real
+# time or better, the first compile within 5 minutes, a start from the cache within 5 s.
+TARGET_GO2_RATE_HZ, TARGET_GO2_RTF, TARGET_GO2_COMPILE_S, TARGET_GO2_CACHED_S = 40.0, 0.5, 300.0, 5.0
 
 
 def g(x: float | None, digits: int = 3) -> str:
-    """Three significant digits, never an exponent (0.00891, 0.161, 1.17, 173)."""
+    """Three significant digits, never an exponent (0.00891, 0.161, 1.17, 173; 160 for 161 to two)."""
     if x is None:
         return "-"
     if x == 0:
         return "0"
     text = f"{x:.{digits}g}"
-    if "e" in text:
+    if "e" in text and abs(x) >= 1:  # 161 to two digits: 160, never 1.6e+02
+        text = f"{round(x, digits - 1 - math.floor(math.log10(abs(x)))):.0f}"
+    elif "e" in text:
         text = f"{x:.{max(digits, 1)}f}"
     return text
 
@@ -146,7 +152,8 @@ def baselines_table(bench: dict) -> str:
         if key in b:
             f = b[key]
             rows.append(f"| linearising {f['N']} steps of {label} (`{f['scenario']}`) | hot path {g(f['hot_ms'])} ms | "
-                        f"MuJoCo finite differences at {g(1000 * f['dt'])} ms: {g(f['fd_ms'])} ms | {g(f['ratio'])}x faster |")
+                        f"MuJoCo finite differences at {g(1000 * f['dt'])} ms: {g(f['fd_ms'])} ms | {g(f['ratio'])}x faster "
+                        f"(the public `Model.linearize`: {g(f['model_linearize_ms'])} ms) |")
     if "ipopt_swingup" in b:
         s = b["ipopt_swingup"]
         rows.append(f"| cart-pole swing-up OCP (`runs/{s['scenario']}.toml`, N = {s['N']}) | DDP, `value_gradient = "
@@ -198,7 +205,31 @@ def targets_table(bench: dict) -> str:
     if loop:
         add(f"hopper: bare closed loop >= {g(TARGET_HOPPER_RTF)}x real time", f"{g(loop['closed_loop_rtf'])}x",
             loop["closed_loop_rtf"] >= TARGET_HOPPER_RTF)
+    rows += go2_targets(bench)
     return "\n".join(rows)
+
+
+def go2_targets(bench: dict) -> list[str]:
+    rows = []
+
+    def add(what, value, met):
+        rows.append(f"| {what} | {value} | {'met' if met else 'not met'} |")
+
+    go2 = bench.get("go2")
+    loop = next((e for e in bench.get("closed_loops", {}).values() if e["scenario"] == (go2 or {}).get("scenario")), None)
+    if loop:
+        rate, p95 = 1e3 / loop["mpc_period_ms"], loop["mpc_update_ms"]["p95"]
+        add(f"go2: MPC at >= {g(TARGET_GO2_RATE_HZ)} Hz, an update's p95 below its period",
+            f"{g(rate)} Hz, p95 {g(p95, 4)} ms against {g(loop['mpc_period_ms'])} ms",
+            rate >= TARGET_GO2_RATE_HZ and p95 < loop["mpc_period_ms"])
+        add(f"go2: closed loop >= {g(TARGET_GO2_RTF)}x real time", f"{g(loop['closed_loop_rtf'])}x",
+            loop["closed_loop_rtf"] >= TARGET_GO2_RTF)
+    if go2 and go2.get("compiled"):
+        add(f"go2: first compile <= {g(TARGET_GO2_COMPILE_S)} s", f"{g(go2['compile_s'])} s",
+            go2["compile_s"] <= TARGET_GO2_COMPILE_S)
+        add(f"go2: start from the cache < {g(TARGET_GO2_CACHED_S)} s", f"{g(go2['cached_start_s'])} s",
+            go2["cached_start_s"] < TARGET_GO2_CACHED_S)
+    return rows
 
 
 def markdown(bench: dict) -> str:
