@@ -42,9 +42,8 @@ def test_the_baseline_reports_its_ratio():
 def test_on_3d_robots_finite_differences_are_the_planners_jacobians_in_flight(scenario_name):
     """The same check on the 3-D hopper and on go2, whose models come from their MJCFs: in flight,
     MuJoCo's step at the planner's dt is the planner's semi-implicit step (centred differences
-    here, so the tolerance is well below the Jacobian's small entries). MuJoCo's Euler step
-    takes joint damping implicitly, the planner explicitly: go2's damped joints are compared
-    with that switched off (the timing baseline keeps MuJoCo's own step)."""
+    here, so the tolerance is well below the Jacobian's small entries); go2's damped joints
+    too, both steps taking the damping implicitly."""
     import mujoco
 
     from ciddp.controller.scenario import load_scenario
@@ -53,7 +52,6 @@ def test_on_3d_robots_finite_differences_are_the_planners_jacobians_in_flight(sc
     robot = scenario.robot_spec
     model = robot.model(dataclasses.replace(scenario.model, rho=0.0, rho_sep=0.0))
     m, d = baselines.mjcf_at_planner_step(robot.mjcf_path, model.dt)
-    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_EULERDAMP
     nq, nu = robot.nq, robot.nu
     rng = np.random.default_rng(0)
     for _ in range(5):
