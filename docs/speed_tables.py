@@ -51,6 +51,11 @@ def pct(fraction: float | None) -> str:
     return "-" if fraction is None else f"{g(100 * fraction)} %"
 
 
+def faster(ratio: float) -> str:
+    """How many times faster ciddp's figure is than the other way's (their time over ours), or slower."""
+    return f"{g(ratio)}x faster" if ratio >= 1 else f"{g(1 / ratio)}x slower"
+
+
 def machine_line(bench: dict) -> str:
     m = bench.get("machine", {})
     load = m.get("load_average_1min", {})
@@ -147,12 +152,12 @@ def baselines_table(bench: dict) -> str:
         f = b["fd_linearize"]
         rows.append(f"| linearising {f['N']} hopper steps | hot path {g(f['hot_ms'])} ms | MuJoCo finite "
                     f"differences (`mjd_transitionFD` on the MJCF at {g(1000 * f['dt'])} ms) {g(f['fd_ms'])} ms | "
-                    f"{g(f['ratio'])}x faster (the public `Model.linearize`: {g(f['model_linearize_ms'])} ms) |")
+                    f"{faster(f['ratio'])} (the public `Model.linearize`: {g(f['model_linearize_ms'])} ms) |")
     for key, label in FD_BASELINES:
         if key in b:
             f = b[key]
             rows.append(f"| linearising {f['N']} steps of {label} (`{f['scenario']}`) | hot path {g(f['hot_ms'])} ms | "
-                        f"MuJoCo finite differences at {g(1000 * f['dt'])} ms: {g(f['fd_ms'])} ms | {g(f['ratio'])}x faster "
+                        f"MuJoCo finite differences at {g(1000 * f['dt'])} ms: {g(f['fd_ms'])} ms | {faster(f['ratio'])} "
                         f"(the public `Model.linearize`: {g(f['model_linearize_ms'])} ms) |")
     if "ipopt_swingup" in b:
         s = b["ipopt_swingup"]
