@@ -52,16 +52,19 @@ def flights(trace: Trace, robot: Robot, height: np.ndarray | None = None) -> lis
     """Each flight: a maximal run of plant steps with every contact unloaded (< 1 N), lasting >= 0.02 s.
 
     start_s: t of the flight's first step (the force acts over the step); duration_s;
-    apex_m: the highest base height among the states bracketing the flight's steps.
+    apex_m: the highest base height among the states bracketing the flight's steps;
+    liftoff_spread_s, touchdown_spread_s: how far apart the contacts left the ground before it
+    and landed after it (controller.gait.flight_spreads; the latter None if one never landed).
     `height`: the base height [T] (m) if the caller has it already (default: base_height).
     """
     if trace.n_contacts == 0 or trace.n_plant == 0:
         return []
     dt, n = trace.plant_dt, trace.n_plant
     height = base_height(trace, robot) if height is None else height
+    normal = normal_force(trace)
     return [{"start_s": float(trace.t[a]), "duration_s": float((b - a) * dt),
-             "apex_m": float(np.max(height[a:min(b + 1, n)]))}
-            for a, b in gait.flight_runs(normal_force(trace), dt)]
+             "apex_m": float(np.max(height[a:min(b + 1, n)])), **gait.flight_spreads(normal, dt, (a, b))}
+            for a, b in gait.flight_runs(normal, dt)]
 
 
 def _median_mean(values) -> dict | None:
@@ -94,9 +97,12 @@ def contact_figures(trace: Trace, robot: Robot) -> dict[str, dict]:
 
 
 def gait_figures(trace: Trace, robot: Robot) -> dict:
-    """The gait table (controller.gait.gait_table) of the run's contact forces."""
-    return gait.gait_table(normal_force(trace), trace.plant_dt, gait.contact_layout(robot),
-                           [c.name for c in robot.contacts])
+    """The gait table (controller.gait.gait_table) of the run's contact forces, with last_2s: the
+    same pattern, stride, support and touchdown offsets over the run's last 2 s alone
+    (controller.gait.recent_gait; the whole run when it is shorter)."""
+    normal, layout, names = normal_force(trace), gait.contact_layout(robot), [c.name for c in robot.contacts]
+    return {**gait.gait_table(normal, trace.plant_dt, layout, names),
+            "last_2s": gait.recent_gait(normal, trace.plant_dt, layout, names, LAST_WINDOW_S)}
 
 
 def _orbit(trace: Trace, found: list[dict]) -> dict:
@@ -203,11 +209,12 @@ def _joint(trace: Trace, robot: Robot, name: str | None) -> np.ndarray | None:
     return trace.x[:, robot.joint_index(name)] if name is not None else None
 
 
-def _attitude(roll: np.ndarray | None, pitch: np.ndarray | None) -> dict | None:
-    """{roll: {min, max}, pitch: {min, max}} (rad) of the base's roll and pitch joints; None without either."""
-    if roll is None and pitch is None:
+def _attitude(angles: dict[str, np.ndarray | None]) -> dict | None:
+    """{roll: {min, max}, pitch: ..., yaw: ...} (rad) of the base's attitude joints (None for one the
+    robot does not name); None without any."""
+    if all(a is None for a in angles.values()):
         return None
-    return {"roll": None if roll is None else _min_max(roll), "pitch": None if pitch is None else _min_max(pitch)}
+    return {name: None if a is None else _min_max(a) for name, a in angles.items()}
 
 
 def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray,
@@ -232,20 +239,24 @@ def _legged_part(trace: Trace, robot: Robot, duration: float, height: np.ndarray
 def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) -> dict:
     """The numbers of one run, from its Trace alone: a JSON-able dict (keys a robot has no use for are None).
 
-    Among them: duration_s (simulated s), interrupted, base_height_m {min, max} (m), x_drift_m,
+    Among them: duration_s (simulated s), interrupted, mpc_rate_hz, horizon (knots) and planner_dt_s
+    (what the planner ran at), base_height_m {min, max} (m), x_drift_m,
     tracking_rms (RMS of |q - q_ref|), saturation_fraction (of plant steps, 0..1), solve_ms
     {p50, p95, max} (wall ms per MPC update), real_time_factor, failed_updates of updates,
     prediction_error_rms (latency compensation's: RMS of |x(t_predicted) - x_predicted|, None
     without it), plan_cost {median, mean} (J of the updates' plans), startup_failed,
     startup_iterations and startup_cost (update 0), tracking_rms_first_1s (the first 1 s); with
-    contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m}] (every
-    contact unloaded), max_penetration_m (from the heights), contacts {name: {touchdowns,
-    stance_fraction, longest_swing_s, swings, clearance_m {median, max}}} and gait {stride_s,
-    pattern, contacts {name: {duty_factor, phase, phase_coherence}}, support {front_only,
-    hind_only, both, none} (fractions of the plant steps by which end is loaded; None without
-    front and hind contacts), period_strides, period_source, stride_cv (the period and the stride's
-    coefficient of variation over the run's second half, None where there is none)}, the events
-    from the plant's contact forces (controller.gait);
+    contacts: hops (the number of flights), flights [{start_s, duration_s, apex_m,
+    liftoff_spread_s, touchdown_spread_s}] (every contact unloaded), max_penetration_m (from the
+    heights), contacts {name: {touchdowns, stance_fraction, longest_swing_s, swings, clearance_m
+    {median, max}}} and gait {stride_s, pattern, contacts {name: {duty_factor, phase,
+    phase_coherence}}, support {front_only, hind_only, both, none} (fractions of the plant steps
+    by which end is loaded; None without front and hind contacts), touchdown_offset_strides and
+    longest_unloaded_s per contact group, last_2s (the same over the last 2 s), period_strides,
+    period_source, stride_cv (the period and the stride's coefficient of variation over the run's
+    second half, None where there is none)}, the events from the plant's contact forces
+    (controller.gait); attitude_rad {roll, pitch, yaw} and yaw_rate_last_2s_rad_s for the joints
+    the robot names;
     per goal of the robot, <goal>_at_s
     and <goal>_held_s (s). `interrupted` marks a run stopped early (trace.interrupted does too).
     """
@@ -253,6 +264,7 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     duration = trace.n_plant * trace.plant_dt
     base = robot.points_along(trace.x[:, :robot.nq])[robot.base_point]
     pitch, roll = _joint(trace, robot, robot.pitch), _joint(trace, robot, robot.roll)
+    yaw = _joint(trace, robot, robot.yaw)
     n = trace.n_plant
     height = base[:, -1]
     lateral = base[:, 1] if robot.dim == 3 else None  # a planar robot has no y
@@ -265,12 +277,16 @@ def summarize(trace: Trace, scenario: Scenario, *, interrupted: bool = False) ->
     summary = {
         "scenario": scenario.name, "robot": robot.name, "plant": scenario.plant.kind,
         "seed": scenario.seed, "duration_s": duration,
+        "mpc_rate_hz": float(scenario.mpc.rate_hz), "horizon": int(scenario.mpc.horizon),
+        "planner_dt_s": float(scenario.model.dt),
         "interrupted": bool(interrupted or trace.interrupted),
         "hops": None, "flights": None, "stance_time_s": None, "flight_time_s": None,
         "max_penetration_m": None, "contacts": None, "gait": None, "fell": None,
         "base_height_m": _min_max(height),
         "pitch_rad": None if pitch is None else _min_max(pitch),
-        "attitude_rad": _attitude(roll, pitch) if n else None,
+        "attitude_rad": _attitude({"roll": roll, "pitch": pitch, "yaw": yaw}) if n else None,
+        # a joint coordinate, never wrapped: a turn of more than pi reads as such
+        "yaw_rate_last_2s_rad_s": None if yaw is None else _mean_velocity(trace.t, yaw, LAST_WINDOW_S),
         "tracking_rms": _tracking_rms(trace, robot.nq),
         "x_drift_m": drift["x"] if n else None,
         "x_final_m": float(base[-1, 0]) if n else None,
@@ -315,6 +331,10 @@ def _hop_lines(s: dict) -> list[str]:
     if len(apexes) > MAX_APEXES_SHOWN:
         shown += f" ... (max {max(apexes):.3f})"
     lines = [f"  hops              {s['hops']}" + (f"   apex m: {shown}" if apexes else "")]
+    spreads = [f["liftoff_spread_s"] for f in s["flights"]]
+    if spreads and len(s.get("contacts") or {}) > 1:
+        lines.append(f"  lift-off spread   {1000 * np.median(spreads):.0f} ms median, {1000 * max(spreads):.0f} max "
+                     f"(first to last contact leaving, per flight)")
     lines.append(f"  flight / stance   {s['flight_time_s']:.3f} s / {s['stance_time_s']:.3f} s")
     penetration = None if s["max_penetration_m"] is None else 1000 * s["max_penetration_m"]
     lines.append(f"  penetration       {_maybe(penetration, '.1f')} mm (max)")
@@ -346,6 +366,10 @@ def _gait_lines(s: dict) -> list[str]:
         lines.append("  support           " + ", ".join(
             f"{label} {100 * support[key]:.0f} %" for key, label in
             (("front_only", "front only"), ("hind_only", "hind only"), ("both", "both"), ("none", "none"))))
+    offsets = {name: value for name, value in (g.get("touchdown_offset_strides") or {}).items() if value is not None}
+    if offsets:
+        lines.append("  touchdown offset  " + ", ".join(f"{name.replace('_', ' ')} {value:.2f}"
+                                                        for name, value in offsets.items()) + " (strides, median)")
     if g.get("period_source") is not None:
         what, tol = {"apex": ("apex", f"{1000 * gait.APEX_TOL_M:g} mm"),
                      "touchdown_interval": ("stride", f"{1000 * gait.INTERVAL_TOL_S:g} ms")}[g["period_source"]]
@@ -367,6 +391,10 @@ def _body_lines(s: dict) -> list[str]:
     roll = (s.get("attitude_rad") or {}).get("roll")
     if roll:
         lines.append(f"  roll              {roll['min']:+.3f} .. {roll['max']:+.3f} rad")
+    yaw = (s.get("attitude_rad") or {}).get("yaw")
+    if yaw:
+        lines.append(f"  yaw               {yaw['min']:+.3f} .. {yaw['max']:+.3f} rad   (mean rate "
+                     f"{_maybe(s.get('yaw_rate_last_2s_rad_s'), '+.3f')} rad/s over {_velocity_window(s)})")
     return lines
 
 

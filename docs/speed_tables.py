@@ -14,32 +14,46 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
-ROBOTS = (("hopper", "hopper"), ("cartpole", "cart-pole"), ("quadruped", "quadruped"))
+ROBOTS = (("hopper", "hopper"), ("cartpole", "cart-pole"), ("quadruped", "quadruped"), ("hopper3d", "3-D hopper"),
+          ("go2", "go2"))
+# The finite-difference baselines: (key in the JSON's baselines, what the horizon is of).
+FD_BASELINES = (("fd_linearize_3d", "the 3-D hopper"), ("fd_linearize_go2", "go2"))
 
 # The targets the project set itself: (what, test on the bench JSON, what this run has).
 TARGET_SWINGUP_SPEEDUP, TARGET_SWINGUP_COST = 20.0, 1.001
 TARGET_LOGGING_RATIO = 0.85
 TARGET_HOPPER_ITERATION_MS, TARGET_HOPPER_UPDATE_MS, TARGET_HOPPER_RTF = 0.06, 0.13, 20.0
+# Issue 25's for go2: at least 40 Hz with an update's p95 below its period, the loop at 0.5x real
+# time or better, the first compile within 5 minutes, a start from the cache within 5 s.
+TARGET_GO2_RATE_HZ, TARGET_GO2_RTF, TARGET_GO2_COMPILE_S, TARGET_GO2_CACHED_S = 40.0, 0.5, 300.0, 5.0
 
 
 def g(x: float | None, digits: int = 3) -> str:
-    """Three significant digits, never an exponent (0.00891, 0.161, 1.17, 173)."""
+    """Three significant digits, never an exponent (0.00891, 0.161, 1.17, 173; 160 for 161 to two)."""
     if x is None:
         return "-"
     if x == 0:
         return "0"
     text = f"{x:.{digits}g}"
-    if "e" in text:
+    if "e" in text and abs(x) >= 1:  # 161 to two digits: 160, never 1.6e+02
+        text = f"{round(x, digits - 1 - math.floor(math.log10(abs(x)))):.0f}"
+    elif "e" in text:
         text = f"{x:.{max(digits, 1)}f}"
     return text
 
 
 def pct(fraction: float | None) -> str:
     return "-" if fraction is None else f"{g(100 * fraction)} %"
+
+
+def faster(ratio: float) -> str:
+    """How many times faster ciddp's figure is than the other way's (their time over ours), or slower."""
+    return f"{g(ratio)}x faster" if ratio >= 1 else f"{g(1 / ratio)}x slower"
 
 
 def machine_line(bench: dict) -> str:
@@ -138,11 +152,13 @@ def baselines_table(bench: dict) -> str:
         f = b["fd_linearize"]
         rows.append(f"| linearising {f['N']} hopper steps | hot path {g(f['hot_ms'])} ms | MuJoCo finite "
                     f"differences (`mjd_transitionFD` on the MJCF at {g(1000 * f['dt'])} ms) {g(f['fd_ms'])} ms | "
-                    f"{g(f['ratio'])}x faster (the public `Model.linearize`: {g(f['model_linearize_ms'])} ms) |")
-    if "fd_linearize_3d" in b:
-        f = b["fd_linearize_3d"]
-        rows.append(f"| linearising {f['N']} steps of the 3-D hopper (`{f['scenario']}`) | hot path {g(f['hot_ms'])} ms | "
-                    f"MuJoCo finite differences at {g(1000 * f['dt'])} ms: {g(f['fd_ms'])} ms | {g(f['ratio'])}x faster |")
+                    f"{faster(f['ratio'])} (the public `Model.linearize`: {g(f['model_linearize_ms'])} ms) |")
+    for key, label in FD_BASELINES:
+        if key in b:
+            f = b[key]
+            rows.append(f"| linearising {f['N']} steps of {label} (`{f['scenario']}`) | hot path {g(f['hot_ms'])} ms | "
+                        f"MuJoCo finite differences at {g(1000 * f['dt'])} ms: {g(f['fd_ms'])} ms | {faster(f['ratio'])} "
+                        f"(the public `Model.linearize`: {g(f['model_linearize_ms'])} ms) |")
     if "ipopt_swingup" in b:
         s = b["ipopt_swingup"]
         rows.append(f"| cart-pole swing-up OCP (`runs/{s['scenario']}.toml`, N = {s['N']}) | DDP, `value_gradient = "
@@ -194,7 +210,31 @@ def targets_table(bench: dict) -> str:
     if loop:
         add(f"hopper: bare closed loop >= {g(TARGET_HOPPER_RTF)}x real time", f"{g(loop['closed_loop_rtf'])}x",
             loop["closed_loop_rtf"] >= TARGET_HOPPER_RTF)
+    rows += go2_targets(bench)
     return "\n".join(rows)
+
+
+def go2_targets(bench: dict) -> list[str]:
+    rows = []
+
+    def add(what, value, met):
+        rows.append(f"| {what} | {value} | {'met' if met else 'not met'} |")
+
+    go2 = bench.get("go2")
+    loop = next((e for e in bench.get("closed_loops", {}).values() if e["scenario"] == (go2 or {}).get("scenario")), None)
+    if loop:
+        rate, p95 = 1e3 / loop["mpc_period_ms"], loop["mpc_update_ms"]["p95"]
+        add(f"go2: MPC at >= {g(TARGET_GO2_RATE_HZ)} Hz, an update's p95 below its period",
+            f"{g(rate)} Hz, p95 {g(p95, 4)} ms against {g(loop['mpc_period_ms'])} ms",
+            rate >= TARGET_GO2_RATE_HZ and p95 < loop["mpc_period_ms"])
+        add(f"go2: closed loop >= {g(TARGET_GO2_RTF)}x real time", f"{g(loop['closed_loop_rtf'])}x",
+            loop["closed_loop_rtf"] >= TARGET_GO2_RTF)
+    if go2 and go2.get("compiled"):
+        add(f"go2: first compile <= {g(TARGET_GO2_COMPILE_S)} s", f"{g(go2['compile_s'])} s",
+            go2["compile_s"] <= TARGET_GO2_COMPILE_S)
+        add(f"go2: start from the cache < {g(TARGET_GO2_CACHED_S)} s", f"{g(go2['cached_start_s'])} s",
+            go2["cached_start_s"] < TARGET_GO2_CACHED_S)
+    return rows
 
 
 def markdown(bench: dict) -> str:
