@@ -23,7 +23,7 @@ ROBOT = RobotFromMJCF(
     contacts=tuple(GroundContact(leg, geom=leg, mu=0.566) for leg in LEGS),
     standing="stand",
     nominal_control="standing",
-    pitch="pitch", roll="roll",
+    pitch="pitch", roll="roll", yaw="yaw",
     fall_height=0.12,   # m: the trunk origin below this (standing: 0.287 m) is on its knees
     camera_height=0.3, camera_distance=1.6,
     scenario_defaults={"model.dt": 0.02, "mpc.horizon": 25, "mpc.rate_hz": 40.0},
