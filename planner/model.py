@@ -33,6 +33,11 @@ from ciddp.planner.settings import check as check_settings
 from ciddp.planner.settings import compile_time, run_time, same_compiled_code
 
 INTEGRATORS = ("semi_implicit", "explicit")
+# How the velocity rows G = d qd'/d(x, u) are differentiated (docs/design.md, (G3)):
+# "direct": CasADi's derivative of the step's expression; "inverse_dynamics": from the
+# partials of f(q, qd, a) = M a + c at the step's acceleration and one multi-column solve
+# (a robot from its MJCF's tree only; the others take "direct").
+JACOBIANS = ("direct", "inverse_dynamics")
 # Common-subexpression elimination when building SX functions: the derived
 # expressions repeat sin/cos products many times (about 20 % fewer operations).
 CSE = {"cse": True}
@@ -65,6 +70,8 @@ class RigidBodySystem:
     contact: ContactGeometry | None = None
     # Joint damping D (nq,), included in `bias` as D qd; the step takes it implicitly (Model._build)
     damping: np.ndarray | None = None
+    # (a, f): f = M(q) a + c(q, qd) as SX of q, qd and the symbol a (nq), by RNEA; None: not known
+    inverse_dynamics: tuple[ca.SX, ca.SX] | None = None
 
 
 def rigid_body_system(robot) -> RigidBodySystem:
@@ -107,7 +114,10 @@ def _tree_system(robot, q, qd) -> RigidBodySystem:
         J = ca.vertcat(*[contact_rows(tree, robot.tree, c) for c in robot.contacts])
         contact = ContactGeometry(phi=phi, jacobian=J, mu=tuple(c.mu for c in robot.contacts), dim=3)
     damping = np.array([j.damping for j in robot.tree.joints], dtype=float)
-    return RigidBodySystem(q, qd, tree.mass_matrix(), tree.bias(), robot.actuation(), contact, damping)
+    a = ca.SX.sym("a", robot.nq)
+    armature = ca.DM([j.armature for j in robot.tree.joints])
+    f = tree.inverse_dynamics(a) + armature * a - tree.passive_force()     # M a + c
+    return RigidBodySystem(q, qd, tree.mass_matrix(), tree.bias(), robot.actuation(), contact, damping, (a, f))
 
 
 # robot -> its fingerprint, with the robot kept so that its id stays its own
@@ -210,6 +220,16 @@ def symmetric_solve(M, B):
     return ca.horzcat(*columns)
 
 
+def leaves_first_solve(M, B):
+    """M^-1 B by :func:`symmetric_solve` in the reverse coordinate order.
+
+    A tree's coordinates come parents before children (MuJoCo's order), so the reverse eliminates
+    each joint before its ancestors: the fill of eliminating a joint falls among its ancestors,
+    which M couples already, and the zeros between branches stay zeros that SX folds away."""
+    order = list(reversed(range(M.shape[0])))
+    return symmetric_solve(M[order, order], B[order, :])[order, :]
+
+
 class Model:
     """Discrete-time robot model: step, rollout, linearize, and the CasADi functions behind them.
 
@@ -293,7 +313,7 @@ class Model:
             # with dv'/d(x, u) of v' = J(q) qd' + phi/dt at fixed lam, evaluated at lam_rho:
             # it reuses d qd'/d(x, u), which the gradient needs anyway.
             w = ca.SX.sym("w", self.nq)
-            dqd_dx, dqd_du = ca.jacobian(qd_next, x), ca.jacobian(qd_next, u)
+            dqd_dx, dqd_du = self._velocity_rows(qd_next, x, u, M, ca.mtimes(J.T, lam))
             dv_dx = (ca.mtimes(J, dqd_dx) + ca.substitute(ca.jacobian(ca.mtimes(J, w), x), w, qd_next)
                      + ca.jacobian(drift, x))
             dv_du = ca.mtimes(J, dqd_du)
@@ -304,7 +324,7 @@ class Model:
             lam_hard, mode = ca.SX.zeros(0), ca.SX.zeros(0)
             lam_relaxed = ca.SX.zeros(0)
             qd_next = qd_free
-            Gx, Gu = ca.jacobian(qd_next, x), ca.jacobian(qd_next, u)
+            Gx, Gu = self._velocity_rows(qd_next, x, u, M, ca.SX.zeros(self.nq))
         q_next = q + dt * (qd_next if self.integrator == "semi_implicit" else qd)
         x_next_of_lam = ca.vertcat(q_next, qd_next)
 
@@ -326,6 +346,25 @@ class Model:
                                             ["x", "u"], ["lam", "mode"])
         self.relaxed_impulse_function = ca.Function(
             "relaxed_impulse", [x, u, rho, rho_sep], [ca.densify(lam_relaxed)])
+
+    def _velocity_rows(self, qd_next, x, u, M_step, impulse_force) -> tuple[ca.SX, ca.SX]:
+        """G = (d qd'/dx, d qd'/du) at a fixed impulse, (nq x nx, nq x nu) (design.md (G3)).
+
+        "inverse_dynamics": the step is f(q, qd, a) + dt D a = B u + J^T lam / dt with
+        a = (qd' - qd) / dt and f = M a + c; so M_step da = -df/dq + d(J^T lam)/dq / dt (q),
+        -df/dqd (qd), B (u), with the partials at fixed a, one solve with 2 nq + nu columns,
+        M_step = M + dt D eliminated leaves first (no fill-in between a tree's branches)."""
+        s = self.system
+        if self.settings.jacobian == "direct" or s.inverse_dynamics is None:
+            return ca.jacobian(qd_next, x), ca.jacobian(qd_next, u)
+        q, qd, nq, dt = s.q, s.qd, self.nq, self.dt
+        a_sym, f = s.inverse_dynamics
+        a = (qd_next - qd) / dt
+        partials = ca.horzcat(ca.jacobian(f, q) - ca.jacobian(impulse_force, q) / dt, ca.jacobian(f, qd))
+        partials = ca.substitute(partials, a_sym, a)
+        da = leaves_first_solve(M_step, ca.horzcat(-partials, ca.SX(s.actuation)))
+        Gx = dt * da[:, :2 * nq] + ca.horzcat(ca.SX.zeros(nq, nq), ca.SX.eye(nq))
+        return Gx, dt * da[:, 2 * nq:]
 
     def _step_mass_matrix(self) -> ca.SX:
         """M + dt D: the joint damping taken implicitly, as MuJoCo's Euler integrator does (design.md (6'')).
@@ -457,3 +496,5 @@ class ModelSettings:
     rho_sep: float = run_time(0.01, ">= 0")
     # compile-time: "semi_implicit" or "explicit" (the paper's eq. 6): q' = q + dt qd' or + dt qd
     integrator: str = compile_time("semi_implicit", choices=INTEGRATORS)
+    # compile-time: how G = d qd'/d(x, u) is differentiated, "direct" or "inverse_dynamics" (JACOBIANS)
+    jacobian: str = compile_time("direct", choices=JACOBIANS)

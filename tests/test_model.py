@@ -329,3 +329,29 @@ def test_a_swinging_leg_on_its_damper_decays_at_a_long_step(go2_model):
         rates.append(abs(x[knee]))
     assert all(later < earlier for earlier, later in zip(rates, rates[1:]))
     assert rates[-1] < 0.1 * 10.0
+
+
+@pytest.mark.parametrize("name", ["hopper3d", "go2"])
+def test_the_inverse_dynamics_jacobian_is_the_direct_one_in_fewer_instructions(name):
+    """ModelSettings.jacobian = "inverse_dynamics" (docs/design.md (G3)): G from the RNEA's partials
+    and one leaves-first solve, at states in and out of contact, the direct derivative's to round-off."""
+    robot = load(name)
+    direct = robot.model(ModelSettings(dt=0.02))
+    partials = robot.model(ModelSettings(dt=0.02, jacobian="inverse_dynamics"))
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        x = np.array(robot.standing, dtype=float)
+        x[:robot.nq] += rng.normal(0.0, 0.05, robot.nq)
+        x[robot.nq:] += rng.normal(0.0, 0.5, robot.nq)
+        x[robot.joint_index("z")] += rng.choice([-0.002, 0.0, 0.01])  # in, at and off the ground
+        u = 0.3 * rng.uniform(robot.u_min, robot.u_max)
+        for a, b in zip(direct.velocity_jacobian_function(x, u, 0.1, 0.01),
+                        partials.velocity_jacobian_function(x, u, 0.1, 0.01)):
+            a, b = np.asarray(a), np.asarray(b)
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * max(1.0, np.abs(a).max()))
+    assert partials.velocity_jacobian_function.n_instructions() < 0.8 * direct.velocity_jacobian_function.n_instructions()
+
+
+def test_a_robot_without_a_tree_takes_the_direct_jacobian():
+    hop = load("hopper")
+    assert hop.model(ModelSettings(jacobian="inverse_dynamics")).system.inverse_dynamics is None
