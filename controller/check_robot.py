@@ -1,11 +1,12 @@
 """`ciddp check-robot`: the planner's robot file against MuJoCo's compiled MJCF.
 
-A robot is two descriptions of one machine, a Python file for the planner and
-an MJCF for the plant; any difference between them is a model mismatch nobody
-asked for. This compares them item by item, bodies first so that a wrong
-number is named where it is:
+The planner's model is built from the robot's MJCF; the plant simulates an
+MJCF too, by default the same file, or another one (``--mjcf``: a perturbed
+plant). Any difference between the two is a model mismatch nobody asked for,
+and a robot file's own choices (the joints' sign map, the contacts, the
+standing state) could be wrong against either. This compares them item by
+item:
 
-- each body's mass, rotational inertia about y (bodies that rotate) and centre of mass;
 - each joint's range and armature, each actuator's limit against ``ctrlrange``, each
   contact's friction against its geom's, the total mass;
 - each contact's geom: that its contype / conaffinity let it touch a ground plane
@@ -14,9 +15,9 @@ number is named where it is:
 - at ``samples`` random configurations inside the joint ranges: the mass
   matrix M(q), the bias c(q, qd) (gravity, Coriolis, centrifugal), every named
   point that has a same-named site, and each contact's Jacobian (normal and
-  tangential rows) against MuJoCo's: ``mj_jacSite`` at the contact's site
-  for a point foot, ``mj_jac`` of the site's body's material point at the
-  contact for a rolling sphere foot (``Contact.radius``);
+  tangential rows) against MuJoCo's: ``mj_jacSite`` at a point foot's site,
+  ``mj_jac`` of the sphere geom's body at its lowest point (a rolling foot) or
+  at its centre (``rolling=False``);
 - every MJCF feature that changes the plant's dynamics and that the planner does not model
   (``FEATURE_ITEMS``: flags, condim, contact margins, other collisions, other actuators, gravcomp,
   equalities, passive and fluid forces), read from the compiled model.
@@ -92,11 +93,9 @@ class _Comparison:
         self.axes = [0, 2] if robot.dim == 2 else [0, 1, 2]
         # rows (normal z, tangential x) per contact, as the planner uses them
         self.J = ca.Function("J", [q], [ca.densify(system.contact.jacobian)]) if system.contact else None
-        # A model from its MJCF's tree has that MJCF's joint springs and dampers in c
-        # (planner.tree.passive_force): {joint: (stiffness, damping, springref)}, empty for hand-written dynamics.
-        tree = robot.tree if robot.tree is not None else robot.planar_tree if robot.dynamics_from_mjcf else None
-        self.planner_passive = ({j.name: (j.stiffness, j.damping, j.springref) for j in tree.joints}
-                                if tree is not None else {})
+        # The model from the MJCF's tree has that MJCF's joint springs and dampers in c
+        # (planner.tree.passive_force): {joint: (stiffness, damping, springref)}.
+        self.planner_passive = {j.name: (j.stiffness, j.damping, j.springref) for j in robot.tree.joints}
 
     def set(self, q, qd) -> None:
         self.map.set_state(self.data, np.concatenate([q, qd]))
@@ -120,9 +119,6 @@ class _Comparison:
                 force[dof] = -damping * d.qvel[dof] - stiffness * (d.qpos[adr] - springref)
         return force
 
-    def body_id(self, name: str) -> int:
-        return self.map.id(self.mj.mjtObj.mjOBJ_BODY, name, "body")
-
     def site_jacobian(self, site: int) -> np.ndarray:
         """d(site x, z)/dq (or x, y, z) in planner coordinates, (dim, nq)."""
         jacp = np.zeros((3, self.model.nv))
@@ -133,21 +129,20 @@ class _Comparison:
         """The robot file's named points at q: {name: (x, z)}."""
         return dict(zip(self.point_names, np.asarray(self.points(q)).T))
 
-    def material_point_jacobian(self, site: int, point_xz: np.ndarray) -> np.ndarray:
-        """d(x, z)/dq in planner coordinates, (2, nq), of the material point of the site's body
-        that is at point_xz now (for a rolling sphere's lowest point, not the site)."""
+    def contact_jacobian(self, k: int, contact) -> np.ndarray | None:
+        """MuJoCo's d(x, z)/dq (or x, y, z) in planner coordinates, (dim, nq), of the point the planner's
+        contact k puts friction on: its site (None if the MJCF has none of that name), or on the sphere
+        geom's body the material point at the sphere's lowest point (rolling) or at its centre."""
+        if contact.site is not None:
+            site = self.map.site(contact.site)
+            return self.site_jacobian(site) if site >= 0 else None
+        geom = int(self.map.contact_geoms[k])
+        point = self.data.geom_xpos[geom].copy()
+        if contact.rolling:
+            point[2] -= self.model.geom_size[geom, 0]
         jacp = np.zeros((3, self.model.nv))
-        point = (np.array([point_xz[0], self.data.site_xpos[site][1], point_xz[1]]) if len(point_xz) == 2
-                 else np.asarray(point_xz, float))
-        self.mj.mj_jac(self.model, self.data, jacp, None, point, int(self.model.site_bodyid[site]))
+        self.mj.mj_jac(self.model, self.data, jacp, None, point, int(self.model.geom_bodyid[geom]))
         return jacp[self.axes][:, self.map.dof_index] * self.map.signs
-
-    def inertia_about_y(self, body: int) -> float:
-        """The body's rotational inertia about its frame's y axis (the planar axis)."""
-        R = np.zeros(9)
-        self.mj.mju_quat2Mat(R, self.model.body_iquat[body])
-        R = R.reshape(3, 3)
-        return float((R @ np.diag(self.model.body_inertia[body]) @ R.T)[1, 1])
 
 
 def _worst(errors: dict[str, float]) -> tuple[float, str]:
@@ -448,11 +443,6 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
 
     # First, so that a NaN is named where it is written rather than only by the items it spoils.
     add("MJCF numbers (no NaN)", _nan_in_mjcf(cmp.mj, cmp.model))
-    for body in robot.bodies:
-        b = cmp.body_id(body.name)
-        add(f"body {body.name!r} mass", {f"body {body.name!r}": abs(cmp.model.body_mass[b] - body.mass)})
-        if body.angle is not None:  # a body that only translates has no use for its rotational inertia
-            add(f"body {body.name!r} inertia", {f"body {body.name!r}": abs(cmp.inertia_about_y(b) - body.inertia)})
     for k, joint in enumerate(robot.joints):
         jid, s = cmp.map.joint_ids[k], cmp.map.signs[k]
         limited = bool(cmp.model.jnt_limited[jid])
@@ -485,7 +475,7 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
     rng = np.random.default_rng(seed)
     Q = sample_configurations(robot, rng, samples)
     QD = rng.normal(scale=2.0, size=Q.shape)
-    errors = {name: {} for name in ("com", "M", "bias", "points", "jacobian")}
+    errors = {name: {} for name in ("M", "bias", "points", "jacobian")}
     sites = {name: cmp.map.site(name) for name in cmp.point_names}
     for q, qd in zip(Q, QD):
         cmp.set(q, qd)
@@ -494,10 +484,6 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
         _keep_worst(errors["M"], where, np.abs(M_mj - np.asarray(cmp.M(q))).max())
         _keep_worst(errors["bias"], where, np.abs(bias_mj - np.asarray(cmp.c(q, qd)).ravel()).max())
         point_at = cmp.points_at(q)
-        for body in robot.bodies:
-            b = cmp.body_id(body.name)
-            _keep_worst(errors["com"], f"body {body.name!r} (com point {body.com!r})",
-                        np.abs(cmp.data.xipos[b][cmp.axes] - point_at[body.com]).max())
         for name, site in sites.items():
             if site >= 0:
                 _keep_worst(errors["points"], f"point {name!r}",
@@ -505,23 +491,14 @@ def check_robot(robot: Robot, *, mjcf: Path | None = None, samples: int = 100, s
         if cmp.J is not None:
             J = np.asarray(cmp.J(q))
             for i, contact in enumerate(robot.contacts):
-                site_name = contact.site or contact.point
-                site = cmp.map.site(site_name)
-                if site < 0 and robot.tree is not None:  # a sphere contact of a 3-D robot: any site on its body
-                    body = robot.tree.geom(contact.geom).body
-                    site = next((i for i, st in enumerate(robot.tree.sites) if st.body == body), -1)
-                if site < 0:  # the contact's kinematics would go unchecked: a mismatch, not a pass
-                    errors["jacobian"][f"contact {contact.name!r} (the MJCF has no site {site_name!r})"] = math.inf
+                rows = cmp.contact_jacobian(i, contact)
+                if rows is None:  # the contact's kinematics would go unchecked: a mismatch, not a pass
+                    errors["jacobian"][f"contact {contact.name!r} (the MJCF has no site {contact.site!r})"] = math.inf
                     continue
-                # normal (z) row, then tangential (x): a point foot's site, a rolling sphere's
-                # material point at the contact
-                rows = (cmp.material_point_jacobian(site, point_at[contact.point]) if contact.radius > 0
-                        else cmp.site_jacobian(site))
                 dim = robot.dim
                 mj_rows = rows[[1, 0]] if dim == 2 else rows[[2, 0, 1]]  # normal, then x (, y)
                 _keep_worst(errors["jacobian"], f"contact {contact.name!r}",
                             np.abs(mj_rows - J[dim * i:dim * i + dim]).max())
-    add("body centres of mass", errors["com"])
     add("mass matrix M(q)", errors["M"])
     add("bias c(q, qd)", errors["bias"])
     add("sites of named points", errors["points"])

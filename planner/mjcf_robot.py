@@ -1,21 +1,28 @@
-"""A 3-D robot from its MJCF: the robot file says only what the MJCF cannot.
+"""A robot from its MJCF: the robot file says only what the MJCF cannot.
 
-``RobotFromMJCF(...)`` is what such a robot file assigns to ``ROBOT`` (see
-``planner/robots/hopper3d.py``): the MJCF, which geoms touch the ground and with
-what friction, the base body, the standing state (a keyframe's name, or numbers),
-the nominal control (numbers, or ``"standing"``: the torques that hold the standing
-state on its contacts, :func:`ciddp.planner.statics.standing_control`), the fall limits, the summary's pitch and roll joints and the
-scenario defaults. Everything else is read from the compiled MJCF's kinematic tree
-(``controller/mjcf_tree.py``: plain data) and built by :mod:`ciddp.planner.tree`:
+``RobotFromMJCF(...)`` is what a robot file assigns to ``ROBOT`` (see
+``planner/robots/hopper.py`` for a planar robot, ``planner/robots/hopper3d.py`` for a
+3-D one): the MJCF, which geoms touch the ground and with what friction, the base
+body, the standing state (a keyframe's name, or numbers), the nominal control
+(numbers, or ``"standing"``: the torques that hold the standing state on its
+contacts, :func:`ciddp.planner.statics.standing_control`), the fall limits, the
+summary's pitch and roll joints, the drawing and the scenario defaults, and ``dim``:
+3 for a robot moving in space, 2 for a planar one (every hinge about +-y and every
+slide in x-z at qpos0: it moves in the x-z plane). Everything else is read from the
+compiled MJCF's kinematic tree (``controller/mjcf_tree.py``: plain data) and built by
+:mod:`ciddp.planner.tree`:
 
 - joints (names, world axes at qpos0, ranges, armature) and motors (limits =
   gear * ctrlrange, so that u is the joint's generalised force, as the plant maps it);
+  the planner's q is the MJCF's qpos;
 - M(q) by CRBA, c(q, qd) by RNEA (with damping and springs);
-- named points: every site, the lowest point of each contact sphere (named
-  ``<contact>_contact``) and, for the drawing, the ends of capsule geoms and the
-  centres of box geoms (``<geom>_from``, ``<geom>_to``, ``<geom>``), all (x, y, z);
-- per contact three Jacobian rows (normal +z, tangential +x, +y) of the material
-  point at the sphere's lowest point (rolling with its body), or of a site (a point foot).
+- named points: every site and the lowest point of each contact sphere (named
+  ``<contact>_contact``), and for a drawing derived from the geoms the ends of
+  capsule geoms and the centres of box geoms (``<geom>_from``, ``<geom>_to``,
+  ``<geom>``): (x, y, z), or (x, z) for a planar robot;
+- per contact the Jacobian rows (normal +z, tangential +x, and +y in 3-D) of the
+  material point at the sphere's lowest point (rolling with its body), of the sphere's
+  centre (``rolling=False``: the lowest point slides with it), or of a site (a point foot).
 
 The planner never imports MuJoCo: the tree is read by whoever loads the robot file,
 through the reader the controller registers (:func:`set_mjcf_reader`); without one,
@@ -50,18 +57,22 @@ class MJCFRobotError(ValueError):
 
 @dataclass(frozen=True)
 class GroundContact:
-    """A 3-D point contact by MJCF geom: a sphere touching at its lowest point, or (``site`` given) a
-    point foot at that site. ``mu``: the planner's box half-width (None: the geom's own friction)."""
+    """A point contact by MJCF geom: a sphere touching at its lowest point, or (``site`` given) a
+    point foot at that site. ``mu``: the planner's friction (3-D: its box's half-width; None: the
+    geom's own friction). ``rolling``: friction acts on the sphere's material point at the contact,
+    which rolls with its body; False: on a point that slides with the sphere's centre (no rolling
+    term, docs/design.md (C0))."""
 
     name: str
     geom: str
     mu: float | None = None
     site: str | None = None
+    rolling: bool = True
 
 
 @dataclass(frozen=True)
 class RobotFromMJCF:
-    """What a 3-D robot file says; ``located(file)`` (the registry calls it) reads the MJCF and gives the Robot."""
+    """What a robot file says; ``located(file)`` (the registry calls it) reads the MJCF and gives the Robot."""
 
     name: str
     mjcf: str                                  # relative to the robot file
@@ -79,6 +90,7 @@ class RobotFromMJCF:
     camera_height: float = 0.4
     camera_distance: float = 1.5
     scenario_defaults: dict = field(default_factory=dict)
+    dim: int = 3                               # 3: in space; 2: planar, in the x-z plane
     params: object = None
 
     def located(self, file: Path) -> Robot:
@@ -102,57 +114,92 @@ def build_robot(spec: RobotFromMJCF, tree, file: Path | None = None, path: Path 
     def fail(message):
         raise MJCFRobotError(f"{where}: {message} (robot {spec.name!r})")
 
-    names = {what: [x.name for x in getattr(tree, what)] for what in ("bodies", "geoms", "sites")}
-    if spec.base_body not in names["bodies"]:
+    if spec.dim not in (2, 3):
+        fail(f"dim must be 2 (planar, in x-z) or 3, got {spec.dim!r}")
+    if spec.base_body not in [b.name for b in tree.bodies]:
         fail(f"no body named {spec.base_body!r} (the base_body)")
-    contacts = []
-    for c in spec.contacts:
-        if c.geom not in names["geoms"]:
-            fail(f"contact {c.name!r}: no geom named {c.geom!r}")
-        geom = tree.geom(c.geom)
-        if c.site is not None:
-            if c.site not in names["sites"]:
-                fail(f"contact {c.name!r}: no site named {c.site!r}")
-        elif geom.kind != "sphere":
-            fail(f"contact {c.name!r}: geom {c.geom!r} is a {geom.kind}; a contact is a sphere geom "
-                 f"or a point site (GroundContact(site=...))")
-        radius = 0.0 if c.site is not None else float(geom.size[0])
-        contacts.append(Contact(name=c.name, point=f"{c.name}_contact", geom=c.geom,
-                                mu=float(geom.friction if c.mu is None else c.mu),
-                                site=c.site, radius=radius))
-    if isinstance(spec.standing, str):
-        keys = {k[0]: k for k in getattr(tree, "keyframes", ())}
-        if spec.standing not in keys:
-            fail(f"no keyframe named {spec.standing!r} (the standing state; keyframes: {', '.join(keys) or 'none'})")
-        _, qpos, qvel = keys[spec.standing]
-        standing = tuple(qpos) + tuple(qvel)
-    else:
-        standing = tuple(float(v) for v in spec.standing)
     joints = _joints(tree)
-    actuators = []
-    for a in tree.actuators:
-        lo, hi = sorted((a.gear * a.lower, a.gear * a.upper))
-        if not a.limited:
-            fail(f"actuator {a.name!r}: needs a ctrlrange (the planner's control limits)")
-        actuators.append(Actuator(a.name, tree.joints[a.joint].name, (lo, hi)))
+    if spec.dim == 2:
+        _check_planar(joints, fail)
+    contacts = tuple(_contact(c, tree, fail) for c in spec.contacts)
+    actuators = _actuators(tree, fail)
     base_point = spec.base_point or spec.base_body
-    drawing = spec.drawing or _drawing(tree, base_point, spec)
+    drawing = spec.drawing or _drawing(tree, base_point, spec, contacts)
+    points = _point_function(tree, contacts, spec.dim, geom_points=spec.drawing is None)
+    _check_named_points(spec, points(ca.SX.sym("q", len(joints))), drawing, base_point, fail)
     held = spec.nominal_control == "standing"
     robot = Robot(
-        name=spec.name, joints=joints, actuators=tuple(actuators),
-        points=lambda q: tree_points(tree, contacts, q), angles=lambda q: {},
-        bodies=(), contacts=tuple(contacts), mjcf=str(Path(spec.mjcf)), base_body=spec.base_body,
-        base_point=base_point, standing=standing,
+        name=spec.name, joints=joints, actuators=actuators, points=points,
+        contacts=contacts, mjcf=str(Path(spec.mjcf)), base_body=spec.base_body,
+        base_point=base_point, standing=_standing(spec, tree, fail),
         nominal_control=(0.0,) * len(actuators) if held else tuple(spec.nominal_control),
-        drawing=drawing, gravity=float(-tree.gravity[2]), pitch=spec.pitch, roll=spec.roll,
-        fall_height=spec.fall_height, fall_pitch=spec.fall_pitch, goals=spec.goals,
-        scenario_defaults=dict(spec.scenario_defaults), params=spec.params, file=file, tree=tree)
+        drawing=drawing, tree=tree, dim=spec.dim, gravity=float(-tree.gravity[2]), pitch=spec.pitch,
+        roll=spec.roll, fall_height=spec.fall_height, fall_pitch=spec.fall_pitch, goals=spec.goals,
+        scenario_defaults=dict(spec.scenario_defaults), params=spec.params, file=file)
     if not held:
         return robot
     try:
         return dataclasses.replace(robot, nominal_control=tuple(float(v) for v in standing_control(robot)))
     except ValueError as exc:
         fail(str(exc))
+
+
+def _contact(c: GroundContact, tree, fail) -> Contact:
+    """The planner's contact of a GroundContact: its geom, point, friction and sphere radius."""
+    if c.geom not in [g.name for g in tree.geoms]:
+        fail(f"contact {c.name!r}: no geom named {c.geom!r}")
+    geom = tree.geom(c.geom)
+    if c.site is not None:
+        if c.site not in [s.name for s in tree.sites]:
+            fail(f"contact {c.name!r}: no site named {c.site!r}")
+    elif geom.kind != "sphere":
+        fail(f"contact {c.name!r}: geom {c.geom!r} is a {geom.kind}; a contact is a sphere geom "
+             f"or a point site (GroundContact(site=...))")
+    radius = 0.0 if c.site is not None else float(geom.size[0])
+    return Contact(name=c.name, point=c.site or f"{c.name}_contact", geom=c.geom,
+                   mu=float(geom.friction if c.mu is None else c.mu), site=c.site, radius=radius,
+                   rolling=c.rolling)
+
+
+def _actuators(tree, fail) -> tuple[Actuator, ...]:
+    actuators = []
+    for a in tree.actuators:
+        if not a.limited:
+            fail(f"actuator {a.name!r}: needs a ctrlrange (the planner's control limits)")
+        lo, hi = sorted((a.gear * a.lower, a.gear * a.upper))
+        actuators.append(Actuator(a.name, tree.joints[a.joint].name, (lo, hi)))
+    return tuple(actuators)
+
+
+def _standing(spec: RobotFromMJCF, tree, fail) -> tuple[float, ...]:
+    """The standing state x: a keyframe's qpos and qvel, or the spec's numbers."""
+    if not isinstance(spec.standing, str):
+        return tuple(float(v) for v in spec.standing)
+    keys = {k[0]: k for k in getattr(tree, "keyframes", ())}
+    if spec.standing not in keys:
+        fail(f"no keyframe named {spec.standing!r} (the standing state; keyframes: {', '.join(keys) or 'none'})")
+    _, qpos, qvel = keys[spec.standing]
+    return tuple(qpos) + tuple(qvel)
+
+
+def _check_named_points(spec: RobotFromMJCF, points: dict, drawing: Drawing, base_point: str, fail) -> None:
+    """Every point the spec names is one of the MJCF's (a site, a contact point, a geom's drawing point)."""
+    named = [("base_point", base_point)] + [("drawing point", p) for link in drawing.links for p in link]
+    named += [("drawing box", p) for p, _ in drawing.boxes] + [("drawing reference_point", drawing.reference_point)]
+    for what, name in named:
+        if name not in points:
+            fail(f"{what} {name!r}: the MJCF has no site named {name!r}")
+
+
+def _check_planar(joints: tuple[Joint, ...], fail) -> None:
+    """A planar robot moves in x-z: each hinge turns about +-y, each slide moves in x-z (at qpos0, hence always)."""
+    for j in joints:
+        axis = np.asarray(j.axis)
+        planar = abs(abs(axis[1]) - 1) < 1e-9 if j.angle else abs(axis[1]) < 1e-9
+        if not planar:
+            kind = "hinge turns about +-y" if j.angle else "slide moves in x-z"
+            fail(f"joint {j.name!r}: its world axis at qpos0 is {np.round(axis, 6).tolist()}, but a planar "
+                 f"robot's (dim = 2) {kind}")
 
 
 def _joints(tree) -> tuple[Joint, ...]:
@@ -186,19 +233,30 @@ def _geom_points(tree):
     return out
 
 
-def tree_points(tree, contacts, q) -> dict:
-    """Every named point (x, y, z) as SX of q: sites, the contacts' lowest points, the geoms' drawing points
-    (numbers, DM, for a numeric q)."""
-    if not isinstance(q, ca.SX):
-        q_sym = ca.SX.sym("q", len(tree.joints))
-        points = tree_points(tree, contacts, q_sym)
-        values = ca.Function("points", [q_sym], list(points.values()))(ca.DM(q))
-        return dict(zip(points, values if isinstance(values, (list, tuple)) else [values]))
+def _point_function(tree, contacts, dim: int, geom_points: bool):
+    """q (SX) -> every named point: the tree's points in space, or their (x, z) for a planar robot."""
+    def symbolic(q):
+        named = tree_points(tree, contacts, q, geom_points)
+        return named if dim == 3 else {name: ca.vertcat(p[0], p[2]) for name, p in named.items()}
+
+    def points(q):
+        if isinstance(q, ca.SX):
+            return symbolic(q)
+        q_sym = ca.SX.sym("q", len(tree.joints))  # numbers in, numbers (DM) out
+        named = symbolic(q_sym)
+        values = ca.Function("points", [q_sym], list(named.values()))(ca.DM(q))
+        return dict(zip(named, values if isinstance(values, (list, tuple)) else [values]))
+    return points
+
+
+def tree_points(tree, contacts, q: ca.SX, geom_points: bool = True) -> dict:
+    """Every named point (x, y, z) as SX of q: sites, the contacts' lowest points and (geom_points) the geoms'
+    drawing points."""
     model = RigidBodyTree(tree, q)
     points = {s.name: model.site_position(s.name) for s in tree.sites}
     for c in contacts:
         points[c.point] = contact_point(model, tree, c)
-    for name, body, local in _geom_points(tree):
+    for name, body, local in _geom_points(tree) if geom_points else ():
         points.setdefault(name, model.point(body, local))
     return points
 
@@ -212,75 +270,15 @@ def contact_point(model: RigidBodyTree, tree, contact: Contact) -> ca.SX:
 
 
 def contact_rows(model: RigidBodyTree, tree, contact: Contact) -> ca.SX:
-    """(3, nq): the normal (+z), x and y rows of the velocity of the body's material point at the contact."""
+    """(3, nq): the normal (+z), x and y rows of the velocity of the point friction acts on: a site, the
+    body's material point at a sphere's lowest point, or (not rolling) the sphere's centre."""
     if contact.site is not None:
         J = model.site_jacobian(contact.site)
     else:
         geom = tree.geom(contact.geom)
-        J = model.material_point_jacobian(geom.body, geom.pos, (0.0, 0.0, -contact.radius))
+        J = (model.material_point_jacobian(geom.body, geom.pos, (0.0, 0.0, -contact.radius)) if contact.rolling
+             else model.point_jacobian(geom.body, geom.pos))
     return ca.vertcat(J[2, :], J[0, :], J[1, :])
-
-
-_planar_trees: dict[tuple[str, int, int], object] = {}  # (path, mtime_ns, size) -> tree
-
-
-def read_planar_tree(path: Path, robot_name: str):
-    """A planar robot's MJCF as plain tree data (dynamics_from_mjcf), read once per file content."""
-    path = Path(path)
-    if _reader is None:
-        raise MJCFRobotError(f"robot {robot_name!r}: its dynamics come from {path}, which ciddp.controller "
-                             f"reads (MuJoCo compiles it); import ciddp.controller first")
-    if not path.is_file():
-        raise MJCFRobotError(f"{path}: MJCF file not found (robot {robot_name!r})")
-    stat = path.stat()
-    key = (str(path), stat.st_mtime_ns, stat.st_size)
-    if key not in _planar_trees:
-        try:
-            _planar_trees[key] = _reader(path)
-        except ValueError as exc:
-            raise MJCFRobotError(f"{path}: {' '.join(str(exc).split())}") from None
-    return _planar_trees[key]
-
-
-def _planar_map(robot: Robot, tree) -> list[tuple[int, float]]:
-    """Per planner coordinate: (the tree joint of the same name, the sign of +q along its qpos)."""
-    names = [j.name for j in tree.joints]
-    if sorted(names) != sorted(robot.joint_names):
-        raise MJCFRobotError(f"{robot.mjcf_path}: joints {names} are not the robot's {list(robot.joint_names)} "
-                             f"(robot {robot.name!r}: its dynamics come from the MJCF)")
-    axes = {j.name: np.asarray(j.axis) for j in _joints(tree)}
-    out = []
-    for joint in robot.joints:
-        s = float(np.dot(axes[joint.name], joint.axis))
-        if abs(abs(s) - 1.0) > 1e-9:
-            raise MJCFRobotError(f"{robot.mjcf_path}: joint {joint.name!r} moves along {axes[joint.name].tolist()} "
-                                 f"at qpos0, not +-{list(joint.axis)} (robot {robot.name!r})")
-        out.append((names.index(joint.name), 1.0 if s > 0 else -1.0))
-    return out
-
-
-def planar_tree_coordinates(robot: Robot, tree, q: ca.SX) -> ca.SX:
-    """The tree's qpos as SX of the planner's q (the plant's sign map: qpos_k = sign_i q_i)."""
-    qm = [None] * len(tree.joints)
-    for i, (k, s) in enumerate(_planar_map(robot, tree)):
-        qm[k] = s * q[i]
-    return ca.vertcat(*qm)
-
-
-def planar_tree_dynamics(robot: Robot, tree, q: ca.SX, qd: ca.SX) -> tuple[ca.SX, ca.SX]:
-    """M(q), c(q, qd) of a planar robot in its own coordinates from its MJCF's tree: CRBA and RNEA
-    (planner.tree) in the tree's, M_ij = s_i s_j M_tree[k_i, k_j], c_i = s_i c_tree[k_i]."""
-    index = _planar_map(robot, tree)
-    model = RigidBodyTree(tree, planar_tree_coordinates(robot, tree, q), planar_tree_coordinates(robot, tree, qd))
-    M_tree, c_tree = model.mass_matrix(), model.bias()
-    n = len(index)
-    M = ca.SX.zeros(n, n)
-    c = ca.SX.zeros(n)
-    for i, (k, s) in enumerate(index):
-        c[i] = s * c_tree[k]
-        for j, (l, t) in enumerate(index):
-            M[i, j] = s * t * M_tree[k, l]
-    return M, c
 
 
 def tree_with_mass_scale(tree, body_name: str, scale: float):
@@ -298,7 +296,7 @@ def potential_energy(tree, q) -> ca.SX:
     return -sum(b.mass * ca.dot(g, model.point(i, b.com)) for i, b in enumerate(tree.bodies))
 
 
-def _drawing(tree, base_point: str, spec: RobotFromMJCF) -> Drawing:
+def _drawing(tree, base_point: str, spec: RobotFromMJCF, contacts) -> Drawing:
     """Links along the capsules (each from end to end), boxes at the box geoms (their half sizes)."""
     links, boxes = [], []
     for name, _, _ in _geom_points(tree):
@@ -308,7 +306,7 @@ def _drawing(tree, base_point: str, spec: RobotFromMJCF) -> Drawing:
         if g.body >= 0 and g.kind == "box":
             boxes.append((g.name, tuple(float(v) for v in g.size)))
     if not links:  # at least the base to each contact
-        links = [(base_point, f"{c.name}_contact") for c in spec.contacts]
+        links = [(base_point, c.point) for c in contacts]
     return Drawing(links=tuple(links), boxes=tuple(boxes), reference_point=base_point,
                    camera_height=spec.camera_height, camera_distance=spec.camera_distance)
 

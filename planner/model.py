@@ -63,44 +63,18 @@ class RigidBodySystem:
 
 
 def rigid_body_system(robot) -> RigidBodySystem:
-    """M, c, B and the contact geometry of a :class:`ciddp.planner.robot.Robot`, derived from its data."""
-    q, qd = robot.symbols()
-    if robot.tree is not None:
-        return _tree_system(robot, q, qd)
-    points, angles = robot.points(q), robot.angles(q)
-    if robot.dynamics_from_mjcf:  # M by CRBA, c by RNEA on the MJCF's tree (its armature included)
-        from ciddp.planner.mjcf_robot import planar_tree_dynamics
-        M, bias = planar_tree_dynamics(robot, robot.planar_tree, q, qd)
-    else:
-        bodies = [(b.mass, points[b.com], b.inertia, None if b.angle is None else ca.jacobian(angles[b.angle], q))
-                  for b in robot.bodies]
-        M, bias = planar_bodies(q, qd, bodies, robot.gravity)
-        for i, joint in enumerate(robot.joints):
-            if joint.armature:  # a geared motor's rotor adds inertia on its joint alone
-                M[i, i] += joint.armature
-    contact = None
-    if robot.contacts:
-        feet = [points[c.point] for c in robot.contacts]
-        phi = ca.vertcat(*[p[1] for p in feet])
-        # Per contact: the normal row (+z) first, then the tangential row (+x): the
-        # velocity of the body's material point at the contact (a rolling sphere's
-        # adds radius * d(angle)/dt to its lowest point's).
-        rows = [ca.vertcat(ca.jacobian(p[1], q), _tangential_row(c, p, angles, q))
-                for c, p in zip(robot.contacts, feet)]
-        contact = ContactGeometry(phi=phi, jacobian=ca.vertcat(*rows), mu=tuple(c.mu for c in robot.contacts))
-    return RigidBodySystem(q, qd, M, bias, robot.actuation(), contact)
-
-
-def _tree_system(robot, q, qd) -> RigidBodySystem:
-    """A robot from its MJCF: M by CRBA, c by RNEA (planner.tree), three contact rows per contact."""
+    """M, c, B and the contact geometry of a :class:`ciddp.planner.robot.Robot`, from its MJCF's tree:
+    M by CRBA, c by RNEA (planner.tree); per contact the normal row (+z), then the tangential x (and,
+    in 3-D, y) of the velocity of the point friction acts on (planner.mjcf_robot.contact_rows)."""
     from ciddp.planner.mjcf_robot import contact_point, contact_rows
     from ciddp.planner.tree import RigidBodyTree
+    q, qd = robot.symbols()
     tree = RigidBodyTree(robot.tree, q, qd)
     contact = None
     if robot.contacts:
         phi = ca.vertcat(*[contact_point(tree, robot.tree, c)[2] for c in robot.contacts])
-        J = ca.vertcat(*[contact_rows(tree, robot.tree, c) for c in robot.contacts])
-        contact = ContactGeometry(phi=phi, jacobian=J, mu=tuple(c.mu for c in robot.contacts), dim=3)
+        J = ca.vertcat(*[contact_rows(tree, robot.tree, c)[:robot.dim, :] for c in robot.contacts])
+        contact = ContactGeometry(phi=phi, jacobian=J, mu=tuple(c.mu for c in robot.contacts), dim=robot.dim)
     return RigidBodySystem(q, qd, tree.mass_matrix(), tree.bias(), robot.actuation(), contact)
 
 
@@ -137,44 +111,6 @@ def contact3d_mode_codes(closed, signs) -> ca.SX:
     return ca.vertcat(*[ca.if_else(closed[i] == contact3d.OPEN, contact.OPEN,
                                    ca.if_else(ca.fabs(signs[2 * i]) + ca.fabs(signs[2 * i + 1]) > 0,
                                               contact.SLIP, contact.STICK)) for i in range(K)])
-
-
-def _tangential_row(contact, point, angles, q):
-    """d(x velocity of the material point at the contact)/d qd, (1, nq): the contact point's own, plus
-    radius * d(angle)/dq for a rolling sphere foot (docs/design.md (C0))."""
-    row = ca.jacobian(point[0], q)
-    if contact.angle is None:
-        return row
-    return row + contact.radius * ca.jacobian(angles[contact.angle], q)
-
-
-def planar_bodies(q, qd, bodies, gravity: float):
-    """M(q) and c(q, qd) of planar rigid bodies whose COM positions are given.
-
-    bodies: (mass, COM position (x, z) as SX of q, rotational inertia about
-    the COM, Ja = d(angle)/dq as a 1 x nq row or None for a body that does not
-    rotate); q, qd: nq SX. For point masses plus rotation about a fixed axis,
-    Lagrange's equations give
-    M = sum m Jp^T Jp + I Ja^T Ja  and  c = sum m Jp^T (dJp/dt qd) + I Ja^T (dJa/dt qd) + dV/dq,
-    with dJ/dt qd = d(J qd)/dq qd. (Since Ja is a gradient, the other terms of
-    d/dt dT/dqd - dT/dq cancel.) An angle linear in q has dJa/dt = 0.
-    """
-    def velocity_product(J):  # dJ/dt qd = d(J qd)/dq qd
-        return ca.mtimes(ca.jacobian(ca.mtimes(J, qd), q), qd)
-
-    nq = q.numel()
-    M = ca.SX.zeros(nq, nq)
-    c = ca.SX.zeros(nq)
-    for mass, com, inertia, Ja in bodies:
-        Jp = ca.jacobian(com, q)
-        body_M = mass * ca.mtimes(Jp.T, Jp)
-        body_c = mass * ca.mtimes(Jp.T, velocity_product(Jp)) + mass * gravity * ca.jacobian(com[1], q).T
-        if Ja is not None:
-            body_M = body_M + inertia * ca.mtimes(Ja.T, Ja)
-            body_c = body_c + inertia * Ja.T * velocity_product(Ja)
-        M += body_M
-        c += body_c
-    return M, c
 
 
 def symmetric_solve(M, B):

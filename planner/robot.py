@@ -1,31 +1,27 @@
-"""A robot as data: one Python file that builds a :class:`Robot`, plus one MJCF.
+"""A robot as data: what the planner, the plant, the logs and the summaries know of one robot.
 
-A robot file (``planner/robots/hopper.py`` is the worked example) defines a
-module-level ``ROBOT = Robot(...)``. Everything robot-specific is in it:
+A robot file (``planner/robots/hopper.py`` is the worked example) assigns
+``ROBOT = RobotFromMJCF(...)`` (:mod:`ciddp.planner.mjcf_robot`): the MJCF and
+what it cannot say. The registry turns it into a :class:`Robot`, read from the
+compiled MJCF's kinematic tree:
 
-- ``joints``: the planner coordinates q, in order; each is also the MJCF joint
-  of the same name, with the world axis along which +q moves at qpos0 (the
-  sign map to MuJoCo) and its range;
-- ``actuators``: the controls u, in order; each drives one joint with a limit,
-  and is the MJCF actuator of the same name;
-- ``points``: named points (base, feet, link ends) as a function of q (CasADi
-  SX in, SX (x, z) out). Kinematics are derived from these once: contact
-  heights and Jacobians, pushes, drawings, summaries and the MuJoCo checks;
-- ``bodies``: mass, rotational inertia (about y, at the COM), the point that is
-  the COM and the angle the body turns with: M(q) and c(q, qd) follow from
-  Lagrange's equations (:func:`ciddp.planner.model.planar_bodies`); or, with
-  ``dynamics_from_mjcf=True`` and no bodies, M and c from the MJCF's
-  kinematic tree (:mod:`ciddp.planner.tree`), so the masses live in the MJCF
-  alone (the hopper and the cart-pole);
+- ``joints``: the planner coordinates q, the MJCF's joints in qpos order, with
+  the world axis along which +q moves at qpos0 (the sign map to MuJoCo), the
+  range and the armature;
+- ``actuators``: the controls u, the MJCF's motors, each on one joint with a limit;
+- ``points``: named points (sites, contact points) as a function of q (CasADi
+  SX in, SX (x, z) or (x, y, z) out). Kinematics are derived from these once:
+  contact heights, pushes, drawings, summaries and the MuJoCo checks;
+- ``tree``: the MJCF's kinematic tree as plain data: M(q), c(q, qd) and the
+  contact Jacobians come from it (:mod:`ciddp.planner.tree`);
+- ``dim``: 2 for a planar robot (points (x, z); contact rows normal, x), 3 in space;
 - ``contacts``: point contacts with the ground z = 0, by point name, with the
   MJCF geom that touches the floor and the friction coefficient;
 - the MJCF file (relative to the robot file), the body that ``mass_scale``
   and pushes act on (``base_body``), the standing state and nominal control,
   how to draw it, and the scenario defaults it needs.
 
-``ROBOT.model(settings)`` is the planner :class:`~planner.model.Model`. The
-sign conventions are planar: the world x-z plane, angles about -y positive
-(a positive hip angle swings a downward leg towards +x).
+``ROBOT.model(settings)`` is the planner :class:`~planner.model.Model`.
 """
 
 from __future__ import annotations
@@ -44,8 +40,7 @@ import numpy as np
 # A robot's name names its planner's compiled functions, which CasADi allows only this shape of name.
 NAME_PATTERN = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 
-Points = Callable[[ca.SX], dict]  # q (nq SX) -> {name: SX (2,) world (x, z)}
-Angles = Callable[[ca.SX], dict]  # q -> {name: SX scalar planar angle}
+Points = Callable[[ca.SX], dict]  # q (nq SX) -> {name: SX (dim,) world (x, z) or (x, y, z)}
 
 
 @dataclass(frozen=True)
@@ -81,41 +76,26 @@ class Actuator:
 
 
 @dataclass(frozen=True)
-class Body:
-    """A rigid body of the planar model; the MJCF body of the same name has the same numbers."""
-
-    name: str
-    mass: float                 # kg
-    inertia: float              # kg m^2 about the COM, about the y axis
-    com: str                    # the named point at its centre of mass
-    angle: str | None = None    # the named angle it rotates with (None: it only translates)
-
-
-@dataclass(frozen=True)
 class Contact:
     """A point contact with the ground z = 0.
 
-    A point foot: the contact point moves with the site (``site``, default:
-    the site named as the point), and friction acts there. A sphere (or disc)
-    foot of radius r fixed to a body touches the ground at its lowest point,
-    which moves with the sphere's centre, but the body's material point there,
-    on which friction acts, also moves with the body's turning: its x
-    velocity is the lowest point's plus r times the body's angular velocity.
-    Give such a foot its ``radius`` and the body's ``angle`` and the
-    tangential row of the contact's Jacobian has that term; left out, the
-    foot is a point sliding with the sphere's centre (a model mismatch of
-    lever r against a rolling MJCF sphere).
+    A point foot: the contact point is a site, and friction acts there. A
+    sphere foot of radius r touches the ground at its lowest point, which moves
+    with the sphere's centre, but the body's material point there, on which
+    friction acts, also moves with the body's turning: its tangential velocity
+    is the lowest point's plus r times the body's angular velocity (the
+    rolling term, docs/design.md (C0)). ``rolling=False`` leaves it out: the
+    foot is a point sliding with the sphere's centre (a model mismatch of lever
+    r against a rolling MJCF sphere).
     """
 
     name: str        # e.g. "foot", "front"
-    point: str       # the named point that touches the ground (a sphere foot's lowest point)
+    point: str       # the named point that touches the ground (a site, or a sphere foot's lowest point)
     geom: str        # the MJCF geom that touches the floor (its friction is the plant's mu)
     mu: float        # friction coefficient
-    site: str | None = None  # the MJCF site the point moves with (radius 0) or on the sphere's body
-                             # (radius > 0), for check-robot (default: the site named `point`)
-    radius: float = 0.0      # m: a sphere foot's radius (0: a point foot, fixed to its body)
-    angle: str | None = None  # a sphere foot's body's named angle, growing counter-clockwise with x to the
-                              # right and z up (a point below the body's pivot moving towards +x)
+    site: str | None = None  # a point foot's site (None: a sphere foot, the geom)
+    radius: float = 0.0      # m: a sphere foot's radius (0: a point foot)
+    rolling: bool = True     # a sphere foot's friction acts on its rolling material point
 
 
 @dataclass(frozen=True)
@@ -150,8 +130,6 @@ class Robot:
     joints: tuple[Joint, ...]
     actuators: tuple[Actuator, ...]
     points: Points
-    angles: Angles
-    bodies: tuple[Body, ...]
     contacts: tuple[Contact, ...]
     mjcf: str                                  # path of the MJCF, relative to the robot file
     base_body: str                             # the body mass_scale scales and pushes push
@@ -159,6 +137,8 @@ class Robot:
     standing: tuple[float, ...]                # x (nx) at rest: a plant's reset state
     nominal_control: tuple[float, ...]         # u that holds `standing` (a solver's first guess)
     drawing: Drawing
+    tree: object                               # the compiled MJCF's kinematic tree (plain data): M, c, J
+    dim: int = 3                               # 2: planar (points (x, z), contact rows n, x); 3: in space
     gravity: float = 9.81
     pitch: str | None = None                   # the joint that is the base's pitch, if any
     fall_height: float = 0.15                  # m: a base point below this has fallen (a run's "fell")
@@ -168,15 +148,6 @@ class Robot:
     params: object = None                      # the parameter table the robot was built from
     file: Path | None = None                   # set by the registry: where the robot was loaded from
     roll: str | None = None                    # the joint that is the base's roll, if any (fell: |roll| > fall_pitch)
-    # A 3-D robot from its MJCF (planner.mjcf_robot): the compiled tree as plain data. Then M, c and
-    # the points come from planner.tree, points are (x, y, z), contacts have 3 rows (n, x, y) and
-    # `bodies` and `angles` are unused (empty).
-    tree: object = None
-    # A planar robot whose M(q) and c(q, qd) come from its MJCF's kinematic tree (planner.tree, read
-    # when first needed through the reader ciddp.controller registers): its `bodies` are then empty and
-    # its masses, inertias and the COM offsets live in the MJCF alone; points, angles and contacts stay its own.
-    dynamics_from_mjcf: bool = False
-    mass_scales: tuple[tuple[str, float], ...] = ()  # (body, scale): with_mass_scale of such a robot
 
     def __post_init__(self):
         check_robot_data(self)
@@ -185,12 +156,6 @@ class Robot:
     @property
     def nq(self) -> int:
         return len(self.joints)
-
-    @property
-    def dim(self) -> int:
-        """Coordinates of a point, and rows per contact: 2 for a planar robot (x, z; normal, x),
-        3 for a robot from its MJCF tree (x, y, z; normal, x, y). A point's height is its last entry."""
-        return 2 if self.tree is None else 3
 
     @property
     def nx(self) -> int:
@@ -226,20 +191,7 @@ class Robot:
 
     @property
     def total_mass(self) -> float:
-        if self.tree is not None:
-            return float(sum(b.mass for b in self.tree.bodies))
-        if self.dynamics_from_mjcf:
-            return float(sum(b.mass for b in self.planar_tree.bodies))
-        return float(sum(b.mass for b in self.bodies))
-
-    @property
-    def planar_tree(self):
-        """A dynamics_from_mjcf robot's MJCF tree (plain data), its mass_scales applied."""
-        from ciddp.planner.mjcf_robot import read_planar_tree, tree_with_mass_scale
-        tree = read_planar_tree(self.mjcf_path, self.name)
-        for body, scale in self.mass_scales:
-            tree = tree_with_mass_scale(tree, body, scale)
-        return tree
+        return float(sum(b.mass for b in self.tree.bodies))
 
     def joint_index(self, name: str) -> int:
         return self.joint_names.index(name)
@@ -259,14 +211,8 @@ class Robot:
         """The same robot with the base body's mass and inertia scaled (a plant perturbation)."""
         if scale == 1.0:
             return self
-        if self.tree is not None:
-            from ciddp.planner.mjcf_robot import tree_with_mass_scale
-            return dataclasses.replace(self, tree=tree_with_mass_scale(self.tree, self.base_body, scale))
-        if self.dynamics_from_mjcf:
-            return dataclasses.replace(self, mass_scales=self.mass_scales + ((self.base_body, float(scale)),))
-        bodies = tuple(dataclasses.replace(b, mass=b.mass * scale, inertia=b.inertia * scale)
-                       if b.name == self.base_body else b for b in self.bodies)
-        return dataclasses.replace(self, bodies=bodies)
+        from ciddp.planner.mjcf_robot import tree_with_mass_scale
+        return dataclasses.replace(self, tree=tree_with_mass_scale(self.tree, self.base_body, scale))
 
     def with_friction(self, mu: float | None) -> "Robot":
         """The same robot with every contact's friction set to mu (None: unchanged)."""
@@ -310,21 +256,12 @@ class Robot:
 
     def energy_function(self) -> ca.Function:
         """x -> kinetic plus potential energy (J), for conservation checks."""
+        from ciddp.planner.mjcf_robot import potential_energy
         from ciddp.planner.model import rigid_body_system
         system = rigid_body_system(self)
         q, qd = system.q, system.qd
-        if self.tree is not None:
-            from ciddp.planner.mjcf_robot import potential_energy
-            potential = potential_energy(self.tree, q)
-        elif self.dynamics_from_mjcf:
-            from ciddp.planner.mjcf_robot import planar_tree_coordinates, potential_energy
-            tree = self.planar_tree
-            potential = potential_energy(tree, planar_tree_coordinates(self, tree, q))
-        else:
-            points = self.points(q)
-            potential = sum(b.mass * self.gravity * points[b.com][1] for b in self.bodies)
         kinetic = 0.5 * ca.dot(qd, ca.mtimes(system.mass_matrix, qd))
-        return ca.Function("energy", [ca.vertcat(q, qd)], [kinetic + potential])
+        return ca.Function("energy", [ca.vertcat(q, qd)], [kinetic + potential_energy(self.tree, q)])
 
     def model(self, settings=None):
         """The planner's Model of this robot (hard contact in the step, relaxed gradient)."""
@@ -359,18 +296,19 @@ def check_robot_data(robot: Robot) -> None:
              "compiled functions)")
     unique("joints", robot.joint_names)
     unique("actuators", robot.control_names)
-    unique("bodies", [b.name for b in robot.bodies])
     unique("contacts", robot.contact_names)
+    if robot.dim not in (2, 3):
+        fail(f"dim must be 2 (planar) or 3, got {robot.dim!r}")
     q = ca.SX.sym("q", robot.nq)
-    points, angles = robot.points(q), robot.angles(q)
+    points = robot.points(q)
     dim = robot.dim
     bad_points = [n for n, v in points.items() if not (isinstance(v, ca.SX) and v.numel() == dim)]
     if bad_points:
         value = points[bad_points[0]]
         got = f"{type(value).__name__} of shape {getattr(value, 'shape', '?')}"
         fail(f"point {bad_points[0]!r}: points(q) must map each name to an SX of {dim} entries "
-             f"({'x, z' if dim == 2 else 'x, y, z'}), got a {got} (a constant point is ca.SX(ca.DM([x, z])))")
-    point_names, angle_names = tuple(points), tuple(angles)
+             f"({'x, z' if dim == 2 else 'x, y, z'}), got a {got}")
+    point_names = tuple(points)
     for j in robot.joints:
         if not j.lower < j.upper:
             fail(f"joint {j.name!r}: lower ({j.lower}) must be below upper ({j.upper})")
@@ -380,28 +318,13 @@ def check_robot_data(robot: Robot) -> None:
         known(f"actuator {a.name!r} joint", a.joint, robot.joint_names, "joints")
         if not (a.lower < a.upper and math.isfinite(a.lower) and math.isfinite(a.upper)):
             fail(f"actuator {a.name!r}: limit must be a finite L > 0 or a pair lower < upper, got {a.limit}")
-    for b in robot.bodies:
-        known(f"body {b.name!r} com", b.com, point_names, "points")
-        if b.angle is not None:
-            known(f"body {b.name!r} angle", b.angle, angle_names, "angles")
-        if not (b.mass > 0 and b.inertia >= 0 and math.isfinite(b.mass) and math.isfinite(b.inertia)):
-            fail(f"body {b.name!r}: mass must be > 0 and inertia >= 0, got {b.mass}, {b.inertia}")
     for c in robot.contacts:
         known(f"contact {c.name!r} point", c.point, point_names, "points")
         if not c.mu >= 0:
             fail(f"contact {c.name!r}: mu must be >= 0, got {c.mu}")
         if not (c.radius >= 0 and math.isfinite(c.radius)):
             fail(f"contact {c.name!r}: radius must be a finite number >= 0, got {c.radius}")
-        if robot.tree is None and (c.radius > 0) != (c.angle is not None):
-            fail(f"contact {c.name!r}: a sphere foot needs both its radius and its body's angle "
-                 f"(got radius {c.radius}, angle {c.angle!r})")
-        if c.angle is not None:
-            known(f"contact {c.name!r} angle", c.angle, angle_names, "angles")
-    body_names = [b.name for b in (robot.tree.bodies if robot.tree is not None else robot.bodies)]
-    if not robot.dynamics_from_mjcf:  # else the MJCF's bodies: ciddp check-robot reads them
-        known("base_body", robot.base_body, body_names, "bodies")
-    elif robot.bodies:
-        fail("bodies: a robot whose dynamics come from its MJCF (dynamics_from_mjcf) lists none")
+    known("base_body", robot.base_body, [b.name for b in robot.tree.bodies], "bodies")
     known("base_point", robot.base_point, point_names, "points")
     for role in ("pitch", "roll"):
         joint = getattr(robot, role)
