@@ -1,4 +1,4 @@
-"""The model from the MJCF, measured: planner.tree against adam-robotics and the hand-written planar models.
+"""The model from the MJCF, measured: planner.tree against adam-robotics.
 
     python -m ciddp.controller.tree_bench [--states 100] [--evaluations 2000]
 
@@ -13,9 +13,7 @@ For each MJCF it builds, as SX of the same q, qd (MuJoCo's qpos, qvel):
   here nu = S(q) qd with S the root body's point and angular Jacobians (from
   planner.tree's kinematics: the bookkeeping of the base coordinates) over the
   identity on the other joints, so that
-  ``M = S^T M_adam S + armature`` and ``c = S^T (h_adam + M_adam dS/dt qd) - passive``;
-- ``lagrange``: the robot file's hand-written model (``ciddp.planner.model.rigid_body_system``)
-  for the shipped planar robots, whose q is the MJCF's.
+  ``M = S^T M_adam S + armature`` and ``c = S^T (h_adam + M_adam dS/dt qd) - passive``.
 
 and reports, per model and variant, the worst relative error against MuJoCo
 (max |x - x_mj| / max |x_mj| over random states, of M against ``mj_fullM`` and
@@ -62,23 +60,6 @@ class System:
 def tree_system(tree: Tree) -> System:
     rb = RigidBodyTree(tree)
     return System(rb.q, rb.qd, rb.mass_matrix(), rb.bias())
-
-
-def robot_of(path: Path, tree: Tree):
-    """The robot file whose MJCF this is and whose q is its qpos (the same joints in order), or None."""
-    from ciddp.planner import robots
-    for name in robots.names():
-        robot = robots.load(name)
-        if robot.mjcf_path == path.resolve() and robot.joint_names == tuple(j.name for j in tree.joints):
-            return robot
-    return None
-
-
-def lagrange_system(robot) -> System:
-    """The robot file's hand-written planar model (planner.model.rigid_body_system)."""
-    from ciddp.planner.model import rigid_body_system
-    system = rigid_body_system(robot)
-    return System(system.q, system.qd, system.mass_matrix, system.bias)
 
 
 def adam_system(tree: Tree, kd) -> System:
@@ -333,13 +314,10 @@ def main(argv=None) -> None:
 def variants_of(path: Path) -> dict:
     """The ways to build one MJCF's model, each a function that builds it (called by measure)."""
     tree = read_tree(path)
-    variants = {"tree": lambda: tree_system(tree),
-                "adam-mj": lambda: adam_system(tree, adam_from_mujoco(path, tree)),
-                "adam-urdf": lambda: adam_system(tree, adam_from_urdf(tree))}
-    robot = robot_of(path, tree)
-    if robot is not None:
-        variants["lagrange"] = lambda: lagrange_system(robot)
-    return variants
+    return {"tree": lambda: tree_system(tree),
+            "adam-mj": lambda: adam_system(tree, adam_from_mujoco(path, tree)),
+            "adam-urdf": lambda: adam_system(tree, adam_from_urdf(tree))}
+
 
 if __name__ == "__main__":
     main()

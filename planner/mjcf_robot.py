@@ -69,6 +69,10 @@ class GroundContact:
     site: str | None = None
     rolling: bool = True
 
+    def __post_init__(self):
+        if self.mu is not None and not self.mu >= 0:
+            raise ValueError(f"contact {self.name!r}: mu must be >= 0, got {self.mu}")
+
 
 @dataclass(frozen=True)
 class RobotFromMJCF:
@@ -93,6 +97,10 @@ class RobotFromMJCF:
     dim: int = 3                               # 3: in space; 2: planar, in the x-z plane
     params: object = None
 
+    def __post_init__(self):
+        if self.dim not in (2, 3):
+            raise ValueError(f"robot {self.name!r}: dim must be 2 (planar, in x-z) or 3, got {self.dim!r}")
+
     def located(self, file: Path) -> Robot:
         path = (Path(file).parent / self.mjcf).resolve()
         if _reader is None:
@@ -104,7 +112,12 @@ class RobotFromMJCF:
             tree = _reader(path)
         except ValueError as exc:  # UnsupportedMJCF, or MuJoCo's own compile error
             raise MJCFRobotError(f"{path}: {' '.join(str(exc).split())}") from None
-        return build_robot(self, tree, file, path)
+        try:
+            return build_robot(self, tree, file, path)
+        except MJCFRobotError:
+            raise
+        except ValueError as exc:  # the Robot's own data check: a field of the robot file
+            raise MJCFRobotError(f"{file}: {exc}") from None
 
 
 def build_robot(spec: RobotFromMJCF, tree, file: Path | None = None, path: Path | None = None) -> Robot:
@@ -114,8 +127,6 @@ def build_robot(spec: RobotFromMJCF, tree, file: Path | None = None, path: Path 
     def fail(message):
         raise MJCFRobotError(f"{where}: {message} (robot {spec.name!r})")
 
-    if spec.dim not in (2, 3):
-        fail(f"dim must be 2 (planar, in x-z) or 3, got {spec.dim!r}")
     if spec.base_body not in [b.name for b in tree.bodies]:
         fail(f"no body named {spec.base_body!r} (the base_body)")
     joints = _joints(tree)

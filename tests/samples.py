@@ -33,15 +33,27 @@ target = [0.0, 0.6, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0]
 
 
 def mjcf_numbers(robot):
-    """A planar robot's parameter table plus its MJCF's body numbers (the robot's masses live there alone):
-    ``<body>_mass`` and ``<body>_inertia`` (about y, at the COM) of every body, and the MJCF's gravity."""
-    import dataclasses
+    """A planar robot's numbers, all read from its MJCF's tree (where they live): ``<body>_mass`` and
+    ``<body>_inertia`` (about y, at the COM) of every body, ``<site>``: each site's distance from its body's
+    origin (a length along the link), ``<joint>_min`` / ``<joint>_max`` (ranges), ``<actuator>_max``
+    (limits), ``stand_<joint>`` (the standing state), ``mu`` (the first contact's) and ``gravity``."""
     from types import SimpleNamespace
 
-    tree = robot.planar_tree
-    fields = dataclasses.asdict(robot.params)
+    import numpy as np
+
+    tree = robot.tree
+    fields = {"gravity": -tree.gravity[2]}
     for body in tree.bodies:
         fields[f"{body.name}_mass"] = body.mass
         fields[f"{body.name}_inertia"] = body.inertia[1][1]
-    fields["gravity"] = -tree.gravity[2]
+    for site in tree.sites:
+        fields[site.name] = float(np.linalg.norm(site.pos))
+    for joint in robot.joints:
+        fields[f"{joint.name}_min"], fields[f"{joint.name}_max"] = joint.lower, joint.upper
+    for joint, value in zip(robot.joints, robot.standing):
+        fields[f"stand_{joint.name}"] = value
+    for actuator in robot.actuators:
+        fields[f"{actuator.name}_max"] = actuator.upper
+    if robot.contacts:
+        fields["mu"] = robot.contacts[0].mu
     return SimpleNamespace(**fields)

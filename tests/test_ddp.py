@@ -19,10 +19,11 @@ import pytest
 from ciddp.planner import boxqp, cost
 from ciddp.planner.ddp import DDP, DDPSettings, StopReason
 from ciddp.planner.model import Model, ModelSettings, RigidBodySystem
-from ciddp.planner.robots import hopper, load
+from ciddp.planner.robots import load
+from samples import mjcf_numbers
 
 HOPPER = load("hopper")
-HP = hopper.HopperParams()
+HP = mjcf_numbers(HOPPER)
 
 # ------------------------------------------------------------------ a linear system
 # Two masses, springs and dampers: M qdd + K q + C qd = B u. M is constant and

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ciddp.planner.model import ModelSettings, planar_bodies, symmetric_solve
+from ciddp.planner.model import ModelSettings, symmetric_solve
 from ciddp.planner.robots import load
 from samples import mjcf_numbers
 
@@ -107,25 +107,6 @@ def test_mass_matrix_and_bias_match_lagrange(hop, cart, robot):
         worst_M = max(worst_M, np.abs(M - M_ref).max())
         worst_c = max(worst_c, np.abs(c - c_ref.ravel()).max())
     print(f"{robot}: max |M - M_ref| {worst_M:.1e}, max |c - c_ref| {worst_c:.1e}")
-
-
-def test_bodies_whose_angles_are_not_linear_in_q_match_lagrange():
-    """A robot's angle(q) may be any function of q (a linkage, a cam): its
-    velocity-product term I Ja^T (dJa/dt qd) is zero only for a linear one."""
-    q, qd = ca.SX.sym("q", 3), ca.SX.sym("qd", 3)
-    bodies = [  # (mass, COM, inertia, angle)
-        (1.3, ca.vertcat(q[0] + 0.2 * ca.cos(q[2]), q[1] * ca.sin(q[0])), 0.7, q[0] * q[1] + 0.3 * ca.sin(q[2])),
-        (0.4, ca.vertcat(ca.cos(q[1]), q[2]), 0.05, q[0] ** 2 - q[2]),
-    ]
-    M, c = planar_bodies(q, qd, [(m, com, inertia, ca.jacobian(angle, q)) for m, com, inertia, angle in bodies], 9.81)
-    model = ca.Function("model", [q, qd], [M, c])
-    reference = lagrangian_reference(bodies, q, qd, 9.81)
-    rng = np.random.default_rng(3)
-    for _ in range(50):
-        state = (rng.uniform(-1, 1, 3), rng.uniform(-3, 3, 3))
-        (M_model, c_model), (M_ref, c_ref) = model(*state), reference(*state)
-        np.testing.assert_allclose(np.asarray(M_model), np.asarray(M_ref), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(np.asarray(c_model), np.asarray(c_ref), rtol=0, atol=1e-10)
 
 
 def test_hopper_mass_matrix_numbers(hop):

@@ -6,14 +6,18 @@ checks the DDP (backward pass, box QP, line search) end to end against an
 independent, general-purpose solver.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from ciddp.planner import cost
 from ciddp.planner.model import ModelSettings
-from ciddp.planner.robots import cartpole
+from ciddp.planner.robots import load
 from ciddp.planner.ddp import DDP, DDPSettings
 from ciddp.planner.nlp import MultipleShooting
+
+CARTPOLE = load("cartpole")
 
 N = 40
 WEIGHTS = cost.CostWeights(state=(1.0, 10.0, 0.1, 0.1), control=(1e-2,), terminal=(10.0, 100.0, 1.0, 1.0))
@@ -30,7 +34,7 @@ def ipopt_solution(model, x0, X_ref, weights, U_guess):
 @pytest.mark.parametrize("value_gradient", ["model", "first_order"])
 @pytest.mark.parametrize("limit", [30.0, 2.0])  # 2 N: the box constraints are active
 def test_ddp_reaches_the_ipopt_optimum_on_the_same_model(limit, value_gradient):
-    robot = cartpole.make_robot(cartpole.CartPoleParams(force_max=limit))
+    robot = dataclasses.replace(CARTPOLE, actuators=(dataclasses.replace(CARTPOLE.actuators[0], limit=limit),))
     model = robot.model(ModelSettings(dt=0.02))
     ddp = DDP(model, N, DDPSettings(max_iter=500, tolerance=1e-12, value_gradient=value_gradient))
     x0 = np.array([0.0, 0.6, 0.0, 0.0])

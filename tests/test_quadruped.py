@@ -1,4 +1,4 @@
-"""The planar quadruped: its table against mjcf/quadruped.xml, its contact stiffness, its gaits."""
+"""The planar quadruped: the robot read from mjcf/quadruped.xml, its contact stiffness, its gaits."""
 
 from __future__ import annotations
 
@@ -13,9 +13,7 @@ from ciddp.controller.check_robot import check_robot
 from ciddp.controller.plant import MujocoPlant, PlantSettings
 from ciddp.controller.scenario import REPO_ROOT
 from ciddp.planner.robots import load
-from ciddp.planner.robots.quadruped import QuadrupedParams, make_robot
 
-QP = QuadrupedParams()
 ROBOT = load("quadruped")
 NQ = ROBOT.nq
 STANDING = np.array(ROBOT.standing)
@@ -26,19 +24,20 @@ def plant(**settings) -> MujocoPlant:
     return MujocoPlant(ROBOT, PlantSettings(**settings), 0)
 
 
-# ---------------------------------------------------------------------- the table
-def test_table_numbers():
+# ---------------------------------------------------------------------- the robot
+def test_the_robot_is_read_from_its_mjcf():
     assert ROBOT.total_mass == pytest.approx(6.0, abs=1e-12)
     assert ROBOT.joint_names == ("x", "z", "pitch", "hip_front", "knee_front", "hip_hind", "knee_hind")
     assert ROBOT.control_names == ("hip_front", "knee_front", "hip_hind", "knee_hind")
     np.testing.assert_array_equal(ROBOT.u_max, [20, 30, 20, 30])
+    assert [j.armature for j in ROBOT.joints] == [0, 0, 0, 0.01, 0.01, 0.01, 0.01]  # the motors' rotors
     assert ROBOT.contact_names == ("front", "hind") and all(c.mu == 0.8 for c in ROBOT.contacts)
     assert ROBOT.pitch == "pitch" and ROBOT.base_body == "trunk"
     # Standing: each foot under its hip, its lowest point on the ground, the trunk ~0.33 m up.
     points = {k: v[0] for k, v in ROBOT.points_along(STANDING[None, :NQ]).items()}
     for leg in ("front", "hind"):
         assert abs(points[f"{leg}_foot"][0] - points[f"{leg}_hip"][0]) < 1e-12
-        assert abs(points[f"{leg}_toe"][1]) < 1e-12
+        assert abs(points[f"{leg}_contact"][1]) < 1e-12
     assert 0.32 < STANDING[1] < 0.34
 
 
@@ -48,7 +47,7 @@ def test_dynamics_and_sites_match_mujoco_at_random_configurations():
     assert all(item.ok for item in items), [i for i in items if not i.ok]
     p = plant()
     sites = [name for name in ROBOT.point_names if p.map.site(name) >= 0]
-    assert set(sites) == set(ROBOT.point_names) - {"front_toe", "hind_toe"}  # the toes are on no body
+    assert set(sites) == set(ROBOT.point_names) - {"front_contact", "hind_contact"}  # the spheres' lowest points
     assert p.model.body_mass.sum() == pytest.approx(6.0, abs=1e-12)
 
 
@@ -62,9 +61,7 @@ def test_mjcf_options_and_ranges_are_the_tables():
         assert tuple(m.jnt_range[m.joint(joint.name).id]) == (joint.lower, joint.upper)
     for contact in ROBOT.contacts:
         geom = m.geom(contact.geom)
-        assert geom.friction[0] == contact.mu and geom.size[0] == QP.foot_radius
-    # A variant table gives a variant robot (the MJCF is not regenerated: only the planner side).
-    assert make_robot(QuadrupedParams(trunk_mass=6.0)).total_mass == pytest.approx(7.0)
+        assert geom.friction[0] == contact.mu and geom.size[0] == contact.radius == 0.02
 
 
 def test_nominal_control_holds_the_standing_posture_in_the_planner_model():

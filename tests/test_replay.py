@@ -295,8 +295,8 @@ def test_a_video_of_a_robot_whose_mjcf_is_gone_is_one_line_before_any_work(tmp_p
     mjcf = tmp_path / "copy.xml"
     mjcf.write_text((Path(HOPPER.robot_spec.mjcf_path)).read_text())
     (tmp_path / "my_hopper.py").write_text(
-        "import dataclasses\nfrom ciddp.planner.robots.hopper import make_robot\n"
-        f"ROBOT = dataclasses.replace(make_robot(), name='my_hopper', mjcf={str(mjcf)!r})\n")
+        "import dataclasses\nfrom ciddp.planner.robots.hopper import ROBOT as HOPPER\n"
+        f"ROBOT = dataclasses.replace(HOPPER, name='my_hopper', mjcf={str(mjcf)!r})\n")
     scenario_file = tmp_path / "hop.toml"
     scenario_file.write_text('extends = "hop_in_place"\nrobot = "my_hopper.py"\n')
     path = tmp_path / "mine.rrd"

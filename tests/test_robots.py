@@ -18,7 +18,7 @@ import pytest
 from ciddp.controller.check_robot import check_robot
 from ciddp.planner import robots
 from ciddp.planner.model import rigid_body_system
-from ciddp.planner.robot import Body, Robot
+from ciddp.planner.robot import Robot
 
 REPO = Path(__file__).resolve().parent.parent
 GENERIC_CODE = sorted([*REPO.glob("controller/*.py"), *REPO.glob("controller/*/*.py"), *REPO.glob("planner/*.py")])
@@ -27,9 +27,9 @@ USER_ROBOT = '''
 """A hopper with a heavier base (its MJCF's 3.5 kg), kept in the user's own folder."""
 import dataclasses
 
-from ciddp.planner.robots.hopper import HopperParams, make_robot
+from ciddp.planner.robots.hopper import ROBOT as HOPPER
 
-ROBOT = dataclasses.replace(make_robot(HopperParams(carried_mass=3.8)), name="heavy_hopper", mjcf="heavy_hopper.xml")
+ROBOT = dataclasses.replace(HOPPER, name="heavy_hopper", mjcf="heavy_hopper.xml", fall_height=0.14)
 '''
 
 USER_SCENARIO = '''
@@ -40,9 +40,15 @@ duration = 0.6
 '''
 
 
+def _code_under_test() -> str:
+    """The child's import path: the caller's own first (a checkout linked as `ciddp` beside an installed one)."""
+    import os
+    return os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), str(REPO)) if p)
+
+
 def ciddp(*args, cwd) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "ciddp.controller.cli", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=300, env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin",
+                          cwd=cwd, timeout=300, env={"PYTHONPATH": _code_under_test(), "PATH": "/usr/bin:/bin",
                                                      **{k: v for k, v in __import__("os").environ.items()
                                                         if k in ("HOME", "CIDDP_CACHE_DIR", "CC")}})
 
@@ -98,19 +104,15 @@ INCONSISTENT_ROBOTS = [
     (dict(base_point=lambda r: "nowhere"), "base_point: 'nowhere' is not one of the points"),
     (dict(actuators=lambda r: r.actuators[:1] + (dataclasses.replace(r.actuators[1], limit=(5.0, -5.0)),)),
      "actuator 'f': limit must be a finite L > 0 or a pair lower < upper"),
-    (dict(bodies=lambda r: (Body("base", 3.0, 0.0, com="base"),)),
-     "bodies: a robot whose dynamics come from its MJCF (dynamics_from_mjcf) lists none"),
+    (dict(base_body=lambda r: "torso"), "base_body: 'torso' is not one of the bodies (base, thigh, shank)"),
+    (dict(dim=lambda r: 4), "dim must be 2 (planar) or 3, got 4"),
     (dict(joints=lambda r: r.joints + (r.joints[0],)), "two joints named 'x'"),
     (dict(standing=lambda r: r.standing[:-1]), "standing: must be 8 finite numbers"),
     (dict(nominal_control=lambda r: (0.0, float("nan"))), "nominal_control: must be 2 finite numbers"),
     (dict(pitch=lambda r: "roll"), "pitch: 'roll' is not one of the joints"),
     (dict(pitch=lambda r: "z"), "pitch: joint 'z' is not an angle (angle=True)"),
-    (dict(contacts=lambda r: (dataclasses.replace(r.contacts[0], radius=0.02),)),
-     "contact 'foot': a sphere foot needs both its radius and its body's angle (got radius 0.02, angle None)"),
-    (dict(contacts=lambda r: (dataclasses.replace(r.contacts[0], radius=-0.02, angle="leg"),)),
+    (dict(contacts=lambda r: (dataclasses.replace(r.contacts[0], radius=-0.02),)),
      "contact 'foot': radius must be a finite number >= 0, got -0.02"),
-    (dict(contacts=lambda r: (dataclasses.replace(r.contacts[0], radius=0.02, angle="shin"),)),
-     "contact 'foot' angle: 'shin' is not one of the angles"),
     (dict(points=lambda r: lambda q: {**r.points(q), "pivot": ca.vertcat(0, 0)}),
      "point 'pivot': points(q) must map each name to an SX of 2 entries (x, z), got a DM of shape (2, 1)"),
 ]
@@ -131,16 +133,27 @@ def test_an_inconsistent_robot_is_rejected_naming_the_field(change, message):
     assert str(info.value).startswith("robot 'hopper': ") and message in str(info.value)
 
 
-def test_an_inconsistent_robot_file_is_one_line_and_exit_2(tmp_path):
+# (an edit of the hopper's file that names what its MJCF lacks, the error line's words)
+MISNAMED = [
+    ('GroundContact("foot", geom="foot"', 'GroundContact("foot", geom="foott"', "contact 'foot': no geom named 'foott'"),
+    ('site="foot"', 'site="toe"', "contact 'foot': no site named 'toe'"),
+    ('base_body="base"', 'base_body="torso"', "no body named 'torso' (the base_body)"),
+    ('links=(("base", "foot"),)', 'links=(("base", "heel"),)', "drawing point 'heel': the MJCF has no site named 'heel'"),
+    ('fall_height=0.15', 'pitch="tilt", fall_height=0.15', "pitch: 'tilt' is not one of the joints (x, z, theta, r)"),
+    ('standing="stand"', 'standing="crouch"', "no keyframe named 'crouch' (the standing state; keyframes: stand)"),
+]
+
+
+@pytest.mark.parametrize("old, new, words", MISNAMED, ids=[m[2].split(":")[0] for m in MISNAMED])
+def test_a_robot_file_naming_what_its_mjcf_lacks_is_one_line_and_exit_2(old, new, words, tmp_path):
     text = (REPO / "planner" / "robots" / "hopper.py").read_text()
-    broken = text.replace('Actuator("tau", "theta"', 'Actuator("tau", "thetaa"').replace(
-        'mjcf="../../mjcf/hopper.xml"', f'mjcf="{REPO / "mjcf" / "hopper.xml"}"')
-    assert broken.count("thetaa") == 1
+    broken = text.replace(old, new).replace('mjcf="../../mjcf/hopper.xml"', f'mjcf="{REPO / "mjcf" / "hopper.xml"}"')
+    assert text.count(old) == 1
     (tmp_path / "my_hopper.py").write_text(broken)
     result = ciddp("check-robot", "my_hopper.py", cwd=tmp_path)
     assert result.returncode == 2 and result.stdout == ""
     assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
-    assert "my_hopper.py (line" in result.stderr and "'thetaa' is not one of the joints" in result.stderr
+    assert words in result.stderr and "hopper" in result.stderr, result.stderr
 
 
 def test_an_asymmetric_actuator_limit_reaches_the_model_plant_and_check(tmp_path):
@@ -165,11 +178,14 @@ def test_check_robot_passes_for_every_registered_robot(name):
     assert all(item.ok for item in items), [i for i in items if not i.ok]
 
 
+FOOT_RADIUS = 0.02  # m: mjcf/quadruped.xml's foot spheres
+
+
 def rolling_quadruped(radius_factor=1.0):
     quadruped = robots.load("quadruped")
-    r = quadruped.params.foot_radius
+    assert all(c.radius == FOOT_RADIUS and not c.rolling for c in quadruped.contacts)
     return dataclasses.replace(quadruped, contacts=tuple(
-        dataclasses.replace(c, radius=radius_factor * r, angle=f"{c.name}_shank") for c in quadruped.contacts))
+        dataclasses.replace(c, radius=radius_factor * c.radius, rolling=True) for c in quadruped.contacts))
 
 
 def test_a_rolling_sphere_foot_has_mujocos_contact_jacobian_and_check_robot_holds_it():
@@ -178,7 +194,7 @@ def test_a_rolling_sphere_foot_has_mujocos_contact_jacobian_and_check_robot_hold
     item = next(i for i in check_robot(rolling_quadruped(), samples=20) if i.name == "contact Jacobians")
     assert item.ok and item.worst < 1e-12
     wrong = next(i for i in check_robot(rolling_quadruped(2.0), samples=20) if i.name == "contact Jacobians")
-    assert not wrong.ok and wrong.worst == pytest.approx(robots.load("quadruped").params.foot_radius, rel=1e-9)
+    assert not wrong.ok and wrong.worst == pytest.approx(FOOT_RADIUS, rel=1e-9)
     # The shipped quadruped's feet are points sliding with the spheres' centres (docs/design.md (C0)):
     # its tangential rows lack exactly the rolling term.
     def contact_jacobian(robot):
@@ -187,7 +203,7 @@ def test_a_rolling_sphere_foot_has_mujocos_contact_jacobian_and_check_robot_hold
         return np.asarray(ca.Function("J", [system.q], [system.contact.jacobian])(q))
     J_point, J_roll = contact_jacobian(robots.load("quadruped")), contact_jacobian(rolling_quadruped())
     np.testing.assert_array_equal(J_point[0::2], J_roll[0::2])
-    assert np.abs(J_roll[1::2] - J_point[1::2]).max() == pytest.approx(robots.load("quadruped").params.foot_radius)
+    assert np.abs(J_roll[1::2] - J_point[1::2]).max() == pytest.approx(FOOT_RADIUS)
 
 
 def test_a_user_robot_from_its_own_folder_checks_and_runs(user_folder, tmp_path):
@@ -262,7 +278,7 @@ def test_a_changed_mass_in_the_mjcf_is_the_planners_too(user_folder, tmp_path):
 
 def test_the_hoppers_nominal_control_carries_its_mjcf_base_and_thigh():
     hopper = robots.load("hopper")
-    masses = {b.name: b.mass for b in hopper.planar_tree.bodies}
+    masses = {b.name: b.mass for b in hopper.tree.bodies}
     assert hopper.nominal_control[1] == pytest.approx((masses["base"] + masses["thigh"]) * hopper.gravity, abs=1e-12)
 
 
@@ -420,9 +436,9 @@ def test_check_robot_given_an_mjcf_with_a_nan_exits_1_naming_it(tmp_path):
 HOPPER_FILE = (REPO / "planner" / "robots" / "hopper.py").read_text()
 BROKEN_ROBOT_FILES = [
     ("import math\n\nROBOT = (\n", "(line 3): cannot load robot file: SyntaxError: '(' was never closed"),
-    (HOPPER_FILE.replace("mu: float = 0.8", "mu: float = -1.0"),
-     f"(line {HOPPER_FILE.splitlines().index('    return Robot(') + 1}): cannot load robot file: ValueError: "
-     "robot 'hopper': contact 'foot': mu must be >= 0, got -1.0"),
+    (HOPPER_FILE.replace('site="foot")', 'site="foot", mu=-1.0)'),
+     f"(line {next(i for i, line in enumerate(HOPPER_FILE.splitlines()) if 'GroundContact(' in line) + 1}): "
+     "cannot load robot file: ValueError: contact 'foot': mu must be >= 0, got -1.0"),
 ]
 
 
@@ -595,26 +611,27 @@ def test_a_robot_path_that_is_not_a_python_file_is_one_line_and_exit_2(how, tmp_
 def test_an_edited_robot_file_loads_again_in_the_same_process(user_folder, tmp_path, monkeypatch):
     import os
     monkeypatch.setattr(sys, "dont_write_bytecode", False)  # as a user's Python does: a .pyc could be cached
+    shutil.copy(user_folder / "heavy_hopper.xml", tmp_path)  # loading the robot reads its MJCF
     path = tmp_path / "heavy_hopper.py"
     path.write_text(USER_ROBOT)
     os.utime(path, (1e9, 1e9))
     first = robots.load(str(path))
-    assert first.params.carried_mass == 3.8 and robots.load(str(path)) is first  # unchanged: loaded once
+    assert first.fall_height == 0.14 and robots.load(str(path)) is first  # unchanged: loaded once
     # The same length and mtime: neither the path nor the bytecode cache's (mtime, size) tells them apart.
-    path.write_text(USER_ROBOT.replace("carried_mass=3.8", "carried_mass=3.9"))
+    path.write_text(USER_ROBOT.replace("fall_height=0.14", "fall_height=0.13"))
     os.utime(path, (1e9, 1e9))
     edited = robots.load(str(path))
-    assert edited.params.carried_mass == 3.9 and robots.load(str(path)) is edited
+    assert edited.fall_height == 0.13 and robots.load(str(path)) is edited
     assert not (tmp_path / "__pycache__").exists(), "loading wrote into the user's folder"
 
 
 def test_an_edited_registered_robot_file_loads_again(registry):
     folder, _ = registry
-    assert robots.load("good_bot").params.carried_mass == 3.3
+    assert robots.load("good_bot").fall_height == 0.15
     path = folder / "good_bot.py"
-    path.write_text(path.read_text().replace("carried_mass: float = 3.3", "carried_mass: float = 3.4"))
-    assert robots.load("good_bot").params.carried_mass == 3.4
-    assert sys.modules["ciddp.planner.robots.good_bot"].HopperParams().carried_mass == 3.4
+    path.write_text(path.read_text().replace("fall_height=0.15", "fall_height=0.16"))
+    assert robots.load("good_bot").fall_height == 0.16
+    assert sys.modules["ciddp.planner.robots.good_bot"].ROBOT.fall_height == 0.16
 
 
 # ----------------------------------------------------------------------------- the tolerance and the first mismatch

@@ -420,8 +420,8 @@ def test_a_directory_is_not_a_scenario(tmp_path):
 
 ROBOT_WITH_DEFAULTS = """
 import dataclasses
-from ciddp.planner.robots.hopper import make_robot
-ROBOT = dataclasses.replace(make_robot(), name="defaulted", mjcf={mjcf!r}, scenario_defaults={defaults})
+from ciddp.planner.robots.hopper import ROBOT as HOPPER
+ROBOT = dataclasses.replace(HOPPER, name="defaulted", mjcf={mjcf!r}, scenario_defaults={defaults})
 """
 
 
