@@ -290,22 +290,25 @@ def test_without_latency_predict_is_the_uncompensated_loop_bit_for_bit():
 
 @pytest.mark.slow
 def test_prediction_holds_hop_in_place_through_19_ms_on_mujoco():
-    """hop_in_place on MuJoCo with 19 ms of actuation delay: planned from the state as measured it drifts
-    over a third of a metre away; planned from the predicted state it hops on the spot (hopper_robustness's
-    16-20 ms bin, docs/sweeps.md). The prediction is no longer exact (MuJoCo is not the model), but close.
-    The uncompensated loop is chaotic (that bin fails 39 % of its draws): which latency of seed 0 drifts
-    moves with the arithmetic (M and c from the MJCF's tree moved 18 ms from 0.58 m to 0.014 m, 19 ms from
-    0.20 m to 0.36 m)."""
-    figures = {}
-    for compensation in ("none", "predict"):
-        scenario = load_scenario("hop_in_place", overrides=["plant.latency_steps=19",
-                                                            f"mpc.latency_compensation={compensation}"])
-        figures[compensation] = summarize(run_experiment(scenario), scenario)
-    none, predict = figures["none"], figures["predict"]
-    assert abs(none["x_final_m"]) > 0.25 and none["prediction_error_rms"] is None
-    assert abs(predict["x_final_m"]) < 0.05
-    assert sum(f["start_s"] > 2.0 for f in predict["flights"]) >= 2
-    assert 1e-3 < predict["prediction_error_rms"] < 1.0
+    """hop_in_place on MuJoCo with 19 ms of actuation delay, seeds 0-4: planned from the state as measured it
+    drifts over a quarter of a metre away on some seeds; planned from the predicted state it hops on the spot
+    on every one (hopper_robustness's 16-20 ms bin, docs/sweeps.md). The prediction is no longer exact
+    (MuJoCo is not the model), but close. The uncompensated loop is chaotic (that bin fails 39 % of its
+    draws), so which seeds drift moves with the arithmetic: its claim is a count (measured: 3 of the 5)."""
+    drifted = 0
+    for seed in range(5):
+        figures = {}
+        for compensation in ("none", "predict"):
+            scenario = load_scenario("hop_in_place", overrides=["plant.latency_steps=19", f"seed={seed}",
+                                                                f"mpc.latency_compensation={compensation}"])
+            figures[compensation] = summarize(run_experiment(scenario), scenario)
+        none, predict = figures["none"], figures["predict"]
+        assert none["prediction_error_rms"] is None
+        drifted += abs(none["x_final_m"]) > 0.25
+        assert abs(predict["x_final_m"]) < 0.05, seed
+        assert sum(f["start_s"] > 2.0 for f in predict["flights"]) >= 2, seed
+        assert 1e-3 < predict["prediction_error_rms"] < 1.0, seed
+    assert drifted >= 2
 
 
 def _recorded_solves(mpc, monkeypatch):
