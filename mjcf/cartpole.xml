@@ -1,6 +1,6 @@
 <!--
-  Cart-pole: the model of planner/robots/cartpole.py; its masses and inertias live here
-  alone (the planner's M(q) and c(q, qd) come from this tree: dynamics_from_mjcf).
+  Cart-pole (planner/robots/cartpole.py): every number of the robot lives here alone (the
+  planner reads its joints, motor, masses, inertias and sites from this tree).
   qpos = the planner's q = (x, theta), no offsets, no sign flips:
     x      cart slide joint along +x, frictionless, unlimited
     theta  pole hinge about -y: theta = 0 hanging (the pole body points down),
@@ -57,7 +57,7 @@
       <!-- cart: 1.0 kg; it never rotates, so its rotational inertia is unused. -->
       <inertial pos="0 0 0" mass="1.0" diaginertia="0.01 0.01 0.01"/>
       <geom name="cart" type="box" size="0.1 0.04 0.05" material="cart"/>
-      <!-- Sites named like the robot file's points: the plant and check-robot compare them. -->
+      <!-- Sites: the planner's named points (the robot file's drawing names them). -->
       <site name="cart" pos="0 0 0" size="0.01"/>
 
       <body name="pole" pos="0 0 0">

@@ -1,8 +1,8 @@
 <!--
-  RP hopper: the model of planner/robots/hopper.py. Its masses and inertias live
-  here alone: the planner's M(q) and c(q, qd) come from this tree (dynamics_from_mjcf).
-  The limits, friction and the lengths of the named points are also in HopperParams;
-  `ciddp check-robot hopper` holds them, the sites and the foot Jacobian to 1e-9.
+  RP hopper (planner/robots/hopper.py): every number of the robot lives here alone. The
+  planner reads its joints, ranges, motors, masses, inertias, sites (its named points),
+  the foot's contact rows and the standing keyframe from this tree;
+  `ciddp check-robot hopper` holds that model against MuJoCo's to 1e-9.
 
   Coordinates (qpos = the planner's q, no offsets, no sign flips):
     x, z   slide joints of the base (no rotation joint: the base translates only)
@@ -95,7 +95,7 @@
       <!-- base: 3.0 kg at the hip; it never rotates, so its rotational inertia is unused. -->
       <inertial pos="0 0 0" mass="3.0" diaginertia="0.01 0.01 0.01"/>
       <geom name="base" class="visual" type="box" size="0.08 0.05 0.04" material="body"/>
-      <!-- Sites named like the robot file's points: the plant and check-robot compare them. -->
+      <!-- Sites: the planner's named points (the robot file's drawing and base point name them). -->
       <site name="base" pos="0 0 0" size="0.004"/>
 
       <body name="thigh" pos="0 0 0">

@@ -1,8 +1,17 @@
 <!--
-  Sagittal quadruped: the MuJoCo replica of planner/robots/quadruped.py (QuadrupedParams).
-  Every mass, inertia, length, limit and friction here is a number of that table;
-  tests/test_quadruped.py and `ciddp check-robot quadruped` hold M(q), c(q, qd) and
-  every site against the planner to 1e-9.
+  Sagittal quadruped (planner/robots/quadruped.py): every number of the robot lives here
+  alone. The planner reads its joints, ranges, armature, motors, masses, inertias, sites
+  (its named points), the feet's lowest points and contact rows and the standing keyframe
+  from this tree; `ciddp check-robot quadruped` holds that model against MuJoCo's to 1e-9.
+
+  Each hip and knee carries 0.01 kg m^2 of armature, the motors' reflected rotor inertia:
+  a rotor of ~1e-4 kg m^2 (a 60-80 mm brushless motor sized for a few N m) behind a ~7:1
+  gear reflects 1e-4 * 7^2 = 0.005 kg m^2, and a lumped leg is a left/right pair, two
+  motors per joint. The links alone make an unloaded leg very light for its torque limits
+  (a shank about its knee ~0.0013 kg m^2 against 30 N m): without the rotors a swinging
+  shank reaches 180 rad/s within 50 ms in the planner's rollouts, and the bound and the
+  pronk diverge within 2 s even with the planner's own model as the plant. Real leg
+  actuators carry this inertia; leaving it out would model a robot that cannot be built.
 
   Coordinates (qpos = the planner's q, no offsets, no sign flips):
     x, z       slide joints of the trunk: its centre of mass (the trunk body's origin)
@@ -41,7 +50,7 @@
   <default>
     <!-- No damping/friction: the planner has none. The trunk's slides and pitch have no
          armature; each hip and knee carries its motors' reflected rotor inertia
-         (QuadrupedParams.joint_armature, set on those joints below). Joint limits are
+         (see the header, set on those joints below). Joint limits are
          stiff hard stops. -->
     <joint damping="0" armature="0" frictionloss="0"
            solreflimit="0.002 1" solimplimit="0.99 0.999 0.001 0.5 2"/>
@@ -71,7 +80,7 @@
       <!-- trunk: 5.0 kg, 0.07 kg m^2 about y at its COM (x and z are unused in the plane). -->
       <inertial pos="0 0 0" mass="5.0" diaginertia="0.02 0.07 0.07"/>
       <geom name="trunk" class="visual" type="box" size="0.22 0.06 0.04" material="body"/>
-      <!-- Sites named like the robot file's points: the plant and the tests compare them. -->
+      <!-- Sites: the planner's named points (the robot file's drawing and base point name them). -->
       <site name="base" pos="0 0 0" size="0.005"/>
 
       <body name="front_thigh" pos="0.2 0 0">
@@ -91,7 +100,7 @@
           <site name="front_shank_com" pos="0 0 -0.1" size="0.004"/>
           <geom name="front_shank" class="visual" type="capsule" fromto="0 0 0  0 0 -0.18" size="0.01"
                 material="leg"/>
-          <!-- Foot sphere at the shank's end: its lowest point is the planner's toe. -->
+          <!-- Foot sphere at the shank's end: its lowest point is the planner's contact point. -->
           <geom name="front_foot" class="contact" type="sphere" pos="0 0 -0.2" size="0.02"
                 priority="1" conaffinity="0" material="foot"/>
           <site name="front_foot" pos="0 0 -0.2" size="0.004"/>
