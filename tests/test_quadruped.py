@@ -239,8 +239,8 @@ def check_bound(s):
 def test_the_gait_meets_its_criteria_on_enough_of_seeds_0_to_9(gait, tmp_path):
     """runs/sweeps/quadruped_<gait>_seeds.toml states check_<gait>'s criteria as its success
     conditions (test_sweep holds the two together); the README gives its rate over 30 seeds.
-    The pronk on 6 of 10; the bound, a bound by the forces (gait.pattern, front-only and
-    hind-only support), on 7 of 10 (measured: 9, seeds 1-9; 29 of seeds 0-29)."""
+    The pronk on 6 of 10 (measured: 7; 18 of seeds 0-29); the bound, a bound by the forces
+    (gait.pattern, front-only and hind-only support), on 7 of 10 (measured: 10; 30 of seeds 0-29)."""
     met = seeds_where(sweep_rows(f"quadruped_{gait}_seeds", tmp_path), lambda r: r["success"] is True)
     print(f"{gait}: criteria met on seeds {met} of 0-{SEEDS - 1}")
     assert len(met) >= {"pronk": 6, "bound": 7}[gait]

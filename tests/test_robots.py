@@ -156,6 +156,21 @@ def test_a_robot_file_naming_what_its_mjcf_lacks_is_one_line_and_exit_2(old, new
     assert words in result.stderr and "hopper" in result.stderr, result.stderr
 
 
+@pytest.mark.parametrize("joint, axis, kind", [("theta", "1 0 0", "hinge turns about +-y"),
+                                               ("x", "0 1 0", "slide moves in x-z")])
+def test_a_planar_robot_whose_mjcf_leaves_the_plane_is_one_line_naming_the_joint(joint, axis, kind, tmp_path):
+    mjcf = (REPO / "mjcf" / "hopper.xml").read_text()
+    old = next(line for line in mjcf.splitlines() if f'<joint name="{joint}"' in line)
+    (tmp_path / "hopper.xml").write_text(mjcf.replace(old, re.sub(r'axis="[^"]*"', f'axis="{axis}"', old)))
+    text = (REPO / "planner" / "robots" / "hopper.py").read_text()
+    (tmp_path / "my_hopper.py").write_text(text.replace('mjcf="../../mjcf/hopper.xml"', 'mjcf="hopper.xml"'))
+    result = ciddp("check-robot", "my_hopper.py", cwd=tmp_path)
+    assert result.returncode == 2 and result.stdout == "" and result.stderr.count("\n") == 1, result.stderr
+    expected = [float(v) for v in axis.split()]
+    assert f"joint {joint!r}: its world axis at qpos0 is {expected}, but a planar robot's (dim = 2) {kind}" \
+        in result.stderr, result.stderr
+
+
 def test_an_asymmetric_actuator_limit_reaches_the_model_plant_and_check(tmp_path):
     """A leg that can push 400 N but pull only 50 N: the bounds reach the planner model, and check-robot
     compares them with the MJCF's ctrlrange (and names the actuator when they differ)."""
