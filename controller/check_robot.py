@@ -126,7 +126,7 @@ class _Comparison:
         return jacp[self.axes][:, self.map.dof_index] * self.map.signs
 
     def points_at(self, q) -> dict[str, np.ndarray]:
-        """The robot file's named points at q: {name: (x, z)}."""
+        """The planner's named points at q: {name: (x, z) or (x, y, z)}."""
         return dict(zip(self.point_names, np.asarray(self.points(q)).T))
 
     def contact_jacobian(self, k: int, contact) -> np.ndarray | None:

@@ -95,7 +95,6 @@ class RobotFromMJCF:
     camera_distance: float = 1.5
     scenario_defaults: dict = field(default_factory=dict)
     dim: int = 3                               # 3: in space; 2: planar, in the x-z plane
-    params: object = None
 
     def __post_init__(self):
         if self.dim not in (2, 3):
@@ -146,7 +145,7 @@ def build_robot(spec: RobotFromMJCF, tree, file: Path | None = None, path: Path 
         nominal_control=(0.0,) * len(actuators) if held else tuple(spec.nominal_control),
         drawing=drawing, tree=tree, dim=spec.dim, gravity=float(-tree.gravity[2]), pitch=spec.pitch,
         roll=spec.roll, fall_height=spec.fall_height, fall_pitch=spec.fall_pitch, goals=spec.goals,
-        scenario_defaults=dict(spec.scenario_defaults), params=spec.params, file=file)
+        scenario_defaults=dict(spec.scenario_defaults), file=file)
     if not held:
         return robot
     try:

@@ -145,7 +145,6 @@ class Robot:
     fall_pitch: float = 1.0                    # rad: so has a base pitched beyond this (with `pitch`)
     goals: tuple[Goal, ...] = ()
     scenario_defaults: dict = field(default_factory=dict)  # {"mpc.horizon": 50, ...}
-    params: object = None                      # the parameter table the robot was built from
     file: Path | None = None                   # set by the registry: where the robot was loaded from
     roll: str | None = None                    # the joint that is the base's roll, if any (fell: |roll| > fall_pitch)
 
