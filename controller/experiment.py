@@ -83,6 +83,16 @@ def pitch_rate_state(scenario: Scenario) -> int | None:
     return robot.nq + robot.joint_index(robot.pitch)
 
 
+def height_shaping(scenario: Scenario) -> cost.HeightShaping:
+    """The contacts (indices) of the height terms (planner.cost (H1), (H4), (H6)) the scenario's cost names."""
+    c = scenario.cost
+    index = [k.name for k in scenario.robot_spec.contacts].index
+    return cost.HeightShaping(
+        pairs=tuple((index(a), index(b)) for a, b in c.height_pairs),
+        clearance=tuple(index(n) for n in c.clearance_contacts),
+        support=tuple(tuple(index(n) for n in group) for group in c.support_groups))
+
+
 def planner(scenario: Scenario) -> DDP:
     """A new solver for the scenario (DDP.fresh() of one built before in this process, if any)."""
     robot = scenario.robot_spec
@@ -91,7 +101,8 @@ def planner(scenario: Scenario) -> DDP:
         _planners.move_to_end(key)
         return _planners[key][1].fresh(scenario.model, scenario.ddp)
     ddp = DDP(robot.model(scenario.model), scenario.mpc.horizon, scenario.ddp,
-              ranged_states=cost.bounded_states(scenario.cost, robot.nx), pitch_rate_state=pitch_rate_state(scenario))
+              ranged_states=cost.bounded_states(scenario.cost, robot.nx), pitch_rate_state=pitch_rate_state(scenario),
+              height_shaping=height_shaping(scenario))
     _planners[key] = (robot, ddp)  # fresh() reads only what no run changes: model, settings, functions
     while len(_planners) > PLANNERS_KEPT:
         _planners.popitem(last=False)
@@ -124,7 +135,7 @@ def build(scenario: Scenario, clock=time.perf_counter, *, native_plant: bool = T
     robot = scenario.robot_spec
     ddp = planner(scenario)
     model = ddp.model
-    reference = Reference(scenario.reference, model.nx)
+    reference = Reference(scenario.reference, model.nx, scenario.robot_spec.joint_names)
     # The plant's actuation delay is known to the controller, as a real robot's would be measured.
     delay = scenario.plant.latency_steps
     mpc = MPC(ddp, scenario.cost, scenario.mpc, reference, clock=clock, plant_dt=scenario.plant.dt,

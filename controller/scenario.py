@@ -194,10 +194,30 @@ def _check_cost(s: Scenario) -> None:
     if c.rocking and s.robot_spec.pitch is None:
         raise Invalid("cost.pitch_rate_weight", f"the pitch-rate term needs a robot with a pitch joint; "
                                                  f"{s.robot_spec.name} has none")
+    _check_contact_groups(s, "cost.height_pairs", c.height_pairs, size=2)
+    _check_contact_groups(s, "cost.clearance_contacts", [c.clearance_contacts] if c.clearance_contacts else [])
+    _check_contact_groups(s, "cost.support_groups", c.support_groups)
+    if c.support_groups and len(c.support_groups) != 2:
+        raise Invalid("cost.support_groups", f"two groups of contacts, got {len(c.support_groups)}")
+    if len({n for g in c.support_groups for n in g}) != sum(len(g) for g in c.support_groups):
+        raise Invalid("cost.support_groups", "a contact is in both groups (or twice in one)")
     try:  # the cost's own rules, as a backstop to the ones above
         c.check(s.nx, s.nu)
     except ValueError as e:
         raise Invalid("cost", str(e)) from None
+
+
+def _check_contact_groups(s: Scenario, key: str, groups, size: int | None = None) -> None:
+    """Each group a list of the robot's contact names, distinct within it (of `size` names, if given)."""
+    contacts = [k.name for k in s.robot_spec.contacts]
+    for i, group in enumerate(groups):
+        for name in group:
+            if name not in contacts:
+                raise Invalid(f"{key}[{i}]", f"unknown contact {name!r} (robot {s.robot_spec.name} "
+                                             f"has {', '.join(contacts) or 'none'})")
+        if not group or len(set(group)) != len(group) or (size is not None and len(group) != size):
+            wanted = f"{size} different contacts" if size else "different contacts, at least one"
+            raise Invalid(f"{key}[{i}]", f"{wanted}, got {list(group)}")
 
 
 def _check_reference(s: Scenario) -> None:
@@ -217,6 +237,15 @@ def _check_reference(s: Scenario) -> None:
     times = [w.time for w in r.waypoints]
     if times != sorted(times):
         raise Invalid("reference.waypoints", f"must be in time order, got times {times}")
+    if r.kind != "turn" and (r.speed != 0 or r.yaw_rate != 0):
+        raise Invalid("reference.speed" if r.speed != 0 else "reference.yaw_rate",
+                      f'only used with kind = "turn", not {r.kind!r}')
+    joints = s.robot_spec.joint_names
+    if r.kind == "turn":
+        for i, name in enumerate(r.turn_joints):
+            if name not in joints:
+                raise Invalid(f"reference.turn_joints[{i}]", f"no joint {name!r} (robot {s.robot_spec.name}: "
+                                                             f"{', '.join(joints)})")
 
 
 def _check_initial_state(s: Scenario) -> None:

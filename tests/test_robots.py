@@ -272,7 +272,7 @@ def test_verify_of_a_log_whose_mjcf_was_edited_names_the_file(user_folder, tmp_p
 
 
 def test_a_changed_mass_in_the_mjcf_is_the_planners_too(user_folder, tmp_path):
-    """The hopper's masses live in its MJCF alone (dynamics_from_mjcf): an edited mass moves the planner's
+    """The hopper's masses live in its MJCF alone: an edited mass moves the planner's
     M(q) with the plant's, and check-robot still agrees."""
     folder = tmp_path / "changed"
     folder.mkdir()
