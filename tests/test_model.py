@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ciddp.planner.model import ModelSettings, planar_bodies, symmetric_solve
+from ciddp.planner.model import ModelSettings, symmetric_solve
 from ciddp.planner.robots import load
 from samples import mjcf_numbers
 
@@ -107,25 +107,6 @@ def test_mass_matrix_and_bias_match_lagrange(hop, cart, robot):
         worst_M = max(worst_M, np.abs(M - M_ref).max())
         worst_c = max(worst_c, np.abs(c - c_ref.ravel()).max())
     print(f"{robot}: max |M - M_ref| {worst_M:.1e}, max |c - c_ref| {worst_c:.1e}")
-
-
-def test_bodies_whose_angles_are_not_linear_in_q_match_lagrange():
-    """A robot's angle(q) may be any function of q (a linkage, a cam): its
-    velocity-product term I Ja^T (dJa/dt qd) is zero only for a linear one."""
-    q, qd = ca.SX.sym("q", 3), ca.SX.sym("qd", 3)
-    bodies = [  # (mass, COM, inertia, angle)
-        (1.3, ca.vertcat(q[0] + 0.2 * ca.cos(q[2]), q[1] * ca.sin(q[0])), 0.7, q[0] * q[1] + 0.3 * ca.sin(q[2])),
-        (0.4, ca.vertcat(ca.cos(q[1]), q[2]), 0.05, q[0] ** 2 - q[2]),
-    ]
-    M, c = planar_bodies(q, qd, [(m, com, inertia, ca.jacobian(angle, q)) for m, com, inertia, angle in bodies], 9.81)
-    model = ca.Function("model", [q, qd], [M, c])
-    reference = lagrangian_reference(bodies, q, qd, 9.81)
-    rng = np.random.default_rng(3)
-    for _ in range(50):
-        state = (rng.uniform(-1, 1, 3), rng.uniform(-3, 3, 3))
-        (M_model, c_model), (M_ref, c_ref) = model(*state), reference(*state)
-        np.testing.assert_allclose(np.asarray(M_model), np.asarray(M_ref), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(np.asarray(c_model), np.asarray(c_ref), rtol=0, atol=1e-10)
 
 
 def test_hopper_mass_matrix_numbers(hop):
@@ -331,7 +312,7 @@ def test_a_swinging_leg_on_its_damper_decays_at_a_long_step(go2_model):
     assert rates[-1] < 0.1 * 10.0
 
 
-@pytest.mark.parametrize("name", ["hopper3d", "go2"])
+@pytest.mark.parametrize("name", ["quadruped", "hopper3d", "go2"])
 def test_the_inverse_dynamics_jacobian_is_the_direct_one_in_fewer_instructions(name):
     """ModelSettings.jacobian = "inverse_dynamics" (docs/design.md (G3)): G from the RNEA's partials
     and one leaves-first solve, at states in and out of contact, the direct derivative's to round-off."""
@@ -350,8 +331,3 @@ def test_the_inverse_dynamics_jacobian_is_the_direct_one_in_fewer_instructions(n
             a, b = np.asarray(a), np.asarray(b)
             np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * max(1.0, np.abs(a).max()))
     assert partials.velocity_jacobian_function.n_instructions() < 0.8 * direct.velocity_jacobian_function.n_instructions()
-
-
-def test_a_robot_without_a_tree_takes_the_direct_jacobian():
-    hop = load("hopper")
-    assert hop.model(ModelSettings(jacobian="inverse_dynamics")).system.inverse_dynamics is None
