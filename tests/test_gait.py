@@ -174,20 +174,20 @@ def test_a_front_foot_touching_down_midway_breaks_the_rear():
 
 # ----------------------------------------------------------------------------- turn
 def test_the_yaw_rate_over_the_last_two_seconds(tmp_path):
-    # A go2 whose file names its yaw joint (the summary reads it as it reads pitch and roll).
-    robot_file = tmp_path / "go2_yaw.py"
-    mjcf = Path(GO2.robot_spec.file).parent / GO2.robot_spec.mjcf
-    robot_file.write_text("import dataclasses\nfrom ciddp.planner.robots.go2 import ROBOT as GO2\n"
-                          f"ROBOT = dataclasses.replace(GO2, name='go2_yaw', yaw='yaw', mjcf={str(mjcf.resolve())!r})\n")
-    scenario = load_scenario("go2_stand", overrides=[f"robot={str(robot_file)!r}"])
+    # go2's file names its yaw joint (the summary reads it as it reads pitch and roll).
     t = np.arange(N) * DT
     yaw = np.where(t < 1.0, 0.0, 0.5 * (t - 1.0))   # still for 1 s, then turning at 0.5 rad/s
-    s = go2_run(stand_with({}), scenario, yaw=yaw)
+    s = go2_run(stand_with({}), yaw=yaw)
     assert s["yaw_rate_last_2s_rad_s"] == pytest.approx(0.5, rel=1e-3)
     assert s["attitude_rad"]["yaw"] == pytest.approx({"min": 0.0, "max": 0.5 * 1.999})
     assert "mean rate +0.500 rad/s" in format_summary(s)
-    # go2's own file names no yaw joint: no yaw figures
-    plain = go2_run(stand_with({}))
+    # A robot file that names no yaw joint: no yaw figures.
+    robot_file = tmp_path / "go2_no_yaw.py"
+    mjcf = Path(GO2.robot_spec.file).parent / GO2.robot_spec.mjcf
+    robot_file.write_text("import dataclasses\nfrom ciddp.planner.robots.go2 import ROBOT as GO2\n"
+                          f"ROBOT = dataclasses.replace(GO2, name='go2_no_yaw', yaw=None, mjcf={str(mjcf.resolve())!r})\n")
+    scenario = load_scenario("go2_stand", overrides=[f"robot={str(robot_file)!r}"])
+    plain = go2_run(stand_with({}), scenario, yaw=yaw)
     assert plain["yaw_rate_last_2s_rad_s"] is None and plain["attitude_rad"]["yaw"] is None
 
 
