@@ -259,3 +259,27 @@ def test_enumeration_reference_itself():
     H, g = np.diag([2.0, 1.0]), np.array([-4.0, 1.0])
     np.testing.assert_allclose(boxqp.solve_by_enumeration(H, g, [-1, -1], [1, 1]), [1.0, -1.0])
     np.testing.assert_allclose(boxqp.solve_by_enumeration(H, g, [-5, -5], [5, 5]), [2.0, -1.0])
+
+
+def test_12d_projected_newton_is_feasible_descends_and_often_exact():
+    """Twelve controls (go2): every answer of the unrolled projected Newton within the box and no
+    worse than its warm start, and more than half (measured 56 % at 3 iterations; a third of the
+    problems are ill-conditioned) within 1e-6 of the optimum scipy's bounded L-BFGS-B finds
+    (an independent solver; 3^12 active sets are too many to enumerate)."""
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(25)
+    problems = random_problems(rng, 200, 12)
+    X, _, PD = solve_many(qp_function(12, "projected"), problems)
+    exact = 0
+    for (H, g, lo, hi, x0), x in zip(problems, X):
+        assert np.all(x >= lo) and np.all(x <= hi)
+        assert objective(H, g, x) <= objective(H, g, x0) + 1e-12 * max(1.0, abs(objective(H, g, x0)))
+        best = minimize(lambda z: objective(H, g, z), np.clip(x0, lo, hi), jac=lambda z: H @ z + g,
+                        method="L-BFGS-B", bounds=list(zip(lo, hi)), options={"ftol": 1e-15, "gtol": 1e-12,
+                                                                              "maxiter": 10000})
+        f_ref = min(best.fun, objective(H, g, x))
+        exact += (objective(H, g, x) - f_ref) / max(1.0, abs(f_ref)) < 1e-6
+    assert np.all(PD == 1)
+    print(f"projected Newton, {ITERATIONS} iterations, 200 12-D QPs: {exact / len(problems):.1%} within 1e-6")
+    assert exact / len(problems) >= 0.5
