@@ -6,8 +6,8 @@
 <!--
   Go2-like quadruped (issue 25): a 3-D quadruped with Unitree Go2's published masses, inertias,
   lengths, joint ranges and motor limits, written from those numbers with primitive geoms only.
-  No robot file uses it yet; tests/test_go2_model.py holds planner.tree against MuJoCo on it and
-  controller/go2_probe.py measures its model's size and cost.
+  planner/robots/go2.py is its robot file; tests/test_go2_model.py holds planner.tree against MuJoCo
+  on it and controller/go2_probe.py measures its model's size and cost.
 
   Coordinates (qpos = q, no offsets; nq = nv = 18, nu = 12):
     x, y, z            slide joints of the trunk along the world axes (the trunk's origin, which

@@ -36,7 +36,7 @@ def test_the_compile_time_fields_are_these():
     def marked(cls, mark):
         return [f.name for f in dataclasses.fields(cls) if compile_mark(f) is mark]
 
-    assert marked(ModelSettings, True) == ["dt", "integrator"]
+    assert marked(ModelSettings, True) == ["dt", "integrator", "jacobian"]
     assert marked(DDPSettings, True) == ["n_alphas", "first_batch", "later_batch", "boxqp_enumeration_max",
                                          "boxqp_iterations", "value_gradient", "shooting"]
     assert marked(MPCSettings, True) == ["horizon"]
@@ -47,9 +47,10 @@ def test_the_compile_time_fields_are_these():
 
 def test_compile_key_holds_the_compile_time_fields_only():
     base = ModelSettings()
-    assert compile_key(base) == (("dt", 0.005), ("integrator", "semi_implicit"))
+    assert compile_key(base) == (("dt", 0.005), ("integrator", "semi_implicit"), ("jacobian", "direct"))
     assert same_compiled_code(base, dataclasses.replace(base, rho=0.0, rho_sep=0.0))
     assert not same_compiled_code(base, dataclasses.replace(base, dt=0.01))
+    assert not same_compiled_code(base, dataclasses.replace(base, jacobian="inverse_dynamics"))
     ddp = DDPSettings()
     assert same_compiled_code(ddp, dataclasses.replace(ddp, max_iter=3, tolerance=1e-3, reg_max=1.0, min_alpha=0.1))
     assert not same_compiled_code(ddp, dataclasses.replace(ddp, shooting="multiple"))
