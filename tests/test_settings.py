@@ -84,8 +84,9 @@ def _generated_c(scenario) -> str:
 
 def test_build_identity_tells_the_distinct_builds_as_their_generated_c_does():
     """Over the shipped scenarios and variations of one: equal identities, equal C; and unequal
-    identities, unequal C (no build is missed, none made twice)."""
-    scenarios = [load_scenario(name) for name in SHIPPED]
+    identities, unequal C (no build is missed, none made twice). The go2 scenarios' C takes about
+    10 s each to generate: their identities are the next test's."""
+    scenarios = [load_scenario(name) for name in SHIPPED if not name.startswith("go2_")]
     hop = load_scenario("hop_in_place")
     scenarios += [
         dataclasses.replace(hop, model=dataclasses.replace(hop.model, rho=0.0, rho_sep=0.0)),  # run-time
@@ -101,6 +102,20 @@ def test_build_identity_tells_the_distinct_builds_as_their_generated_c_does():
         for j in range(i):
             assert (identities[i] == identities[j]) == (sources[i] == sources[j]), (i, j)
     assert len(set(identities)) < len(identities)  # some builds are shared
+
+
+def test_the_go2_scenarios_share_builds_where_only_weights_differ():
+    """The trot's height terms are compiled by the contacts they name, their weights are run-time:
+    the turn and the perturbed trot plan with the trot's build, the rear with the stand's; the pronk,
+    the bound and the multiple-shooting trot each need their own."""
+    identity = {name: build_identity(load_scenario(name)) for name in SHIPPED if name.startswith("go2_")}
+    assert identity["go2_turn"] == identity["go2_trot_perturbed"] == identity["go2_trot"]
+    assert identity["go2_rear"] == identity["go2_stand"]
+    assert len({identity[n] for n in ("go2_stand", "go2_trot", "go2_pronk", "go2_bound")}) == 4
+    trot = load_scenario("go2_trot")
+    assert build_identity(load_scenario("go2_trot", overrides=["cost.support_weight=0.0"])) == identity["go2_trot"]
+    assert build_identity(load_scenario("go2_trot", overrides=['ddp.shooting="multiple"'])) != identity["go2_trot"]
+    assert trot.cost.shaped and not load_scenario("go2_stand").cost.shaped
 
 
 def test_a_robot_fingerprint_is_its_content():
