@@ -81,3 +81,12 @@ def test_stand_meets_its_criteria_on_enough_seeds(tmp_path):
     met = sorted(r["seed"] for r in sweep_rows("go2_stand_seeds", tmp_path) if r["success"] is True)
     print(f"go2_stand: criteria met on seeds {met}")
     assert len(met) >= 8
+
+
+@pytest.mark.exhaustive
+def test_rear_meets_its_criteria_on_enough_seeds(tmp_path):
+    """runs/sweeps/go2_rear_seeds.toml: both front feet unloaded >= 0.5 s at a stretch, pitch 0.3 rad
+    front up, both front feet back down, no fall. Measured 20 of seeds 0-19 (the stand's build)."""
+    met = sorted(r["seed"] for r in sweep_rows("go2_rear_seeds", tmp_path) if r["success"] is True)
+    print(f"go2_rear: criteria met on seeds {met}")
+    assert len(met) >= 8
