@@ -1,7 +1,8 @@
 """Go2: the robot from its MJCF with four feet, its derived nominal control, and its scenarios' rates.
 
-The closed-loop rates are marked exhaustive: each go2 planner's first build compiles for one to two
-minutes, beyond the default suite's budget (CI runs them in its second step, `-m exhaustive`)."""
+The closed-loop rates need a planner build of two to three minutes each, beyond the default suite's
+budget: the stand's and the rear's (one build) are marked exhaustive (CI runs them in its second
+step, `-m exhaustive`), the gaits' (a build each) `gaits` (`python -m pytest -m gaits`)."""
 
 from __future__ import annotations
 
@@ -90,3 +91,21 @@ def test_rear_meets_its_criteria_on_enough_seeds(tmp_path):
     met = sorted(r["seed"] for r in sweep_rows("go2_rear_seeds", tmp_path) if r["success"] is True)
     print(f"go2_rear: criteria met on seeds {met}")
     assert len(met) >= 8
+
+
+@pytest.mark.gaits
+def test_bound_meets_its_criteria_on_enough_seeds(tmp_path):
+    """runs/sweeps/go2_bound_seeds.toml: each pair lands together, the pairs 0.5 +- 0.2 stride apart,
+    front-only and hind-only support, 0.5 m/s within 20 %, no fall."""
+    met = sorted(r["seed"] for r in sweep_rows("go2_bound_seeds", tmp_path) if r["success"] is True)
+    print(f"go2_bound: criteria met on seeds {met}")
+    assert len(met) >= 8
+
+
+@pytest.mark.gaits
+def test_pronk_is_a_pronk_with_five_flights_on_every_seed(tmp_path):
+    """runs/sweeps/go2_pronk_seeds.toml's rows: >= 5 flights, gait.pattern pronk, no fall on every seed
+    (measured 20 of 20). Its full criteria are met on none: the feet leave 37 ms apart at the median,
+    not within 20 ms (README, "Go2-class quadruped")."""
+    rows = sweep_rows("go2_pronk_seeds", tmp_path)
+    assert all(r["gait.pattern"] == "pronk" and r["flights.n"] >= 5 and r["fell"] is False for r in rows)
