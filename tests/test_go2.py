@@ -109,3 +109,12 @@ def test_pronk_is_a_pronk_with_five_flights_on_every_seed(tmp_path):
     not within 20 ms (README, "Go2-class quadruped")."""
     rows = sweep_rows("go2_pronk_seeds", tmp_path)
     assert all(r["gait.pattern"] == "pronk" and r["flights.n"] >= 5 and r["fell"] is False for r in rows)
+
+
+@pytest.mark.gaits
+def test_turn_meets_its_criteria_on_enough_seeds(tmp_path):
+    """runs/sweeps/go2_turn_seeds.toml: the mean yaw rate over the last 2 s within 20 % of 0.5 rad/s at
+    0.3 m/s, no fall (measured 20 of seeds 0-19, bounding while it turns)."""
+    met = sorted(r["seed"] for r in sweep_rows("go2_turn_seeds", tmp_path) if r["success"] is True)
+    print(f"go2_turn: criteria met on seeds {met}")
+    assert len(met) >= 8
