@@ -57,3 +57,18 @@ def mjcf_numbers(robot):
     if robot.contacts:
         fields["mu"] = robot.contacts[0].mu
     return SimpleNamespace(**fields)
+
+
+def sweep_rows(name: str, tmp_path, seeds: int = 10) -> list[dict]:
+    """The rows of the shipped runs/sweeps/<name>.toml on seeds 0..seeds-1 (two local workers), none
+    of them an error."""
+    import io
+
+    from ciddp.controller import sweep as sw
+    from ciddp.controller.scenario import SWEEPS_DIR
+
+    result = sw.run_sweep(str(SWEEPS_DIR / f"{name}.toml"), out=str(tmp_path / name), workers=2, seeds=seeds,
+                          stream=io.StringIO())
+    rows = sw.RunTable(result.directory / sw.TABLE_NAME).rows()
+    assert not any(r["error"] for r in rows)
+    return rows

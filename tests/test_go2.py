@@ -6,16 +6,15 @@ step, `-m exhaustive`), the gaits' (a build each) `gaits` (`python -m pytest -m 
 
 from __future__ import annotations
 
-import io
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import ciddp.controller  # noqa: F401  (registers the MJCF reader a RobotFromMJCF needs)
-from ciddp.controller.scenario import REPO_ROOT, load_scenario
+from ciddp.controller.scenario import load_scenario
 from ciddp.planner.model import ModelSettings
 from ciddp.planner.robots import load
+from samples import sweep_rows
 
 ROBOT = load("go2")
 LEGS = ("FL", "FR", "RL", "RR")
@@ -63,17 +62,6 @@ def test_a_scenario_naming_a_foot_the_robot_lacks_is_one_line():
 
 
 # ---------------------------------------------------------------------- the scenarios' rates
-SEEDS = 10
-
-
-def sweep_rows(name: str, tmp_path: Path) -> list[dict]:
-    from ciddp.controller import sweep as sw
-
-    path = REPO_ROOT / f"runs/sweeps/{name}.toml"
-    result = sw.run_sweep(str(path), out=str(tmp_path / name), workers=2, seeds=SEEDS, stream=io.StringIO())
-    return sw.RunTable(result.directory / sw.TABLE_NAME).rows()
-
-
 @pytest.mark.exhaustive
 def test_stand_meets_its_criteria_on_enough_seeds(tmp_path):
     """runs/sweeps/go2_stand_seeds.toml: four feet loaded throughout, |roll|, |pitch| < 0.15 rad, drift

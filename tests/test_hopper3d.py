@@ -3,7 +3,6 @@ the model and the plants, the summary's 3-D keys, bad MJCF input, and its scenar
 
 from __future__ import annotations
 
-import io
 import subprocess
 import sys
 import textwrap
@@ -16,10 +15,11 @@ import ciddp.controller  # noqa: F401  (registers the MJCF reader a RobotFromMJC
 from ciddp.controller.check_robot import check_robot
 from ciddp.controller.plant import ModelPlant, MujocoPlant, PlantSettings
 from ciddp.controller.plant.base import Push
-from ciddp.controller.scenario import REPO_ROOT, load_scenario
+from ciddp.controller.scenario import load_scenario
 from ciddp.controller.summary import summarize
 from ciddp.controller.trace import Trace
 from ciddp.planner.robots import load
+from samples import sweep_rows
 
 ROBOT = load("hopper3d")
 NQ = ROBOT.nq
@@ -198,17 +198,6 @@ def scenario_for(tmp_path: Path, robot: Path) -> Path:
 
 
 # ---------------------------------------------------------------------- the scenarios' rates
-SEEDS = 10
-
-
-def sweep_rows(name: str, tmp_path: Path) -> list[dict]:
-    from ciddp.controller import sweep as sw
-
-    path = REPO_ROOT / f"runs/sweeps/{name}.toml"
-    result = sw.run_sweep(str(path), out=str(tmp_path / name), workers=2, seeds=SEEDS, stream=io.StringIO())
-    return sw.RunTable(result.directory / sw.TABLE_NAME).rows()
-
-
 @pytest.mark.slow
 def test_hop_in_place_meets_its_criteria_on_enough_seeds(tmp_path):
     """runs/sweeps/hopper3d_in_place_seeds.toml: >= 5 flights, every apex >= 0.45 m, a flight after

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import io
-from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -11,8 +9,8 @@ import pytest
 
 from ciddp.controller.check_robot import check_robot
 from ciddp.controller.plant import MujocoPlant, PlantSettings
-from ciddp.controller.scenario import REPO_ROOT
 from ciddp.planner.robots import load
+from samples import sweep_rows
 
 ROBOT = load("quadruped")
 NQ = ROBOT.nq
@@ -169,17 +167,6 @@ def check_pronk(s):
 # fails by chance 8 % of the times the arithmetic moves; a controller that
 # meets the criteria on 30 % of the seeds passes 6 of 10 5 % of the time.
 SEEDS = 10
-
-
-def sweep_rows(name: str, tmp_path: Path) -> list[dict]:
-    """The rows of runs/sweeps/<name>.toml on seeds 0-9 (two local workers), none of them an error."""
-    from ciddp.controller import sweep as sw
-
-    path = REPO_ROOT / f"runs/sweeps/{name}.toml"
-    result = sw.run_sweep(str(path), out=str(tmp_path / name), workers=2, seeds=SEEDS, stream=io.StringIO())
-    rows = sw.RunTable(result.directory / sw.TABLE_NAME).rows()
-    assert not any(r["error"] for r in rows)
-    return rows
 
 
 def seeds_where(rows: list[dict], holds) -> list[int]:
