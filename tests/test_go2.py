@@ -33,7 +33,7 @@ def test_the_derived_nominal_control_holds_the_standing_pose_in_the_model():
     """planner.statics: the torques that hold the keyframe on four feet, with no friction force.
     Stepped from rest under them, the model stays within a millimetre and a milliradian for 0.5 s;
     with no torque it sinks."""
-    model = ROBOT.model(ModelSettings(dt=0.01))
+    model = ROBOT.model(ModelSettings(dt=0.01, jacobian="inverse_dynamics"))  # the step alone matters here
     x0 = np.array(ROBOT.standing, dtype=float)
     x0[ROBOT.joint_index("z")] += 1e-5  # on the ground, not in it
     u = np.array(ROBOT.nominal_control)

@@ -270,7 +270,8 @@ def test_dropped_hopper_comes_to_rest_without_penetrating(hop):
 
 @pytest.fixture(scope="module")
 def go2_model():
-    return load("go2").model(ModelSettings(dt=0.02))
+    # G from the inverse dynamics: the same step, built in a third of the direct derivative's time
+    return load("go2").model(ModelSettings(dt=0.02, jacobian="inverse_dynamics"))
 
 
 def _airborne_go2(model, knee_rate):
@@ -312,7 +313,8 @@ def test_a_swinging_leg_on_its_damper_decays_at_a_long_step(go2_model):
     assert rates[-1] < 0.1 * 10.0
 
 
-@pytest.mark.parametrize("name", ["quadruped", "hopper3d", "go2"])
+@pytest.mark.parametrize("name", ["quadruped", "hopper3d",
+                                  pytest.param("go2", marks=pytest.mark.exhaustive)])  # go2's direct G: 20 s
 def test_the_inverse_dynamics_jacobian_is_the_direct_one_in_fewer_instructions(name):
     """ModelSettings.jacobian = "inverse_dynamics" (docs/design.md (G3)): G from the RNEA's partials
     and one leaves-first solve, at states in and out of contact, the direct derivative's to round-off."""
