@@ -640,7 +640,7 @@ def test_the_pool_gives_the_serial_rows_and_no_worker_compiles(serial_sweep, tmp
 
 
 def test_ray_gives_the_serial_rows(serial_sweep, tmp_path):
-    pytest.importorskip("ray")
+    pytest.importorskip("ray", minversion="2.0")  # a stray folder named ray on sys.path is no Ray
     path, result, serial_rows = serial_sweep
     on_ray = sw.run_sweep(str(path), out=str(tmp_path / "ray"), workers=2, ray=sw.LOCAL_RAY)
     assert by_run(rows_of(on_ray.directory)) == by_run(serial_rows)
@@ -660,7 +660,7 @@ ray.shutdown()
 
 @pytest.mark.slow
 def test_ray_on_a_running_cluster_at_its_address(serial_sweep, tmp_path):
-    pytest.importorskip("ray")
+    pytest.importorskip("ray", minversion="2.0")  # a stray folder named ray on sys.path is no Ray
     path, result, serial_rows = serial_sweep
     head = subprocess.Popen([sys.executable, "-c", RAY_HEAD], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True, cwd=tmp_path)

@@ -28,6 +28,9 @@ def _ray_module():
         import ray
     except ImportError:
         raise SweepError("--ray needs Ray: pip install -e '.[cluster]'") from None
+    if not hasattr(ray, "init"):  # a folder named ray on sys.path (Ray's own /tmp/ray, say), not Ray
+        where = ", ".join(getattr(ray, "__path__", [])) or getattr(ray, "__file__", "?")
+        raise SweepError(f"--ray needs Ray: pip install -e '.[cluster]' (the 'ray' found is {where}, not Ray)")
     return ray
 
 
