@@ -38,7 +38,8 @@ def test_the_baseline_reports_its_ratio():
     assert r["ratio"] == r["fd_ms"] / r["hot_ms"] and r["fd_ms"] > 0 and r["hot_ms"] > 0
 
 
-@pytest.mark.parametrize("scenario_name", [baselines.FD_SCENARIO_3D, baselines.FD_SCENARIO_GO2])
+@pytest.mark.parametrize("scenario_name", [baselines.FD_SCENARIO_3D,
+                                           pytest.param(baselines.FD_SCENARIO_GO2, marks=pytest.mark.exhaustive)])
 def test_on_3d_robots_finite_differences_are_the_planners_jacobians_in_flight(scenario_name):
     """The same check on the 3-D hopper and on go2, whose models come from their MJCFs: in flight,
     MuJoCo's step at the planner's dt is the planner's semi-implicit step (centred differences

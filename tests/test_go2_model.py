@@ -175,6 +175,7 @@ def test_the_frictionloss_variant_is_go2_with_joint_friction_only():
     assert list(model.dof_frictionloss) == [0.0] * 6 + [0.2] * 12
 
 
+@pytest.mark.exhaustive  # 8 s of symbolic differentiation: the probe measures, the planner does not depend on it
 def test_the_probes_jacobians_agree_and_its_table_prints(capsys):
     """controller/go2_probe.py: every way to G gives naive G's numbers (checked inside measure), and the table has
     every row; instruction counts only (compiling the large Jacobians takes minutes)."""
