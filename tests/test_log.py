@@ -172,10 +172,13 @@ def test_update_sends_only_every_flush_interval_of_simulated_time(tmp_path):
     # Not closed: the file holds what the first send sent for sure (the second waited for it to be on
     # disk), what the second sent most likely, nothing after it. The second send's raw/plant and
     # raw/mpc are separate chunks, still being written: either may be on disk without the other.
+    # With the second send's plant rows on disk and its MPC rows not, the reader keeps the plant rows
+    # the first send's MPC rows reach (their last covers 5 more plant steps).
     run = read_run(path)
     per_send = int(round(FLUSH_EVERY_S / 0.001))
-    assert run.trace.n_plant in (per_send, 2 * per_send)
-    assert run.trace.n_mpc in (per_send // 5 + 1, 2 * per_send // 5 + 1)
+    first_mpc = per_send // 5 + 1
+    assert (run.trace.n_plant, run.trace.n_mpc) in {(per_send, first_mpc), (5 * first_mpc, first_mpc),
+                                                    (2 * per_send, 2 * per_send // 5 + 1)}
     assert_same_trace(trace, run.trace, n_plant=run.trace.n_plant, n_mpc=run.trace.n_mpc)
     assert not run.complete and run.interrupted
 
