@@ -62,8 +62,8 @@ from ciddp.planner.settings import check_rule, compile_time, run_time, same_comp
 # The six derivative arrays of linearize, in this order everywhere (function
 # arguments, DDP attributes): dynamics velocity rows, then the cost's.
 DERIVATIVES = ("Gx", "Gu", "lx", "lu", "lxx", "luu")
-# With the height-pair term (planner.cost (H3)) a seventh: the Gauss-Newton factor of its Hessian.
-PAIR_FACTOR = "lxr"
+# With height terms (planner.cost (H3)) a seventh: the Gauss-Newton factor of their Hessian.
+HEIGHT_FACTOR = "lxr"
 VALUE_GRADIENTS = ("model", "first_order")
 SHOOTINGS = ("single", "multiple")
 RHO_SCHEDULE_ON = ("accepted", "iteration", "rejected")
@@ -233,7 +233,7 @@ class SolverState:
 # ---------------------------------------------------------------- symbolic pieces
 def derivative_names(shaped: bool = False) -> tuple[str, ...]:
     """The arrays linearize gives and backward takes: DERIVATIVES, and lxr with height terms."""
-    return DERIVATIVES + ((PAIR_FACTOR,) if shaped else ())
+    return DERIVATIVES + ((HEIGHT_FACTOR,) if shaped else ())
 
 
 def _parameters(model: Model, rocking, shaping) -> ca.SX:
@@ -344,7 +344,7 @@ def backward_step(model: Model, settings: DDPSettings, n_rows: int = 0) -> ca.Fu
     inputs = [Vx, Vxx, GxT, GuT, lx, lu, lxx, luu, u, d_warm, mu] + ([lxrT] if n_rows else [])
     names = ["Vx_next", "Vxx_next", "Gx", "Gu", "lx", "lu", "lxx", "luu", "u", "d_warm", "mu"]
     return ca.Function("back_step", inputs, [ca.densify(v) for v in (Vx_new, Vxx_new, K.T, d, dV1, dV2, pd)],
-                       names + ([PAIR_FACTOR] if n_rows else []), ["Vx", "Vxx", "K", "d", "dV1", "dV2", "pd"], CSE)
+                       names + ([HEIGHT_FACTOR] if n_rows else []), ["Vx", "Vxx", "K", "d", "dV1", "dV2", "pd"], CSE)
 
 
 def _policy_step(model: Model, ranged, gapped: bool = False, rocking=None, shaping=NO_SHAPING):
@@ -556,7 +556,7 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False, n_
     bGx, bGu = sym("Gx", nx, nq * N), sym("Gu", nu, nq * N)
     blx, blu, blxx, bluu = sym("lx", nx, N + 1), sym("lu", nu, N), sym("lxx", nx, N + 1), sym("luu", nu, N)
     U, d_warm, mu, gaps = sym("U", nu, N), sym("d_warm", nu, N), sym("mu"), sym("gaps", nx, N + 1)
-    blxr = sym(PAIR_FACTOR, nx, n_rows * N)
+    blxr = sym(HEIGHT_FACTOR, nx, n_rows * N)
     Sf_cols = [None] * (N + 1)
     gap_terms = []  # per step: (V_x,k + V_xx,k fbar_k)^T fbar_k and fbar_k^T V_xx,k fbar_k, for (M5)
 
@@ -575,7 +575,7 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False, n_
     dV1 = dV2 = 0
     pd_all = 1
     for k in reversed(range(N)):
-        pair_factor = {PAIR_FACTOR: blxr[:, k * n_rows:(k + 1) * n_rows]} if n_rows else {}
+        pair_factor = {HEIGHT_FACTOR: blxr[:, k * n_rows:(k + 1) * n_rows]} if n_rows else {}
         out = back_step(Vx_next=Vx, Vxx_next=Vxx, Gx=bGx[:, k * nq:(k + 1) * nq], Gu=bGu[:, k * nq:(k + 1) * nq],
                         lx=blx[:, k], lu=blu[:, k], lxx=blxx[:, k], luu=bluu[:, k], u=U[:, k],
                         d_warm=d_warm[:, k], mu=mu, **pair_factor)
