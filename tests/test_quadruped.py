@@ -225,9 +225,9 @@ def check_bound(s):
 @pytest.mark.parametrize("gait", ["pronk", "bound"])
 def test_the_gait_meets_its_criteria_on_enough_of_seeds_0_to_9(gait, tmp_path):
     """runs/sweeps/quadruped_<gait>_seeds.toml states check_<gait>'s criteria as its success
-    conditions (test_sweep holds the two together); the README gives its rate over 30 seeds.
-    The pronk on 6 of 10 (measured: 7; 18 of seeds 0-29); the bound, a bound by the forces
-    (gait.pattern, front-only and hind-only support), on 7 of 10 (measured: 10; 30 of seeds 0-29)."""
+    conditions (test_sweep holds the two together); the README gives its rate over 200 seeds.
+    The pronk on 6 of 10 (measured: 7; 159 of seeds 0-199); the bound, a bound by the forces
+    (gait.pattern, front-only and hind-only support), on 7 of 10 (measured: 10; 196 of seeds 0-199)."""
     met = seeds_where(sweep_rows(f"quadruped_{gait}_seeds", tmp_path), lambda r: r["success"] is True)
     print(f"{gait}: criteria met on seeds {met} of 0-{SEEDS - 1}")
     assert len(met) >= {"pronk": 6, "bound": 7}[gait]

@@ -127,7 +127,7 @@ def test_the_gait_seed_sweeps_judge_as_the_quadruped_tests_check(gait):
 
     sweep = sw.read_sweep(REPO_ROOT / f"runs/sweeps/quadruped_{gait}_seeds.toml")
     runs = sw.Plan(sweep).runs()
-    assert len(runs) == 30 and {r.scenario.name for r in runs} == {f"quadruped_{gait}"}
+    assert len(runs) == 200 and {r.scenario.name for r in runs} == {f"quadruped_{gait}"}
     flights = [{"start_s": 0.3 * i, "duration_s": 0.1, "apex_m": 0.4} for i in range(1, 10)]
     good_support = {"front_only": 0.16, "hind_only": 0.15, "both": 0.01, "none": 0.68}
     good = {"seed": 0, "flights": flights, "pitch_rad": {"min": -0.2, "max": 0.01}, "fell": False,
