@@ -8,6 +8,16 @@ compiler's version, so a second process loads it without compiling, and a
 ``-march=native`` binary built on another CPU (a shared home, a CI cache) is
 never loaded here: it could die with SIGILL, which no fallback can catch.
 
+Building the CasADi graphs that the C is generated from takes longer than
+loading the library (go2's planner: about 10 s against 0.1 s). So a caller that
+can name what the graphs are made from (``inputs``: a hash of the model's
+equations, the settings that are compiled in, and this package's planner
+source) gets an index entry beside the library, ``<tag>-<inputs>.index``: the
+library's name and its functions' names. ``load_by_inputs`` then loads the
+library without building anything. The index is only a shortcut to a library
+whose own key was checked when it was built; a stale or unreadable entry is a
+miss, never an error.
+
 Where it cannot compile it still runs, with one warning line:
 
 - no working compiler: the interpreted functions (the same numbers, slower);
@@ -31,6 +41,7 @@ import atexit
 import contextlib
 import functools
 import hashlib
+import json
 import math
 import os
 import platform
@@ -123,6 +134,67 @@ def cache_key(source: str, cc: str, flags: tuple[str, ...]) -> str:
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
 
 
+@functools.lru_cache(maxsize=None)
+def planner_source_digest() -> str:
+    """A hash of every Python file of ciddp.planner: the code that turns a model into CasADi graphs."""
+    root = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def inputs_key(*parts: str) -> str | None:
+    """The index key of a build made from `parts` (the caller's description of its graphs' inputs),
+    on this planner source, CasADi, CPU and compiler; None when there is no compiler to key on."""
+    cc = find_compiler()
+    if cc is None:
+        return None
+    environment = [planner_source_digest(), " ".join(CFLAGS), ca.__version__, cpu_identity(), compiler_version(cc)]
+    return hashlib.sha256("\n".join([*parts, *environment]).encode()).hexdigest()[:20]
+
+
+def _index_path(tag: str, key: str) -> Path | None:
+    cache = cache_dir()
+    return None if cache is None else cache / f"{tag}-{key}.index"
+
+
+def load_by_inputs(tag: str, key: str | None) -> tuple[dict[str, ca.Function], dict] | None:
+    """The compiled functions an index entry names, loaded without building their graphs; None on
+    a miss (no entry, an unreadable one, its library gone, or CIDDP_INTERPRETED set). info as in
+    compile_functions, with "by_inputs": True."""
+    path = None if key is None or os.environ.get("CIDDP_INTERPRETED") else _index_path(tag, key)
+    if path is None or not _is_file(path):
+        return None
+    try:
+        entry = json.loads(path.read_text())
+        so_path = path.parent / entry["library"]
+        names = [str(n) for n in entry["functions"]]
+        if not _is_file(so_path) or Path(entry["library"]).name != entry["library"]:
+            return None
+        functions = {name: ca.external(name, str(so_path)) for name in names}
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError):
+        return None
+    info = {**_new_info(), "compiled": True, "cached": True, "by_inputs": True, "path": str(so_path),
+            "build": entry.get("build", "")}
+    return functions, info
+
+
+def _remember_inputs(tag: str, key: str, names: list[str], info: dict) -> None:
+    """Write the index entry for a library built or found in the persistent cache (atomically;
+    a cache that cannot take it only means the next process builds its graphs again)."""
+    path = _index_path(tag, key)
+    if path is None or not info["persistent"] or not info["compiled"]:
+        return
+    entry = {"library": Path(info["path"]).name, "functions": names, "build": info["build"]}
+    try:
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(entry))
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
 def generate_source(functions: list[ca.Function], tag: str) -> str:
     gen = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
     for f in functions:
@@ -148,8 +220,8 @@ INTERPRETED_BUILD = "interpreted CasADi"
 
 def _new_info() -> dict:
     """What compile_library reports before it has done anything (see compile_functions)."""
-    return {"compiled": False, "cached": False, "seconds": 0.0, "path": None, "persistent": True,
-            "build": INTERPRETED_BUILD}
+    return {"compiled": False, "cached": False, "by_inputs": False, "seconds": 0.0, "path": None,
+            "persistent": True, "build": INTERPRETED_BUILD}
 
 
 def build_description(cc: str, flags: tuple[str, ...]) -> str:
@@ -290,8 +362,12 @@ def _build(cc: str, source: str, tag: str, root: Path, so_name: str,
 
 
 # ---------------------------------------------------------------- compile
-def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str, ca.Function], dict]:
+def compile_functions(functions: list[ca.Function], tag: str,
+                      inputs: str | None = None) -> tuple[dict[str, ca.Function], dict]:
     """Compile (or load from cache) and return ({name: function}, info).
+
+    inputs: an inputs_key for the functions' graphs; the library is then indexed under it
+    for load_by_inputs.
 
     info: "compiled" (bool), "cached" (loaded without compiling), "seconds"
     (time spent compiling), "path" (the library), "persistent" (False
@@ -304,6 +380,8 @@ def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str,
     path, info = compile_library(generate_source(functions, tag), tag, fallback="running interpreted CasADi")
     if path is None:
         return _interpreted(functions, info)
+    if inputs is not None:
+        _remember_inputs(tag, inputs, [f.name() for f in functions], info)
     return _load(functions, path), info
 
 

@@ -53,11 +53,11 @@ import casadi as ca
 import numpy as np
 
 from ciddp.planner import boxqp, cost
-from ciddp.planner.compiled import FastCall, compile_functions
+from ciddp.planner.compiled import FastCall, compile_functions, inputs_key, load_by_inputs
 from ciddp.planner.cost import NO_SHAPING
 from ciddp.planner.model import CSE, Model
 from ciddp.planner.settings import check as check_settings
-from ciddp.planner.settings import check_rule, compile_time, run_time, same_compiled_code
+from ciddp.planner.settings import check_rule, compile_key, compile_time, run_time, same_compiled_code
 
 # The six derivative arrays of linearize, in this order everywhere (function
 # arguments, DDP attributes): dynamics velocity rows, then the cost's.
@@ -654,12 +654,24 @@ class DDP:
         self._built_model = model  # what fresh() starts from (set_relaxation changes self.model only)
         self._configure(model, N, settings, tuple(range(model.nx)) if ranged_states is None else ranged_states,
                         pitch_rate_state, height_shaping)
-        functions = build_functions(model, N, settings, self.ranged_states, self.pitch_rate_state,
-                                    self.shaping)
         t0 = time.perf_counter()
-        f, self.compile_info = compile_functions(functions, f"ciddp_{model.name}_N{N}")
+        tag, inputs = f"ciddp_{model.name}_N{N}", self._inputs_key()
+        loaded = load_by_inputs(tag, inputs)
+        if loaded is None:
+            functions = build_functions(model, N, settings, self.ranged_states, self.pitch_rate_state,
+                                        self.shaping)
+            t0 = time.perf_counter()
+            loaded = compile_functions(functions, tag, inputs)
+        f, self.compile_info = loaded
         self.compile_info["load_s"] = time.perf_counter() - t0
         self._bind(f)
+
+    def _inputs_key(self) -> str | None:
+        """What this solver's graphs are built from (compiled.inputs_key): the model's fingerprint,
+        the horizon, the compile-time settings, the ranged states, the pitch-rate state and the
+        height terms' contacts."""
+        return inputs_key(self.model.fingerprint(), repr(self.N), repr(compile_key(self.settings)),
+                          repr(self.ranged_states), repr(self.pitch_rate_state), repr(self.shaping))
 
     def fresh(self, model_settings=None, settings: DDPSettings | None = None) -> "DDP":
         """A new solver on this one's compiled functions, in the state a new DDP of the same model

@@ -30,7 +30,7 @@ import numpy as np
 
 from ciddp.planner import contact, contact3d
 from ciddp.planner.settings import check as check_settings
-from ciddp.planner.settings import compile_time, run_time, same_compiled_code
+from ciddp.planner.settings import compile_key, compile_time, run_time, same_compiled_code
 
 INTEGRATORS = ("semi_implicit", "explicit")
 # How the velocity rows G = d qd'/d(x, u) are differentiated (docs/design.md, (G3)):
@@ -98,22 +98,32 @@ def rigid_body_system(robot) -> RigidBodySystem:
 _fingerprints: dict[int, tuple[object, str]] = {}
 
 
+def system_fingerprint(s: RigidBodySystem) -> str:
+    """A hash of a RigidBodySystem's equations, exactly (CasADi's serialisation, not its rounded
+    printing): M(q), c(q, qd), the inverse dynamics, B, damping, the contact heights, Jacobian rows
+    and friction."""
+    inputs, outputs = [s.q, s.qd], [s.mass_matrix, s.bias]
+    if s.inverse_dynamics is not None:
+        inputs.append(s.inverse_dynamics[0])
+        outputs.append(s.inverse_dynamics[1])
+    if s.contact is not None:
+        outputs += [s.contact.phi, s.contact.jacobian]
+    function = ca.Function("system", inputs, outputs)
+    parts = [function.serialize(), repr(s.actuation.tolist()),
+             repr(None if s.damping is None else s.damping.tolist()),
+             repr((s.contact.mu, s.contact.dim) if s.contact is not None else ())]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+
+
 def robot_fingerprint(robot) -> str:
     """A hash of what of a Robot enters the planner's compiled code: its name (the libraries'
-    names), M(q), c(q, qd), B, the contact heights, Jacobian rows and friction, and the control
-    limits, exactly (CasADi's serialisation; not its rounded printing). Drawings, goals, the
+    names), its equations (system_fingerprint) and the control limits. Drawings, goals, the
     standing state, the nominal control and the MJCF do not enter. Computed once per robot
     (a few ms: the symbolic system, no code generated)."""
     known = _fingerprints.get(id(robot))
     if known is not None and known[0] is robot:
         return known[1]
-    s = rigid_body_system(robot)
-    outputs = [s.mass_matrix, s.bias]
-    if s.contact is not None:
-        outputs += [s.contact.phi, s.contact.jacobian]
-    function = ca.Function("robot", [s.q, s.qd], outputs)
-    parts = [robot.name, function.serialize(), repr(s.actuation.tolist()),
-             repr(s.contact.mu if s.contact is not None else ()),
+    parts = [robot.name, system_fingerprint(rigid_body_system(robot)),
              repr(tuple(map(float, robot.u_min))), repr(tuple(map(float, robot.u_max)))]
     fingerprint = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
     _fingerprints[id(robot)] = (robot, fingerprint)
@@ -201,7 +211,8 @@ class Model:
         if len(self.contact_names) != self.n_contacts:
             raise ValueError(f"{len(self.contact_names)} contact names for {self.n_contacts} contacts")
         self._nominal = np.zeros(self.nu) if nominal_control is None else np.asarray(nominal_control, float)
-        self._build()
+        self._symbolic: dict[str, ca.Function] = {}  # _built(); shared by with_settings' copies
+        self._fingerprint: str | None = None
         self._fast_step = None
         self._mass_matrix_function = self._bias_function = None
         self._per_horizon: dict[int, tuple[ca.Function, ca.Function]] = {}  # shared by with_settings' copies
@@ -217,7 +228,44 @@ class Model:
         return float(self.settings.rho_sep)
 
     # ------------------------------------------------------------------ symbolic
-    def _build(self) -> None:
+    def _built(self) -> dict[str, ca.Function]:
+        """The symbolic functions, built on first use (a planner loaded from the compile cache by
+        its inputs never needs them) and shared with with_settings' copies."""
+        if not self._symbolic:
+            self._symbolic.update(self._build())
+        return self._symbolic
+
+    @property
+    def step_function(self) -> ca.Function:
+        return self._built()["step"]
+
+    @property
+    def velocity_jacobian_function(self) -> ca.Function:
+        return self._built()["velocity_jacobian"]
+
+    @property
+    def jacobian_function(self) -> ca.Function:
+        return self._built()["jacobian"]
+
+    @property
+    def impulse_function(self) -> ca.Function:
+        return self._built()["impulse"]
+
+    @property
+    def relaxed_impulse_function(self) -> ca.Function:
+        return self._built()["relaxed_impulse"]
+
+    def fingerprint(self) -> str:
+        """A hash of everything of this model that enters generated code: its name, equations
+        (system_fingerprint), control limits and compile-time settings. Not its run-time settings."""
+        if self._fingerprint is None:
+            parts = [system_fingerprint(self.system), repr(self.name), repr(self.contact_names),
+                     repr(tuple(map(float, self.u_min))), repr(tuple(map(float, self.u_max))),
+                     repr(compile_key(self.settings))]
+            self._fingerprint = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+        return self._fingerprint
+
+    def _build(self) -> dict[str, ca.Function]:
         s, dt = self.system, self.dt
         q, qd = s.q, s.qd
         x = ca.vertcat(q, qd)
@@ -266,22 +314,24 @@ class Model:
 
         # Rollout: the hard impulse substituted into the step.
         x_next = ca.substitute(x_next_of_lam, lam, lam_hard)
-        self.step_function = ca.Function("step", [x, u], [x_next], ["x", "u"], ["x_next"], CSE)
+        step = ca.Function("step", [x, u], [x_next], ["x", "u"], ["x_next"], CSE)
 
         # Gradient (design.md, eqs. G1-G2, assembled as (G1') above), evaluated at the hard
         # impulse. Only the velocity rows are computed: the position rows follow from the
         # integrator, Fx = E + T Gx and Fu = T Gu (see integrator_structure), which the
         # backward pass exploits.
         Gx, Gu = (ca.densify(ca.substitute(G, lam, lam_hard)) for G in (Gx, Gu))
-        self.velocity_jacobian_function = ca.Function(
+        velocity_jacobian = ca.Function(
             "velocity_jacobian", [x, u, rho, rho_sep], [Gx, Gu], ["x", "u", "rho", "rho_sep"], ["Gx", "Gu"], CSE)
         E, T = self.integrator_structure()
-        self.jacobian_function = ca.Function("jacobian", [x, u, rho, rho_sep], [E + T @ Gx, T @ Gu],
+        jacobian = ca.Function("jacobian", [x, u, rho, rho_sep], [E + T @ Gx, T @ Gu],
                                              ["x", "u", "rho", "rho_sep"], ["Fx", "Fu"], CSE)
-        self.impulse_function = ca.Function("impulse", [x, u], [ca.densify(lam_hard), ca.densify(mode)],
+        impulse = ca.Function("impulse", [x, u], [ca.densify(lam_hard), ca.densify(mode)],
                                             ["x", "u"], ["lam", "mode"])
-        self.relaxed_impulse_function = ca.Function(
+        relaxed_impulse = ca.Function(
             "relaxed_impulse", [x, u, rho, rho_sep], [ca.densify(lam_relaxed)])
+        return {"step": step, "velocity_jacobian": velocity_jacobian, "jacobian": jacobian, "impulse": impulse,
+                "relaxed_impulse": relaxed_impulse}
 
     def _velocity_rows(self, qd_next, x, u, M_step, impulse_force) -> tuple[ca.SX, ca.SX]:
         """G = (d qd'/dx, d qd'/du) at a fixed impulse, (nq x nx, nq x nu) (design.md (G3)).

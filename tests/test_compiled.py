@@ -1,6 +1,7 @@
 """The compiled hot path's build and binder.
 
-The build: cached by a key of source, CPU and compiler; interpreted (with one
+The build: cached by a key of source, CPU and compiler, and indexed by a key of
+its inputs (loaded without building its graphs); interpreted (with one
 warning) without a compiler; a private temporary directory (with one warning)
 when the cache cannot be written; the slow-build notice; temporary files
 removed after SIGINT / SIGTERM, and after SIGKILL by the next build.
@@ -109,6 +110,60 @@ def test_cpu_identity_names_the_model_and_its_flags():
     assert model
     if Path("/proc/cpuinfo").exists() and "flags" in Path("/proc/cpuinfo").read_text():
         assert flags and flags == " ".join(sorted(flags.split()))
+
+
+# ------------------------------------------------------------------ the index by inputs
+def test_a_library_indexed_by_its_inputs_loads_without_its_graphs(cache):
+    key = compiled.inputs_key("the graphs of functions()")
+    built, info = compiled.compile_functions(functions(), "t", inputs=key)
+    assert not info["by_inputs"] and len(list(cache.glob("t-*.index"))) == 1
+    loaded, loaded_info = compiled.load_by_inputs("t", key)
+    assert loaded_info["by_inputs"] and loaded_info["cached"] and loaded_info["path"] == info["path"]
+    assert sorted(loaded) == ["f_scaled", "g_sum"] and "External" in str(loaded["g_sum"])
+    assert np.array_equal(evaluate(loaded)[0], EXPECTED) and evaluate(loaded)[1] == 3.0
+    assert compiled.load_by_inputs("t", compiled.inputs_key("other graphs")) is None
+    assert compiled.load_by_inputs("other_tag", key) is None
+
+
+def test_a_stale_or_unreadable_index_is_a_miss(cache):
+    key = compiled.inputs_key("the graphs of functions()")
+    compiled.compile_functions(functions(), "t", inputs=key)
+    index = next(cache.glob("t-*.index"))
+    good = index.read_text()
+    for text in ["{not json", '{"library": "t.so"}', '["a list"]',
+                 good.replace('"t-', '"../t-'), good.replace('"f_scaled"', '"no_such_function"')]:
+        index.write_text(text)
+        assert compiled.load_by_inputs("t", key) is None, text
+    index.write_text(good)
+    next(cache.glob("t-*.so")).unlink()
+    assert compiled.load_by_inputs("t", key) is None
+
+
+def test_the_index_key_names_the_planner_source_casadi_and_the_cpu(cache, monkeypatch):
+    key = compiled.inputs_key("graphs")
+    assert compiled.inputs_key("graphs") == key and compiled.inputs_key("graphs", "more") != key
+    monkeypatch.setattr(compiled, "planner_source_digest", lambda: "an edited planner")
+    assert compiled.inputs_key("graphs") != key
+    monkeypatch.undo()
+    monkeypatch.setattr(compiled, "cpu_identity", lambda: "Some Other CPU | avx")
+    assert compiled.inputs_key("graphs") != key
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    assert compiled.inputs_key("graphs") is None
+
+
+def test_interpreted_or_private_builds_are_not_indexed(cache, monkeypatch, tmp_path):
+    key = compiled.inputs_key("graphs")
+    monkeypatch.setenv("CIDDP_INTERPRETED", "1")
+    compiled.compile_functions(functions(), "t", inputs=key)
+    assert not list(cache.glob("t-*.index")) and compiled.load_by_inputs("t", key) is None
+    monkeypatch.delenv("CIDDP_INTERPRETED")
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("CIDDP_CACHE_DIR", str(blocker))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, info = compiled.compile_functions(functions(), "t", inputs=key)
+    assert not info["persistent"] and compiled.load_by_inputs("t", key) is None
 
 
 # ------------------------------------------------------------------ no compiler

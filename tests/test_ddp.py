@@ -10,7 +10,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import re
+import subprocess
+import sys
 
 import casadi as ca
 import numpy as np
@@ -790,6 +793,52 @@ def test_a_fresh_solver_is_a_new_one_on_the_same_compiled_code(hopper_ddp):
     fresh.solve(x0 + 0.01, U0, X_ref, weights, max_iter=2)
     for name in ("X", "U", "x0"):
         np.testing.assert_array_equal(getattr(ddp.snapshot(), name), getattr(before, name))
+
+
+def test_a_planner_of_the_same_inputs_loads_its_library_without_building_a_graph(tmp_path, monkeypatch):
+    """planner.compiled's index by inputs: a second DDP of an equal model, horizon and compile-time
+    settings builds no CasADi graph (nor its model's) and solves as the first did; run-time
+    settings share the entry; each compile-time input changed is a miss."""
+    import ciddp.planner.ddp as ddp_module
+
+    monkeypatch.setenv("CIDDP_CACHE_DIR", str(tmp_path))
+    first = DDP(linear_model("linear_indexed", 2.0), N_LIN, ranged_states=())
+
+    def no_graph(*args, **kwargs):
+        raise AssertionError("built a graph")
+
+    monkeypatch.setattr(ddp_module, "build_functions", no_graph)
+    model = linear_model("linear_indexed", 2.0)
+    second = DDP(model, N_LIN, ranged_states=())
+    assert second.compile_info["by_inputs"] and not first.compile_info["by_inputs"]
+    assert second.compile_info["path"] == first.compile_info["path"] and not model._symbolic
+    x0, U0, X_ref = np.array([1.0, -0.5, 0.0, 0.2]), np.zeros((N_LIN, 2)), np.zeros((N_LIN + 1, 4))
+    a = first.solve(x0, U0, X_ref, LIN_WEIGHTS, max_iter=5)
+    b = second.solve(x0, U0, X_ref, LIN_WEIGHTS, max_iter=5)
+    assert a.costs == b.costs
+    np.testing.assert_array_equal(a.X, b.X)
+    DDP(model.with_settings(rho=0.5), N_LIN, DDPSettings(max_iter=7, reg_init=1e-3), ranged_states=())
+    changed = {"a control limit": lambda: DDP(linear_model("linear_indexed", 3.0), N_LIN, ranged_states=()),
+               "dt": lambda: DDP(model.with_settings(dt=0.04), N_LIN, ranged_states=()),
+               "the horizon": lambda: DDP(model, N_LIN + 1, ranged_states=()),
+               "the ranged states": lambda: DDP(model, N_LIN, ranged_states=(0,)),
+               "a compile-time DDP setting": lambda: DDP(model, N_LIN, DDPSettings(n_alphas=4), ranged_states=())}
+    for what, build in changed.items():
+        with pytest.raises(AssertionError, match="built a graph"):
+            build()
+            pytest.fail(f"{what} changed, and no graph was built")
+
+
+def test_the_index_by_inputs_holds_across_processes(tmp_path):
+    """The inputs' key is the same in a new interpreter (no hash randomisation in it): the second
+    process loads the first one's library without building a graph."""
+    code = ("import ciddp.controller; from ciddp.planner.robots import load; from ciddp.planner.ddp import DDP; "
+            "print(DDP(load('cartpole').model(), 10).compile_info['by_inputs'])")
+    env = {**os.environ, "CIDDP_CACHE_DIR": str(tmp_path)}
+    env.pop("CIDDP_INTERPRETED", None)
+    said = [subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+            .stdout.split()[-1] for _ in range(2)]
+    assert said == ["False", "True"]
 
 
 def test_line_search_batches_cover_the_step_sizes_once_in_order():
