@@ -176,6 +176,11 @@ def leaves_first_solve(M, B):
     return symmetric_solve(M[order, order], B[order, :])[order, :]
 
 
+def _symbolic(name: str) -> property:
+    """A Model attribute that is one of its symbolic functions (Model._built)."""
+    return property(lambda model: model._built()[name], doc=f"The symbolic function {name!r} (built on first use).")
+
+
 class Model:
     """Discrete-time robot model: step, rollout, linearize, and the CasADi functions behind them.
 
@@ -235,25 +240,11 @@ class Model:
             self._symbolic.update(self._build())
         return self._symbolic
 
-    @property
-    def step_function(self) -> ca.Function:
-        return self._built()["step"]
-
-    @property
-    def velocity_jacobian_function(self) -> ca.Function:
-        return self._built()["velocity_jacobian"]
-
-    @property
-    def jacobian_function(self) -> ca.Function:
-        return self._built()["jacobian"]
-
-    @property
-    def impulse_function(self) -> ca.Function:
-        return self._built()["impulse"]
-
-    @property
-    def relaxed_impulse_function(self) -> ca.Function:
-        return self._built()["relaxed_impulse"]
+    step_function = _symbolic("step")
+    velocity_jacobian_function = _symbolic("velocity_jacobian")
+    jacobian_function = _symbolic("jacobian")
+    impulse_function = _symbolic("impulse")
+    relaxed_impulse_function = _symbolic("relaxed_impulse")
 
     def fingerprint(self) -> str:
         """A hash of everything of this model that enters generated code: its name, equations
