@@ -263,10 +263,11 @@ def test_enumeration_reference_itself():
 
 def test_12d_projected_newton_is_feasible_descends_and_often_exact():
     """Twelve controls (go2): every answer of the unrolled projected Newton within the box and no
-    worse than its warm start, and more than half (measured 56 % at 3 iterations; a third of the
-    problems are ill-conditioned) within 1e-6 of the optimum scipy's bounded L-BFGS-B finds
-    (an independent solver; 3^12 active sets are too many to enumerate)."""
-    from scipy.optimize import minimize
+    worse than its warm start, and more than half (measured 56.5 % at 3 iterations; a third of the
+    problems are ill-conditioned) within 1e-6 of the optimum of an independent exact solver: the
+    QP as the bounded least squares 1/2 |L x + L^-T g|^2 (H = L^T L) by scipy's BVLS, an active-set
+    method (3^12 active sets are too many to enumerate)."""
+    from scipy.optimize import lsq_linear
 
     rng = np.random.default_rng(25)
     problems = random_problems(rng, 200, 12)
@@ -275,10 +276,10 @@ def test_12d_projected_newton_is_feasible_descends_and_often_exact():
     for (H, g, lo, hi, x0), x in zip(problems, X):
         assert np.all(x >= lo) and np.all(x <= hi)
         assert objective(H, g, x) <= objective(H, g, x0) + 1e-12 * max(1.0, abs(objective(H, g, x0)))
-        best = minimize(lambda z: objective(H, g, z), np.clip(x0, lo, hi), jac=lambda z: H @ z + g,
-                        method="L-BFGS-B", bounds=list(zip(lo, hi)), options={"ftol": 1e-15, "gtol": 1e-12,
-                                                                              "maxiter": 10000})
-        f_ref = min(best.fun, objective(H, g, x))
+        L = np.linalg.cholesky(H).T
+        best = lsq_linear(L, -np.linalg.solve(L.T, g), bounds=(lo, hi), method="bvls", tol=1e-14)
+        f_ref = objective(H, g, best.x)
+        assert f_ref <= objective(H, g, x) + 1e-9 * max(1.0, abs(f_ref))  # the reference is the optimum
         exact += (objective(H, g, x) - f_ref) / max(1.0, abs(f_ref)) < 1e-6
     assert np.all(PD == 1)
     print(f"projected Newton, {ITERATIONS} iterations, 200 12-D QPs: {exact / len(problems):.1%} within 1e-6")
