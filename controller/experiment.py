@@ -84,13 +84,20 @@ def pitch_rate_state(scenario: Scenario) -> int | None:
 
 
 def height_shaping(scenario: Scenario) -> cost.HeightShaping:
-    """The contacts (indices) of the height terms (planner.cost (H1), (H4), (H6)) the scenario's cost names."""
-    c = scenario.cost
-    index = [k.name for k in scenario.robot_spec.contacts].index
+    """The contacts (indices) of the height terms (planner.cost (H1), (H4), (H6)) and of the placement
+    term (H7) the scenario's cost names; with placement, the robot's yaw (its heading frame, if it
+    has one) and its horizontal axes."""
+    c, robot = scenario.cost, scenario.robot_spec
+    index = [k.name for k in robot.contacts].index
+    placed = c.placement_contacts
     return cost.HeightShaping(
         pairs=tuple((index(a), index(b)) for a, b in c.height_pairs),
         clearance=tuple(index(n) for n in c.clearance_contacts),
-        support=tuple(tuple(index(n) for n in group) for group in c.support_groups))
+        support=tuple(tuple(index(n) for n in group) for group in c.support_groups),
+        placement=tuple(index(n) for n in placed),
+        heading=robot.joint_index(robot.yaw) if placed and robot.yaw is not None else None,
+        horizontal_axes=robot.dim - 1 if placed or c.slip_contacts else 2,
+        slip=tuple(index(n) for n in c.slip_contacts))
 
 
 def planner(scenario: Scenario) -> DDP:

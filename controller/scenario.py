@@ -197,6 +197,8 @@ def _check_cost(s: Scenario) -> None:
     _check_contact_groups(s, "cost.height_pairs", c.height_pairs, size=2)
     _check_contact_groups(s, "cost.clearance_contacts", [c.clearance_contacts] if c.clearance_contacts else [])
     _check_contact_groups(s, "cost.support_groups", c.support_groups)
+    _check_contact_groups(s, "cost.placement_contacts", [c.placement_contacts] if c.placement_contacts else [])
+    _check_contact_groups(s, "cost.slip_contacts", [c.slip_contacts] if c.slip_contacts else [])
     if c.support_groups and len(c.support_groups) != 2:
         raise Invalid("cost.support_groups", f"two groups of contacts, got {len(c.support_groups)}")
     if len({n for g in c.support_groups for n in g}) != sum(len(g) for g in c.support_groups):

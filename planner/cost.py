@@ -1,4 +1,4 @@
-"""Quadratic tracking cost with soft state ranges, and two optional gait-shaping terms.
+"""Quadratic tracking cost with soft state ranges, and optional gait-shaping terms.
 
 Stage cost  l(x, u) = 1/2 (x - x_ref)^T P (x - x_ref) + 1/2 u^T R u + pen(x) [+ rock(x)]
 terminal    l_N(x)  = 1/2 (x - x_ref)^T P_N (x - x_ref) + pen(x)
@@ -77,6 +77,38 @@ group,
 prices a flight of both. With (H4) pricing each stance, the cheapest way to move
 is then one group down at a time, the groups taking turns as the legs' reach ends
 each stance.
+The foot-placement term (optional; (H7)-(H8)) asks each of chosen contacts to stay
+where the reference's posture puts it horizontally relative to the base: with
+p_i(q) the contact point's and p_b(q) the base point's horizontal world position
+(x, y; x for a planar robot) and R(psi) the rotation by the base's yaw psi = q_yaw
+(the heading frame; the world's for a robot without a yaw joint),
+
+    d_i(q) = R(psi)^T (p_i(q) - p_b(q)),   r_i(x) = d_i(q) - d_i(q_ref)        (H7)
+    place(x) = w_f/2 sum_i |r_i|^2
+
+with q_ref the configuration of the stage's reference x_ref (a constant of the
+stage: only x is differentiated). It is a function of the state and the reference
+alone, no time or phase: a foot in stance at trunk speed v falls behind its place
+by v per second, so a stance of length T costs ~ (v T)^2 per knot, growing with T,
+and a foot that swings ahead pays. Its derivatives are Gauss-Newton, as (H2)-(H3),
+
+    place_x = w_f sum_i J_i^T r_i,   J_i = dr_i/dx (zero on the velocities),
+    factor rows sqrt(w_f) J_i (one per horizontal axis and contact)             (H8)
+
+The slip term (optional; (H9)-(H10)) prices a foot's horizontal velocity near the
+ground: with v_i(x) = T_i(q) qd the tangential velocity of the point friction acts
+on (the contact Jacobian's tangential rows) and a gate that is 1 on the ground and
+0 from a height h0 up,
+
+    g_i(q) = max(0, 1 - phi_i(q) / h0),   e_i(x) = g_i(q) v_i(x)                (H9)
+    slip(x) = w_v/2 sum_i |e_i|^2,  slip_x = w_v sum_i E_i^T e_i,
+    factor rows sqrt(w_v) E_i,  E_i = de_i/dx (one per horizontal axis and contact)  (H10)
+
+A foot may then move only by lifting it: without it the plan can shuffle a foot in
+stance forward a few centimetres a knot at a millimetre's height, under the
+friction box's slip, which no plant follows and which voids (H7)'s price of a long
+stance. A function of the state alone, no time or phase.
+
 The terms are in the stage cost only (not the terminal), and in the code only when
 their contacts are named (compile-time: HeightShaping); their weights are run-time
 parameters after the others, so one build serves every weighting, zeros included.
@@ -112,22 +144,31 @@ class HeightShaping:
     """The compiled part of the height terms: the contacts (indices) they compare.
 
     pairs: (a, b) per term (H1); clearance: the contacts of (H4); support: the two groups (A, B)
-    of (H6); () for none."""
+    of (H6); placement: the contacts of (H7); slip: the contacts of (H9); () for none. heading: the index in q of the base's
+    yaw, whose frame (H7) measures in (None: the world's); horizontal_axes: 2 in space, 1 planar."""
 
     pairs: tuple[tuple[int, int], ...] = ()
     clearance: tuple[int, ...] = ()
     support: tuple[tuple[int, ...], ...] = ()
+    placement: tuple[int, ...] = ()
+    heading: int | None = None
+    horizontal_axes: int = 2
+    slip: tuple[int, ...] = ()
 
     @property
     def rows(self) -> int:
-        """Rows of the Gauss-Newton factor lxr: one per pair, one per cleared contact, one for support."""
-        return len(self.pairs) + len(self.clearance) + (1 if self.support else 0)
+        """Rows of the Gauss-Newton factor lxr: one per pair, one per cleared contact, one for support,
+        one per horizontal axis of each placed and each slip contact."""
+        return (len(self.pairs) + len(self.clearance) + (1 if self.support else 0)
+                + self.horizontal_axes * (len(self.placement) + len(self.slip)))
 
     @property
     def parameters(self) -> int:
-        """Entries of the parameter vector: w_h per pair, (w_c, H) with the clearance, w_s with support."""
+        """Entries of the parameter vector: w_h per pair, (w_c, H) with the clearance, w_s with support,
+        w_f with placement, (w_v, h0) with slip."""
         return (PAIR_PARAMETERS * len(self.pairs) + (CLEARANCE_PARAMETERS if self.clearance else 0)
-                + (SUPPORT_PARAMETERS if self.support else 0))
+                + (SUPPORT_PARAMETERS if self.support else 0) + (PLACEMENT_PARAMETERS if self.placement else 0)
+                + (SLIP_PARAMETERS if self.slip else 0))
 
     def __bool__(self) -> bool:
         return self.rows > 0
@@ -139,6 +180,12 @@ class HeightShaping:
                 raise ValueError(f"height pair {pair}: not two different contacts of {n_contacts}")
         if len(set(self.clearance)) != len(self.clearance) or not all(0 <= c < n_contacts for c in self.clearance):
             raise ValueError(f"clearance contacts {self.clearance}: not distinct contacts of {n_contacts}")
+        if len(set(self.placement)) != len(self.placement) or not all(0 <= c < n_contacts for c in self.placement):
+            raise ValueError(f"placement contacts {self.placement}: not distinct contacts of {n_contacts}")
+        if len(set(self.slip)) != len(self.slip) or not all(0 <= c < n_contacts for c in self.slip):
+            raise ValueError(f"slip contacts {self.slip}: not distinct contacts of {n_contacts}")
+        if self.horizontal_axes not in (1, 2):
+            raise ValueError(f"horizontal_axes {self.horizontal_axes}: 1 (planar) or 2 (in space)")
         if self.support:
             members = [c for group in self.support for c in group]
             if (len(self.support) != 2 or not all(self.support) or len(set(members)) != len(members)
@@ -192,10 +239,24 @@ class CostWeights:
     # code when named
     support_groups: tuple[tuple[str, ...], ...] = compile_time(())
 
+    # run-time: w_f of the foot-placement term (H7)
+    placement_weight: float = run_time(0.0, ">= 0")
+    # compile-time: the contacts (by name) of (H7), e.g. ["FL", "FR", "RL", "RR"]; in the code when named
+    placement_contacts: tuple[str, ...] = compile_time(())
+
+    # run-time: w_v of the slip term (H9)
+    slip_weight: float = run_time(0.0, ">= 0")
+    # run-time: h0 (m), the height from which (H9) leaves a foot's horizontal velocity free
+    slip_height: float = run_time(0.01, "> 0")
+    # compile-time: the contacts (by name) of (H9), e.g. ["FL", "FR", "RL", "RR"]; in the code when named
+    slip_contacts: tuple[str, ...] = compile_time(())
+
     @property
     def shaped(self) -> bool:
-        """Whether any height term is named (its planner is built with them: controller.experiment.height_shaping)."""
-        return bool(self.height_pairs or self.clearance_contacts or self.support_groups)
+        """Whether any height, placement or slip term is named (its planner is built with them:
+        controller.experiment.height_shaping)."""
+        return bool(self.height_pairs or self.clearance_contacts or self.support_groups or self.placement_contacts
+                    or self.slip_contacts)
 
     @property
     def rocking(self) -> bool:
@@ -218,15 +279,19 @@ class CostWeights:
         """The flat parameter vector the compiled functions take: [P, R, P_N, lo, hi, w]
         (rocking: for a planner built with the pitch-rate term, [..., w_p, W]; shaping: with the
         height terms, [..., w_h] with pairs, then [..., w_c, H] with the clearance, then [..., w_s]
-        with the support term)."""
+        with the support term, then [..., w_f] with the placement term, then [..., w_v, h0] with the slip
+        term)."""
         self.check(nx, nu)
         if self.rocking and not rocking:
             raise ValueError("cost.pitch_rate_weight > 0 needs a planner built with the pitch-rate term")
-        built = (len(shaping.pairs), len(shaping.clearance), len(shaping.support))
-        named = (len(self.height_pairs), len(self.clearance_contacts), len(self.support_groups))
+        built = (len(shaping.pairs), len(shaping.clearance), len(shaping.support), len(shaping.placement),
+                 len(shaping.slip))
+        named = (len(self.height_pairs), len(self.clearance_contacts), len(self.support_groups),
+                 len(self.placement_contacts), len(self.slip_contacts))
         if built != named:
-            raise ValueError(f"cost: height terms on {named[0]} pairs, {named[1]} clearance contacts and "
-                             f"{named[2]} support groups need a planner built with them (built: {built})")
+            raise ValueError(f"cost: height terms on {named[0]} pairs, {named[1]} clearance contacts, "
+                             f"{named[2]} support groups, {named[3]} placed and {named[4]} slip contacts need a "
+                             f"planner built with them (built: {built})")
         lo = np.full(nx, -NO_BOUND) if self.state_lower is None else np.clip(self.state_lower, -NO_BOUND, NO_BOUND)
         hi = np.full(nx, NO_BOUND) if self.state_upper is None else np.clip(self.state_upper, -NO_BOUND, NO_BOUND)
         terminal = self.state if self.terminal is None else self.terminal
@@ -234,14 +299,18 @@ class CostWeights:
         pair = list(self.height_pair_weights) if shaping.pairs else []
         clear = [self.clearance_weight, self.clearance_target] if shaping.clearance else []
         support = [self.support_weight] if shaping.support else []
+        place = [self.placement_weight] if shaping.placement else []
+        slip = [self.slip_weight, self.slip_height] if shaping.slip else []
         return np.concatenate([self.state, self.control, terminal, lo, hi, [self.range_weight], rock,
-                               pair, clear, support]).astype(float)
+                               pair, clear, support, place, slip]).astype(float)
 
 
 ROCK_PARAMETERS = 2         # w_p, W
 PAIR_PARAMETERS = 1         # w_h, per pair
 CLEARANCE_PARAMETERS = 2    # w_c, H
 SUPPORT_PARAMETERS = 1      # w_s
+PLACEMENT_PARAMETERS = 1    # w_f
+SLIP_PARAMETERS = 2         # w_v, h0
 
 
 def parameter_count(nx: int, nu: int, rocking: bool = False, shaping: HeightShaping = NO_SHAPING) -> int:
@@ -295,11 +364,26 @@ def pitch_rate_term(x, w, nx: int, nu: int, state: int):
     return 0.5 * weight * r * r, grad, hess
 
 
-def height_terms(x, w, nx: int, nu: int, heights, shaping: HeightShaping, rocking: bool = False):
-    """Value, gradient and Gauss-Newton factor (rows, shaping.rows x nx) of the height terms (H1)-(H6), as SX.
+def heading_offsets(horizontal, base, q, heading: int | None):
+    """d(q) of (H7), (K, axes) as SX: each contact's horizontal position relative to the base point, in the
+    frame turned by q[heading] (the yaw; None: the world's). horizontal (K, axes), base (axes,): SX of q."""
+    relative = horizontal - ca.repmat(ca.reshape(base, 1, -1), horizontal.size1(), 1)
+    if heading is None or horizontal.size2() == 1:
+        return relative
+    c, s = ca.cos(q[heading]), ca.sin(q[heading])
+    dx, dy = relative[:, 0], relative[:, 1]
+    return ca.horzcat(c * dx + s * dy, c * dy - s * dx)      # R(psi)^T (p_i - p_b)
 
-    heights: the contacts' heights phi (K,) as SX of x; w: a parameter vector with the terms'
-    parameters last (after the pitch-rate term's, when rocking)."""
+
+def height_terms(x, w, nx: int, nu: int, heights, shaping: HeightShaping, rocking: bool = False,
+                 offsets=None, offsets_ref=None, slips=None):
+    """Value, gradient and Gauss-Newton factor (rows, shaping.rows x nx) of the height terms (H1)-(H6),
+    the placement term (H7)-(H8) and the slip term (H9)-(H10), as SX.
+
+    heights: the contacts' heights phi (K,) as SX of x; offsets: d(q) of (H7) (K, axes) as SX of x, and
+    offsets_ref: d(q_ref), as SX free of x (both needed with shaping.placement); slips: v(x) of (H9),
+    (K, axes) as SX of x (needed with shaping.slip); w: a parameter vector with the terms' parameters
+    last (after the pitch-rate term's, when rocking)."""
     at = parameter_count(nx, nu, rocking)
     value, grad, rows = 0, ca.SX.zeros(nx), []
     for a, b in shaping.pairs:
@@ -329,6 +413,31 @@ def height_terms(x, w, nx: int, nu: int, heights, shaping: HeightShaping, rockin
         value += 0.5 * weight * s * s
         grad += weight * s * j
         rows.append(ca.sqrt(weight) * j.T)
+        at += SUPPORT_PARAMETERS
+    if shaping.placement:
+        if offsets is None or offsets_ref is None:
+            raise ValueError("the placement term needs the contacts' offsets d(q) and d(q_ref) (H7)")
+        weight = w[at]
+        for i in shaping.placement:
+            for axis in range(shaping.horizontal_axes):
+                r = offsets[i, axis] - offsets_ref[i, axis]          # (H7)
+                j = ca.jacobian(r, x).T
+                value += 0.5 * weight * r * r
+                grad += weight * r * j                               # (H8)
+                rows.append(ca.sqrt(weight) * j.T)
+        at += PLACEMENT_PARAMETERS
+    if shaping.slip:
+        if slips is None:
+            raise ValueError("the slip term needs the contacts' tangential velocities v(x) (H9)")
+        weight, floor = w[at], w[at + 1]
+        for i in shaping.slip:
+            gate = ca.fmax(0, 1 - heights[i] / floor)
+            for axis in range(shaping.horizontal_axes):
+                e = gate * slips[i, axis]                            # (H9)
+                j = ca.jacobian(e, x).T
+                value += 0.5 * weight * e * e
+                grad += weight * e * j                               # (H10)
+                rows.append(ca.sqrt(weight) * j.T)
     return value, grad, ca.vertcat(*rows)
 
 

@@ -246,9 +246,26 @@ def _stage_cost(model: Model, x, u, xr, w, ranged, rocking, shaping):
     l, lx, lu, lxx, luu = cost.stage(x, u, xr, w, model.nx, model.nu, ranged, rocking)
     if not shaping:
         return l, lx, lu, lxx, luu, None
-    heights = ca.substitute(model.system.contact.phi, model.system.q, x[:model.nq])
-    value, grad, rows = cost.height_terms(x, w, model.nx, model.nu, heights, shaping, rocking is not None)
+    geometry, q = model.system.contact, model.system.q
+    heights = ca.substitute(geometry.phi, q, x[:model.nq])
+    offsets = offsets_ref = None
+    if shaping.placement:  # (H7): d(q) at the state and at the reference
+        if geometry.horizontal is None or geometry.base_horizontal is None:
+            raise ValueError(f"{model.name}: the placement term needs the contacts' horizontal positions")
+        d = cost.heading_offsets(geometry.horizontal, geometry.base_horizontal, q, shaping.heading)
+        offsets, offsets_ref = ca.substitute(d, q, x[:model.nq]), ca.substitute(d, q, xr[:model.nq])
+    slips = tangential_velocities(model, x) if shaping.slip else None
+    value, grad, rows = cost.height_terms(x, w, model.nx, model.nu, heights, shaping, rocking is not None,
+                                          offsets, offsets_ref, slips)
     return l + value, lx + grad, lu, lxx, luu, rows
+
+
+def tangential_velocities(model: Model, x) -> ca.SX:
+    """v(x) of planner.cost (H9), (K, dim - 1) as SX of x: each contact's tangential rows of the contact
+    Jacobian (the velocity of the point friction acts on, along x and, in 3-D, y) times qd."""
+    geometry, dim, nq = model.system.contact, model.contact_dim, model.nq
+    J = ca.substitute(geometry.jacobian, model.system.q, x[:nq])
+    return ca.horzcat(*[J[[dim * i + a for i in range(geometry.count)], :] @ x[nq:] for a in range(1, dim)])
 
 
 def _stage_functions(model: Model, ranged, rocking=None, shaping=NO_SHAPING):

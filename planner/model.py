@@ -52,6 +52,10 @@ class ContactGeometry:
                       # in 3-D (n_0, t1_0, t2_0, ...): normal (+z), then +x, +y
     mu: tuple[float, ...]  # friction coefficient of each contact (3-D: the box pyramid's half-width)
     dim: int = 2      # rows per contact: 2 planar (planner.contact), 3 in 3-D (planner.contact3d)
+    # (K, dim - 1): each contact point's horizontal world position, x (planar) or (x, y), and
+    # (dim - 1,): the robot's base point's; for the foot-placement term (planner.cost (H7)); None: not known
+    horizontal: ca.SX | None = None
+    base_horizontal: ca.SX | None = None
 
     @property
     def count(self) -> int:
@@ -84,9 +88,14 @@ def rigid_body_system(robot) -> RigidBodySystem:
     tree = RigidBodyTree(robot.tree, q, qd)
     contact = None
     if robot.contacts:
-        phi = ca.vertcat(*[contact_point(tree, robot.tree, c)[2] for c in robot.contacts])
+        points = [contact_point(tree, robot.tree, c) for c in robot.contacts]
+        phi = ca.vertcat(*[p[2] for p in points])
         J = ca.vertcat(*[contact_rows(tree, robot.tree, c)[:robot.dim, :] for c in robot.contacts])
-        contact = ContactGeometry(phi=phi, jacobian=J, mu=tuple(c.mu for c in robot.contacts), dim=robot.dim)
+        axes = [0] if robot.dim == 2 else [0, 1]   # the horizontal axes: x, or x and y (robot.points' (x, z) or (x, y, z))
+        horizontal = ca.horzcat(*[p[axes] for p in points]).T
+        base = robot.points(q)[robot.base_point][axes]
+        contact = ContactGeometry(phi=phi, jacobian=J, mu=tuple(c.mu for c in robot.contacts), dim=robot.dim,
+                                  horizontal=horizontal, base_horizontal=base)
     damping = np.array([j.damping for j in robot.tree.joints], dtype=float)
     a = ca.SX.sym("a", robot.nq)
     armature = ca.DM([j.armature for j in robot.tree.joints])

@@ -261,3 +261,148 @@ def test_the_height_terms_parameters_follow_the_others_and_each_needs_its_build(
                 cost.HeightShaping(support=((0,),))):
         with pytest.raises(ValueError):
             bad.check(3)
+
+
+# ----------------------------------------------------------------------------- the placement term (H7)-(H8)
+PLACED = dataclasses.replace(WEIGHTS, placement_weight=30.0, placement_contacts=("a", "c"))
+PLACING = cost.HeightShaping(placement=(0, 2), heading=1, horizontal_axes=2)
+
+
+def toy_points(x):
+    """Three contacts' horizontal (x, y) and a base point's, nonlinear in the positions x0, x1 (x1 the yaw)."""
+    horizontal = ca.vertcat(ca.horzcat(ca.sin(x[0]) + 0.3, 0.5 * ca.cos(x[0] * x[1])),
+                            ca.horzcat(0.2 * x[0] ** 2, -0.4 + x[1]),
+                            ca.horzcat(-0.3 + 0.1 * x[1], 0.2 * ca.sin(x[0] + x[1])))
+    return horizontal, ca.vertcat(0.5 * x[0], 0.1 * x[1] ** 2)
+
+
+def offsets_by_hand(z):
+    """d(q) of (H7) with numpy: R(yaw)^T (p_i - p_b), yaw = z[1]."""
+    p = np.array([[np.sin(z[0]) + 0.3, 0.5 * np.cos(z[0] * z[1])], [0.2 * z[0] ** 2, -0.4 + z[1]],
+                  [-0.3 + 0.1 * z[1], 0.2 * np.sin(z[0] + z[1])]])
+    rel = p - np.array([0.5 * z[0], 0.1 * z[1] ** 2])
+    c, s = np.cos(z[1]), np.sin(z[1])
+    return np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], axis=1)
+
+
+@pytest.fixture(scope="module")
+def placement_function():
+    x, xr = ca.SX.sym("x", NX), ca.SX.sym("x_ref", NX)
+    q, q_ref = ca.SX.sym("q", 2), ca.SX.sym("q_ref", 2)
+    d = cost.heading_offsets(*toy_points(q), q, PLACING.heading)
+    offsets, offsets_ref = ca.substitute(d, q, x[:2]), ca.substitute(d, q, xr[:2])
+    w = ca.DM(PLACED.vector(NX, NU, shaping=PLACING))
+    terms = cost.height_terms(x, w, NX, NU, ca.SX.zeros(3), PLACING, offsets=offsets, offsets_ref=offsets_ref)
+    return ca.Function("place", [x, xr], list(terms)), ca.Function("d", [q], [d])
+
+
+def test_the_heading_offsets_turn_with_the_yaw():
+    """A foot 1 m along world x from the base, the base turned +90 degrees: in its heading frame the
+    foot is 1 m to its right (d = (0, -1)); a planar robot's single axis is not turned."""
+    q = ca.SX.sym("q", 1)
+    d = ca.Function("d", [q], [cost.heading_offsets(ca.DM([[1.0, 0.0]]), ca.DM([0.0, 0.0]), q, 0)])
+    np.testing.assert_allclose(np.asarray(d(np.pi / 2)), [[0.0, -1.0]], atol=1e-15)
+    planar = ca.Function("d", [q], [cost.heading_offsets(ca.DM([[0.7], [-0.2]]), ca.DM([0.1]), q, 0)])
+    np.testing.assert_allclose(np.asarray(planar(1.0)).ravel(), [0.6, -0.3])
+
+
+def test_the_placement_term_by_hand_its_gradient_and_gauss_newton_factor(placement_function):
+    """Value w_f/2 sum_i |d_i(x) - d_i(x_ref)|^2 over the placed contacts (0 and 2, not 1); l_x against
+    central differences of the value; the factor's lxr^T lxr the Gauss-Newton w_f sum_i J_i^T J_i."""
+    place, d = placement_function
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        z, zr = rng.uniform(-1.5, 1.5, NX), rng.uniform(-1.5, 1.5, NX)
+        value, grad, rows = (np.asarray(v) for v in place(z, zr))
+        rows = rows.reshape(PLACING.rows, NX)
+        np.testing.assert_allclose(np.asarray(d(z[:2])), offsets_by_hand(z), rtol=1e-12, atol=1e-14)
+        r = (offsets_by_hand(z) - offsets_by_hand(zr))[[0, 2]]
+        assert value.item() == pytest.approx(0.5 * 30.0 * np.sum(r * r), rel=1e-12)
+        np.testing.assert_allclose(grad.ravel(), central_gradient(lambda y: float(place(y, zr)[0]), z),
+                                   rtol=1e-6, atol=1e-7)
+        J = np.array([(offsets_by_hand(z + H * e) - offsets_by_hand(z - H * e))[[0, 2]].ravel() / (2 * H)
+                      for e in np.eye(NX)]).T                                  # (4 residuals, NX)
+        np.testing.assert_allclose(rows.T @ rows, 30.0 * J.T @ J, rtol=1e-6, atol=1e-7)
+        assert np.all(rows[:, 2:] == 0)  # the velocities: no position, no row
+    zero, grad_zero, _ = (np.asarray(v) for v in place(z, z))  # at the reference's posture: nothing
+    assert zero.item() == 0.0 and np.all(grad_zero == 0)
+
+
+def test_the_placement_term_parameter_follows_the_height_terms_and_needs_its_build():
+    both = dataclasses.replace(SHAPED, placement_weight=30.0, placement_contacts=("a", "c"))
+    shaping = dataclasses.replace(SHAPING, placement=(0, 2), heading=1)
+    n = cost.parameter_count(NX, NU)
+    vector = both.vector(NX, NU, shaping=shaping)
+    assert len(vector) == n + 6 == cost.parameter_count(NX, NU, shaping=shaping)
+    np.testing.assert_array_equal(vector[n:], [40.0, 15.0, 25.0, 0.3, 9.0, 30.0])
+    assert shaping.rows == SHAPING.rows + 4 and PLACED.shaped
+    with pytest.raises(ValueError, match="2 placed and 0 slip contacts need a planner built"):
+        both.vector(NX, NU, shaping=SHAPING)
+    for bad in (cost.HeightShaping(placement=(2, 2)), cost.HeightShaping(placement=(3,)),
+                cost.HeightShaping(placement=(0,), horizontal_axes=3)):
+        with pytest.raises(ValueError):
+            bad.check(3)
+
+
+# ----------------------------------------------------------------------------- the slip term (H9)-(H10)
+SLIPPING = dataclasses.replace(WEIGHTS, slip_weight=12.0, slip_height=0.5, slip_contacts=("b", "c"))
+SLIP = cost.HeightShaping(slip=(1, 2), horizontal_axes=2)
+
+
+def toy_slips(x):
+    """Three contacts' tangential velocities (x, y): linear in the velocities x2, x3, the coefficients
+    nonlinear in the positions (as T(q) qd is)."""
+    return ca.vertcat(ca.horzcat(ca.cos(x[0]) * x[2], x[3]),
+                      ca.horzcat(x[2] + 0.3 * x[1] * x[3], ca.sin(x[1]) * x[2]),
+                      ca.horzcat(0.5 * x[3] - x[0] * x[2], ca.cos(x[0] + x[1]) * x[3]))
+
+
+def slip_residuals_by_hand(z):
+    """e_i of (H9) for contacts 1, 2 with numpy: max(0, 1 - phi_i / h0) v_i."""
+    phi = np.array([np.sin(z[0]) + 0.5 * z[1], z[1] ** 2 - 0.2 * z[0], 0.4 * np.cos(z[0] * z[1])])
+    v = np.array([[np.cos(z[0]) * z[2], z[3]], [z[2] + 0.3 * z[1] * z[3], np.sin(z[1]) * z[2]],
+                  [0.5 * z[3] - z[0] * z[2], np.cos(z[0] + z[1]) * z[3]]])
+    gate = np.maximum(0.0, 1.0 - phi / 0.5)
+    return (gate[:, None] * v)[[1, 2]], phi
+
+
+def test_the_slip_term_by_hand_its_gradient_and_gauss_newton_factor():
+    """Value w_v/2 sum_i |g_i v_i|^2 over contacts 1 and 2 (g_i = max(0, 1 - phi_i / h0)), l_x against
+    central differences, lxr^T lxr the Gauss-Newton w_v sum_i E_i^T E_i; a contact above h0 adds nothing."""
+    x = ca.SX.sym("x", NX)
+    w = ca.DM(SLIPPING.vector(NX, NU, shaping=SLIP))
+    function = ca.Function("f", [x], list(cost.height_terms(x, w, NX, NU, toy_heights(x), SLIP, slips=toy_slips(x))))
+    rng = np.random.default_rng(9)
+    free, gated = 0, 0
+    while free + gated < 20:
+        z = rng.uniform(-1.5, 1.5, NX)
+        e, phi = slip_residuals_by_hand(z)
+        if np.min(np.abs(phi[1:] - 0.5)) < 10 * H:
+            continue  # a central difference across the gate's kink
+        free += int(np.any(phi[1:] >= 0.5))
+        gated += int(np.all(phi[1:] < 0.5))
+        value, grad, rows = (np.asarray(v) for v in function(z))
+        rows = rows.reshape(SLIP.rows, NX)
+        assert value.item() == pytest.approx(0.5 * 12.0 * np.sum(e * e), rel=1e-12)
+        np.testing.assert_allclose(grad.ravel(), central_gradient(lambda y: float(function(y)[0]), z),
+                                   rtol=1e-6, atol=1e-7)
+        E = np.array([(slip_residuals_by_hand(z + H * u)[0] - slip_residuals_by_hand(z - H * u)[0]).ravel() / (2 * H)
+                      for u in np.eye(NX)]).T
+        np.testing.assert_allclose(rows.T @ rows, 12.0 * E.T @ E, rtol=1e-6, atol=1e-7)
+    assert free > 0 and gated > 0  # both sides of h0 were tested
+    at_rest = np.array([0.3, -0.2, 0.0, 0.0])  # no velocity: no slip, whatever the heights
+    assert float(function(at_rest)[0]) == 0.0
+
+
+def test_the_slip_term_parameters_come_last_and_need_their_build():
+    shaping = dataclasses.replace(SHAPING, placement=(0,), slip=(1, 2))
+    weights = dataclasses.replace(SHAPED, placement_weight=30.0, placement_contacts=("a",), **{
+        "slip_weight": 12.0, "slip_height": 0.5, "slip_contacts": ("b", "c")})
+    n = cost.parameter_count(NX, NU)
+    np.testing.assert_array_equal(weights.vector(NX, NU, shaping=shaping)[n:], [40.0, 15.0, 25.0, 0.3, 9.0, 30.0,
+                                                                                 12.0, 0.5])
+    assert cost.parameter_count(NX, NU, shaping=shaping) == n + 8 and shaping.rows == SHAPING.rows + 2 + 4
+    with pytest.raises(ValueError, match="0 placed and 2 slip contacts need a planner built"):
+        SLIPPING.vector(NX, NU)
+    with pytest.raises(ValueError):
+        cost.HeightShaping(slip=(1, 1)).check(3)

@@ -1070,7 +1070,7 @@ def test_the_pitch_rate_term_needs_a_pitch_joint_and_a_planner_built_for_it():
 # ----------------------------------------------------------------------------- the height terms
 def test_without_the_height_terms_the_generated_code_is_the_plain_cost():
     """No contacts named (the default): exactly the plain cost's C; each term's contacts named put
-    it in the code, and its weights do not change the code (planner.cost (H1), (H4), (H6))."""
+    it in the code, and its weights do not change the code (planner.cost (H1), (H4), (H6), (H7), (H9))."""
     plain = _hot_path_source("quadruped_stand")
     pairs = ('cost.height_pairs=[["front", "hind"]]', "cost.height_pair_weights=[0.0]")
     assert _hot_path_source("quadruped_stand", *pairs) != plain
@@ -1078,6 +1078,10 @@ def test_without_the_height_terms_the_generated_code_is_the_plain_cost():
                                                                           "cost.height_pair_weights=[5.0]")
     assert _hot_path_source("quadruped_stand", 'cost.clearance_contacts=["front"]') != plain
     assert _hot_path_source("quadruped_stand", 'cost.support_groups=[["front"], ["hind"]]') != plain
+    placed = _hot_path_source("quadruped_stand", 'cost.placement_contacts=["front", "hind"]')
+    assert placed != plain and placed == _hot_path_source("quadruped_stand", 'cost.placement_contacts=["front", "hind"]',
+                                                          "cost.placement_weight=7.0")
+    assert _hot_path_source("quadruped_stand", 'cost.slip_contacts=["front"]') != plain
 
 
 def test_the_height_terms_at_zero_weight_plan_as_the_plain_cost_and_at_a_weight_do_their_job():

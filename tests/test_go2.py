@@ -59,6 +59,90 @@ def test_a_scenario_naming_a_foot_the_robot_lacks_is_one_line():
         load_scenario("go2_stand", overrides=['cost.height_pairs=[["FL", "RR"]]'])
     with pytest.raises(ScenarioError, match=r"cost.support_groups.*both groups"):
         load_scenario("go2_stand", overrides=['cost.support_groups=[["FL", "RR"], ["FL", "RL"]]'])
+    with pytest.raises(ScenarioError, match=r"cost.placement_contacts\[0\]: unknown contact 'LF'"):
+        load_scenario("go2_stand", overrides=['cost.placement_contacts=["FL", "LF"]'])
+    with pytest.raises(ScenarioError, match=r"cost.placement_contacts\[0\]: different contacts"):
+        load_scenario("go2_stand", overrides=['cost.placement_contacts=["FL", "FL"]'])
+    with pytest.raises(ScenarioError, match=r"cost.placement_weight.*>= 0"):
+        load_scenario("go2_stand", overrides=['cost.placement_contacts=["FL"]', "cost.placement_weight=-1.0"])
+    with pytest.raises(ScenarioError, match=r"cost.slip_contacts\[0\]: unknown contact 'LF'"):
+        load_scenario("go2_stand", overrides=['cost.slip_contacts=["LF"]'])
+    with pytest.raises(ScenarioError, match=r"cost.slip_height.*> 0"):
+        load_scenario("go2_stand", overrides=['cost.slip_contacts=["FL"]', "cost.slip_height=0.0"])
+
+
+def test_the_placement_term_is_built_in_the_heading_frame_of_the_named_feet():
+    """(H7)'s compiled part: the named feet's indices, the yaw joint's index (the heading frame) and
+    two horizontal axes; not named, the cost is unshaped and the build has no placement. (H9)'s: its
+    feet, two rows each."""
+    from ciddp.controller.experiment import height_shaping
+
+    s = load_scenario("go2_stand", overrides=['cost.placement_contacts=["FR", "RL"]', "cost.placement_weight=5.0"])
+    shaping = height_shaping(s)
+    assert shaping.placement == (1, 2) and shaping.heading == ROBOT.joint_index("yaw") == 3
+    assert shaping.horizontal_axes == 2 and shaping.rows == 4 and s.cost.shaped
+    assert not height_shaping(load_scenario("go2_stand")) and not load_scenario("go2_stand").cost.shaped
+    slipping = height_shaping(load_scenario("go2_stand", overrides=['cost.slip_contacts=["FL", "RR"]']))
+    assert slipping.slip == (0, 3) and slipping.placement == () and slipping.rows == 4
+
+
+def test_the_feet_places_are_under_the_hips_and_turn_with_the_trunk():
+    """d_i(q) of (H7) on the model's own geometry: at the standing state each foot is on its own
+    corner (FL ahead and left, RR behind and right) within the trunk's footprint; moving the base
+    and turning its yaw leave d unchanged, and a foot moved 5 cm along world x while the trunk is
+    turned 90 degrees moves 5 cm to the right in the heading frame."""
+    import casadi as ca
+
+    from ciddp.planner import cost
+
+    model = ROBOT.model(ModelSettings(dt=0.02, jacobian="inverse_dynamics"))
+    g, q = model.system.contact, model.system.q
+    yaw = ROBOT.joint_index("yaw")
+    d = ca.Function("d", [q], [cost.heading_offsets(g.horizontal, g.base_horizontal, q, yaw)])
+    q0 = np.array(ROBOT.standing[:ROBOT.nq])
+    d0 = np.asarray(d(q0))
+    signs = {"FL": (1, 1), "FR": (1, -1), "RL": (-1, 1), "RR": (-1, -1)}
+    for k, leg in enumerate(LEGS):
+        assert tuple(np.sign(d0[k])) == signs[leg] and 0.05 < abs(d0[k, 0]) < 0.25 and 0.05 < abs(d0[k, 1]) < 0.2
+    moved = q0.copy()
+    moved[[0, 1, yaw]] = [0.4, -0.3, 0.7]
+    np.testing.assert_allclose(np.asarray(d(moved)), d0, atol=1e-12)
+    world = ca.Function("p", [q], [g.horizontal, g.base_horizontal])
+    turned = q0.copy()
+    turned[yaw] = np.pi / 2
+    feet, base = (np.asarray(v) for v in world(turned))
+    heading = cost.heading_offsets(ca.DM(feet + [0.05, 0.0]), ca.DM(base), ca.DM(turned), yaw)
+    np.testing.assert_allclose(np.asarray(heading) - np.asarray(d(turned)), [[0.0, -0.05]] * 4, atol=1e-12)
+
+
+def test_the_slip_velocities_are_the_feet_horizontal_velocities():
+    """v(x) of (H9) on the model: the trunk translating at (0.3, -0.2, 0.1) m/s with the legs held moves
+    every foot at (0.3, -0.2) horizontally; a knee turning moves its foot alone (along x, with the leg
+    under the trunk), and a trunk yawing at 1 rad/s moves each foot at r perpendicular to its offset,
+    plus the sphere's rolling term (radius 0.022 m times the yaw rate, which is along z: none)."""
+    import casadi as ca
+
+    from ciddp.planner.ddp import tangential_velocities
+
+    model = ROBOT.model(ModelSettings(dt=0.02, jacobian="inverse_dynamics"))
+    x = ca.SX.sym("x", model.nx)
+    v = ca.Function("v", [x], [tangential_velocities(model, x)])
+    g = model.system.contact
+    p = ca.Function("p", [model.system.q], [g.horizontal, g.base_horizontal])
+    x0 = np.array(ROBOT.standing, dtype=float)
+    moving = x0.copy()
+    moving[ROBOT.nq:ROBOT.nq + 3] = [0.3, -0.2, 0.1]
+    np.testing.assert_allclose(np.asarray(v(moving)), [[0.3, -0.2]] * 4, atol=1e-12)
+    knee = x0.copy()
+    knee[ROBOT.nq + ROBOT.joint_index("RL_knee")] = 2.0
+    vk = np.asarray(v(knee))
+    assert abs(vk[2, 0]) > 0.1 and abs(vk[2, 1]) < 1e-9 and np.all(vk[[0, 1, 3]] == 0)
+    yawing = x0.copy()
+    yawing[ROBOT.nq + ROBOT.joint_index("yaw")] = 1.0
+    feet, base = (np.asarray(a) for a in p(x0[:ROBOT.nq]))
+    rel = feet - base.ravel()
+    # about the yaw axis through the base's x, y (the base point's own offset from the axis: zero at rest)
+    np.testing.assert_allclose(np.asarray(v(yawing)), np.stack([-rel[:, 1], rel[:, 0]], axis=1), atol=1e-9)
 
 
 # ---------------------------------------------------------------------- the scenarios' rates

@@ -40,7 +40,7 @@ def test_the_compile_time_fields_are_these():
     assert marked(DDPSettings, True) == ["n_alphas", "first_batch", "later_batch", "boxqp_enumeration_max",
                                          "boxqp_iterations", "value_gradient", "shooting"]
     assert marked(MPCSettings, True) == ["horizon"]
-    assert marked(CostWeights, True) == ["height_pairs", "clearance_contacts", "support_groups"] and marked(ReferenceSettings, True) == []
+    assert marked(CostWeights, True) == ["height_pairs", "clearance_contacts", "support_groups", "placement_contacts", "slip_contacts"] and marked(ReferenceSettings, True) == []
     assert [f.name for f in dataclasses.fields(CostWeights) if callable(compile_mark(f))] == [
         "state_lower", "state_upper", "pitch_rate_weight"]
 
