@@ -109,14 +109,15 @@ _fingerprints: dict[int, tuple[object, str]] = {}
 
 def system_fingerprint(s: RigidBodySystem) -> str:
     """A hash of a RigidBodySystem's equations, exactly (CasADi's serialisation, not its rounded
-    printing): M(q), c(q, qd), the inverse dynamics, B, damping, the contact heights, Jacobian rows
-    and friction."""
+    printing): M(q), c(q, qd), the inverse dynamics, B, damping, the contact heights, Jacobian rows,
+    horizontal positions and friction."""
     inputs, outputs = [s.q, s.qd], [s.mass_matrix, s.bias]
     if s.inverse_dynamics is not None:
         inputs.append(s.inverse_dynamics[0])
         outputs.append(s.inverse_dynamics[1])
     if s.contact is not None:
         outputs += [s.contact.phi, s.contact.jacobian]
+        outputs += [ca.SX(0, 1) if f is None else f for f in (s.contact.horizontal, s.contact.base_horizontal)]
     function = ca.Function("system", inputs, outputs)
     parts = [function.serialize(), repr(s.actuation.tolist()),
              repr(None if s.damping is None else s.damping.tolist()),
