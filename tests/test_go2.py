@@ -175,12 +175,15 @@ def test_bound_meets_its_criteria_on_enough_seeds(tmp_path):
 
 
 @pytest.mark.gaits
-def test_pronk_is_a_pronk_with_five_flights_on_every_seed(tmp_path):
-    """runs/sweeps/go2_pronk_seeds.toml's rows: >= 5 flights, gait.pattern pronk, no fall on every seed
-    (measured 20 of 20). Its full criteria are met on none: the feet leave 37 ms apart at the median,
-    not within 20 ms (README, "Go2-class quadruped")."""
+def test_pronk_meets_its_criteria_on_enough_seeds(tmp_path):
+    """runs/sweeps/go2_pronk_seeds.toml: >= 5 flights, the feet leaving within 20 ms of each other in
+    every flight, |pitch| < 0.3 rad, drift < 5 cm, no fall (measured 9 of seeds 0-9, 17 of 0-19),
+    and a pronk by the forces wherever it meets them."""
     rows = sweep_rows("go2_pronk_seeds", tmp_path)
-    assert all(r["gait.pattern"] == "pronk" and r["flights.n"] >= 5 and r["fell"] is False for r in rows)
+    met = sorted(r["seed"] for r in rows if r["success"] is True)
+    print(f"go2_pronk: criteria met on seeds {met}")
+    assert len(met) >= 7
+    assert all(r["gait.pattern"] == "pronk" for r in rows if r["success"] is True)
 
 
 @pytest.mark.gaits
