@@ -128,10 +128,14 @@ def cpu_model() -> str:
     return cpu_identity().partition(" | ")[0]
 
 
+def short_hash(parts) -> str:
+    """20 hex digits of the SHA-256 of the strings `parts`, one per line: the cache's and the models' keys."""
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+
+
 def cache_key(source: str, cc: str, flags: tuple[str, ...]) -> str:
     """The hash naming a library: C source, flags (with the libraries it links), CasADi, CPU and compiler."""
-    parts = [source, " ".join(flags), ca.__version__, cpu_identity(), compiler_version(cc)]
-    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+    return short_hash([source, " ".join(flags), ca.__version__, cpu_identity(), compiler_version(cc)])
 
 
 @functools.lru_cache(maxsize=None)
@@ -151,7 +155,7 @@ def inputs_key(*parts: str) -> str | None:
     if cc is None:
         return None
     environment = [planner_source_digest(), " ".join(CFLAGS), ca.__version__, cpu_identity(), compiler_version(cc)]
-    return hashlib.sha256("\n".join([*parts, *environment]).encode()).hexdigest()[:20]
+    return short_hash([*parts, *environment])
 
 
 def _index_path(tag: str, key: str) -> Path | None:

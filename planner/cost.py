@@ -178,12 +178,9 @@ class HeightShaping:
         for pair in self.pairs:
             if len(pair) != 2 or pair[0] == pair[1] or not all(0 <= c < n_contacts for c in pair):
                 raise ValueError(f"height pair {pair}: not two different contacts of {n_contacts}")
-        if len(set(self.clearance)) != len(self.clearance) or not all(0 <= c < n_contacts for c in self.clearance):
-            raise ValueError(f"clearance contacts {self.clearance}: not distinct contacts of {n_contacts}")
-        if len(set(self.placement)) != len(self.placement) or not all(0 <= c < n_contacts for c in self.placement):
-            raise ValueError(f"placement contacts {self.placement}: not distinct contacts of {n_contacts}")
-        if len(set(self.slip)) != len(self.slip) or not all(0 <= c < n_contacts for c in self.slip):
-            raise ValueError(f"slip contacts {self.slip}: not distinct contacts of {n_contacts}")
+        for kind, contacts in (("clearance", self.clearance), ("placement", self.placement), ("slip", self.slip)):
+            if len(set(contacts)) != len(contacts) or not all(0 <= c < n_contacts for c in contacts):
+                raise ValueError(f"{kind} contacts {contacts}: not distinct contacts of {n_contacts}")
         if self.horizontal_axes not in (1, 2):
             raise ValueError(f"horizontal_axes {self.horizontal_axes}: 1 (planar) or 2 (in space)")
         if self.support:

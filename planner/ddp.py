@@ -592,10 +592,10 @@ def _backward_function(model: Model, N: int, back_step, gapped: bool = False, n_
     dV1 = dV2 = 0
     pd_all = 1
     for k in reversed(range(N)):
-        pair_factor = {HEIGHT_FACTOR: blxr[:, k * n_rows:(k + 1) * n_rows]} if n_rows else {}
+        height_factor = {HEIGHT_FACTOR: blxr[:, k * n_rows:(k + 1) * n_rows]} if n_rows else {}
         out = back_step(Vx_next=Vx, Vxx_next=Vxx, Gx=bGx[:, k * nq:(k + 1) * nq], Gu=bGu[:, k * nq:(k + 1) * nq],
                         lx=blx[:, k], lu=blu[:, k], lxx=blxx[:, k], luu=bluu[:, k], u=U[:, k],
-                        d_warm=d_warm[:, k], mu=mu, **pair_factor)
+                        d_warm=d_warm[:, k], mu=mu, **height_factor)
         Vx, Vxx, KT_cols[k], d_cols[k] = out["Vx"], out["Vxx"], out["K"], out["d"]
         if gapped:
             Vx = close_gap(k, Vx, ca.mtimes(Vxx, gaps[:, k]))
@@ -671,13 +671,13 @@ class DDP:
         self._built_model = model  # what fresh() starts from (set_relaxation changes self.model only)
         self._configure(model, N, settings, tuple(range(model.nx)) if ranged_states is None else ranged_states,
                         pitch_rate_state, height_shaping)
-        t0 = time.perf_counter()
         tag, inputs = f"ciddp_{model.name}_N{N}", self._inputs_key()
+        t0 = time.perf_counter()
         loaded = load_by_inputs(tag, inputs)
         if loaded is None:
             functions = build_functions(model, N, settings, self.ranged_states, self.pitch_rate_state,
                                         self.shaping)
-            t0 = time.perf_counter()
+            t0 = time.perf_counter()  # load_s: the compile or cache look-up, not the graphs' build
             loaded = compile_functions(functions, tag, inputs)
         f, self.compile_info = loaded
         self.compile_info["load_s"] = time.perf_counter() - t0

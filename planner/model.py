@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import hashlib
 import re
 from dataclasses import dataclass
 
@@ -29,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from ciddp.planner import contact, contact3d
+from ciddp.planner.compiled import short_hash
 from ciddp.planner.settings import check as check_settings
 from ciddp.planner.settings import compile_key, compile_time, run_time, same_compiled_code
 
@@ -122,7 +122,7 @@ def system_fingerprint(s: RigidBodySystem) -> str:
     parts = [function.serialize(), repr(s.actuation.tolist()),
              repr(None if s.damping is None else s.damping.tolist()),
              repr((s.contact.mu, s.contact.dim) if s.contact is not None else ())]
-    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+    return short_hash(parts)
 
 
 def robot_fingerprint(robot) -> str:
@@ -135,7 +135,7 @@ def robot_fingerprint(robot) -> str:
         return known[1]
     parts = [robot.name, system_fingerprint(rigid_body_system(robot)),
              repr(tuple(map(float, robot.u_min))), repr(tuple(map(float, robot.u_max)))]
-    fingerprint = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+    fingerprint = short_hash(parts)
     _fingerprints[id(robot)] = (robot, fingerprint)
     return fingerprint
 
@@ -263,7 +263,7 @@ class Model:
             parts = [system_fingerprint(self.system), repr(self.name), repr(self.contact_names),
                      repr(tuple(map(float, self.u_min))), repr(tuple(map(float, self.u_max))),
                      repr(compile_key(self.settings))]
-            self._fingerprint = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+            self._fingerprint = short_hash(parts)
         return self._fingerprint
 
     def _build(self) -> dict[str, ca.Function]:
