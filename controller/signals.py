@@ -10,6 +10,7 @@ thread can take signals; elsewhere each is a block that does nothing.
 from __future__ import annotations
 
 import contextlib
+import random
 import signal
 import threading
 
@@ -41,7 +42,10 @@ class _Limit:
         self.leaving = False   # the block is ending: an alarm now only records
 
 
-TIME_LIMIT_RETRY_S = 0.1  # the alarm again this soon after firing, should something swallow it
+TIME_LIMIT_RETRY_S = 0.1  # the alarm again about this soon after firing, should something swallow it
+# Each repeat 0.5-1.5 times that, at random: a fixed interval can keep landing in the same part of
+# code that loops at a period dividing it (a 10 ms loop swallowing half of each turn, every time).
+_retry_jitter = random.Random()
 
 
 @contextlib.contextmanager
@@ -62,7 +66,7 @@ def time_limit(seconds: float):
         limit.fired = True
         if limit.leaving:
             return
-        signal.setitimer(signal.ITIMER_REAL, TIME_LIMIT_RETRY_S)
+        signal.setitimer(signal.ITIMER_REAL, TIME_LIMIT_RETRY_S * _retry_jitter.uniform(0.5, 1.5))
         raise RunTimeLimit(limit.message)
 
     previous = signal.signal(signal.SIGALRM, expired)
