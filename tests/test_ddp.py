@@ -317,6 +317,9 @@ def test_cartpole_limits_and_monotone_cost(swing_up, cartpole_ddp):
 # ------------------------------------------------------------------ hopper
 HOPPER_N = 50
 HOPPER_P = (10, 100, 5, 100, 1, 1, 0.1, 0.1)
+# hop_in_place's compile-time settings (its later_batch): with its dt, horizon and ranged states these
+# solvers run on the scenario's libraries, which the suite builds anyway (no build of their own).
+HOPPER_SETTINGS = DDPSettings(later_batch=1)
 
 
 @pytest.fixture(scope="module")
@@ -328,7 +331,7 @@ def hopper_ddp():
         state=HOPPER_P, control=(1e-2, 1e-4), terminal=HOPPER_P,
         state_lower=(-big, -big, -p.theta_max, p.r_min, -big, -big, -big, -big),
         state_upper=(big, big, p.theta_max, p.r_max, big, big, big, big), range_weight=1000.0)
-    ddp = DDP(model, HOPPER_N, ranged_states=cost.bounded_states(weights, 8))
+    ddp = DDP(model, HOPPER_N, HOPPER_SETTINGS, ranged_states=cost.bounded_states(weights, 8))
     assert ddp.ranged_states == (2, 3)
     x0 = np.array(HOPPER.standing)
     U0 = np.tile(model.nominal_control(), (HOPPER_N, 1))
@@ -563,7 +566,8 @@ def test_the_compiled_backward_step_is_the_papers_equations(integrator, value_gr
 def regularised_hopper(hopper_ddp):
     """The hopper problem on a DDP whose regularisation starts at mu = 0.3 (the same compiled code)."""
     ddp, weights, x0, U0, X_ref = hopper_ddp
-    return DDP(ddp.model, HOPPER_N, DDPSettings(reg_init=0.3), ranged_states=ddp.ranged_states), weights, x0, U0, X_ref
+    return (DDP(ddp.model, HOPPER_N, dataclasses.replace(ddp.settings, reg_init=0.3), ranged_states=ddp.ranged_states),
+            weights, x0, U0, X_ref)
 
 
 def test_the_backward_pass_is_the_reference_recursion_along_a_plan(regularised_hopper, plans):
@@ -968,7 +972,8 @@ def test_bad_shooting_values_give_one_line():
 def hopper_multiple(hopper_ddp):
     _, weights, x0, U0, X_ref = hopper_ddp
     model = hopper_ddp[0].model
-    ddp = DDP(model, HOPPER_N, DDPSettings(shooting="multiple"), ranged_states=cost.bounded_states(weights, 8))
+    ddp = DDP(model, HOPPER_N, dataclasses.replace(HOPPER_SETTINGS, shooting="multiple"),
+              ranged_states=cost.bounded_states(weights, 8))
     return ddp, weights, x0, U0, X_ref
 
 
