@@ -230,7 +230,7 @@ class Model:
         self._fingerprint: str | None = None
         self._fast_step = None
         self._mass_matrix_function = self._bias_function = None
-        self._per_horizon: dict[int, tuple[ca.Function, ca.Function]] = {}  # shared by with_settings' copies
+        self._per_horizon: dict = {}  # _rollout's, _linearization's and their compiled step: shared by with_settings' copies
 
     @property
     def rho(self) -> float:
@@ -390,32 +390,42 @@ class Model:
         f.inputs[1][:] = u
         return f()[0].copy()
 
-    def _horizon_functions(self, N: int):
-        """(rollout, linearize) over N steps, made once per horizon: the rollout a CasADi
-        mapaccum of the step (interpreted), the linearisation compiled C (cached on disk), which
-        takes (rho, rho_sep) as an argument: one library for every relaxation."""
-        if N not in self._per_horizon:
-            from ciddp.planner.compiled import FastCall, compile_functions
+    def _rollout(self, N: int) -> ca.Function:
+        """The hard-contact rollout over N steps, made once per horizon: a CasADi mapaccum of the step
+        (interpreted)."""
+        if ("rollout", N) not in self._per_horizon:
+            self._per_horizon["rollout", N] = self.step_function.mapaccum("rollout", N)
+        return self._per_horizon["rollout", N]
+
+    def _linearization(self, N: int):
+        """The linearisation over N steps, made once per horizon: the compiled one-step Jacobian
+        mapped over the horizon (a loop of calls into its library)."""
+        if ("linearize", N) not in self._per_horizon:
+            from ciddp.planner.compiled import FastCall
+            mapped = self._compiled_jacobian().map(f"model_linearize_{N}", "serial", N, [2], [])
+            self._per_horizon["linearize", N] = FastCall(
+                mapped, {"x": (N, self.nx), "u": (N, self.nu), "rho": (2,)},
+                {"FxT": (N, self.nx, self.nx), "FuT": (N, self.nx, self.nu)})
+        return self._per_horizon["linearize", N]
+
+    def _compiled_jacobian(self) -> ca.Function:
+        """The one-step Jacobian as compiled C (cached on disk). It takes (rho, rho_sep) as an argument
+        and knows no horizon: one library for every relaxation and every horizon."""
+        if "jacobian" not in self._per_horizon:
+            from ciddp.planner.compiled import compile_functions
             x, u, rho = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("rho", 2)
             Fx, Fu = self.jacobian_function(x, u, rho[0], rho[1])
-            # Transposed blocks: the numpy views come out as [N, nx, nx] and [N, nx, nu].
+            # Transposed blocks: the mapped outputs' numpy views come out as [N, nx, nx] and [N, nx, nu].
             step = ca.Function("model_jacobian_T", [x, u, rho], [Fx.T, Fu.T], ["x", "u", "rho"], ["FxT", "FuT"],
                                CSE)
-            mapped = step.map(f"model_linearize_{N}", "serial", N, [2], [])
-            X, U, R = ca.MX.sym("X", self.nx, N), ca.MX.sym("U", self.nu, N), ca.MX.sym("rho", 2)
-            FxT, FuT = mapped(X, U, R)
-            lin = ca.Function(f"model_linearize_{N}", [X, U, R], [FxT, FuT], ["X", "U", "rho"], ["Fx", "Fu"])
-            tag = re.sub(r"\W", "_", f"ciddp_{self.name}_model_N{N}")
-            compiled, _ = compile_functions([lin], tag)
-            fast = FastCall(compiled[lin.name()], {"X": (N, self.nx), "U": (N, self.nu), "rho": (2,)},
-                            {"Fx": (N, self.nx, self.nx), "Fu": (N, self.nx, self.nu)})
-            self._per_horizon[N] = (self.step_function.mapaccum("rollout", N), fast)
-        return self._per_horizon[N]
+            compiled, _ = compile_functions([step], re.sub(r"\W", "_", f"ciddp_{self.name}_model"))
+            self._per_horizon["jacobian"] = compiled[step.name()]
+        return self._per_horizon["jacobian"]
 
     def rollout(self, x0, U) -> np.ndarray:
         """X[N+1, nx] from x0 (nx,) under U[N, nu], hard contact."""
         U = np.atleast_2d(np.asarray(U, dtype=float))
-        roll, _ = self._horizon_functions(U.shape[0])
+        roll = self._rollout(U.shape[0])
         X_next = np.asarray(roll(np.asarray(x0, dtype=float), U.T)).T
         return np.vstack([np.asarray(x0, dtype=float)[None, :], X_next])
 
@@ -423,7 +433,7 @@ class Model:
         """(Fx[N, nx, nx], Fu[N, nx, nu]) along X[:N], U, with this model's rho, rho_sep (compiled)."""
         U = np.atleast_2d(np.asarray(U, dtype=float))
         N = U.shape[0]
-        _, fast = self._horizon_functions(N)
+        fast = self._linearization(N)
         fast.inputs[0][:] = np.asarray(X, dtype=float)[:N]
         fast.inputs[1][:] = U
         fast.inputs[2][:] = (self.rho, self.rho_sep)
