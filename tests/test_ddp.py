@@ -8,6 +8,7 @@ Each compiled DDP is built once per module (compiled libraries are cached in
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -1072,6 +1073,7 @@ def test_a_solve_from_a_large_regularisation_converges_only_once_mu_is_back_at_i
 
 
 # ----------------------------------------------------------------------------- the pitch-rate term
+@functools.lru_cache(maxsize=None)  # the tests below ask for some sources more than once
 def _hot_path_source(scenario_name: str, *overrides: str, N: int = 3) -> str:
     """The generated C of the planner controller.experiment builds for a scenario (horizon N)."""
     from ciddp.controller.experiment import height_shaping, pitch_rate_state
