@@ -19,6 +19,7 @@ import pytest
 
 from ciddp.controller.log import read_run
 from ciddp.controller.scenario import REPO_ROOT
+from samples import default_sigint
 
 def rerun_executable() -> Path:
     """The rerun binary that ships with rerun-sdk (not its Python launcher, so signals reach it)."""
@@ -59,7 +60,8 @@ def wait_for_port(port: int, process=None, timeout: float = 60.0) -> None:
 
 
 def stop(pid: int) -> None:
-    """SIGINT a rerun server (it then finishes its file) and wait for it to go."""
+    """SIGINT a rerun server (it then finishes its file) and wait for it to go. The server must be
+    started with SIGINT at its default (samples.default_sigint), or this waits its 30 s for nothing."""
     try:
         os.kill(pid, signal.SIGINT)
     except ProcessLookupError:
@@ -80,8 +82,9 @@ def stop(pid: int) -> None:
 
 
 def ciddp(*args, env=None):
+    # SIGINT at its default: a viewer it spawns inherits that, and stop() ends it.
     return subprocess.run([sys.executable, "-m", "ciddp.controller.cli", *args], capture_output=True, text=True,
-                          cwd=REPO_ROOT, timeout=300, env=env)
+                          cwd=REPO_ROOT, timeout=300, env=env, preexec_fn=default_sigint)
 
 
 def assert_same_run(received: Path, logged: Path) -> None:
@@ -96,7 +99,7 @@ def assert_same_run(received: Path, logged: Path) -> None:
 def test_connect_streams_to_a_running_viewer_and_still_writes_the_log(tmp_path):
     port, received, log = free_port(), tmp_path / "received.rrd", tmp_path / "run.rrd"
     server = subprocess.Popen([str(RERUN), "--bind", "127.0.0.1", "--port", str(port), "--save", str(received)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=default_sigint)
     try:
         wait_for_port(port, server)
         result = ciddp(*RUN, "--connect", "--url", url(port), "--out", str(log))
@@ -143,7 +146,7 @@ def test_serve_hosts_the_run_for_a_viewer_that_connects_later(tmp_path, monkeypa
         assert served_url == url(port)
         viewer = subprocess.Popen([str(RERUN), "--connect", served_url, "--save", str(received),
                                    "--bind", "127.0.0.1", "--port", str(free_port())],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=default_sigint)
         deadline = time.monotonic() + 60
         try:
             while time.monotonic() < deadline:
@@ -169,7 +172,7 @@ def test_serve_hosts_the_run_for_a_viewer_that_connects_later(tmp_path, monkeypa
 def test_a_viewer_that_goes_away_does_not_stop_the_run(tmp_path):
     port, received, log = free_port(), tmp_path / "received.rrd", tmp_path / "run.rrd"
     server = subprocess.Popen([str(RERUN), "--bind", "127.0.0.1", "--port", str(port), "--save", str(received)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=default_sigint)
     wait_for_port(port, server)
     proc = subprocess.Popen([sys.executable, "-m", "ciddp.controller.cli", "run", "hop_in_place", "--plant", "model",
                              "--duration", "3", "--connect", "--url", url(port), "--out", str(log)],
