@@ -1,9 +1,10 @@
 """Installation as a user gets it: every imported package declared, and a wheel that runs from anywhere.
 
-The wheel test builds and installs the package (`pip install .`, not editable)
-into a fresh virtual environment, from the package index pip is configured
-with, then runs `ciddp` from an empty directory: the scenarios and MJCF files
-must come with the package, and the log must land under ./runs/out there.
+The wheel test builds the package into a wheel (`pip wheel .`, what `pip install .`
+does first), installs it (not editable) into a fresh virtual environment, from
+the package index pip is configured with, then runs `ciddp` from an empty
+directory: the scenarios and MJCF files must come with the package, and the log
+must land under ./runs/out there.
 """
 
 import ast
@@ -74,16 +75,23 @@ def copy_source(to: Path) -> Path:
     return to
 
 
-def test_the_wheel_holds_ciddp_alone_with_its_data(tmp_path):
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    """The wheel of a copy of the source, built once for both tests (pip's isolated build)."""
+    root = tmp_path_factory.mktemp("wheel")
+    source = copy_source(root / "src")
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
+                            "-w", str(root / "dist"), str(source)], capture_output=True, text=True, timeout=600)
+    assert built.returncode == 0, built.stderr[-3000:]
+    wheel, = (root / "dist").glob("ciddp-*.whl")
+    return wheel
+
+
+def test_the_wheel_holds_ciddp_alone_with_its_data(wheel):
     """One import name in site-packages (planner, controller and runs are names other projects on
     the package index use), and the scenarios, sweep files, MJCF and the plant's C inside it."""
     import zipfile
 
-    source = copy_source(tmp_path / "src")
-    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
-                            "-w", str(tmp_path / "dist"), str(source)], capture_output=True, text=True, timeout=600)
-    assert built.returncode == 0, built.stderr[-3000:]
-    wheel, = (tmp_path / "dist").glob("ciddp-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert top == {"ciddp"}, top
@@ -94,15 +102,16 @@ def test_the_wheel_holds_ciddp_alone_with_its_data(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_wheel_installed_in_a_fresh_venv_runs_from_an_empty_directory(tmp_path):
-    source = copy_source(tmp_path / "src")
+def test_a_wheel_installed_in_a_fresh_venv_runs_from_an_empty_directory(wheel, tmp_path):
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
     python, ciddp = venv / "bin" / "python", venv / "bin" / "ciddp"
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME")}
     env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
-    install = subprocess.run([str(python), "-m", "pip", "install", "-q", str(source)], capture_output=True,
-                             text=True, timeout=1800, env=env)
+    # --no-compile: pip's byte-compiling of every dependency (half the install's CPU) checks
+    # nothing here; what the commands import is compiled as they import it.
+    install = subprocess.run([str(python), "-m", "pip", "install", "-q", "--no-compile", str(wheel)],
+                             capture_output=True, text=True, timeout=1800, env=env)
     assert install.returncode == 0, install.stderr[-3000:]
 
     empty = tmp_path / "empty"
