@@ -8,6 +8,7 @@ hops again after 0.5 s, so `count(flights.start_s > 0.5) >= 1` separates them.
 
 import csv
 import dataclasses
+import functools
 import io
 import json
 import os
@@ -75,8 +76,14 @@ def test_rho_ablation_is_seven_pairs_from_exact_to_relaxed_times_20_seeds():
 ROBUSTNESS = REPO_ROOT / "runs/sweeps/hopper_robustness.toml"
 
 
+@functools.lru_cache(maxsize=None)  # a few seconds per study, and the tests below read each more than once
+def shipped_runs(name: str) -> tuple[sw.Run, ...]:
+    """The runs of runs/sweeps/<name>.toml."""
+    return tuple(sw.Plan(sw.read_sweep(REPO_ROOT / f"runs/sweeps/{name}.toml")).runs())
+
+
 def test_hopper_robustness_draws_500_runs_inside_the_ranges():
-    runs = sw.Plan(sw.read_sweep(ROBUSTNESS)).runs()
+    runs = shipped_runs("hopper_robustness")
     assert len(runs) == 500
     plants = [r.scenario.plant for r in runs]
     assert all(0.5 <= p.mass_scale <= 2.0 for p in plants)
@@ -97,8 +104,7 @@ def test_hopper_robustness_draws_500_runs_inside_the_ranges():
 def test_the_uncompensated_variant_draws_the_same_plants(study):
     """runs/sweeps/<study>_uncompensated.toml is the study on the same draws with
     mpc.latency_compensation = "none" (docs/sweeps.md compares the two per latency bin)."""
-    runs = [sw.Plan(sw.read_sweep(REPO_ROOT / f"runs/sweeps/{name}.toml")).runs()
-            for name in (study, f"{study}_uncompensated")]
+    runs = [shipped_runs(name) for name in (study, f"{study}_uncompensated")]
     assert len(runs[0]) == len(runs[1]) > 0
     for shipped, uncompensated in zip(*runs):
         assert shipped.scenario.plant == uncompensated.scenario.plant
@@ -108,7 +114,7 @@ def test_the_uncompensated_variant_draws_the_same_plants(study):
 
 def test_quadruped_robustness_varies_the_stand_and_judges_its_criteria():
     sweep = sw.read_sweep(REPO_ROOT / "runs/sweeps/quadruped_robustness.toml")
-    runs = sw.Plan(sweep).runs()
+    runs = shipped_runs("quadruped_robustness")
     assert len(runs) == 100 and {r.scenario.name for r in runs} == {"quadruped_stand"}
     assert all(r.scenario.duration == 2.0 and len(r.scenario.plant.pushes) == 1 for r in runs)
     assert {len(r.scenario.plant.actuator_noise) for r in runs} == {4}
