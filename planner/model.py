@@ -230,7 +230,7 @@ class Model:
         self._fingerprint: str | None = None
         self._fast_step = None
         self._mass_matrix_function = self._bias_function = None
-        self._per_horizon: dict = {}  # _rollout's, _linearization's and their compiled step: shared by with_settings' copies
+        self._made: dict = {}  # functions made once (_once), shared by with_settings' copies
 
     @property
     def rho(self) -> float:
@@ -393,25 +393,22 @@ class Model:
     def _rollout(self, N: int) -> ca.Function:
         """The hard-contact rollout over N steps, made once per horizon: a CasADi mapaccum of the step
         (interpreted)."""
-        if ("rollout", N) not in self._per_horizon:
-            self._per_horizon["rollout", N] = self.step_function.mapaccum("rollout", N)
-        return self._per_horizon["rollout", N]
+        return self._once(("rollout", N), lambda: self.step_function.mapaccum("rollout", N))
 
     def _linearization(self, N: int):
         """The linearisation over N steps, made once per horizon: the compiled one-step Jacobian
         mapped over the horizon (a loop of calls into its library)."""
-        if ("linearize", N) not in self._per_horizon:
+        def make():
             from ciddp.planner.compiled import FastCall
             mapped = self._compiled_jacobian().map(f"model_linearize_{N}", "serial", N, [2], [])
-            self._per_horizon["linearize", N] = FastCall(
-                mapped, {"x": (N, self.nx), "u": (N, self.nu), "rho": (2,)},
-                {"FxT": (N, self.nx, self.nx), "FuT": (N, self.nx, self.nu)})
-        return self._per_horizon["linearize", N]
+            return FastCall(mapped, {"x": (N, self.nx), "u": (N, self.nu), "rho": (2,)},
+                            {"FxT": (N, self.nx, self.nx), "FuT": (N, self.nx, self.nu)})
+        return self._once(("linearize", N), make)
 
     def _compiled_jacobian(self) -> ca.Function:
         """The one-step Jacobian as compiled C (cached on disk). It takes (rho, rho_sep) as an argument
         and knows no horizon: one library for every relaxation and every horizon."""
-        if "jacobian" not in self._per_horizon:
+        def make():
             from ciddp.planner.compiled import compile_functions
             x, u, rho = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("rho", 2)
             Fx, Fu = self.jacobian_function(x, u, rho[0], rho[1])
@@ -419,8 +416,14 @@ class Model:
             step = ca.Function("model_jacobian_T", [x, u, rho], [Fx.T, Fu.T], ["x", "u", "rho"], ["FxT", "FuT"],
                                CSE)
             compiled, _ = compile_functions([step], re.sub(r"\W", "_", f"ciddp_{self.name}_model"))
-            self._per_horizon["jacobian"] = compiled[step.name()]
-        return self._per_horizon["jacobian"]
+            return compiled[step.name()]
+        return self._once("jacobian", make)
+
+    def _once(self, key, make):
+        """make(), made on the first call for key and kept (in the dict with_settings' copies share)."""
+        if key not in self._made:
+            self._made[key] = make()
+        return self._made[key]
 
     def rollout(self, x0, U) -> np.ndarray:
         """X[N+1, nx] from x0 (nx,) under U[N, nu], hard contact."""
