@@ -264,7 +264,10 @@ class MPC:
         _shifted(plan.X, self._shift(t, plan), out)
 
     def _shift(self, t: float, plan: Plan) -> int:
-        return min(max(int(round((t - plan.t0) / self.dt)), 0), self.N - 1)
+        """The previous plan's knot nearest to t, a tie to the later one. Half up with a margin, not
+        round(): at an MPC period of 1.5 knots (t - t0) / dt lands on either side of 1.5 by round-off,
+        and round() would then shift by 1 or 2 knots as the bits fall."""
+        return min(max(math.floor((t - plan.t0) / self.dt + 0.5 + 1e-9), 0), self.N - 1)
 
     def _latest_plan(self) -> Plan:
         return self._pending[-1][1] if self._pending else self.active

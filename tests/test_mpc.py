@@ -53,6 +53,19 @@ def test_warm_start_is_the_previous_plan_shifted(mpc, experiment):
     assert np.array_equal(U0[-2:], [previous[-1], previous[-1]])
 
 
+def test_the_warm_start_shifts_to_the_nearest_knot_and_a_tie_to_the_later_one(mpc, experiment):
+    """At 1.5 knots per update the elapsed time lands on either side of 1.5 by round-off (here 15
+    plant steps of 0.5 ms against 5 ms knots, as the loop's times are made); the shift must be 2
+    every time, as below the tie it is 1 and above it 2."""
+    mpc.start(0.0, experiment.x0)
+    assert mpc.dt == 0.005
+    elapsed = [(15 * (k + 1) * 0.0005, 15 * k * 0.0005) for k in range(200)]
+    assert {round((t - t0) / mpc.dt) for t, t0 in elapsed} == {1, 2}   # what round() would do
+    shifts = {mpc._shift(t, dataclasses.replace(mpc.active, t0=t0)) for t, t0 in elapsed}
+    assert shifts == {2}
+    assert mpc._shift(1.4 * mpc.dt, mpc.active) == 1 and mpc._shift(1.6 * mpc.dt, mpc.active) == 2
+
+
 def started_with_latency(e, latency_s: float) -> MPC:
     """An MPC of the experiment's scenario with a fixed latency, uncompensated, after its start-up."""
     settings = dataclasses.replace(e.scenario.mpc, latency="fixed", latency_s=latency_s, latency_compensation="none")
