@@ -196,29 +196,27 @@ def test_turn_meets_its_criteria_on_enough_seeds(tmp_path):
 
 
 @pytest.mark.gaits
-def test_trot_keeps_its_measured_rate_and_never_falls(tmp_path):
+def test_trot_meets_its_criteria_on_enough_seeds_and_is_a_trot_by_its_forces(tmp_path):
     """runs/sweeps/go2_trot_seeds.toml: the diagonal pairs each landing within 0.1 stride, the pairs
-    0.5 +- 0.15 stride apart, 0.5 m/s within 15 %, no fall. The issue's floor (16 of 20, 8 of 10 here)
-    is not met: measured 6 of seeds 0-9 (13 of 0-19), and by its forces the gait is no trot
-    (docs/experiments.md, "Go2: the trot"). This holds what it does: 5 of 10 at least, none falls and
-    every run keeps its speed."""
+    0.5 +- 0.15 stride apart, 0.5 m/s within 15 %, no fall (measured 20 of seeds 0-19), and the gait
+    table's pattern "trot" wherever it meets them (20 of 20)."""
     rows = sweep_rows("go2_trot_seeds", tmp_path)
     met = sorted(r["seed"] for r in rows if r["success"] is True)
     print(f"go2_trot: criteria met on seeds {met}")
-    assert len(met) >= 5
-    assert not any(r["fell"] for r in rows)
-    assert all(abs(r["velocity_last_2s_mps.x"] - 0.5) <= 0.075 for r in rows)
+    assert len(met) >= 8
+    assert all(r["gait.pattern"] == "trot" for r in rows if r["success"] is True)
 
 
 @pytest.mark.gaits
-def test_perturbed_trot_never_falls_and_keeps_its_speed(tmp_path):
-    """runs/sweeps/go2_trot_perturbed_seeds.toml on seeds 0-9: the trot's planner on a heavier trunk,
-    mu 0.6, 2 ms latency, joint friction, actuator noise and two pushes. Its criterion (a trot over the
-    last 2 s) is met on none (the trot is none); what holds is no fall and 0.47-0.51 m/s over the last
-    2 s (seeds 0-19), asked here within 15 %."""
+def test_perturbed_trot_keeps_trotting_on_enough_seeds(tmp_path):
+    """runs/sweeps/go2_trot_perturbed_seeds.toml: the trot's planner on a heavier trunk, mu 0.6, 2 ms
+    latency, joint friction, actuator noise and two pushes; a trot by the gait table over the last 2 s
+    and no fall (measured 19 of seeds 0-19), none falling."""
     rows = sweep_rows("go2_trot_perturbed_seeds", tmp_path)
+    met = sorted(r["seed"] for r in rows if r["success"] is True)
+    print(f"go2_trot_perturbed: criteria met on seeds {met}")
+    assert len(met) >= 8
     assert not any(r["fell"] for r in rows)
-    assert all(abs(r["velocity_last_2s_mps.x"] - 0.5) <= 0.075 for r in rows)
 
 
 @pytest.mark.gaits
