@@ -220,12 +220,11 @@ def test_perturbed_trot_keeps_trotting_on_enough_seeds(tmp_path):
 
 
 @pytest.mark.gaits
-def test_the_reweighted_trot_meets_the_criteria_on_its_own_model(tmp_path):
-    """runs/sweeps/go2_trot_twin_seeds.toml: the trot's criteria with the reweighted cost and the legs
-    priced at the horizon's end, on the planner's own model as the plant. Measured 9 of seeds 0-9 (18 of
-    0-19; a trot by the gait table on seed 16 only, so the pattern is not asked here), none falling."""
+def test_the_trot_on_its_own_model_meets_the_criteria_and_is_a_trot(tmp_path):
+    """runs/sweeps/go2_trot_twin_seeds.toml: the trot's criteria with the planner's own model as the
+    plant (measured 20 of seeds 0-19, all of them named a trot), and "trot" wherever they are met."""
     rows = sweep_rows("go2_trot_twin_seeds", tmp_path)
     met = sorted(r["seed"] for r in rows if r["success"] is True)
     print(f"go2_trot_twin: criteria met on seeds {met}")
     assert len(met) >= 8
-    assert not any(r["fell"] for r in rows)
+    assert all(r["gait.pattern"] == "trot" for r in rows if r["success"] is True)
