@@ -196,15 +196,14 @@ def test_turn_meets_its_criteria_on_enough_seeds(tmp_path):
 
 
 @pytest.mark.gaits
-def test_trot_meets_its_criteria_on_enough_seeds_and_is_a_trot_by_its_forces(tmp_path):
+def test_trot_meets_its_criteria_on_enough_seeds_as_a_trot_by_its_forces(tmp_path):
     """runs/sweeps/go2_trot_seeds.toml: the diagonal pairs each landing within 0.1 stride, the pairs
-    0.5 +- 0.15 stride apart, 0.5 m/s within 15 %, no fall (measured 20 of seeds 0-19), and the gait
-    table's pattern "trot" wherever it meets them (20 of 20)."""
+    0.5 +- 0.15 stride apart, 0.5 m/s within 15 %, no fall, and the gait table's pattern "trot"
+    (measured 20 of seeds 0-19, 60 of seeds 0-59)."""
     rows = sweep_rows("go2_trot_seeds", tmp_path)
     met = sorted(r["seed"] for r in rows if r["success"] is True)
     print(f"go2_trot: criteria met on seeds {met}")
     assert len(met) >= 8
-    assert all(r["gait.pattern"] == "trot" for r in rows if r["success"] is True)
 
 
 @pytest.mark.gaits
@@ -220,11 +219,10 @@ def test_perturbed_trot_keeps_trotting_on_enough_seeds(tmp_path):
 
 
 @pytest.mark.gaits
-def test_the_trot_on_its_own_model_meets_the_criteria_and_is_a_trot(tmp_path):
-    """runs/sweeps/go2_trot_twin_seeds.toml: the trot's criteria with the planner's own model as the
-    plant (measured 20 of seeds 0-19, all of them named a trot), and "trot" wherever they are met."""
+def test_the_trot_on_its_own_model_meets_its_criteria_as_a_trot(tmp_path):
+    """runs/sweeps/go2_trot_twin_seeds.toml: the trot's criteria, the gait table's "trot" among them,
+    with the planner's own model as the plant (measured 20 of seeds 0-19)."""
     rows = sweep_rows("go2_trot_twin_seeds", tmp_path)
     met = sorted(r["seed"] for r in rows if r["success"] is True)
     print(f"go2_trot_twin: criteria met on seeds {met}")
     assert len(met) >= 8
-    assert all(r["gait.pattern"] == "trot" for r in rows if r["success"] is True)
