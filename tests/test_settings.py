@@ -106,9 +106,8 @@ def test_build_identity_tells_the_distinct_builds_as_their_generated_c_does():
 
 def test_the_go2_scenarios_share_builds_where_only_weights_differ():
     """The height terms are compiled by the contacts they name, their weights are run-time: the
-    perturbed trot and the twin (other weights, a terminal price, more iterations, another plant) plan
-    with the trot's build, the turn with the bound's, the rear with the stand's; the pronk and the
-    multiple-shooting trot each need their own."""
+    perturbed trot and the twin (other plants) plan with the trot's build, the turn with the bound's,
+    the rear with the stand's; the pronk and the multiple-shooting trot each need their own."""
     identity = {name: build_identity(load_scenario(name)) for name in SHIPPED if name.startswith("go2_")}
     assert identity["go2_trot_perturbed"] == identity["go2_trot"] == identity["go2_trot_twin"]
     assert identity["go2_turn"] == identity["go2_bound"]
